@@ -1,0 +1,26 @@
+"""torchplan: batched task-priority motion planning of underactuated systems.
+
+The endogenous configuration space method of Ratajczak, Karpinska and Tchon
+(Robotica), vectorised over many problems in PyTorch.
+"""
+from .basis import ControlBasis, FourierBasis, ShipBasis
+from .jacobian import EndpointEval, endpoint_jacobian, endpoint_map
+from .linalg import pinv, projector
+from .planner import PlannerSettings, plan, priority_update
+from .result import PlanHistory, PlanResult, Status
+from .rollout import Integrator, Trajectory, rollout
+from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
+from .tasks import ControlEnergyTask, EndpointTask, FunctionTask, Task, TaskContext, TaskEval
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle",
+    "ControlBasis", "FourierBasis", "ShipBasis",
+    "Integrator", "Trajectory", "rollout",
+    "EndpointEval", "endpoint_jacobian", "endpoint_map",
+    "pinv", "projector",
+    "Task", "TaskContext", "TaskEval", "EndpointTask", "ControlEnergyTask", "FunctionTask",
+    "PlannerSettings", "plan", "priority_update",
+    "PlanResult", "PlanHistory", "Status",
+]

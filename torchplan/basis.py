@@ -1,0 +1,175 @@
+"""Control parametrisations ``u(t) = Psi(t) lam``.
+
+All bases here are *separable*: coefficient ``lam_j`` multiplies one scalar
+feature ``phi_j(t)`` and drives one control ``owner[j]``, so
+``Psi(t)[i, j] = phi_j(t) if owner[j] == i else 0``.  That covers the Fourier
+basis, the paper's ship basis and (issue 7) Legendre and piecewise-constant
+bases.
+
+Shapes: ``features(t)`` maps ``t`` of any shape ``S`` to ``S + (d,)``;
+``psi(t)`` to ``S + (m, d)``; :meth:`ControlBasis.controls` maps ``lam (B, d)``
+and times ``(K,)`` to ``(B, K, m)``.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from typing import Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["ControlBasis", "FourierBasis", "ShipBasis", "gauss_legendre_panels"]
+
+
+def gauss_legendre_panels(T: float, panels: int, order: int = 8, *, dtype=torch.float64, device=None):
+    """Nodes ``(panels*order,)`` and weights of composite Gauss-Legendre on ``[0, T]``."""
+    x, w = np.polynomial.legendre.leggauss(order)
+    edges = np.linspace(0.0, T, panels + 1)
+    half = 0.5 * np.diff(edges)
+    mid = 0.5 * (edges[1:] + edges[:-1])
+    nodes = (mid[:, None] + half[:, None] * x[None, :]).ravel()
+    weights = (half[:, None] * w[None, :]).ravel()
+    return (torch.as_tensor(nodes, dtype=dtype, device=device), torch.as_tensor(weights, dtype=dtype, device=device))
+
+
+class ControlBasis(ABC):
+    """A separable control basis with ``m`` controls and ``d`` coefficients."""
+
+    m: int
+    owner: tuple[int, ...]
+
+    @property
+    def d(self) -> int:
+        return len(self.owner)
+
+    @abstractmethod
+    def features(self, t: torch.Tensor) -> torch.Tensor:
+        """``phi(t)``: shape ``t.shape + (d,)``."""
+
+    def mask(self, *, dtype=torch.float64, device=None) -> torch.Tensor:
+        """``(m, d)`` 0/1 matrix with ``mask[i, j] = (owner[j] == i)``."""
+        M = torch.zeros(self.m, self.d, dtype=dtype, device=device)
+        M[list(self.owner), list(range(self.d))] = 1.0
+        return M
+
+    def psi(self, t: torch.Tensor) -> torch.Tensor:
+        """``Psi(t)``: shape ``t.shape + (m, d)``."""
+        phi = self.features(t)
+        return phi.unsqueeze(-2) * self.mask(dtype=phi.dtype, device=phi.device)
+
+    def controls(self, lam: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """``u(t) = Psi(t) lam`` for ``lam (B, d)`` and ``t (K,)``: ``(B, K, m)``."""
+        t = torch.as_tensor(t, dtype=lam.dtype, device=lam.device)
+        P = self.psi(t)  # (K, m, d)
+        return torch.einsum("kmd,bd->bkm", P, lam)
+
+    def quadrature_panels(self, T: float) -> int:
+        """Panels of composite Gauss-Legendre used by :meth:`gram`."""
+        return 256
+
+    def gram(self, sigma, T: float, *, dtype=torch.float64, device=None) -> torch.Tensor:
+        """``Q = int_0^T Psi(t)^T sigma Psi(t) dt`` of shape ``(d, d)``.
+
+        ``sigma`` is ``(m, m)`` or the diagonal ``(m,)``.  Composite
+        Gauss-Legendre (8 nodes per panel) is exact to rounding for the
+        polynomial and trigonometric features used here.
+        """
+        sigma = torch.as_tensor(sigma, dtype=dtype, device=device)
+        if sigma.dim() == 1:
+            sigma = torch.diag(sigma)
+        if sigma.shape != (self.m, self.m):
+            raise ValueError(f"sigma: expected shape ({self.m}, {self.m}) or ({self.m},), got {tuple(sigma.shape)}")
+        t, w = gauss_legendre_panels(float(T), self.quadrature_panels(float(T)), dtype=dtype, device=device)
+        phi = self.features(t)  # (K, d)
+        F = (phi * w[:, None]).T @ phi  # (d, d)
+        own = torch.as_tensor(self.owner, device=device)
+        S = sigma[own][:, own]
+        return S * F
+
+
+class FourierBasis(ControlBasis):
+    """Per control: a constant and ``k`` harmonics of ``omega``.
+
+    Coefficients of control ``i`` are ordered
+    ``(c, s_1, c_1, ..., s_k, c_k)`` multiplying
+    ``(1, sin w t, cos w t, ..., sin k w t, cos k w t)``.
+
+    Parameters
+    ----------
+    m: number of controls.
+    harmonics: ``k`` for every control, or one ``k`` per control.
+    omega: base frequency [rad/s]; use ``2*pi/T`` for a horizon ``T``
+        (see :meth:`for_horizon`).
+    """
+
+    def __init__(self, m: int, harmonics: int | Sequence[int], *, omega: float):
+        if isinstance(harmonics, int):
+            harmonics = [harmonics] * m
+        harmonics = list(harmonics)
+        if len(harmonics) != m or any(k < 0 for k in harmonics):
+            raise ValueError(f"harmonics: expected {m} non-negative integers, got {harmonics}")
+        if not (omega > 0 and math.isfinite(omega)):
+            raise ValueError(f"omega: must be a positive finite frequency, got {omega}")
+        self.m = m
+        self.harmonics = tuple(harmonics)
+        self.omega = float(omega)
+        owner, kind = [], []  # kind: (0, 0) const, (k, 0) sin, (k, 1) cos
+        for i, k in enumerate(harmonics):
+            owner.append(i)
+            kind.append((0, 1))
+            for j in range(1, k + 1):
+                owner += [i, i]
+                kind += [(j, 0), (j, 1)]
+        self.owner = tuple(owner)
+        self._kind = tuple(kind)
+
+    @classmethod
+    def for_horizon(cls, m: int, harmonics, T: float) -> "FourierBasis":
+        """Basis with ``omega = 2 pi / T``."""
+        return cls(m, harmonics, omega=2.0 * math.pi / T)
+
+    def features(self, t: torch.Tensor) -> torch.Tensor:
+        kmax = max(self.harmonics)
+        wt = self.omega * t
+        cols = {(0, 1): torch.ones_like(t)}
+        for j in range(1, kmax + 1):
+            cols[(j, 0)] = torch.sin(j * wt)
+            cols[(j, 1)] = torch.cos(j * wt)
+        return torch.stack([cols[k] for k in self._kind], dim=-1)
+
+    def quadrature_panels(self, T: float) -> int:
+        cycles = self.omega * T / (2 * math.pi) * max(1, max(self.harmonics))
+        return max(64, int(math.ceil(16 * cycles)))
+
+    def __repr__(self) -> str:
+        return f"FourierBasis(m={self.m}, harmonics={self.harmonics}, omega={self.omega:g})"
+
+
+class ShipBasis(ControlBasis):
+    """The paper's ship basis (d = 5): ``Gamma = lam_1``,
+    ``delta = lam_2 + lam_3 sin wt + lam_4 cos wt + lam_5 sin 2wt``."""
+
+    m = 2
+    owner = (0, 1, 1, 1, 1)
+
+    def __init__(self, *, omega: float):
+        if not (omega > 0 and math.isfinite(omega)):
+            raise ValueError(f"omega: must be a positive finite frequency, got {omega}")
+        self.omega = float(omega)
+
+    @classmethod
+    def for_horizon(cls, T: float) -> "ShipBasis":
+        """Basis with the default ``omega = 2 pi / T``."""
+        return cls(omega=2.0 * math.pi / T)
+
+    def features(self, t: torch.Tensor) -> torch.Tensor:
+        wt = self.omega * t
+        one = torch.ones_like(t)
+        return torch.stack([one, one, torch.sin(wt), torch.cos(wt), torch.sin(2.0 * wt)], dim=-1)
+
+    def quadrature_panels(self, T: float) -> int:
+        return max(64, int(math.ceil(32 * self.omega * T / (2 * math.pi))))
+
+    def __repr__(self) -> str:
+        return f"ShipBasis(omega={self.omega:g})"

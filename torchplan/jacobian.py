@@ -1,0 +1,62 @@
+"""Per-sample end-point Jacobians ``J = dh(x(T))/dlam`` of shape ``(B, r, d)``.
+
+Two methods:
+
+* ``"variational"`` (default): integrate ``xi' = A xi + B Psi`` alongside the
+  state and take ``J = C(T) xi(T)`` with ``C = dh/dx`` (memory ``O(B n d)``).
+* ``"autograd"``: reverse mode through the torchdiffeq rollout.  Samples are
+  independent, so the gradient of ``y[:, i].sum()`` is row ``i`` of every
+  sample's Jacobian: ``r`` backward passes, never ``B``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .basis import ControlBasis
+from .rollout import Integrator, rollout
+from .systems.base import AffineSystem
+
+__all__ = ["EndpointEval", "endpoint_jacobian", "endpoint_map", "JACOBIAN_METHODS"]
+
+JACOBIAN_METHODS = ("variational", "autograd")
+
+
+@dataclass
+class EndpointEval:
+    """``y (B, r)`` end-point output, ``J (B, r, d)`` its Jacobian, ``x_T (B, n)``."""
+
+    y: torch.Tensor
+    J: torch.Tensor
+    x_T: torch.Tensor
+
+
+def endpoint_map(system, basis, x0, lam, T, *, integrator: Integrator = Integrator()) -> torch.Tensor:
+    """``K_1(lam) = h(x(T; x0, lam))`` of shape ``(B, r)``."""
+    return system.h(rollout(system, basis, x0, lam, T, integrator=integrator).x_T)
+
+
+def endpoint_jacobian(
+    system: AffineSystem,
+    basis: ControlBasis,
+    x0: torch.Tensor,
+    lam: torch.Tensor,
+    T: float,
+    *,
+    method: str = "variational",
+    integrator: Integrator = Integrator(),
+) -> EndpointEval:
+    """End point and its per-sample Jacobian; see the module docstring."""
+    if method == "variational":
+        tr = rollout(system, basis, x0, lam, T, integrator=integrator, sensitivity=True)
+        C = system.output_jacobian(tr.x_T)
+        return EndpointEval(y=system.h(tr.x_T), J=C @ tr.xi_T, x_T=tr.x_T)
+    if method == "autograd":
+        with torch.enable_grad():
+            lg = lam.detach().requires_grad_(True)
+            tr = rollout(system, basis, x0.detach(), lg, T, integrator=integrator)
+            y = system.h(tr.x_T)
+            rows = [torch.autograd.grad(y[:, i].sum(), lg, retain_graph=i < y.shape[1] - 1)[0] for i in range(y.shape[1])]
+        return EndpointEval(y=y.detach(), J=torch.stack(rows, dim=1), x_T=tr.x_T.detach())
+    raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {method!r}")

@@ -1,0 +1,232 @@
+"""The discrete task-priority update, batched over samples (DESIGN.md §1).
+
+For ``l`` tasks, with ``P_0 = I`` and ``P_i = I - J_i# J_i``::
+
+    lam <- lam - sum_{i=1..l} gamma_i (P_0 P_1 ... P_{i-1}) J_i# e_i
+
+The single-task (Jacobian pseudo-inverse) algorithm is the first term
+alone: pass only the end-point task, or a zero gain for the others.
+
+Per-sample semantics: every sample iterates until its own primary error
+``||e_1|| <= tol``; it is then frozen and removed from the active batch, so
+converged samples cost nothing.  Samples whose values or Jacobians become
+non-finite end ``diverged``; samples whose primary Gram matrix is singular
+end ``singular`` (their ``lam`` is the last finite one); the others end
+``converged`` or ``max_iter``.  A lower-priority task whose Gram matrix is
+singular at a sample (e.g. zero energy gradient) contributes nothing there.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import torch
+
+from .basis import ControlBasis
+from .jacobian import JACOBIAN_METHODS, endpoint_jacobian
+from .linalg import pinv, projector
+from .result import PlanHistory, PlanResult, Status
+from .rollout import Integrator
+from .systems.base import AffineSystem
+from .tasks import Task, TaskContext
+from .validation import as_batched, batch_size_of, check_finite_rows, check_positive, infer_dtype_device
+
+__all__ = ["PlannerSettings", "plan", "priority_update"]
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """Options of :func:`plan`.
+
+    gains: one gain ``gamma_i >= 0`` per task (paper: ``(0.08, 0.04)``).
+    tol: primary-task tolerance on ``||e_1||``.  max_iter: update budget.
+    jacobian: ``"variational"`` or ``"autograd"``.  integrator: torchdiffeq
+    settings.  damping: ``mu`` of the damped pseudo-inverse (0: plain).
+    rcond: singularity threshold of the Gram matrices (default per dtype).
+    history: record ``||e_1||`` and task values per iteration.
+    """
+
+    gains: Sequence[float] | torch.Tensor = (0.08, 0.04)
+    tol: float = 1e-6
+    max_iter: int = 1000
+    jacobian: str = "variational"
+    integrator: Integrator = field(default_factory=Integrator)
+    damping: float = 0.0
+    rcond: float | None = None
+    history: bool = False
+
+    def __post_init__(self):
+        check_positive("tol", self.tol)
+        if not isinstance(self.max_iter, int) or self.max_iter < 0:
+            raise ValueError(f"max_iter: must be a non-negative integer, got {self.max_iter!r}")
+        if self.jacobian not in JACOBIAN_METHODS:
+            raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
+        check_positive("damping", self.damping, allow_zero=True)
+
+
+def priority_update(evals, gains: torch.Tensor, *, damping: float = 0.0, rcond=None):
+    """``sum_i gamma_i (P_0 ... P_{i-1}) J_i# e_i`` for one set of task evaluations.
+
+    ``evals``: list of :class:`~torchplan.tasks.TaskEval` (batch ``B``);
+    ``gains``: ``(B, l)``.  Returns ``(step (B, d), primary_singular (B,))``.
+    """
+    J1 = evals[0].jacobian
+    B, _, d = J1.shape
+    step = torch.zeros(B, d, dtype=J1.dtype, device=J1.device)
+    P = None  # product P_0 ... P_{i-1}; None means identity
+    primary_singular = None
+    for i, ev in enumerate(evals):
+        Jp, singular = pinv(ev.jacobian, damping=damping, rcond=rcond)
+        if i == 0:
+            primary_singular = singular
+        term = (Jp @ ev.error.unsqueeze(-1)).squeeze(-1)  # (B, d)
+        if P is not None:
+            term = (P @ term.unsqueeze(-1)).squeeze(-1)
+        step = step + gains[:, i : i + 1] * term
+        if i < len(evals) - 1:
+            Pi = projector(ev.jacobian, Jp)
+            P = Pi if P is None else P @ Pi
+    return step, primary_singular
+
+
+def _check_inputs(system, basis, tasks, x0, lam0, T, gains):
+    if not isinstance(system, AffineSystem):
+        raise ValueError(f"system: expected an AffineSystem, got {type(system).__name__}")
+    if not isinstance(basis, ControlBasis):
+        raise ValueError(f"basis: expected a ControlBasis, got {type(basis).__name__}")
+    if basis.m != system.m:
+        raise ValueError(f"basis: has {basis.m} controls but the system has m = {system.m}")
+    if not tasks or not all(isinstance(t, Task) for t in tasks):
+        raise ValueError("tasks: expected a non-empty list of Task objects, the primary (end-point) task first")
+    T = check_positive("T", T)
+    dtype, device = infer_dtype_device(x0=x0, lam0=lam0, gains=gains)
+    B = batch_size_of(x0=x0, lam0=lam0, gains=gains)
+    for t in tasks:  # per-sample task data count towards B
+        for attr in ("target",):
+            v = getattr(t, attr, None)
+            if v is not None:
+                B = max(B, batch_size_of(**{f"{t.name}.{attr}": v}))
+    x0 = as_batched("x0", x0, B, width=system.n, dtype=dtype, device=device)
+    lam0 = as_batched("lam0", lam0, B, width=basis.d, dtype=dtype, device=device)
+    x0 = x0.expand(B, -1).clone() if x0.dim() == 1 else x0.clone()
+    lam0 = lam0.expand(B, -1).clone() if lam0.dim() == 1 else lam0.clone()
+    system.check_state(x0, "x0")
+    g = as_batched("gains", gains, B, width=len(tasks), dtype=dtype, device=device)
+    g = g.expand(B, -1) if g.dim() == 1 else g
+    neg = torch.nonzero((g < 0).any(dim=1)).flatten().tolist()
+    if neg:
+        raise ValueError(f"gains: must be non-negative, negative in samples {neg[:10]}; use gains >= 0 (paper: 0.08, 0.04)")
+    return x0, lam0, T, g, dtype, device, B
+
+
+def plan(
+    system: AffineSystem,
+    basis: ControlBasis,
+    tasks: Sequence[Task],
+    x0,
+    lam0,
+    T: float,
+    *,
+    settings: PlannerSettings | None = None,
+    progress: bool = False,
+    **overrides,
+) -> PlanResult:
+    """Solve a batch of motion-planning problems by the task-priority method.
+
+    Parameters
+    ----------
+    system, basis: the control system and the parametrisation ``Psi(t)``.
+    tasks: ``[primary, secondary, ...]``; the first must be the end-point
+        task (its error defines convergence).
+    x0: ``(B, n)`` or ``(n,)``.  lam0: ``(B, d)`` or ``(d,)``.  T: horizon.
+    settings: :class:`PlannerSettings`; keyword ``overrides`` replace fields
+        (``plan(..., gains=(0.08,), tol=1e-8)``).  ``gains`` may also be
+        ``(B, l)`` for per-sample gains.
+    progress: show a tqdm bar over iterations.
+
+    dtype and device follow the tensor inputs (float64 when given lists).
+    Returns a :class:`PlanResult`.
+    """
+    settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
+    tasks = list(tasks)
+    gains = settings.gains
+    if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
+        raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
+    x0, lam, T, gains, dtype, device, B = _check_inputs(system, basis, tasks, x0, lam0, T, gains)
+    tasks = [t.bind(B, dtype=dtype, device=device) for t in tasks]
+    sizes = [t.size(system, basis) for t in tasks]
+    t_start = time.perf_counter()
+
+    status = torch.full((B,), int(Status.RUNNING), dtype=torch.long, device=device)
+    iters = torch.zeros(B, dtype=torch.long, device=device)
+    err = torch.full((B,), float("nan"), dtype=dtype, device=device)
+    values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
+    y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
+    x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
+    hist_err, hist_vals = [], [[] for _ in tasks]
+    active = torch.arange(B, device=device)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=settings.max_iter, desc="plan", unit="it", leave=False)
+    for it in range(settings.max_iter + 1):
+        if active.numel() == 0:
+            break
+        la = lam[active]
+        ep = endpoint_jacobian(system, basis, x0[active], la, T, method=settings.jacobian, integrator=settings.integrator)
+        ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=la,
+                          x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
+        evals = [t.evaluate(ctx) for t in tasks]
+        e1 = evals[0].error.norm(dim=1)
+        finite = torch.isfinite(e1) & torch.isfinite(la).all(dim=1)
+        for ev in evals:
+            finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
+        err[active] = e1
+        y_T[active], x_T[active] = ep.y, ep.x_T
+        for v, ev in zip(values, evals):
+            v[active] = ev.value
+        if settings.history:
+            h = torch.full((B,), float("nan"), dtype=dtype, device=device)
+            h[active] = e1
+            hist_err.append(h)
+            for hv, v in zip(hist_vals, values):
+                hv.append(torch.where((status == int(Status.RUNNING))[:, None], v, torch.nan))
+
+        done = torch.zeros_like(finite)
+        status[active[~finite]] = int(Status.DIVERGED)
+        done |= ~finite
+        conv = finite & (e1 <= settings.tol)
+        status[active[conv]] = int(Status.CONVERGED)
+        done |= conv
+        if it == settings.max_iter:
+            status[active[~done]] = int(Status.MAX_ITER)
+            break
+        keep = ~done
+        if bar is not None:
+            bar.set_postfix(active=int(keep.sum()), err=f"{e1[keep].max().item() if keep.any() else 0:.2e}")
+            bar.update(1)
+        if not keep.any():
+            active = active[keep]
+            continue
+        sub = [type(ev)(value=ev.value[keep], error=ev.error[keep], jacobian=ev.jacobian[keep]) for ev in evals]
+        step, singular = priority_update(sub, gains[active[keep]], damping=settings.damping, rcond=settings.rcond)
+        idx = active[keep]
+        status[idx[singular]] = int(Status.SINGULAR)
+        go = ~singular
+        lam[idx[go]] = la[keep][go] - step[go]
+        iters[idx[go]] += 1
+        active = idx[go]
+    if bar is not None:
+        bar.close()
+
+    history = None
+    if settings.history:
+        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals])
+    return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
+                      task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
+                      wall_time=time.perf_counter() - t_start, history=history,
+                      info=dict(T=T, settings=settings))

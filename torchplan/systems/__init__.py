@@ -1,0 +1,6 @@
+"""Control systems: the abstract :class:`AffineSystem` and concrete models."""
+from .base import AffineSystem
+from .ship import VARIANTS, ContainerShip, ShipParameters
+from .unicycle import Unicycle
+
+__all__ = ["AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "VARIANTS"]
