@@ -1,0 +1,86 @@
+"""Ready-made problems: the container-ship experiment of the paper (DESIGN.md §2).
+
+:class:`ShipProblem` bundles everything one batch of ship problems needs
+(system, basis, tasks, start, guess, horizon, gains) and :meth:`ShipProblem.solve`
+runs the planner in ``"single"`` (Jacobian pseudo-inverse) or
+``"priority"`` (end point > rudder energy) mode.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import torch
+
+from .basis import ShipBasis
+from .metrics import ControlMetrics, control_metrics
+from .planner import PlannerSettings, plan
+from .result import PlanResult
+from .validation import check_positive
+from .systems.ship import ContainerShip
+from .tasks import ControlEnergyTask, EndpointTask
+
+__all__ = ["ShipProblem", "paper_problem", "PAPER", "MODES"]
+
+MODES = ("single", "priority")
+
+#: The paper's experiment.
+PAPER = dict(
+    T=1500.0,
+    x0=(0.0, 0.0, 0.0, 2.0, 0.0, 0.0),
+    target=(2000.0, 3500.0, -2.0 * math.pi / 3.0),
+    lam0=(300000.0, 0.0, 0.1, 0.0, 0.0),
+    gains=(0.08, 0.04),
+    sigma=(0.0, 1.0),
+    rudder_bound=0.175,
+)
+
+
+@dataclass
+class ShipProblem:
+    """A batch of container-ship planning problems sharing ``T`` and ``omega``.
+
+    x0 ``(B, 6)`` or ``(6,)``; target ``(B, 3)`` or ``(3,)``; lam0 ``(B, 5)``
+    or ``(5,)``.  ``omega`` defaults to ``2 pi / T``.
+    """
+
+    variant: str = "paper"
+    T: float = PAPER["T"]
+    x0: object = PAPER["x0"]
+    target: object = PAPER["target"]
+    lam0: object = PAPER["lam0"]
+    gains: tuple = PAPER["gains"]
+    sigma: tuple = PAPER["sigma"]
+    omega: float | None = None
+    settings: PlannerSettings = field(default_factory=PlannerSettings)
+
+    @property
+    def system(self) -> ContainerShip:
+        return ContainerShip(self.variant)
+
+    @property
+    def basis(self) -> ShipBasis:
+        check_positive("T", self.T)
+        return ShipBasis(omega=self.omega if self.omega is not None else 2.0 * math.pi / self.T)
+
+    def tasks(self, mode: str):
+        if mode not in MODES:
+            raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+        end = EndpointTask(self.target)
+        return [end] if mode == "single" else [end, ControlEnergyTask(self.sigma)]
+
+    def solve(self, mode: str = "priority", *, progress: bool = False, **overrides) -> PlanResult:
+        """Run the planner; ``overrides`` replace :class:`PlannerSettings` fields."""
+        tasks = self.tasks(mode)
+        gains = tuple(self.gains[: len(tasks)])
+        settings = replace(self.settings, gains=gains, **overrides)
+        return plan(self.system, self.basis, tasks, self.x0, self.lam0, self.T, settings=settings, progress=progress)
+
+    def metrics(self, lam: torch.Tensor, *, bound: float = PAPER["rudder_bound"]) -> ControlMetrics:
+        """Thrust, rudder and energy figures of ``lam (B, 5)``."""
+        return control_metrics(self.basis, lam, self.T, sigma=self.sigma, bound=bound)
+
+
+def paper_problem(variant: str = "paper", **changes) -> ShipProblem:
+    """The paper's experiment as a :class:`ShipProblem` (fields may be changed)."""
+    return ShipProblem(variant=variant, **changes)
