@@ -46,6 +46,11 @@ class PlannerSettings:
     settings.  damping: ``mu`` of the damped pseudo-inverse (0: plain).
     rcond: singularity threshold of the Gram matrices (default per dtype).
     history: record ``||e_1||`` and task values per iteration.
+    extra_iterations: after a sample first meets ``tol``, keep updating it
+    for up to this many more iterations so that lower-priority tasks keep
+    improving in the primary task's null space (0: stop at once, the
+    paper's rule).  Such a sample ends ``converged`` if ``||e_1|| <= tol``
+    after its last update; ``iterations`` counts every update.
     """
 
     gains: Sequence[float] | torch.Tensor = (0.08, 0.04)
@@ -56,11 +61,14 @@ class PlannerSettings:
     damping: float = 0.0
     rcond: float | None = None
     history: bool = False
+    extra_iterations: int = 0
 
     def __post_init__(self):
         check_positive("tol", self.tol)
         if not isinstance(self.max_iter, int) or self.max_iter < 0:
             raise ValueError(f"max_iter: must be a non-negative integer, got {self.max_iter!r}")
+        if not isinstance(self.extra_iterations, int) or self.extra_iterations < 0:
+            raise ValueError(f"extra_iterations: must be a non-negative integer, got {self.extra_iterations!r}")
         if self.jacobian not in JACOBIAN_METHODS:
             raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
         check_positive("damping", self.damping, allow_zero=True)
@@ -167,6 +175,7 @@ def plan(
     x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
     hist_err, hist_vals = [], [[] for _ in tasks]
     active = torch.arange(B, device=device)
+    first_conv = torch.full((B,), -1, dtype=torch.long, device=device)  # iteration of first ||e1|| <= tol
 
     bar = None
     if progress:
@@ -199,11 +208,15 @@ def plan(
         done = torch.zeros_like(finite)
         status[active[~finite]] = int(Status.DIVERGED)
         done |= ~finite
-        conv = finite & (e1 <= settings.tol)
+        met = finite & (e1 <= settings.tol)
+        fc = first_conv[active]
+        first_conv[active] = torch.where(met & (fc < 0), it, fc)
+        conv = met & (it - first_conv[active] >= settings.extra_iterations)
         status[active[conv]] = int(Status.CONVERGED)
         done |= conv
         if it == settings.max_iter:
-            status[active[~done]] = int(Status.MAX_ITER)
+            status[active[~done & met]] = int(Status.CONVERGED)
+            status[active[~done & ~met]] = int(Status.MAX_ITER)
             break
         keep = ~done
         if bar is not None:
