@@ -159,11 +159,15 @@ def plan(
     """
     settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
     tasks = list(tasks)
+    if not tasks or not all(isinstance(t, Task) for t in tasks):
+        raise ValueError("tasks: expected a non-empty list of Task objects, the primary (end-point) task first")
     gains = settings.gains
     if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
         raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
     x0, lam, T, gains, dtype, device, B = _check_inputs(system, basis, tasks, x0, lam0, T, gains)
     tasks = [t.bind(B, dtype=dtype, device=device) for t in tasks]
+    for t in tasks:
+        t.validate(system, basis)
     sizes = [t.size(system, basis) for t in tasks]
     t_start = time.perf_counter()
 

@@ -68,6 +68,9 @@ class Task(ABC):
         """
         return self
 
+    def validate(self, system: AffineSystem, basis: ControlBasis) -> None:
+        """Check bound data against the system and basis (called after :meth:`bind`)."""
+
     @staticmethod
     def rows(data: torch.Tensor, ctx: TaskContext) -> torch.Tensor:
         """Rows of per-sample ``data`` for the active samples (shared data: broadcast)."""
@@ -95,6 +98,11 @@ class EndpointTask(Task):
 
         self._target = as_batched("target", self.target, batch_size, dtype=dtype, device=device)
         return self
+
+    def validate(self, system, basis):
+        if self._target.shape[-1] != system.r:
+            raise ValueError(f"target: expected {system.r} entries per sample (outputs {system.output_names or system.r}), "
+                             f"got shape {tuple(self._target.shape)}")
 
     def evaluate(self, ctx):
         tgt = self.rows(self._target, ctx)

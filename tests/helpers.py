@@ -1,0 +1,27 @@
+"""Shared test helpers."""
+import math
+
+import torch
+
+
+def ship_batch(B=1, dtype=torch.float64):
+    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=dtype).repeat(B, 1)
+    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=dtype).repeat(B, 1)
+    return x0, lam
+
+
+def paper_target():
+    return [2000.0, 3500.0, -2.0 * math.pi / 3.0]
+
+
+def central_fd_jacobian(fun, lam, rel=1e-5, abs_=1e-6):
+    """Central differences of ``fun: (K, d) -> (K, r)`` at ``lam (d,)``, all 2d points in one batch.
+
+    Returns ``(r, d)``.  Steps ``h_j = rel * |lam_j| + abs_``.
+    """
+    d = lam.numel()
+    h = rel * lam.abs() + abs_
+    E = torch.diag(h)
+    pts = torch.cat([lam + E, lam - E], dim=0)  # (2d, d)
+    vals = fun(pts)
+    return ((vals[:d] - vals[d:]) / (2 * h[:, None])).T

@@ -1,0 +1,62 @@
+"""End-point Jacobians: variational vs autograd vs central finite differences."""
+import math
+
+import pytest
+import torch
+
+import torchplan as tp
+
+from .helpers import central_fd_jacobian
+
+
+def _check(system, basis, x0, lam, T, integ, rtol):
+    var = tp.endpoint_jacobian(system, basis, x0, lam, T, method="variational", integrator=integ)
+    ag = tp.endpoint_jacobian(system, basis, x0, lam, T, method="autograd", integrator=integ)
+    assert var.J.shape == (x0.shape[0], system.r, basis.d)
+    torch.testing.assert_close(var.y, ag.y, rtol=1e-14, atol=1e-12)
+    for k in range(x0.shape[0]):
+        scale = var.J[k].abs().amax(dim=1, keepdim=True)  # row scale: rows are metres and radians
+        fd = central_fd_jacobian(
+            lambda L: tp.endpoint_map(system, basis, x0[k].expand(L.shape[0], -1), L, T, integrator=integ), lam[k])
+        assert ((var.J[k] - ag.J[k]).abs() / scale).max().item() < 1e-10
+        assert ((var.J[k] - fd).abs() / scale).max().item() < rtol
+
+
+@pytest.mark.parametrize("variant", ["paper", "son-nomoto"])
+def test_ship_jacobians_agree(variant):
+    T = 1500.0
+    x0 = torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.5, 3.0, 0.1, 0.001]], dtype=torch.float64)
+    lam = torch.tensor([[3e5, 0.0, 0.1, 0.0, 0.0], [2.5e5, 0.02, -0.05, 0.03, 0.01]], dtype=torch.float64)
+    _check(tp.ContainerShip(variant), tp.ShipBasis.for_horizon(T), x0, lam, T, tp.Integrator(step_size=2.0), 1e-6)
+
+
+def test_unicycle_jacobians_agree():
+    T = 2.0
+    gen = torch.Generator().manual_seed(3)
+    basis = tp.FourierBasis(2, 2, omega=2 * math.pi / T)
+    x0 = torch.randn(3, 3, generator=gen, dtype=torch.float64)
+    lam = torch.randn(3, basis.d, generator=gen, dtype=torch.float64)
+    _check(tp.Unicycle(), basis, x0, lam, T, tp.Integrator(step_size=0.02), 1e-6)
+
+
+def test_generic_autograd_linearisation_path():
+    """A system without a closed-form linearize uses the autograd default and agrees."""
+
+    class PlainUnicycle(tp.Unicycle):
+        linearize = tp.AffineSystem.linearize
+        output_jacobian = tp.AffineSystem.output_jacobian
+
+    T = 1.0
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
+    x0 = torch.tensor([[0.1, 0.2, 0.3]], dtype=torch.float64)
+    lam = torch.tensor([[1.0, 0.2, -0.1, 0.5, 0.3, 0.1]], dtype=torch.float64)
+    integ = tp.Integrator(step_size=0.05)
+    a = tp.endpoint_jacobian(PlainUnicycle(), basis, x0, lam, T, integrator=integ)
+    b = tp.endpoint_jacobian(tp.Unicycle(), basis, x0, lam, T, integrator=integ)
+    torch.testing.assert_close(a.J, b.J, rtol=1e-13, atol=1e-14)
+
+
+def test_unknown_method():
+    with pytest.raises(ValueError, match="jacobian"):
+        tp.endpoint_jacobian(tp.Unicycle(), tp.FourierBasis(2, 0, omega=1.0), torch.zeros(1, 3), torch.zeros(1, 2), 1.0,
+                             method="forward")

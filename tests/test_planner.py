@@ -1,0 +1,195 @@
+"""Planner: batch semantics, frozen samples, statuses, validation."""
+import math
+
+import pytest
+import torch
+
+import torchplan as tp
+
+UNI_T = 1.0
+UNI_INTEG = tp.Integrator(step_size=0.05)
+
+
+def uni_setup(B, seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / UNI_T)
+    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    # reachable targets: end points of random controls
+    lam_true = torch.randn(B, basis.d, generator=gen, dtype=torch.float64)
+    target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, UNI_T, integrator=UNI_INTEG).x_T
+    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
+    return basis, x0, target, lam0
+
+
+def uni_plan(basis, x0, target, lam0, **kw):
+    kw.setdefault("gains", (0.3, 0.05))
+    kw.setdefault("max_iter", 300)
+    tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
+    return tp.plan(tp.Unicycle(), basis, tasks[: len(kw["gains"])], x0, lam0, UNI_T, integrator=UNI_INTEG, **kw)
+
+
+def test_unicycle_random_reachable_targets_converge():
+    basis, x0, target, lam0 = uni_setup(16)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.5,))
+    assert res.converged.all(), res.status_labels()
+    assert (res.error_norm <= 1e-6).all()
+    # the returned lam really reaches the target
+    y = tp.rollout(tp.Unicycle(), basis, x0, res.lam, UNI_T, integrator=UNI_INTEG).x_T
+    assert (y - target).norm(dim=1).max().item() <= 1e-6
+
+
+@pytest.mark.parametrize("mode_gains", [(0.3,), (0.3, 0.05)], ids=["single", "priority"])
+def test_batch_equals_single_solves(mode_gains):
+    basis, x0, target, lam0 = uni_setup(8, seed=1)
+    batch = uni_plan(basis, x0, target, lam0, gains=mode_gains)
+    for k in range(8):
+        one = uni_plan(basis, x0[k], target[k], lam0, gains=mode_gains)
+        assert one.status[0] == batch.status[k]
+        assert one.iterations[0] == batch.iterations[k]
+        torch.testing.assert_close(one.lam[0], batch.lam[k], rtol=1e-9, atol=1e-12)
+
+
+def test_converged_samples_are_frozen():
+    basis, x0, target, lam0 = uni_setup(6, seed=2)
+    res = uni_plan(basis, x0, target, lam0, history=True)
+    assert res.converged.all()
+    h = res.history.error_norm  # (I+1, B)
+    assert h.shape == (int(res.iterations.max()) + 1, 6)
+    for k in range(6):
+        it = int(res.iterations[k])
+        assert h[it, k].item() == res.error_norm[k].item() <= 1e-6
+        assert torch.isnan(h[it + 1:, k]).all()  # not evaluated again
+        assert (h[:it, k] > 1e-6).all()
+    # a longer budget does not move converged samples
+    res2 = uni_plan(basis, x0, target, lam0, max_iter=1000)
+    torch.testing.assert_close(res.lam, res2.lam, rtol=0, atol=0)
+
+
+def test_single_mode_is_priority_with_zero_secondary_gain():
+    basis, x0, target, lam0 = uni_setup(3, seed=4)
+    a = uni_plan(basis, x0, target, lam0, gains=(0.3,))
+    b = uni_plan(basis, x0, target, lam0, gains=(0.3, 0.0))
+    torch.testing.assert_close(a.lam, b.lam, rtol=0, atol=0)
+
+
+def test_per_sample_gains():
+    basis, x0, target, lam0 = uni_setup(2, seed=5)
+    g = torch.tensor([[0.3, 0.0], [0.3, 0.05]], dtype=torch.float64)
+    both = uni_plan(basis, x0, target, lam0, gains=g)
+    single = uni_plan(basis, x0[0], target[0], lam0, gains=(0.3,))
+    prio = uni_plan(basis, x0[1], target[1], lam0, gains=(0.3, 0.05))
+    torch.testing.assert_close(both.lam[0], single.lam[0], rtol=1e-12, atol=1e-14)
+    torch.testing.assert_close(both.lam[1], prio.lam[0], rtol=1e-12, atol=1e-14)
+
+
+def test_priority_update_formula_two_tasks():
+    """The update equals g1 J1# e1 + g2 (I - J1# J1) J2# e2 written out with the SVD pseudo-inverse."""
+    gen = torch.Generator().manual_seed(7)
+    J1 = torch.randn(5, 3, 6, generator=gen, dtype=torch.float64)
+    J2 = torch.randn(5, 1, 6, generator=gen, dtype=torch.float64)
+    e1 = torch.randn(5, 3, generator=gen, dtype=torch.float64)
+    e2 = torch.randn(5, 1, generator=gen, dtype=torch.float64)
+    evals = [tp.TaskEval(value=e1, error=e1, jacobian=J1), tp.TaskEval(value=e2, error=e2, jacobian=J2)]
+    gains = torch.tensor([[0.08, 0.04]], dtype=torch.float64).expand(5, 2)
+    step, singular = tp.priority_update(evals, gains)
+    P1 = torch.eye(6, dtype=torch.float64) - torch.linalg.pinv(J1) @ J1
+    ref = 0.08 * (torch.linalg.pinv(J1) @ e1[..., None])[..., 0] + 0.04 * (P1 @ torch.linalg.pinv(J2) @ e2[..., None])[..., 0]
+    torch.testing.assert_close(step, ref, rtol=1e-10, atol=1e-12)
+    assert not singular.any()
+    # the secondary term lies in the null space of J1
+    sec = step - 0.08 * (torch.linalg.pinv(J1) @ e1[..., None])[..., 0]
+    assert (J1 @ sec[..., None]).abs().max().item() < 1e-12
+
+
+def test_singular_status_at_zero_control_and_damping():
+    """Unicycle with lam0 = 0: the end-point Jacobian is rank deficient."""
+    basis, x0, target, _ = uni_setup(2, seed=6)
+    lam0 = torch.zeros(basis.d, dtype=torch.float64)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.3,))
+    assert res.status_labels() == ["singular", "singular"]
+    assert res.iterations.tolist() == [0, 0]
+    torch.testing.assert_close(res.lam, torch.zeros(2, basis.d, dtype=torch.float64))
+    damped = uni_plan(basis, x0, target, lam0, gains=(0.3,), damping=1e-3, max_iter=600)
+    assert damped.converged.all(), damped.status_labels()
+
+
+def test_non_finite_sample_diverges_without_spoiling_others():
+    class Blowup(tp.Unicycle):
+        """NaN dynamics for states with x > 5 (sample 1 is pushed there)."""
+
+        def linearize(self, x, u):
+            F, A, G = super().linearize(x, u)
+            bad = (x[:, 0] > 5.0)[:, None]
+            return torch.where(bad, torch.nan, F), A, G
+
+    basis, x0, target, lam0 = uni_setup(3, seed=8)
+    target = target.clone()
+    target[1] = torch.tensor([50.0, 0.0, 0.0])
+    res = tp.plan(Blowup(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, gains=(0.3,), integrator=UNI_INTEG, max_iter=300)
+    ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target[[0, 2]])], x0[[0, 2]], lam0, UNI_T, gains=(0.3,),
+                  integrator=UNI_INTEG, max_iter=300)
+    assert res.status_labels()[1] == "diverged"
+    torch.testing.assert_close(res.lam[[0, 2]], ref.lam, rtol=0, atol=0)
+
+
+def test_max_iter_status():
+    basis, x0, target, lam0 = uni_setup(2, seed=9)
+    res = uni_plan(basis, x0, target, lam0, max_iter=3)
+    assert res.status_labels() == ["max_iter", "max_iter"]
+    assert res.iterations.tolist() == [3, 3]
+
+
+def test_extra_iterations_keep_lowering_the_secondary_task():
+    basis, x0, target, lam0 = uni_setup(2, seed=10)
+    stop = uni_plan(basis, x0, target, lam0)
+    more = uni_plan(basis, x0, target, lam0, extra_iterations=50, max_iter=1000)
+    assert more.converged.all()
+    assert (more.iterations == stop.iterations + 50).all()
+    assert (more.task_values[1] < stop.task_values[1]).all()
+
+
+# ------------------------------------------------------------------ validation
+def _plan_ship(**kw):
+    args = dict(system=tp.ContainerShip(), basis=tp.ShipBasis.for_horizon(100.0),
+                tasks=[tp.EndpointTask([100.0, 0.0, 0.0])], x0=[0, 0, 0, 2.0, 0, 0], lam0=[3e5, 0, 0, 0, 0], T=100.0)
+    settings = dict(max_iter=0, gains=(0.1,))
+    settings.update(kw.pop("settings", {}))
+    args.update(kw)
+    return tp.plan(args.pop("system"), args.pop("basis"), args.pop("tasks"), args.pop("x0"), args.pop("lam0"),
+                   args.pop("T"), **settings)
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(x0=[0, 0, 0, 2.0, 0]), r"x0: expected 6 entries"),
+    (dict(x0=[[0, 0, 0, 2.0, 0, 0], [0, 0, 0, 0, 0, 0]]), r"x0: .*zero speed.*samples \[1\]"),
+    (dict(x0=[[0, 0, 0, 2.0, 0, 0], [0, float("nan"), 0, 2.0, 0, 0]]), r"x0: non-finite .*samples \[1\]"),
+    (dict(lam0=[3e5, 0, 0, 0]), r"lam0: expected 5 entries"),
+    (dict(lam0=[[3e5, 0, 0, 0, 0], [1, 2, 3, float("inf"), 0]]), r"lam0: non-finite .*samples \[1\]"),
+    (dict(tasks=[tp.EndpointTask([[1.0, 2.0, 3.0]] * 3)], lam0=[[3e5, 0, 0, 0, 0]] * 2), r"batch size"),
+    (dict(tasks=[tp.EndpointTask([1.0, 2.0])]), r"target: expected 3 entries"),
+    (dict(T=0.0), r"T: must be positive"),
+    (dict(T=-5.0), r"T: must be positive"),
+    (dict(settings=dict(gains=(-0.1,))), r"gains: must be non-negative"),
+    (dict(settings=dict(gains=(0.1, 0.2))), r"gains: expected one gain per task"),
+    (dict(settings=dict(tol=0.0)), r"tol: must be positive"),
+    (dict(settings=dict(max_iter=-1)), r"max_iter"),
+    (dict(settings=dict(jacobian="fd")), r"jacobian"),
+    (dict(tasks=[]), r"tasks"),
+    (dict(basis=tp.FourierBasis(3, 0, omega=1.0)), r"basis: has 3 controls"),
+])
+def test_validation_errors_name_the_argument(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _plan_ship(**kw)
+
+
+def test_mixed_dtypes_rejected():
+    with pytest.raises(ValueError, match="dtype"):
+        _plan_ship(x0=torch.tensor([0, 0, 0, 2.0, 0, 0], dtype=torch.float32),
+                   lam0=torch.tensor([3e5, 0, 0, 0, 0], dtype=torch.float64))
+
+
+def test_float32_inputs_give_float32_result():
+    basis, x0, target, lam0 = uni_setup(2, seed=11)
+    res = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target.float())], x0.float(), lam0.float(), UNI_T,
+                  gains=(0.3,), integrator=UNI_INTEG, max_iter=5, tol=1e-3)
+    assert res.lam.dtype == torch.float32 and res.error_norm.dtype == torch.float32
