@@ -6,7 +6,9 @@ The endogenous configuration space method of Ratajczak, Karpinska and Tchon
 from .basis import ControlBasis, FourierBasis, ShipBasis
 from .jacobian import EndpointEval, endpoint_jacobian, endpoint_map
 from .linalg import pinv, projector
+from .metrics import ControlMetrics, control_metrics
 from .planner import PlannerSettings, plan, priority_update
+from .problems import PAPER, ShipProblem, paper_problem
 from .result import PlanHistory, PlanResult, Status
 from .rollout import Integrator, Trajectory, rollout
 from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
@@ -23,4 +25,5 @@ __all__ = [
     "Task", "TaskContext", "TaskEval", "EndpointTask", "ControlEnergyTask", "FunctionTask",
     "PlannerSettings", "plan", "priority_update",
     "PlanResult", "PlanHistory", "Status",
+    "ControlMetrics", "control_metrics", "PAPER", "ShipProblem", "paper_problem",
 ]

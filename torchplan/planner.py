@@ -190,6 +190,7 @@ def plan(
         if active.numel() == 0:
             break
         la = lam[active]
+        system.begin_iteration(it, active)
         ep = endpoint_jacobian(system, basis, x0[active], la, T, method=settings.jacobian, integrator=settings.integrator)
         ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=la,
                           x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)

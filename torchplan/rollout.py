@@ -119,7 +119,7 @@ def rollout(
         def rhs(tt, z):
             x = z[:, :n]
             P = basis.features(tt) * mask  # (m, d)
-            u = lam @ P.T
+            u = (lam.unsqueeze(1) * P).sum(-1)  # row-wise: bit-identical whatever the batch
             F, A, Gx = system.linearize(x, u)
             xi = z[:, n:].view(B, n, d)
             dxi = torch.baddbmm(Gx @ P, A, xi)
@@ -129,7 +129,7 @@ def rollout(
     else:
         def rhs(tt, x):
             P = basis.features(tt) * mask
-            return system.dynamics(x, lam @ P.T)
+            return system.dynamics(x, (lam.unsqueeze(1) * P).sum(-1))
 
         z0 = x0
 

@@ -89,6 +89,14 @@ class AffineSystem(ABC):
             C = _rows_by_autograd(self.h(xg), xg)
         return C.detach()
 
+    def begin_iteration(self, iteration: int, index: torch.Tensor) -> None:
+        """Hook called by the planner before each iteration's rollout.
+
+        ``index (B_a,)`` holds the global sample indices of the rows the
+        system will see next (the active batch).  The default does nothing;
+        wrappers such as :class:`torchplan.faults.FaultInjection` use it.
+        """
+
     def check_state(self, x: torch.Tensor, name: str = "x0") -> None:
         """Raise ``ValueError`` for states where the model is undefined.
 

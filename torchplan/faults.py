@@ -1,0 +1,68 @@
+"""Fault injection for reliability tests: a system wrapper that poisons chosen samples.
+
+``FaultInjection(system, samples=[3, 7], after_iteration=5)`` behaves exactly
+like ``system`` except that, from planner iteration ``after_iteration`` on,
+the rows of the listed global sample indices return ``value`` (NaN by
+default, or ``inf``) from every map.  The planner must then end those samples
+``diverged`` and leave every other sample bit-identical to a clean run.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+
+from .systems.base import AffineSystem
+
+__all__ = ["FaultInjection"]
+
+
+class FaultInjection(AffineSystem):
+    """Wrap ``system``; see the module docstring."""
+
+    def __init__(self, system: AffineSystem, *, samples: Sequence[int], after_iteration: int = 0,
+                 value: float = float("nan")):
+        self.base = system
+        self.n, self.m, self.r = system.n, system.m, system.r
+        self.state_names, self.control_names, self.output_names = system.state_names, system.control_names, system.output_names
+        self.samples = torch.as_tensor(list(samples), dtype=torch.long)
+        self.after_iteration = int(after_iteration)
+        self.value = float(value)
+        self._rows: torch.Tensor | None = None  # (B_a,) bool: poisoned rows of the active batch
+        self.injected = 0  #: number of (iteration, sample) pairs poisoned so far
+
+    def begin_iteration(self, iteration, index):
+        self.base.begin_iteration(iteration, index)
+        if iteration >= self.after_iteration:
+            self._rows = torch.isin(index, self.samples.to(index.device))
+            self.injected += int(self._rows.sum())
+        else:
+            self._rows = None
+
+    def _poison(self, out: torch.Tensor) -> torch.Tensor:
+        if self._rows is None or out.shape[0] != self._rows.shape[0] or not self._rows.any():
+            return out
+        shape = (-1,) + (1,) * (out.dim() - 1)
+        return torch.where(self._rows.view(shape), torch.full_like(out, self.value), out)
+
+    def f(self, x):
+        return self._poison(self.base.f(x))
+
+    def G(self, x):
+        return self._poison(self.base.G(x))
+
+    def h(self, x):
+        return self.base.h(x)
+
+    def dynamics(self, x, u):
+        return self._poison(self.base.dynamics(x, u))
+
+    def linearize(self, x, u):
+        F, A, Gx = self.base.linearize(x, u)
+        return self._poison(F), self._poison(A), Gx
+
+    def output_jacobian(self, x):
+        return self.base.output_jacobian(x)
+
+    def check_state(self, x, name="x0"):
+        self.base.check_state(x, name)
