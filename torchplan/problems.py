@@ -72,8 +72,8 @@ class ShipProblem:
     def solve(self, mode: str = "priority", *, progress: bool = False, **overrides) -> PlanResult:
         """Run the planner; ``overrides`` replace :class:`PlannerSettings` fields."""
         tasks = self.tasks(mode)
-        gains = tuple(self.gains[: len(tasks)])
-        settings = replace(self.settings, gains=gains, **overrides)
+        overrides.setdefault("gains", tuple(self.gains[: len(tasks)]))
+        settings = replace(self.settings, **overrides)
         return plan(self.system, self.basis, tasks, self.x0, self.lam0, self.T, settings=settings, progress=progress)
 
     def metrics(self, lam: torch.Tensor, *, bound: float = PAPER["rudder_bound"]) -> ControlMetrics:
