@@ -109,13 +109,9 @@ def _check_inputs(system, basis, tasks, x0, lam0, T, gains):
     if not tasks or not all(isinstance(t, Task) for t in tasks):
         raise ValueError("tasks: expected a non-empty list of Task objects, the primary (end-point) task first")
     T = check_positive("T", T)
-    dtype, device = infer_dtype_device(x0=x0, lam0=lam0, gains=gains)
-    B = batch_size_of(x0=x0, lam0=lam0, gains=gains)
-    for t in tasks:  # per-sample task data count towards B
-        for attr in ("target",):
-            v = getattr(t, attr, None)
-            if v is not None:
-                B = max(B, batch_size_of(**{f"{t.name}.{attr}": v}))
+    per_sample = {f"{t.name}.target": t.target for t in tasks if getattr(t, "target", None) is not None}
+    dtype, device = infer_dtype_device(x0=x0, lam0=lam0, gains=gains, **per_sample)
+    B = batch_size_of(x0=x0, lam0=lam0, gains=gains, **per_sample)
     x0 = as_batched("x0", x0, B, width=system.n, dtype=dtype, device=device)
     lam0 = as_batched("lam0", lam0, B, width=basis.d, dtype=dtype, device=device)
     x0 = x0.expand(B, -1).clone() if x0.dim() == 1 else x0.clone()
