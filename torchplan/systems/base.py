@@ -82,6 +82,26 @@ class AffineSystem(ABC):
             A = _rows_by_autograd(F, xg)
         return F.detach(), A.detach(), Gx.detach()
 
+    def variational_pointwise(self, x, xi, u, psi):
+        """Optional fast path: the variational right-hand side, component by component.
+
+        ``x``: ``n`` state components; ``xi``: ``n`` sensitivity blocks
+        (block ``i`` is ``d x_i / d lam``); ``u``: ``m`` control components;
+        ``psi``: the ``m`` rows of ``Psi(t)``.  The fused RK4 backend passes
+        them batch last: ``x_i``, ``u_k`` of shape ``(1, B)``, ``xi_i`` of
+        shape ``(d, B)`` and ``psi_k`` of shape ``(d, 1)``, so an
+        implementation must use elementwise, broadcasting operations only.
+        Returns ``(F, dxi)``: ``n`` components ``F_i = (f + G u)_i`` and
+        ``n`` blocks ``dxi_i = sum_j A_ij xi_j + sum_k G_ik psi_k``.
+
+        Systems that override it are stepped in this layout by the compiled
+        fused RK4 backend (every operation elementwise along the batch,
+        which ``torch.compile`` fuses into vectorised loops); the default is
+        not implemented and the backend then uses :meth:`linearize` in
+        matrix form.
+        """
+        raise NotImplementedError
+
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         """``C = dh/dx`` of shape ``(B, r, n)`` (default: autograd)."""
         with torch.enable_grad():

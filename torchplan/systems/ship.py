@@ -166,6 +166,40 @@ class ContainerShip(AffineSystem):
         Gx = torch.cat([z, z, z, z, z, z, one * c["uG"], z, z, gv, z, gr], dim=1).view(-1, 6, 2)
         return F, A, Gx
 
+    def variational_pointwise(self, x, xi, u_ctl, psi):
+        """:meth:`linearize` and ``A xi + G Psi`` entry by entry (non-zeros only).
+
+        Same expressions as :meth:`linearize`; see
+        :meth:`AffineSystem.variational_pointwise` for the layout.
+        """
+        c = self._c
+        _, _, phi, u, v, r = x
+        xi_phi, xi_u, xi_v, xi_r = xi[2], xi[3], xi[4], xi[5]
+        gam, dlt = u_ctl
+        psi_g, psi_d = psi
+        U2 = u * u + v * v
+        U = torch.sqrt(U2)
+        cp, sp = torch.cos(phi), torch.sin(phi)
+        au = u.abs()
+        uc, vs, us, vc = u * cp, v * sp, u * sp, v * cp
+        sv = c["vv"] * v + c["vr"] * r
+        sr = c["rv"] * v + c["rr"] * r
+        gv, gr = c["vd"] * U2, c["rd"] * U2
+        F = (uc - vs, us + vc, r, c["uu"] * au * u + c["uvr"] * v * r + c["uG"] * gam,
+             U * sv + c["vur"] * u * r + gv * dlt, U * sr + gr * dlt)
+        Uu, Uv = u / U, v / U
+        tv, tr_ = (2.0 * c["vd"]) * dlt, (2.0 * c["rd"]) * dlt
+        dxi = (
+            (-us - vc) * xi_phi + cp * xi_u - sp * xi_v,
+            (uc - vs) * xi_phi + sp * xi_u + cp * xi_v,
+            xi_r,
+            ((2.0 * c["uu"]) * au) * xi_u + (c["uvr"] * r) * xi_v + (c["uvr"] * v) * xi_r + c["uG"] * psi_g,
+            (Uu * sv + c["vur"] * r + tv * u) * xi_u + (Uv * sv + c["vv"] * U + tv * v) * xi_v
+            + (c["vr"] * U + c["vur"] * u) * xi_r + gv * psi_d,
+            (Uu * sr + tr_ * u) * xi_u + (Uv * sr + c["rv"] * U + tr_ * v) * xi_v + (c["rr"] * U) * xi_r + gr * psi_d,
+        )
+        return F, dxi
+
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         C = torch.zeros(x.shape[0], 3, 6, dtype=x.dtype, device=x.device)
         C[:, 0, 0] = 1.0

@@ -1,0 +1,393 @@
+"""Benchmarks: ``torchplan bench [--quick] [--device cpu|cuda] [--json FILE]``.
+
+Workloads (docs/benchmarks.md):
+
+* **W1** the paper problem alone (``B = 1``), both modes: time to
+  ``||e1|| <= 1e-6`` and iterations.  The fastest setting is run to
+  convergence; slower settings are timed over a few iterations and
+  extrapolated to the same iteration count (flagged ``extrapolated``).
+* **W2** random ship problems (:func:`sample_problems`, fixed seed) for each
+  batch size: sample-iterations per second over a fixed number of
+  iterations (one sample-iteration = one rollout + Jacobian + update of one
+  problem; nothing converges at ``tol = 1e-300``; the autograd Jacobian,
+  seconds per iteration, is timed over one iteration and only up to
+  ``B = 256`` since its graph grows with the number of steps), and, for the
+  fastest setting, the time until the whole batch has converged (at most
+  ``converge_iter`` iterations).
+* **memory**: peak memory per sample of one iteration, measured in a fresh
+  subprocess: CPU ``(peak RSS - RSS before) / B`` (``ru_maxrss``; an upper
+  bound), CUDA ``torch.cuda.max_memory_allocated / B``.
+* **baseline**: :class:`~torchplan.baseline.CasadiShipPlanner` (compiled
+  CasADi, per problem, plain loop), measured in the same process run;
+  every torchplan figure is also given as a ratio to it.
+
+Timings record wall and process-CPU seconds (the machine may be shared;
+CPU time is the steadier figure when other processes compete).
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import time
+
+__all__ = ["add_parser", "run_bench", "sample_problems", "SETTINGS", "machine_info"]
+
+#: name -> (jacobian, integrator keyword arguments)
+SETTINGS = {
+    "torchdiffeq/variational": ("variational", dict(backend="torchdiffeq")),
+    "fused/variational": ("variational", dict(backend="fused")),
+    "fused+compile/variational": ("variational", dict(backend="fused", compile=True)),
+    "torchdiffeq/autograd": ("autograd", dict(backend="torchdiffeq")),
+    "fused/autograd": ("autograd", dict(backend="fused")),
+}
+#: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory): capped
+AUTOGRAD_MAX_B = 256
+
+
+def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float = 600.0, heading: float = 0.3):
+    """``B`` ship problems around the paper's: targets in an annulus.
+
+    Target position = paper target + ``rho (cos a, sin a)`` with ``rho`` uniform
+    in ``[r_min, r_max]`` m and ``a`` uniform; target heading = paper heading
+    + uniform ``[-heading, heading]`` rad.  ``x0``, ``lam0`` and ``T`` are the
+    paper's.  Returns a :class:`~torchplan.problems.ShipProblem` (float64, CPU).
+    """
+    import numpy as np
+    import torch
+
+    from .problems import PAPER, ShipProblem
+
+    rng = np.random.default_rng(seed)
+    rho = rng.uniform(r_min, r_max, B)
+    a = rng.uniform(0.0, 2.0 * math.pi, B)
+    dphi = rng.uniform(-heading, heading, B)
+    tgt = np.array(PAPER["target"], float)[None, :] + np.stack([rho * np.cos(a), rho * np.sin(a), dphi], 1)
+    return ShipProblem(x0=torch.tensor(PAPER["x0"], dtype=torch.float64).repeat(B, 1),
+                       target=torch.tensor(tgt, dtype=torch.float64),
+                       lam0=torch.tensor(PAPER["lam0"], dtype=torch.float64).repeat(B, 1))
+
+
+def machine_info(device: str = "cpu") -> dict:
+    import torch
+
+    cpu = platform.processor() or "unknown"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    info = dict(cpu=cpu, cores=os.cpu_count(), torch=torch.__version__, torch_threads=torch.get_num_threads(),
+                python=platform.python_version(), platform=platform.platform(), device=device)
+    try:
+        import casadi
+
+        info["casadi"] = casadi.__version__
+    except ImportError:
+        info["casadi"] = None
+    if device.startswith("cuda") and torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    try:
+        info["load_average"] = os.getloadavg()
+    except OSError:
+        pass
+    return info
+
+
+def _integrator(name, dt):
+    from .rollout import Integrator
+
+    jac, kw = SETTINGS[name]
+    return jac, Integrator(step_size=dt, **kw)
+
+
+def _sync(device):
+    import torch
+
+    if str(device).startswith("cuda"):
+        torch.cuda.synchronize()
+
+
+def _timed_plan(problem, mode, *, name, dt, device, **overrides):
+    """Run ``problem.solve`` with setting ``name``; returns (result, wall, cpu)."""
+    jac, integ = _integrator(name, dt)
+    _sync(device)
+    w0, c0 = time.perf_counter(), time.process_time()
+    res = problem.solve(mode, jacobian=jac, integrator=integ, **overrides)
+    _sync(device)
+    return res, time.perf_counter() - w0, time.process_time() - c0
+
+
+def _to(problem, device):
+    from dataclasses import replace
+
+    import torch
+
+    def mv(v):
+        return torch.as_tensor(v, dtype=torch.float64).to(device)
+
+    return replace(problem, x0=mv(problem.x0), target=mv(problem.target), lam0=mv(problem.lam0))
+
+
+def _warm(name, dt, device, sizes, log):
+    """Compile (first call) for every batch-size class; returns seconds per class."""
+    out = {}
+    if not SETTINGS[name][1].get("compile"):
+        return out
+    classes = sorted({1 if b == 1 else 2 for b in sizes})
+    for b in classes:
+        prob = _to(sample_problems(b, seed=123), device)
+        _, wall, cpu = _timed_plan(prob, "priority", name=name, dt=dt, device=device, max_iter=0)
+        out["B=1" if b == 1 else "B>=2"] = dict(wall=wall, cpu=cpu)
+        log(f"  compile {name} ({'B=1' if b == 1 else 'dynamic B'}): {wall:.1f} s wall")
+    return out
+
+
+# ----------------------------------------------------------------------------- baseline
+def _baseline(dt, *, n_problems, iters, w1_iter, log):
+    from .baseline import CasadiShipPlanner
+    from .problems import paper_problem
+
+    pp = paper_problem()
+    cp = CasadiShipPlanner(pp.system, pp.basis, pp.T, dt, jit=True)
+    log(f"baseline: CasADi {'JIT-compiled' if cp.compiled else 'VM (no compiler)'}, build {cp.build_time:.1f} s")
+    out = dict(compiled=cp.compiled, build_time=cp.build_time, w1={}, w2={})
+    for mode, gains in (("single", (0.08, 0.0)), ("priority", (0.08, 0.04))):
+        r = cp.solve(list(pp.x0), list(pp.target), list(pp.lam0), gains, max_iter=w1_iter)
+        out["w1"][mode] = dict(iterations=r.iterations, converged=r.converged, error_norm=r.error_norm,
+                               wall=r.wall_time, cpu=r.cpu_time)
+        log(f"  W1 {mode}: {r.iterations} it, ||e1|| {r.error_norm:.2e}, {r.wall_time:.2f} s wall, {r.cpu_time:.2f} s cpu")
+    prob = sample_problems(n_problems, seed=0)
+    x0, tg, l0 = prob.x0.numpy(), prob.target.numpy(), prob.lam0.numpy()
+    w = c = 0.0
+    it = 0
+    for i in range(n_problems):
+        r = cp.solve(x0[i], tg[i], l0[i], (0.08, 0.04), tol=1e-300, max_iter=iters)
+        w, c, it = w + r.wall_time, c + r.cpu_time, it + r.iterations
+    out["w2"] = dict(problems=n_problems, sample_iterations=it, wall=w, cpu=c,
+                     rate_wall=it / w, rate_cpu=it / c)
+    log(f"  W2 throughput: {it / w:.0f} sample-it/s wall, {it / c:.0f} cpu ({n_problems} problems x {iters} it)")
+    return out, cp
+
+
+def _baseline_converge(cp, n, max_iter):
+    prob = sample_problems(n, seed=0)
+    x0, tg, l0 = prob.x0.numpy(), prob.target.numpy(), prob.lam0.numpy()
+    runs = [cp.solve(x0[i], tg[i], l0[i], (0.08, 0.04), max_iter=max_iter) for i in range(n)]
+    return dict(problems=n, wall_per_problem=sum(r.wall_time for r in runs) / n,
+                cpu_per_problem=sum(r.cpu_time for r in runs) / n,
+                iterations_mean=sum(r.iterations for r in runs) / n,
+                converged_fraction=sum(r.converged for r in runs) / n)
+
+
+# ----------------------------------------------------------------------------- memory
+def memory_probe(name: str, B: int, dt: float, device: str) -> dict:
+    """Peak memory of one iteration at batch ``B`` (run in a fresh process)."""
+    import resource
+
+    import torch
+
+    torch.set_num_threads(1)
+    warm = _to(sample_problems(2, seed=1), device)
+    _timed_plan(warm, "priority", name=name, dt=dt, device=device, max_iter=1, tol=1e-300)
+    prob = _to(sample_problems(B, seed=0), device)
+    if device.startswith("cuda"):
+        torch.cuda.reset_peak_memory_stats()
+        base = torch.cuda.memory_allocated()
+        _timed_plan(prob, "priority", name=name, dt=dt, device=device, max_iter=1, tol=1e-300)
+        peak = torch.cuda.max_memory_allocated() - base
+        how = "torch.cuda.max_memory_allocated"
+    else:
+        with open("/proc/self/statm") as fh:
+            rss0 = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+        _timed_plan(prob, "priority", name=name, dt=dt, device=device, max_iter=1, tol=1e-300)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
+        how = "peak RSS (ru_maxrss) - RSS before"
+    return dict(setting=name, B=B, bytes=int(max(peak, 0)), bytes_per_sample=max(peak, 0) / B, method=how)
+
+
+def _memory(name, B, dt, device, log):
+    code = (f"import json,torch;from torchplan.bench import memory_probe;"
+            f"print(json.dumps(memory_probe({name!r},{B},{dt},{device!r})))")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    try:
+        p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900)
+        row = json.loads(p.stdout.strip().splitlines()[-1])
+    except Exception as exc:  # report, never abort the bench
+        log(f"  memory {name} B={B}: failed ({exc})")
+        return dict(setting=name, B=B, bytes=None, bytes_per_sample=None, error=str(exc)[:200])
+    log(f"  memory {name} B={B}: {row['bytes_per_sample'] / 1024:.1f} KiB/sample")
+    return row
+
+
+# ----------------------------------------------------------------------------- main driver
+def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=None, dt: float = 2.0,
+              iters: int | None = None, baseline: bool = True, converge: bool = True, memory: bool = True,
+              converge_iter: int = 500, log=print) -> dict:
+    """Run W1, W2, memory and the baseline; returns a JSON-ready dict."""
+    import torch
+
+    from .problems import paper_problem
+
+    torch.set_num_threads(1)
+    cuda = device.startswith("cuda")
+    if sizes is None:
+        sizes = [1, 16] if quick else ([1, 256, 4096, 65536] if cuda else [1, 16, 256, 4096])
+    if settings is None:
+        if quick:
+            settings = ["fused/variational", "torchdiffeq/autograd"]
+        elif cuda:
+            settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational"]
+        else:
+            settings = list(SETTINGS)
+    for s in settings:
+        if s not in SETTINGS:
+            raise ValueError(f"settings: unknown {s!r}; expected some of {sorted(SETTINGS)}")
+    iters = iters or (1 if quick else 3)
+    fastest = next((s for s in ("fused+compile/variational", "fused/variational") if s in settings), settings[0])
+    out = dict(machine=machine_info(device), config=dict(quick=quick, device=device, sizes=list(sizes), settings=settings,
+                                                         dt=dt, iters=iters, fastest=fastest), compile={},
+               w1=[], w2=[], converge=[], memory=[], baseline=None)
+    t_all = time.perf_counter()
+
+    cp = None
+    if baseline:
+        try:
+            out["baseline"], cp = _baseline(dt, n_problems=4 if quick else 16, iters=2 if quick else 20,
+                                            w1_iter=5 if quick else 1000, log=log)
+        except ImportError:
+            log("baseline: casadi not installed (pip install 'torchplan[bench]'); skipped")
+
+    for s in settings:
+        out["compile"][s] = _warm(s, dt, device, sizes, log)
+
+    # W1: the paper problem, both modes
+    pp = _to(paper_problem(), device)
+    w1_iters = {}
+    w1_settings = [fastest] if quick else [fastest] + [x for x in settings if x != fastest]
+    for s in w1_settings:
+        for mode in ("single", "priority"):
+            full = (s == fastest) and not quick
+            kw = dict(max_iter=1000) if full else dict(max_iter=1, tol=1e-300)
+            res, wall, cpu = _timed_plan(pp, mode, name=s, dt=dt, device=device, **kw)
+            it = int(res.iterations[0])
+            row = dict(setting=s, mode=mode, measured_iterations=it, wall=wall, cpu=cpu,
+                       error_norm=float(res.error_norm[0]), status=res.status_labels()[0])
+            if full:
+                w1_iters[mode] = it
+                row.update(iterations=it, extrapolated=False)
+            else:
+                target_it = w1_iters.get(mode) or (out["baseline"] or {}).get("w1", {}).get(mode, {}).get("iterations") or 270
+                per = 1.0 / (it + 1)  # it updates + 1 evaluation
+                row.update(iterations=target_it, extrapolated=True, wall=wall * per * (target_it + 1),
+                           cpu=cpu * per * (target_it + 1))
+            if out["baseline"]:
+                b = out["baseline"]["w1"][mode]
+                if b["converged"] or quick:
+                    scale = 1.0 if b["converged"] else (row["iterations"] + 1) / (b["iterations"] + 1)
+                    row["ratio_wall"] = row["wall"] / (b["wall"] * scale)
+                    row["ratio_cpu"] = row["cpu"] / (b["cpu"] * scale)
+            out["w1"].append(row)
+            log(f"W1 {s:<27} {mode:<8} {row['iterations']:>4} it {row['wall']:8.2f} s wall {row['cpu']:8.2f} s cpu"
+                + (" (extrapolated)" if row["extrapolated"] else "")
+                + (f"  x{row['ratio_wall']:.1f} baseline" if "ratio_wall" in row else ""))
+
+    # W2 throughput
+    for B in sizes:
+        prob = _to(sample_problems(B, seed=0), device)
+        for s in settings:
+            if SETTINGS[s][0] == "autograd" and B > AUTOGRAD_MAX_B:
+                continue
+            k = 1 if SETTINGS[s][0] == "autograd" else iters  # autograd: seconds per iteration
+            res, wall, cpu = _timed_plan(prob, "priority", name=s, dt=dt, device=device, max_iter=k, tol=1e-300)
+            si = int(res.iterations.sum())
+            row = dict(setting=s, B=B, sample_iterations=si, wall=wall, cpu=cpu, rate_wall=si / wall, rate_cpu=si / cpu)
+            if out["baseline"]:
+                row["ratio_wall"] = row["rate_wall"] / out["baseline"]["w2"]["rate_wall"]
+                row["ratio_cpu"] = row["rate_cpu"] / out["baseline"]["w2"]["rate_cpu"]
+            out["w2"].append(row)
+            log(f"W2 {s:<27} B={B:<6} {row['rate_wall']:10.1f} sample-it/s wall {row['rate_cpu']:10.1f} cpu"
+                + (f"  x{row['ratio_wall']:.2f} baseline (cpu x{row['ratio_cpu']:.2f})" if "ratio_wall" in row else ""))
+
+    # W2 time to convergence (fastest setting; the baseline on a subset, scaled to B)
+    if converge and not quick:
+        base_c = _baseline_converge(cp, 8, converge_iter) if cp is not None else None
+        out["baseline_converge"] = base_c
+        for B in sizes:
+            prob = _to(sample_problems(B, seed=0), device)
+            res, wall, cpu = _timed_plan(prob, "priority", name=fastest, dt=dt, device=device, max_iter=converge_iter)
+            labels = res.status_labels()
+            row = dict(setting=fastest, B=B, wall=wall, cpu=cpu, converged_fraction=labels.count("converged") / B,
+                       iterations_mean=float(res.iterations.double().mean()), iterations_max=int(res.iterations.max()))
+            if base_c:
+                row["baseline_wall_estimate"] = base_c["wall_per_problem"] * B
+                row["baseline_cpu_estimate"] = base_c["cpu_per_problem"] * B
+                row["speedup_wall"] = row["baseline_wall_estimate"] / wall
+                row["speedup_cpu"] = row["baseline_cpu_estimate"] / cpu
+            out["converge"].append(row)
+            log(f"W2-converge {fastest} B={B}: {wall:.1f} s wall, {row['converged_fraction']:.0%} converged, "
+                f"mean {row['iterations_mean']:.0f} it" + (f", x{row['speedup_wall']:.1f} faster than the baseline" if base_c else ""))
+
+    if memory:
+        mem_b = max(sizes)
+        for s in (settings[:1] if quick else settings):
+            b = min(mem_b, AUTOGRAD_MAX_B) if SETTINGS[s][0] == "autograd" else mem_b
+            out["memory"].append(_memory(s, b, dt, device, log))
+    out["total_time"] = time.perf_counter() - t_all
+    return out
+
+
+def _write_json(path, obj):
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(obj, fh, indent=1)
+    os.replace(tmp, path)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("bench", help="benchmark torchplan against a compiled CasADi baseline",
+                       description="W1 (paper problem), W2 (random ship problems), memory per sample, and a "
+                                   "per-problem CasADi baseline measured in the same run (docs/benchmarks.md).")
+    p.add_argument("--quick", action="store_true", help="small smoke run (< 2 min): B in {1, 16}, eager settings")
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--json", metavar="FILE", help="write all figures to FILE (JSON)")
+    p.add_argument("--sizes", type=int, nargs="+", metavar="B", help="batch sizes for W2")
+    p.add_argument("--settings", nargs="+", metavar="NAME", help=f"subset of {', '.join(SETTINGS)}")
+    p.add_argument("--iters", type=int, help="iterations per throughput measurement (default 3; quick 2)")
+    p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
+    p.add_argument("--no-baseline", action="store_true", help="skip the CasADi baseline")
+    p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
+    p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args) -> int:
+    import torch
+
+    from .cli import CLIError
+
+    if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
+        raise CLIError(f"--device: expected cpu or cuda, got {args.device!r}")
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise CLIError("--device: cuda is not available on this machine; use --device cpu")
+    if args.sizes and any(b < 1 for b in args.sizes):
+        raise CLIError(f"--sizes: batch sizes must be positive, got {args.sizes}")
+    if args.settings and any(s not in SETTINGS for s in args.settings):
+        raise CLIError(f"--settings: unknown {[s for s in args.settings if s not in SETTINGS]}; choose from {list(SETTINGS)}")
+    if args.iters is not None and args.iters < 1:
+        raise CLIError(f"--iters: must be >= 1, got {args.iters}")
+    if not (args.dt > 0):
+        raise CLIError(f"--dt: must be positive, got {args.dt}")
+    out = run_bench(quick=args.quick, device=args.device, sizes=args.sizes, settings=args.settings, dt=args.dt,
+                    iters=args.iters, baseline=not args.no_baseline, converge=not args.no_converge,
+                    memory=not args.no_memory, log=lambda s: print(s, flush=True))
+    if args.json:
+        _write_json(args.json, out)
+        print(f"wrote {args.json}")
+    return 0
