@@ -11,9 +11,9 @@ Workloads (docs/benchmarks.md):
   iterations (one sample-iteration = one rollout + Jacobian + update of one
   problem; nothing converges at ``tol = 1e-300``; the autograd Jacobian,
   seconds per iteration, is timed over one iteration and only up to
-  ``B = 256`` since its graph grows with the number of steps), and, for the
+  ``B = 16`` since its graph grows with the number of steps), and, for the
   fastest setting, the time until the whole batch has converged (at most
-  ``converge_iter`` iterations).
+  ``converge_iter`` iterations, ``B <= converge_max_b``).
 * **memory**: peak memory per sample of one iteration, measured in a fresh
   subprocess: CPU ``(peak RSS - RSS before) / B`` (``ru_maxrss``; an upper
   bound), CUDA ``torch.cuda.max_memory_allocated / B``.
@@ -44,8 +44,9 @@ SETTINGS = {
     "torchdiffeq/autograd": ("autograd", dict(backend="torchdiffeq")),
     "fused/autograd": ("autograd", dict(backend="fused")),
 }
-#: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory): capped
-AUTOGRAD_MAX_B = 256
+#: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory) and
+#: takes seconds per iteration: W2 rows only up to this batch size
+AUTOGRAD_MAX_B = 16
 
 
 def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float = 600.0, heading: float = 0.3):
@@ -229,8 +230,13 @@ def _memory(name, B, dt, device, log):
 # ----------------------------------------------------------------------------- main driver
 def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=None, dt: float = 2.0,
               iters: int | None = None, baseline: bool = True, converge: bool = True, memory: bool = True,
-              converge_iter: int = 500, log=print) -> dict:
-    """Run W1, W2, memory and the baseline; returns a JSON-ready dict."""
+              converge_iter: int = 500, converge_max_b: int = 256, json_path: str | None = None,
+              log=print) -> dict:
+    """Run W1, W2, memory and the baseline; returns a JSON-ready dict.
+
+    With ``json_path`` the figures so far are written there after every
+    section (an interrupted run keeps what it measured).
+    """
     import torch
 
     from .problems import paper_problem
@@ -245,7 +251,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
         elif cuda:
             settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational"]
         else:
-            settings = list(SETTINGS)
+            settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational",
+                        "torchdiffeq/autograd"]
     for s in settings:
         if s not in SETTINGS:
             raise ValueError(f"settings: unknown {s!r}; expected some of {sorted(SETTINGS)}")
@@ -255,6 +262,11 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                                                          dt=dt, iters=iters, fastest=fastest), compile={},
                w1=[], w2=[], converge=[], memory=[], baseline=None)
     t_all = time.perf_counter()
+
+    def save():
+        if json_path:
+            out["total_time"] = time.perf_counter() - t_all
+            _write_json(json_path, out)
 
     cp = None
     if baseline:
@@ -266,6 +278,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
 
     for s in settings:
         out["compile"][s] = _warm(s, dt, device, sizes, log)
+    save()
 
     # W1: the paper problem, both modes
     pp = _to(paper_problem(), device)
@@ -294,6 +307,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                     row["ratio_wall"] = row["wall"] / (b["wall"] * scale)
                     row["ratio_cpu"] = row["cpu"] / (b["cpu"] * scale)
             out["w1"].append(row)
+            save()
             log(f"W1 {s:<27} {mode:<8} {row['iterations']:>4} it {row['wall']:8.2f} s wall {row['cpu']:8.2f} s cpu"
                 + (" (extrapolated)" if row["extrapolated"] else "")
                 + (f"  x{row['ratio_wall']:.1f} baseline" if "ratio_wall" in row else ""))
@@ -312,6 +326,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                 row["ratio_wall"] = row["rate_wall"] / out["baseline"]["w2"]["rate_wall"]
                 row["ratio_cpu"] = row["rate_cpu"] / out["baseline"]["w2"]["rate_cpu"]
             out["w2"].append(row)
+            save()
             log(f"W2 {s:<27} B={B:<6} {row['rate_wall']:10.1f} sample-it/s wall {row['rate_cpu']:10.1f} cpu"
                 + (f"  x{row['ratio_wall']:.2f} baseline (cpu x{row['ratio_cpu']:.2f})" if "ratio_wall" in row else ""))
 
@@ -319,7 +334,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
     if converge and not quick:
         base_c = _baseline_converge(cp, 8, converge_iter) if cp is not None else None
         out["baseline_converge"] = base_c
-        for B in sizes:
+        for B in [b for b in sizes if b <= converge_max_b]:
             prob = _to(sample_problems(B, seed=0), device)
             res, wall, cpu = _timed_plan(prob, "priority", name=fastest, dt=dt, device=device, max_iter=converge_iter)
             labels = res.status_labels()
@@ -331,6 +346,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                 row["speedup_wall"] = row["baseline_wall_estimate"] / wall
                 row["speedup_cpu"] = row["baseline_cpu_estimate"] / cpu
             out["converge"].append(row)
+            save()
             log(f"W2-converge {fastest} B={B}: {wall:.1f} s wall, {row['converged_fraction']:.0%} converged, "
                 f"mean {row['iterations_mean']:.0f} it" + (f", x{row['speedup_wall']:.1f} faster than the baseline" if base_c else ""))
 
@@ -339,6 +355,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
         for s in (settings[:1] if quick else settings):
             b = min(mem_b, AUTOGRAD_MAX_B) if SETTINGS[s][0] == "autograd" else mem_b
             out["memory"].append(_memory(s, b, dt, device, log))
+            save()
+    save()
     out["total_time"] = time.perf_counter() - t_all
     return out
 
@@ -364,6 +382,7 @@ def add_parser(sub) -> None:
     p.add_argument("--no-baseline", action="store_true", help="skip the CasADi baseline")
     p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
     p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")
+    p.add_argument("--converge-max-b", type=int, default=256, help="largest B of the time-to-convergence runs")
     p.set_defaults(func=cmd_bench)
 
 
@@ -386,7 +405,8 @@ def cmd_bench(args) -> int:
         raise CLIError(f"--dt: must be positive, got {args.dt}")
     out = run_bench(quick=args.quick, device=args.device, sizes=args.sizes, settings=args.settings, dt=args.dt,
                     iters=args.iters, baseline=not args.no_baseline, converge=not args.no_converge,
-                    memory=not args.no_memory, log=lambda s: print(s, flush=True))
+                    memory=not args.no_memory, json_path=args.json, converge_max_b=args.converge_max_b,
+                    log=lambda s: print(s, flush=True))
     if args.json:
         _write_json(args.json, out)
         print(f"wrote {args.json}")

@@ -1,0 +1,119 @@
+"""Run the torchplan benchmark suite and draw docs/figures/bench_throughput.png.
+
+    PYTHONPATH=$PWD python experiments/bench.py                     # full CPU run (~30 min on 2 shared cores)
+    PYTHONPATH=$PWD python experiments/bench.py --from-json experiments/results/bench_cpu.json   # plot only
+    PYTHONPATH=$PWD python experiments/bench.py --quick            # smoke run
+
+Writes experiments/results/bench_cpu.json (all figures, machine, config),
+the log-log throughput plot and prints the markdown tables used in
+docs/benchmarks.md.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def plot_throughput(data: dict, *, ax=None, clock: str = "wall"):
+    """Sample-iterations/s vs batch size (log-log), one line per setting, the baseline dashed."""
+    import matplotlib.pyplot as plt
+
+    fig = ax.figure if ax is not None else plt.figure(figsize=(7, 4.5))
+    ax = ax or fig.add_subplot(111)
+    settings = []
+    for r in data["w2"]:
+        if r["setting"] not in settings:
+            settings.append(r["setting"])
+    for s in settings:
+        rows = sorted((r for r in data["w2"] if r["setting"] == s), key=lambda r: r["B"])
+        ax.plot([r["B"] for r in rows], [r[f"rate_{clock}"] for r in rows], "o-", label=s)
+    if data.get("baseline"):
+        b = data["baseline"]["w2"][f"rate_{clock}"]
+        ax.axhline(b, color="k", ls="--", label=f"CasADi per problem ({b:.0f}/s)")
+        ax.axhline(20 * b, color="k", ls=":", label="target: 20x baseline")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("batch size B")
+    ax.set_ylabel(f"sample-iterations / s ({clock} clock)")
+    ax.set_title(f"W2 random ship problems, {data['machine']['device']}, 1 thread, float64")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def tables(data: dict) -> str:
+    out = []
+    base = data.get("baseline")
+    out.append("| setting | mode | iterations | wall [s] | CPU [s] | wall / baseline | CPU / baseline |")
+    out.append("|---|---|---|---|---|---|---|")
+    if base:
+        for mode, b in base["w1"].items():
+            out.append(f"| CasADi (baseline) | {mode} | {b['iterations']} | {b['wall']:.2f} | {b['cpu']:.2f} | 1 | 1 |")
+    for r in data["w1"]:
+        ex = " (extrapolated)" if r["extrapolated"] else ""
+        out.append(f"| {r['setting']} | {r['mode']} | {r['iterations']}{ex} | {r['wall']:.1f} | {r['cpu']:.1f} | "
+                   f"{r.get('ratio_wall', float('nan')):.1f} | {r.get('ratio_cpu', float('nan')):.1f} |")
+    out.append("")
+    out.append("| setting | B | sample-it/s (wall) | sample-it/s (CPU) | x baseline (wall) | x baseline (CPU) |")
+    out.append("|---|---|---|---|---|---|")
+    if base:
+        b = base["w2"]
+        out.append(f"| CasADi (baseline) | per problem | {b['rate_wall']:.0f} | {b['rate_cpu']:.0f} | 1 | 1 |")
+    for r in sorted(data["w2"], key=lambda r: (r["setting"], r["B"])):
+        out.append(f"| {r['setting']} | {r['B']} | {r['rate_wall']:.1f} | {r['rate_cpu']:.1f} | "
+                   f"{r.get('ratio_wall', float('nan')):.3f} | {r.get('ratio_cpu', float('nan')):.3f} |")
+    if data.get("converge"):
+        out.append("")
+        out.append("| setting | B | wall [s] | CPU [s] | converged | mean / max iterations | baseline estimate wall [s] | speed-up (wall / CPU) |")
+        out.append("|---|---|---|---|---|---|---|---|")
+        for r in data["converge"]:
+            out.append(f"| {r['setting']} | {r['B']} | {r['wall']:.1f} | {r['cpu']:.1f} | {r['converged_fraction']:.0%} | "
+                       f"{r['iterations_mean']:.0f} / {r['iterations_max']} | {r.get('baseline_wall_estimate', float('nan')):.1f} | "
+                       f"{r.get('speedup_wall', float('nan')):.2f} / {r.get('speedup_cpu', float('nan')):.2f} |")
+    if data.get("memory"):
+        out.append("")
+        out.append("| setting | B | peak memory per sample [KiB] | method |")
+        out.append("|---|---|---|---|")
+        for r in data["memory"]:
+            v = r.get("bytes_per_sample")
+            out.append(f"| {r['setting']} | {r['B']} | {'n/a' if v is None else f'{v / 1024:.1f}'} | {r.get('method', r.get('error', ''))} |")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
+    ap.add_argument("--json", default="experiments/results/bench_cpu.json")
+    ap.add_argument("--figure", default="docs/figures/bench_throughput.png")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args(argv)
+    if args.from_json:
+        with open(args.from_json, encoding="utf-8") as fh:
+            data = json.load(fh)
+    else:
+        from torchplan.bench import _write_json, run_bench
+
+        data = run_bench(quick=args.quick, device=args.device, log=lambda s: print(s, flush=True))
+        os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)
+        _write_json(args.json, data)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    fig = plot_throughput(data)
+    os.makedirs(os.path.dirname(args.figure) or ".", exist_ok=True)
+    tmp = args.figure + ".tmp.png"
+    fig.savefig(tmp, dpi=120)
+    os.replace(tmp, args.figure)
+    print(tables(data))
+    print(f"figure: {args.figure}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

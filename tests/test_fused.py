@@ -1,0 +1,143 @@
+"""Fused RK4 backend (torchplan/rollout.py) against torchdiffeq's rk4.
+
+Tolerances: end points and sensitivities 1e-10 relative (measured ~1e-15;
+the schemes are the same, only the operation order differs), planner lam
+1e-9 relative (the brief's bar for results of the default path).
+"""
+import math
+
+import pytest
+import torch
+from torchdiffeq import odeint
+
+from torchplan import ContainerShip, FourierBasis, Integrator, ShipBasis, Unicycle, endpoint_jacobian, rollout
+from torchplan.problems import paper_problem
+from torchplan.rollout import time_grid
+from torchplan.systems.base import AffineSystem
+
+f64 = torch.float64
+TDQ = Integrator(backend="torchdiffeq")
+FUSED = Integrator(backend="fused")
+
+
+def rel(a, b):
+    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-300)).item()
+
+
+def ship_batch(B=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=f64).repeat(B, 1)
+    x0[:, 2:] += 0.05 * torch.randn(B, 4, generator=g, dtype=f64)
+    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
+        [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
+    return x0, lam
+
+
+@pytest.mark.parametrize("variant", ["paper", "son-nomoto"])
+@pytest.mark.parametrize("T", [200.0, 201.0])  # 201: the last step is 1 s (clamped grid)
+def test_fused_matches_torchdiffeq_ship(variant, T):
+    ship, basis = ContainerShip(variant), ShipBasis.for_horizon(T)
+    x0, lam = ship_batch()
+    ref = rollout(ship, basis, x0, lam, T, integrator=TDQ, sensitivity=True)
+    out = rollout(ship, basis, x0, lam, T, integrator=FUSED, sensitivity=True)
+    assert rel(out.x_T, ref.x_T) < 1e-10
+    assert rel(out.xi_T, ref.xi_T) < 1e-10
+    # the sensitivity is not trivially small: it moves the end point by metres
+    assert out.xi_T.abs().max() > 1.0
+
+
+def test_fused_matches_torchdiffeq_unicycle_generic_path():
+    sys_, basis = Unicycle(), FourierBasis(2, 1, omega=2 * math.pi / 10.0)
+    x0 = torch.zeros(4, 3, dtype=f64)
+    lam = torch.randn(4, basis.d, generator=torch.Generator().manual_seed(1), dtype=f64)
+    ref = rollout(sys_, basis, x0, lam, 10.0, integrator=Integrator(step_size=0.1, backend="torchdiffeq"), sensitivity=True)
+    out = rollout(sys_, basis, x0, lam, 10.0, integrator=Integrator(step_size=0.1, backend="fused"), sensitivity=True)
+    assert rel(out.x_T, ref.x_T) < 1e-10 and rel(out.xi_T, ref.xi_T) < 1e-10
+
+
+def test_fused_state_rollout_and_autograd_jacobian():
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(100.0)
+    x0, lam = ship_batch(2, seed=3)
+    ref = rollout(ship, basis, x0, lam, 100.0, integrator=TDQ)
+    out = rollout(ship, basis, x0, lam, 100.0, integrator=FUSED)
+    assert rel(out.x_T, ref.x_T) < 1e-10
+    ja = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="autograd", integrator=FUSED)
+    jv = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="variational", integrator=TDQ)
+    assert rel(ja.J, jv.J) < 1e-10
+
+
+def test_time_grid_is_torchdiffeqs():
+    g = time_grid(1500.0, 2.0)
+    assert g.numel() == 751 and g[-1].item() == 1500.0 and torch.all(g[1:] - g[:-1] == 2.0)
+    g = time_grid(201.0, 2.0)
+    assert g.numel() == 102 and g[-1].item() == 201.0 and (g[-1] - g[-2]).item() == 1.0
+    # torchdiffeq visits exactly these points: count the rhs calls of its rk4 (4 per step)
+    calls = []
+    odeint(lambda t, y: (calls.append(float(t)), -y)[1], torch.ones(1, dtype=f64), torch.tensor([0.0, 201.0], dtype=f64),
+           method="rk4", options=dict(step_size=2.0))
+    assert len(calls) == 4 * (g.numel() - 1) and calls[-1] == 201.0
+
+
+def test_ship_pointwise_matches_linearize_and_autograd():
+    ship = ContainerShip("son-nomoto")
+    g = torch.Generator().manual_seed(5)
+    B, d = 7, 5
+    x = torch.randn(B, 6, generator=g, dtype=f64)
+    x[:, 3] += 3.0
+    u = torch.randn(B, 2, generator=g, dtype=f64) * torch.tensor([1e5, 0.1], dtype=f64)
+    xi = torch.randn(B, 6, d, generator=g, dtype=f64)
+    psi = torch.randn(2, d, generator=g, dtype=f64)
+    F_ad, A_ad, G_ad = AffineSystem.linearize(ship, x, u)  # autograd reference
+    want = A_ad @ xi + G_ad @ psi
+    # batch-last layout of the fused backend
+    F, dxi = ship.variational_pointwise(tuple(x.T[i:i + 1] for i in range(6)), tuple(xi[:, i, :].T for i in range(6)),
+                                        tuple(u.T[k:k + 1] for k in range(2)), tuple(psi[k].unsqueeze(1) for k in range(2)))
+    assert rel(torch.cat(F, 0).T, F_ad) < 1e-13
+    assert rel(torch.stack(dxi, 0).permute(2, 0, 1), want) < 1e-13
+
+
+def test_integrator_backend_options():
+    assert Integrator().resolved_backend == "fused"
+    assert Integrator(method="euler", step_size=1.0).resolved_backend == "torchdiffeq"
+    assert Integrator(options={"perturb": False}).resolved_backend == "torchdiffeq"
+    for kw, word in [(dict(backend="jax"), "backend"), (dict(method="dopri5", backend="fused"), "backend"),
+                     (dict(unroll=0), "unroll"), (dict(backend="fused", options={"perturb": False}), "options")]:
+        with pytest.raises(ValueError, match=word):
+            Integrator(**kw)
+
+
+def test_planner_default_matches_torchdiffeq_lam():
+    """Both modes in one batch (per-sample gains), paper case, 4 updates."""
+    pp = paper_problem()
+    tasks = pp.tasks("priority")
+    from torchplan import plan
+
+    gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)
+    kw = dict(gains=gains, max_iter=4)
+    a = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, **kw)  # default integrator
+    b = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, integrator=TDQ, **kw)
+    assert int(a.iterations.min()) == 4
+    lam0 = torch.tensor(pp.lam0, dtype=f64)
+    assert ((a.lam - lam0).abs().max(dim=1).values > 1e-3).all()  # it moved
+    assert ((a.lam - b.lam).abs() / b.lam.abs().clamp_min(1e-12)).max() < 1e-9
+
+
+@pytest.mark.slow
+def test_compiled_fused_tiny():
+    """torch.compile path (first call compiles, ~15-60 s); unroll 3 over 10 steps leaves an eager remainder."""
+    pytest.importorskip("torch._inductor")
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(20.0)
+    x0, lam = ship_batch(3, seed=7)
+    ref = rollout(ship, basis, x0, lam, 20.0, integrator=TDQ, sensitivity=True)
+    out = rollout(ship, basis, x0, lam, 20.0, integrator=Integrator(backend="fused", compile=True, unroll=3),
+                  sensitivity=True)
+    assert rel(out.x_T, ref.x_T) < 1e-10 and rel(out.xi_T, ref.xi_T) < 1e-10
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_fused_cuda_matches_cpu():
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(50.0)
+    x0, lam = ship_batch(4)
+    ref = rollout(ship, basis, x0, lam, 50.0, integrator=TDQ, sensitivity=True)
+    out = rollout(ship, basis, x0.cuda(), lam.cuda(), 50.0, integrator=FUSED, sensitivity=True)
+    assert rel(out.x_T.cpu(), ref.x_T) < 1e-10 and rel(out.xi_T.cpu(), ref.xi_T) < 1e-10
