@@ -16,7 +16,8 @@ Workloads (docs/benchmarks.md):
   ``converge_iter`` iterations, ``B <= converge_max_b``).
 * **memory**: peak memory per sample of one iteration, measured in a fresh
   subprocess: CPU ``(peak RSS - RSS before) / B`` (``ru_maxrss``; an upper
-  bound), CUDA ``torch.cuda.max_memory_allocated / B``.
+  bound; the subprocess runs with ``MALLOC_MMAP_THRESHOLD_=65536`` so that
+  freed large tensors leave the RSS), CUDA ``torch.cuda.max_memory_allocated / B``.
 * **baseline**: :class:`~torchplan.baseline.CasadiShipPlanner` (compiled
   CasADi, per problem, plain loop), measured in the same process run;
   every torchplan figure is also given as a ratio to it.
@@ -216,7 +217,11 @@ def memory_probe(name: str, B: int, dt: float, device: str) -> dict:
 def _memory(name, B, dt, device, log):
     code = (f"import json,torch;from torchplan.bench import memory_probe;"
             f"print(json.dumps(memory_probe({name!r},{B},{dt},{device!r})))")
+    # glibc keeps freed multi-MB tensors in its heap (RSS stays up); serving them by mmap makes
+    # the RSS peak track live memory (set TORCHPLAN_BENCH_MALLOC=default to measure without it)
     env = dict(os.environ, OMP_NUM_THREADS="1")
+    if os.environ.get("TORCHPLAN_BENCH_MALLOC") != "default":
+        env.setdefault("MALLOC_MMAP_THRESHOLD_", "65536")
     try:
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900)
         row = json.loads(p.stdout.strip().splitlines()[-1])
