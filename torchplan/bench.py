@@ -210,7 +210,7 @@ def memory_probe(name: str, B: int, dt: float, device: str) -> dict:
             rss0 = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
         _timed_plan(prob, "priority", name=name, dt=dt, device=device, max_iter=1, tol=1e-300)
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - rss0
-        how = "peak RSS (ru_maxrss) - RSS before"
+        how = f"peak RSS (ru_maxrss) - RSS before, MALLOC_MMAP_THRESHOLD_={os.environ.get('MALLOC_MMAP_THRESHOLD_', 'default')}"
     return dict(setting=name, B=B, bytes=int(max(peak, 0)), bytes_per_sample=max(peak, 0) / B, method=how)
 
 
