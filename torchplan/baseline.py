@@ -14,6 +14,7 @@ one problem at a time:
 """
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass
 
@@ -94,8 +95,13 @@ class CasadiShipPlanner:
         J = ca.jacobian(yT, LAM)
         opts = {}
         self.compiled = False
-        if jit:
-            opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"], "verbose": False}}
+        if jit:  # generated C and objects go to a private temporary directory, not the cwd
+            import tempfile
+
+            # CasADi removes its files when the function is freed; the (then empty) directory stays
+            self.jit_dir = tempfile.mkdtemp(prefix="torchplan_casadi_")
+            opts = {"jit": True, "compiler": "shell", "jit_name": "endpoint_jacobian",
+                    "jit_options": {"flags": ["-O2"], "verbose": False, "directory": self.jit_dir + os.sep}}
         t_build = time.perf_counter()
         try:
             self.fn = ca.Function("endpoint_and_jacobian", [X0, LAM], [yT, J], opts)

@@ -13,17 +13,22 @@ Two backends integrate fixed-step ``"rk4"`` (torchdiffeq's 3/8-rule RK4 on
 the grid ``t_k = k*dt``, last point clamped to ``T``):
 
 * ``"torchdiffeq"``: ``odeint`` on the concatenated state ``(x, vec xi)``.
-* ``"fused"``: the same scheme written out here, so that the step never
-  builds the ``(B, n + n d)`` concatenation and the variational product
-  ``A xi`` is a broadcast sum instead of a batch of tiny ``bmm`` calls.
-  Systems that provide :meth:`~torchplan.systems.base.AffineSystem.variational_pointwise`
-  (the container ship) are stepped pointwise: ``x`` as ``n`` columns
-  ``(B, 1)``, ``xi`` as ``n`` rows ``(B, d)``, ``A xi`` as explicit sums of
-  products of the non-zero entries.  With ``compile=True`` that step goes
-  through ``torch.compile`` (one fused kernel per RK4 step; the first call
-  per system type, dtype and batch-size class compiles for ~15-30 s,
-  cached for the process).  Results agree with the torchdiffeq backend to
-  rounding (about 1e-13 relative on the end point).
+* ``"fused"``: the same scheme written out here, in torchdiffeq's operation
+  order, without the ``(B, n + n d)`` concatenation (``x (B, n)`` and
+  ``xi (B, n, d)`` are stepped as a pair, ``A xi + G Psi`` by one
+  ``baddbmm`` per stage).  Any system with ``linearize`` works; results
+  equal the torchdiffeq backend's to rounding (0 to 2e-15 relative in the
+  tests).  With ``compile=True``, systems that provide
+  :meth:`~torchplan.systems.base.AffineSystem.variational_pointwise` (the
+  container ship) are stepped pointwise and batch last (``x_i`` as
+  ``(1, B)``, ``xi_i`` as ``(d, B)``, ``A xi`` as explicit sums of products
+  of the non-zero entries) through ``torch.compile``: one fused C++ kernel
+  per RK4 step (``unroll`` steps per call).  The first call per system
+  type, basis type, dtype, device and batch-size class (``B = 1`` or
+  ``B >= 2``) compiles for ~25-55 s on a small CPU (inductor also caches on
+  disk); agreement with torchdiffeq is then ~1e-13 relative.  Other systems
+  compile the matrix-layout step.  Memory is ``O(B n d)`` in every case (no
+  autograd graph).
 
 ``backend="auto"`` (the default) is ``"fused"`` for ``method="rk4"`` without
 extra torchdiffeq ``options`` and ``"torchdiffeq"`` for everything else.
