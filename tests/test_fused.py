@@ -141,3 +141,14 @@ def test_fused_cuda_matches_cpu():
     ref = rollout(ship, basis, x0, lam, 50.0, integrator=TDQ, sensitivity=True)
     out = rollout(ship, basis, x0.cuda(), lam.cuda(), 50.0, integrator=FUSED, sensitivity=True)
     assert rel(out.x_T.cpu(), ref.x_T) < 1e-10 and rel(out.xi_T.cpu(), ref.xi_T) < 1e-10
+
+
+@pytest.mark.slow
+def test_compiled_fused_generic_matrix_layout():
+    """Systems without variational_pointwise compile the matrix-layout step (unicycle)."""
+    sys_, basis = Unicycle(), FourierBasis(2, 1, omega=2 * math.pi / 2.0)
+    x0 = torch.zeros(3, 3, dtype=f64)
+    lam = torch.randn(3, basis.d, generator=torch.Generator().manual_seed(2), dtype=f64)
+    ref = rollout(sys_, basis, x0, lam, 2.0, integrator=Integrator(step_size=0.5, backend="torchdiffeq"), sensitivity=True)
+    out = rollout(sys_, basis, x0, lam, 2.0, integrator=Integrator(step_size=0.5, compile=True), sensitivity=True)
+    assert rel(out.x_T, ref.x_T) < 1e-10 and rel(out.xi_T, ref.xi_T) < 1e-10
