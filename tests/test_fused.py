@@ -97,7 +97,9 @@ def test_ship_pointwise_matches_linearize_and_autograd():
 
 
 def test_integrator_backend_options():
-    assert Integrator().resolved_backend == "fused"
+    assert Integrator().resolved_backend == "torchdiffeq"  # the reference integrator by default
+    assert Integrator(compile=True).resolved_backend == "fused"
+    assert Integrator(backend="fused").resolved_backend == "fused"
     assert Integrator(method="euler", step_size=1.0).resolved_backend == "torchdiffeq"
     assert Integrator(options={"perturb": False}).resolved_backend == "torchdiffeq"
     for kw, word in [(dict(backend="jax"), "backend"), (dict(method="dopri5", backend="fused"), "backend"),
@@ -106,7 +108,7 @@ def test_integrator_backend_options():
             Integrator(**kw)
 
 
-def test_planner_default_matches_torchdiffeq_lam():
+def test_planner_fused_matches_torchdiffeq_lam():
     """Both modes in one batch (per-sample gains), paper case, 4 updates."""
     pp = paper_problem()
     tasks = pp.tasks("priority")
@@ -114,7 +116,7 @@ def test_planner_default_matches_torchdiffeq_lam():
 
     gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)
     kw = dict(gains=gains, max_iter=4)
-    a = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, **kw)  # default integrator
+    a = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, integrator=Integrator(backend="fused"), **kw)
     b = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, integrator=TDQ, **kw)
     assert int(a.iterations.min()) == 4
     lam0 = torch.tensor(pp.lam0, dtype=f64)

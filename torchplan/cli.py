@@ -43,6 +43,8 @@ def add_solve_parser(sub) -> None:
     p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
     p.add_argument("--jacobian", choices=["autograd", "variational"], default="variational")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the fused RK4 step (first call compiles for ~30 s; then ~5-10x faster)")
     p.add_argument("--problems", metavar="FILE.jsonl", help="one JSON object per line with any of x0, target, T, lam0")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
@@ -146,7 +148,7 @@ def cmd_solve(args) -> int:
     problems = read_problems(args.problems, defaults) if args.problems else [defaults]
     try:
         settings = PlannerSettings(tol=args.tol, max_iter=args.max_iter, jacobian=args.jacobian,
-                                   integrator=Integrator(step_size=args.dt))
+                                   integrator=Integrator(step_size=args.dt, compile=args.compile))
         t0 = time.perf_counter()
         rows = solve_problems(problems, variant=args.variant, mode=args.mode, gains=args.gains, omega=args.omega,
                               settings=settings, device=args.device, progress=args.progress)
@@ -154,7 +156,7 @@ def cmd_solve(args) -> int:
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
     config = dict(variant=args.variant, mode=args.mode, gains=args.gains, omega=args.omega, tol=args.tol,
-                  max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device,
+                  max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device, compile=args.compile,
                   problems=args.problems, n_problems=len(rows), wall_time=wall)
     if args.json:
         json.dump({"results": rows, "config": config}, sys.stdout)

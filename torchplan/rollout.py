@@ -30,12 +30,15 @@ the grid ``t_k = k*dt``, last point clamped to ``T``):
   compile the matrix-layout step.  Memory is ``O(B n d)`` in every case (no
   autograd graph).
 
-``backend="auto"`` (the default) is ``"fused"`` for ``method="rk4"`` without
-extra torchdiffeq ``options`` and ``"torchdiffeq"`` for everything else.
+``backend="auto"`` (the default) is ``"torchdiffeq"``, except with
+``compile=True`` and ``method="rk4"`` (no extra ``options``), where it is
+``"fused"``.  If ``torch.compile`` fails (e.g. no C++ compiler), a warning is
+issued once and the eager fused stepper is used instead.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 
 import torch
 from torchdiffeq import odeint
@@ -60,7 +63,7 @@ class Integrator:
     so samples are then coupled through the step-size control (not through
     the values); fixed steps keep every sample independent.
 
-    ``backend``: ``"auto"`` (fused RK4 where possible, see the module
+    ``backend``: ``"auto"`` (torchdiffeq; fused when ``compile=True``, see the module
     docstring), ``"torchdiffeq"`` or ``"fused"`` (``method="rk4"`` only).
     ``compile``: run the fused variational step through ``torch.compile``
     (needs a C++ compiler on CPU; the first call compiles, see the module
@@ -103,7 +106,9 @@ class Integrator:
     def resolved_backend(self) -> str:
         """The backend actually used: ``"fused"`` or ``"torchdiffeq"``."""
         if self.backend == "auto":
-            return "fused" if (self.method == "rk4" and not self.options) else "torchdiffeq"
+            # torchdiffeq is the reference integrator; the fused stepper is what
+            # torch.compile needs (and reproduces torchdiffeq's rk4 to rounding)
+            return "fused" if (self.compile and self.method == "rk4" and not self.options) else "torchdiffeq"
         return self.backend
 
     def odeint_kwargs(self) -> dict:
@@ -160,7 +165,18 @@ def rollout(
     ``sensitivity=False`` (used by the autograd Jacobian).
     """
     if times is None and integrator.resolved_backend == "fused":
-        return _rollout_fused(system, basis, x0, lam, T, integrator=integrator, sensitivity=sensitivity)
+        if integrator.compile and _COMPILE_FAILED:
+            integrator = replace(integrator, compile=False)
+        try:
+            return _rollout_fused(system, basis, x0, lam, T, integrator=integrator, sensitivity=sensitivity)
+        except Exception as exc:  # torch.compile unavailable (no C++ compiler, unsupported backend, ...)
+            if not integrator.compile or not _is_compile_error(exc):
+                raise
+            _COMPILE_FAILED.append(repr(exc))
+            warnings.warn(f"torch.compile failed ({type(exc).__name__}: {str(exc).splitlines()[0][:200]}); "
+                          "falling back to the eager fused RK4 (same results, slower)", RuntimeWarning, stacklevel=2)
+            return _rollout_fused(system, basis, x0, lam, T, integrator=replace(integrator, compile=False),
+                                  sensitivity=sensitivity)
     B, n = x0.shape
     d = lam.shape[1]
     dtype, device = x0.dtype, x0.device
@@ -246,7 +262,7 @@ def _step_matrix(system, basis, mask, lam, t0, dt, t1, x, xi):
     def rhs(t, y):
         xs, xis = y
         P = basis.features(t) * mask  # (m, d)
-        u = lam @ P.T
+        u = (lam.unsqueeze(1) * P).sum(-1)  # row-wise: independent of the batch composition
         F, A, Gx = system.linearize(xs, u)
         dxi = torch.baddbmm(Gx @ P, A, xis)
         return F, dxi
@@ -288,12 +304,19 @@ def _step_state(system, basis, mask, lam, t0, dt, t1, x):
     """State-only RK4 step (differentiable; used by the autograd Jacobian)."""
     def rhs(t, xs):
         P = basis.features(t) * mask
-        return system.dynamics(xs, lam @ P.T)
+        return system.dynamics(xs, (lam.unsqueeze(1) * P).sum(-1))
 
     return _rk38(rhs, t0, dt, t1, x)
 
 
 _COMPILED: dict = {}
+_COMPILE_FAILED: list = []  # set once torch.compile has failed in this process
+
+
+def _is_compile_error(exc: Exception) -> bool:
+    mod = type(exc).__module__ or ""
+    return mod.startswith(("torch._dynamo", "torch._inductor", "torch._subclasses")) or isinstance(
+        exc, (OSError, ImportError, NotImplementedError))
 
 
 def _compiled(fn, key):
