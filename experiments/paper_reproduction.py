@@ -11,9 +11,12 @@ algorithms with ``extra_iterations = N`` and the per-iteration record of
 Every cell is written to ``OUT/cells/<variant>_w<k>piT.json`` (atomically) as
 soon as it finishes; finished cells are skipped on a rerun, so an interrupted
 study resumes where it stopped.  ``--summary`` only collects the cells into
-``OUT/summary.json`` and prints the table.
+``OUT/summary.json`` and prints the table; ``--report`` also writes the
+figures of docs/paper_reproduction.md to ``docs/figures/`` and prints its
+markdown tables (claims evaluated per cell and reading).
 
     OMP_NUM_THREADS=1 python experiments/paper_reproduction.py [--variant paper] [--extra 500]
+    python experiments/paper_reproduction.py --summary --report
 """
 from __future__ import annotations
 
@@ -28,8 +31,9 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import torch  # noqa: E402
 
-from torchplan.paper import atomic_write_text, run_paper  # noqa: E402
-from torchplan.problems import PAPER  # noqa: E402
+from torchplan.paper import ALGORITHMS, atomic_write_text, run_paper, write_figures  # noqa: E402
+from torchplan.problems import PAPER, ShipProblem  # noqa: E402
+from torchplan.rollout import Integrator  # noqa: E402
 
 VARIANTS = ("paper", "son-nomoto")
 OMEGA_K = (2, 1, 4)  # omega = k pi / T
@@ -57,6 +61,8 @@ def main(argv=None) -> int:
     ap.add_argument("--dt", type=float, default=2.0)
     ap.add_argument("--progress", action="store_true")
     ap.add_argument("--summary", action="store_true", help="only collect finished cells")
+    ap.add_argument("--report", action="store_true", help="write docs/figures/ and print the markdown tables")
+    ap.add_argument("--docs", default="docs", help="folder of paper_reproduction.md (with --report)")
     args = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     cells_dir = os.path.join(args.out, "cells")
@@ -73,14 +79,19 @@ def main(argv=None) -> int:
                                 progress=args.progress)
                 atomic_write_text(path, json.dumps(cell, indent=1) + "\n")
                 print(f"{cell_name(variant, k)}: {time.perf_counter() - t0:.0f} s -> {path}", flush=True)
-    cells = []
+    cells, histories = [], {}
     for name in sorted(os.listdir(cells_dir)):
         if name.endswith(".json") and not name.startswith("."):
             with open(os.path.join(cells_dir, name), encoding="utf-8") as fh:
                 c = json.load(fh)
-            c.pop("history", None)
+            histories[c["cell"]] = c.pop("history", None)
             cells.append(c)
+    order = {(v, k): i for i, (k, v) in enumerate((k, v) for k in OMEGA_K for v in VARIANTS)}
+    cells.sort(key=lambda c: order.get((c["variant"], c["omega_k"]), 99))
     atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(cells, indent=1) + "\n")
+    if args.report:
+        report(cells, histories, args.docs)
+        return 0
     hdr = f"{'cell':<18} {'reading':<8} {'algorithm':<9} {'status':<9} {'iter':>5} {'||e1||':>9} {'thrust':>10} {'max|d|':>7} {'energy':>8} {'out':>6}"
     print(hdr)
     for c in cells:
@@ -90,6 +101,84 @@ def main(argv=None) -> int:
                       f"{r['error_norm']:>9.2e} {r['thrust']:>10.1f} {r['max_abs_rudder']:>7.4f} {r['energy']:>8.4f} "
                       f"{r['fraction_outside_bound']:>6.3f}")
     return 0
+
+
+BOUND = PAPER["rudder_bound"]
+OMEGA_LABEL = {2: "2π/T", 1: "π/T", 4: "4π/T"}
+
+
+def claims(rows: list[dict]) -> dict:
+    """The paper's claims evaluated on one (cell, reading): True/False per claim."""
+    s, p = rows
+    return dict(
+        under_500=all(r["first_convergence"] is not None and r["first_convergence"] < 500 for r in rows),
+        thrust_300kN=all(abs(r["thrust"] - 3e5) / 3e5 < 0.01 for r in rows),
+        single_leaves_band=s["max_abs_rudder"] > BOUND,
+        priority_inside_band=p["max_abs_rudder"] <= BOUND,
+        priority_less_energy=p["energy"] < s["energy"],
+    )
+
+
+def yn(v: bool) -> str:
+    return "yes" if v else "**no**"
+
+
+def report(cells: list[dict], histories: dict, docs: str) -> None:
+    """Figures under ``docs/figures/`` and the markdown tables on stdout."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    figdir = os.path.join(docs, "figures")
+    for c in cells:
+        if c["omega_k"] != 2:
+            continue
+        prob = ShipProblem(variant=c["variant"], omega=c["omega"])
+        integ = Integrator(step_size=c["config"]["dt"])
+        hist = histories[c["cell"]]
+        for reading in ("stop", "final"):
+            rows = c[reading]
+            lam = torch.tensor([r["lam"] for r in rows], dtype=torch.float64)
+            h = hist
+            if reading == "stop":  # the history a run with extra_iterations = 0 has
+                h = {a: {k: v[: r["iterations"] + 1] for k, v in hist[a].items()} for a, r in zip(ALGORITHMS, rows)}
+            what = "stop at primary convergence" if reading == "stop" else f"+ up to {c['config']['extra_iterations']} extra iterations"
+            tag = f"(variant {c['variant']}, ω = 2π/T, {what})"
+            prefix = f"{c['variant']}_{'stop' if reading == 'stop' else 'extra'}_"
+            keys = ("route_both", "rudder_both", "convergence") if not (reading == "stop" and c["variant"] == "paper") \
+                else ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "route_both", "rudder_both", "convergence")
+            from torchplan.paper import EXTRA_FIGURES, FIGURES
+
+            names = {k: prefix + v for k, v in {**FIGURES, **EXTRA_FIGURES}.items()}
+            paths = write_figures(figdir, problem=prob, lam=lam, history=h, integrator=integ, names=names, tag=tag)
+            for path in paths:
+                if os.path.basename(path)[len(prefix):] not in [({**FIGURES, **EXTRA_FIGURES})[k] for k in keys]:
+                    os.unlink(path)
+    print("| variant | ω | reading | algorithm | status | iterations (first ‖e1‖ ≤ 1e-6) | final ‖e1‖ | thrust Γ [N] | "
+          "max abs δ [rad] | time abs δ > 0.175 | rudder energy | λ₂..λ₅ |")
+    print("|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|")
+    for c in cells:
+        for reading in ("stop", "final"):
+            for r in c[reading]:
+                lam = ", ".join(f"{v:.4f}" for v in r["lam"][1:])
+                rd = "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
+                first = r["first_convergence"] if r["first_convergence"] is not None else "never"
+                print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {rd} | {r['algorithm']} | {r['status']} | "
+                      f"{r['iterations']} ({first}) | {r['error_norm']:.2e} | {r['thrust']:.4f} | "
+                      f"{r['max_abs_rudder']:.4f} | {100 * r['fraction_outside_bound']:.1f} % | {r['energy']:.4f} | "
+                      f"{lam} |")
+    print()
+    print("| variant | ω | dt [s] | reading | both < 500 it. | thrust ≈ 300 kN | single leaves ±0.175 | "
+          "priority inside ±0.175 | priority less energy (ratio) |")
+    print("|---|---|---:|---|---|---|---|---|---|")
+    for c in cells:
+        for reading in ("stop", "final"):
+            cl = claims(c[reading])
+            s_, p_ = c[reading]
+            rd = "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
+            print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {rd} | {yn(cl['under_500'])} | "
+                  f"{yn(cl['thrust_300kN'])} | {yn(cl['single_leaves_band'])} ({s_['max_abs_rudder']:.3f}) | "
+                  f"{yn(cl['priority_inside_band'])} ({p_['max_abs_rudder']:.3f}) | "
+                  f"{yn(cl['priority_less_energy'])} ({p_['energy'] / s_['energy']:.3f}) |")
 
 
 if __name__ == "__main__":
