@@ -63,6 +63,8 @@ def main(argv=None) -> int:
     ap.add_argument("--summary", action="store_true", help="only collect finished cells")
     ap.add_argument("--report", action="store_true", help="write docs/figures/ and print the markdown tables")
     ap.add_argument("--docs", default="docs", help="folder of paper_reproduction.md (with --report)")
+    ap.add_argument("--source", action="append", help="with --summary: grid folders (cells/*.json) and `torchplan "
+                    "paper` output folders (results.json) to collect; repeatable; default --out")
     args = ap.parse_args(argv)
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
     cells_dir = os.path.join(args.out, "cells")
@@ -79,15 +81,7 @@ def main(argv=None) -> int:
                                 progress=args.progress)
                 atomic_write_text(path, json.dumps(cell, indent=1) + "\n")
                 print(f"{cell_name(variant, k)}: {time.perf_counter() - t0:.0f} s -> {path}", flush=True)
-    cells, histories = [], {}
-    for name in sorted(os.listdir(cells_dir)):
-        if name.endswith(".json") and not name.startswith("."):
-            with open(os.path.join(cells_dir, name), encoding="utf-8") as fh:
-                c = json.load(fh)
-            histories[c["cell"]] = c.pop("history", None)
-            cells.append(c)
-    order = {(v, k): i for i, (k, v) in enumerate((k, v) for k in OMEGA_K for v in VARIANTS)}
-    cells.sort(key=lambda c: order.get((c["variant"], c["omega_k"]), 99))
+    cells, histories = collect(args.source or [args.out])
     atomic_write_text(os.path.join(args.out, "summary.json"), json.dumps(cells, indent=1) + "\n")
     if args.report:
         report(cells, histories, args.docs)
@@ -108,77 +102,128 @@ OMEGA_LABEL = {2: "2π/T", 1: "π/T", 4: "4π/T"}
 
 
 def claims(rows: list[dict]) -> dict:
-    """The paper's claims evaluated on one (cell, reading): True/False per claim."""
+    """The paper's claims evaluated on one (cell, reading): True/False per claim; the rudder and
+    energy claims are None (not applicable) unless both algorithms converged."""
     s, p = rows
+    both = all(r["status"] == "converged" for r in rows)
     return dict(
         under_500=all(r["first_convergence"] is not None and r["first_convergence"] < 500 for r in rows),
         thrust_300kN=all(abs(r["thrust"] - 3e5) / 3e5 < 0.01 for r in rows),
-        single_leaves_band=s["max_abs_rudder"] > BOUND,
-        priority_inside_band=p["max_abs_rudder"] <= BOUND,
-        priority_less_energy=p["energy"] < s["energy"],
+        single_leaves_band=s["max_abs_rudder"] > BOUND if both else None,
+        priority_inside_band=p["max_abs_rudder"] <= BOUND if both else None,
+        priority_less_energy=p["energy"] < s["energy"] if both else None,
     )
 
 
-def yn(v: bool) -> str:
-    return "yes" if v else "**no**"
+def yn(v) -> str:
+    return "n/a" if v is None else ("yes" if v else "**no**")
+
+
+def load_paper_output(folder: str) -> tuple[dict, dict]:
+    """A ``torchplan paper`` output folder as a cell (``extra_iterations = 0``: stop = final)."""
+    with open(os.path.join(folder, "results.json"), encoding="utf-8") as fh:
+        doc = json.load(fh)
+    cfg = doc["config"]
+    k = round(cfg["omega"] * cfg["T"] / math.pi, 9)
+    cell = dict(cell=f"{cfg['variant']}_w{k:g}piT_dt{cfg['dt']:g}_paper", variant=cfg["variant"], omega_k=int(k),
+                omega=cfg["omega"], config=cfg, wall_time=doc["results"][0]["wall_time"], source=folder,
+                stop=doc["stop_at_primary"] or doc["results"], final=doc["results"])
+    return cell, doc["history"]
+
+
+def collect(folders: list[str]) -> tuple[list[dict], dict]:
+    """Cells of grid folders (``cells/*.json``) and ``torchplan paper`` folders (``results.json``)."""
+    cells, histories = [], {}
+    for folder in folders:
+        if os.path.exists(os.path.join(folder, "results.json")):
+            c, h = load_paper_output(folder)
+            cells.append(c)
+            histories[c["cell"]] = h
+            continue
+        cdir = os.path.join(folder, "cells")
+        for name in sorted(os.listdir(cdir)) if os.path.isdir(cdir) else []:
+            if name.endswith(".json") and not name.startswith("."):
+                with open(os.path.join(cdir, name), encoding="utf-8") as fh:
+                    c = json.load(fh)
+                c["cell"] = f"{c['cell']}_dt{c['config']['dt']:g}_x{c['config']['extra_iterations']}"
+                c["source"] = folder
+                histories[c["cell"]] = c.pop("history", None)
+                cells.append(c)
+    order = {k: i for i, k in enumerate(OMEGA_K)}
+    cells.sort(key=lambda c: (order.get(c["omega_k"], 9), c["variant"] != "paper", c["config"]["dt"],
+                              c["config"]["extra_iterations"]))
+    return cells, histories
 
 
 def report(cells: list[dict], histories: dict, docs: str) -> None:
-    """Figures under ``docs/figures/`` and the markdown tables on stdout."""
+    """Figures under ``docs/figures/`` (the 2 pi/T cells) and the markdown tables on stdout."""
     import matplotlib
 
     matplotlib.use("Agg")
+    from torchplan.paper import EXTRA_FIGURES, FIGURES
+
     figdir = os.path.join(docs, "figures")
+    allnames = {**FIGURES, **EXTRA_FIGURES}
     for c in cells:
         if c["omega_k"] != 2:
             continue
+        cfg = c["config"]
         prob = ShipProblem(variant=c["variant"], omega=c["omega"])
-        integ = Integrator(step_size=c["config"]["dt"])
-        hist = histories[c["cell"]]
-        for reading in ("stop", "final"):
-            rows = c[reading]
-            lam = torch.tensor([r["lam"] for r in rows], dtype=torch.float64)
-            h = hist
+        integ = Integrator(step_size=cfg["dt"])
+        extra = cfg["extra_iterations"]
+        if extra == 0:  # a stopped run: all figures (the paper's Figs 1-6 for variant paper)
+            full = c["variant"] == "paper" and cfg["dt"] == 2.0
+            prefix = f"{c['variant']}_" if cfg["dt"] == 2.0 else f"{c['variant']}_dt{cfg['dt']:g}_"
+            readings = [("final", prefix, list(allnames) if full else ["route_both", "rudder_both", "convergence"],
+                         "stop at primary convergence")]
+        else:
+            readings = [("stop", f"{c['variant']}_dt{cfg['dt']:g}_stop_", ["route_both", "rudder_both"],
+                         "stop at primary convergence"),
+                        ("final", f"{c['variant']}_extra{extra}_dt{cfg['dt']:g}_", ["route_both", "rudder_both", "convergence"],
+                         f"+ up to {extra} extra iterations")]
+        for reading, prefix, keys, what in readings:
+            lam = torch.tensor([r["lam"] for r in c[reading]], dtype=torch.float64)
+            tag = f"(variant {c['variant']}, ω = 2π/T, dt = {cfg['dt']:g} s, {what})"
+            names = {k: prefix + v for k, v in allnames.items()}
+            hist = histories[c["cell"]]
             if reading == "stop":  # the history a run with extra_iterations = 0 has
-                h = {a: {k: v[: r["iterations"] + 1] for k, v in hist[a].items()} for a, r in zip(ALGORITHMS, rows)}
-            what = "stop at primary convergence" if reading == "stop" else f"+ up to {c['config']['extra_iterations']} extra iterations"
-            tag = f"(variant {c['variant']}, ω = 2π/T, {what})"
-            prefix = f"{c['variant']}_{'stop' if reading == 'stop' else 'extra'}_"
-            keys = ("route_both", "rudder_both", "convergence") if not (reading == "stop" and c["variant"] == "paper") \
-                else ("fig1", "fig2", "fig3", "fig4", "fig5", "fig6", "route_both", "rudder_both", "convergence")
-            from torchplan.paper import EXTRA_FIGURES, FIGURES
-
-            names = {k: prefix + v for k, v in {**FIGURES, **EXTRA_FIGURES}.items()}
-            paths = write_figures(figdir, problem=prob, lam=lam, history=h, integrator=integ, names=names, tag=tag)
-            for path in paths:
-                if os.path.basename(path)[len(prefix):] not in [({**FIGURES, **EXTRA_FIGURES})[k] for k in keys]:
+                hist = {a: {k: v[: r["iterations"] + 1] for k, v in hist[a].items()} for a, r in zip(ALGORITHMS, c["stop"])}
+            for path in write_figures(figdir, problem=prob, lam=lam, history=hist, integrator=integ,
+                                      names=names, tag=tag):
+                if os.path.basename(path) not in [names[k] for k in keys]:
                     os.unlink(path)
-    print("| variant | ω | reading | algorithm | status | iterations (first ‖e1‖ ≤ 1e-6) | final ‖e1‖ | thrust Γ [N] | "
-          "max abs δ [rad] | time abs δ > 0.175 | rudder energy | λ₂..λ₅ |")
-    print("|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---|")
+    print("| variant | ω | dt [s] | reading | algorithm | status | iterations (first ‖e1‖ ≤ 1e-6) | final ‖e1‖ | "
+          "thrust Γ [N] | max abs δ [rad] | time abs δ > 0.175 | rudder energy | λ₂..λ₅ |")
+    print("|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---|")
     for c in cells:
-        for reading in ("stop", "final"):
+        for reading in readings_of(c):
             for r in c[reading]:
                 lam = ", ".join(f"{v:.4f}" for v in r["lam"][1:])
-                rd = "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
                 first = r["first_convergence"] if r["first_convergence"] is not None else "never"
-                print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {rd} | {r['algorithm']} | {r['status']} | "
-                      f"{r['iterations']} ({first}) | {r['error_norm']:.2e} | {r['thrust']:.4f} | "
-                      f"{r['max_abs_rudder']:.4f} | {100 * r['fraction_outside_bound']:.1f} % | {r['energy']:.4f} | "
-                      f"{lam} |")
+                print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {reading_label(c, reading)} | "
+                      f"{r['algorithm']} | {r['status']} | {r['iterations']} ({first}) | {r['error_norm']:.2e} | "
+                      f"{r['thrust']:.4f} | {r['max_abs_rudder']:.4f} | {100 * r['fraction_outside_bound']:.1f} % | "
+                      f"{r['energy']:.4f} | {lam} |")
     print()
     print("| variant | ω | dt [s] | reading | both < 500 it. | thrust ≈ 300 kN | single leaves ±0.175 | "
           "priority inside ±0.175 | priority less energy (ratio) |")
     print("|---|---|---:|---|---|---|---|---|---|")
     for c in cells:
-        for reading in ("stop", "final"):
+        for reading in readings_of(c):
             cl = claims(c[reading])
             s_, p_ = c[reading]
-            rd = "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
-            print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {rd} | {yn(cl['under_500'])} | "
-                  f"{yn(cl['thrust_300kN'])} | {yn(cl['single_leaves_band'])} ({s_['max_abs_rudder']:.3f}) | "
-                  f"{yn(cl['priority_inside_band'])} ({p_['max_abs_rudder']:.3f}) | "
+            print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {reading_label(c, reading)} | "
+                  f"{yn(cl['under_500'])} | {yn(cl['thrust_300kN'])} | {yn(cl['single_leaves_band'])} "
+                  f"({s_['max_abs_rudder']:.3f}) | {yn(cl['priority_inside_band'])} ({p_['max_abs_rudder']:.3f}) | "
                   f"{yn(cl['priority_less_energy'])} ({p_['energy'] / s_['energy']:.3f}) |")
+
+
+def readings_of(c: dict) -> tuple[str, ...]:
+    return ("stop",) if c["config"]["extra_iterations"] == 0 else ("stop", "final")
+
+
+def reading_label(c: dict, reading: str) -> str:
+    return "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
 
 
 if __name__ == "__main__":
