@@ -165,15 +165,17 @@ class PaperRun:
 
 
 def run_paper(variant: str = "paper", *, omega: float | None = None, max_iter: int = 1000, extra_iterations: int = 0,
-              tol: float = 1e-6, jacobian: str = "variational", dt: float = 2.0, progress: bool = False) -> PaperRun:
+              tol: float = 1e-6, jacobian: str = "variational", dt: float = 2.0, progress: bool = False,
+              compile: bool = False) -> PaperRun:
     """Solve the paper's experiment with both algorithms in one batch of two.
 
-    ``omega`` defaults to ``2 pi / T``; ``dt`` is the RK4 step [s].  The other
+    ``omega`` defaults to ``2 pi / T``; ``dt`` is the RK4 step [s]; ``compile``
+    runs the fused RK4 step through ``torch.compile``.  The other
     options are :class:`~torchplan.planner.PlannerSettings` fields.
     """
     problem = ShipProblem(variant=variant, omega=omega)
     settings = PlannerSettings(gains=torch.tensor(GAINS, dtype=torch.float64), tol=tol, max_iter=max_iter,
-                               jacobian=jacobian, integrator=Integrator(step_size=dt), history=True,
+                               jacobian=jacobian, integrator=Integrator(step_size=dt, compile=compile), history=True,
                                extra_iterations=extra_iterations)
     energy = _RecordingEnergyTask(problem.sigma)
     tasks = [EndpointTask(problem.target), energy]
@@ -382,6 +384,8 @@ def add_parser(sub) -> None:
     p.add_argument("--jacobian", choices=["variational", "autograd"], default="variational")
     p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the fused RK4 step (first call compiles for ~30 s; then ~5-10x faster)")
     p.set_defaults(func=cmd_paper)
 
 
@@ -400,7 +404,7 @@ def cmd_paper(args) -> int:
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", torch.get_num_threads())))
     try:
         run = run_paper(args.variant, omega=args.omega, max_iter=args.max_iter,
-                        extra_iterations=args.extra_iterations, tol=args.tol, jacobian=args.jacobian, dt=args.dt,
+                        extra_iterations=args.extra_iterations, tol=args.tol, jacobian=args.jacobian, dt=args.dt, compile=args.compile,
                         progress=not args.no_progress)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
