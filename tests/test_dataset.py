@@ -1,0 +1,144 @@
+"""Tests of torchplan.dataset: shards, meta, resume after SIGKILL, verify, lock, Ray executor."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from torchplan.dataset import DatasetLock, DatasetSpec, build, read_dataset, shard_name, verify
+from torchplan.montecarlo import COLUMNS, SamplerConfig, SolveConfig, solve_shard
+
+torch.set_num_threads(1)
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
+                      T_range=(300.0, 300.0))
+PROBLEM_ARGS = ["--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30", "70",
+                "--heading", "-0.2", "0.2", "--dt", "5", "--tol", "2"]
+
+
+def spec(n=5, shard_size=2, max_iter=20, seed=5, modes=("single", "priority")):
+    return DatasetSpec(sampler=SMALL, solver=SolveConfig(max_iter=max_iter, dt=5.0, tol=2.0, modes=modes),
+                       seed=seed, n=n, shard_size=shard_size)
+
+
+def no_wall(table):
+    return table.drop_columns(["batch_wall_time"]).to_pydict()
+
+
+def cli(*args, check=True):
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "torchplan", *args], cwd=ROOT, env=env, capture_output=True, text=True)
+    if check and r.returncode != 0:
+        raise AssertionError(f"exit {r.returncode}: {r.stderr[-2000:]}")
+    return r
+
+
+def test_build_writes_shards_meta_and_verifies(tmp_path):
+    s = spec(max_iter=5)
+    meta = build(s, tmp_path, progress=False)
+    assert sorted(p.name for p in tmp_path.glob("shard-*.parquet")) == [shard_name(k) for k in range(3)]
+    on_disk = json.loads((tmp_path / "meta.json").read_text())
+    assert on_disk == meta
+    assert on_disk["config"] == s.to_dict() and on_disk["dtype"] == "float64" and on_disk["device"] == "cpu"
+    assert {"torchplan", "torch"} <= set(on_disk["versions"]) and on_disk["created"]
+    assert [c for c, _ in on_disk["columns"]] == list(COLUMNS)
+    assert [on_disk["shards"][str(k)]["rows"] for k in range(3)] == [4, 4, 2]
+    assert verify(tmp_path) == []
+    # each shard is the pure function of (config, shard index)
+    t1 = pq.read_table(tmp_path / shard_name(1))
+    assert no_wall(t1) == no_wall(solve_shard(SMALL, s.solver, seed=5, n=5, shard_size=2, shard_index=1))
+    assert read_dataset(tmp_path).num_rows == 10
+    # rerun: nothing to do, files untouched
+    mtimes = [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("shard-*"))]
+    build(s, tmp_path, progress=False)
+    assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("shard-*"))] == mtimes
+    # another config in the same directory is refused
+    with pytest.raises(ValueError, match="another config"):
+        build(spec(max_iter=5, seed=6), tmp_path, progress=False)
+
+
+def test_truncated_and_missing_shards_detected_and_regenerated(tmp_path):
+    s = spec(max_iter=5)
+    build(s, tmp_path, progress=False)
+    before = no_wall(read_dataset(tmp_path))
+    p1 = tmp_path / shard_name(1)
+    data = p1.read_bytes()
+    p1.write_bytes(data[: len(data) // 2])
+    (tmp_path / shard_name(2)).unlink()
+    problems = verify(tmp_path)
+    assert len(problems) == 2 and problems[0].startswith(shard_name(1)) and "missing" in problems[1]
+    r = cli("dataset", "--verify", str(tmp_path), check=False)
+    assert r.returncode == 1 and shard_name(1) in r.stdout and shard_name(2) in r.stdout
+    build(s, tmp_path, progress=False)
+    assert verify(tmp_path) == []
+    assert no_wall(read_dataset(tmp_path)) == before
+    # a same-size corruption is caught by the checksum
+    data = bytearray(p1.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    p1.write_bytes(bytes(data))
+    assert any("sha256" in p for p in verify(tmp_path))
+
+
+@pytest.mark.slow
+def test_sigkill_mid_run_then_resume_gives_every_row_once(tmp_path):
+    out = tmp_path / "ds"
+    n = 8
+    args = ["dataset", "--n", str(n), "--seed", "9", "--shard-size", "1", "--max-iter", "15", "--no-progress",
+            *PROBLEM_ARGS, "--out", str(out)]
+    env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    proc = subprocess.Popen([sys.executable, "-m", "torchplan", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if len(list(out.glob("shard-*.parquet"))) >= 2:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be killed; make the shards slower"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = {p.name: p.read_bytes() for p in out.glob("shard-*.parquet")}
+    assert 2 <= len(done_before) < n
+    assert verify(out)  # incomplete
+    cli(*args)  # resume (the dead process's flock is gone)
+    assert cli("dataset", "--verify", str(out)).returncode == 0
+    t = read_dataset(out).to_pydict()
+    assert sorted(zip(t["problem_id"], t["mode"])) == sorted((i, m) for i in range(n) for m in ("single", "priority"))
+    for name, data in done_before.items():  # finished shards were kept, not redone
+        assert (out / name).read_bytes() == data
+
+
+def test_second_writer_is_refused(tmp_path):
+    s = spec(n=2, max_iter=1)
+    with DatasetLock(tmp_path):
+        r = cli("dataset", "--n", "2", "--shard-size", "2", "--seed", "5", "--max-iter", "1", *PROBLEM_ARGS,
+                "--out", str(tmp_path), check=False)
+        assert r.returncode == 2 and "being written by another process" in r.stderr
+        assert f"pid {os.getpid()}" in r.stderr
+    build(s, tmp_path, progress=False)  # lock released: works
+    assert verify(tmp_path) == []
+
+
+def test_verify_reports_non_dataset(tmp_path, capsys):
+    from torchplan.cli import main
+
+    assert main(["dataset", "--verify", str(tmp_path)]) == 1
+    assert "meta.json" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_ray_executor_equals_local(tmp_path):
+    pytest.importorskip("ray")
+    s = spec(n=4, shard_size=2, max_iter=10)
+    build(s, tmp_path / "local", progress=False)
+    build(s, tmp_path / "ray", executor="ray", progress=False)  # local Ray instance, num_cpus=2
+    assert no_wall(read_dataset(tmp_path / "ray")) == no_wall(read_dataset(tmp_path / "local"))
+    assert verify(tmp_path / "ray") == []
+    m = json.loads((tmp_path / "ray" / "meta.json").read_text())
+    assert m["config"] == s.to_dict() and len(m["shards"]) == 2
