@@ -223,19 +223,19 @@ def _check_shard(path, expected_rows: int, record: dict | None) -> str | None:
 
 
 # ----------------------------------------------------------------------------- executors
-def _shard_job(spec_dict: dict, k: int, threads: int | None):
+def _shard_job(spec_dict: dict, k: int, threads: int | None, progress: bool = False):
     """Solve shard ``k``; returns ``(parquet bytes, n_converged, wall seconds)`` (runs in Ray workers too)."""
     spec = DatasetSpec.from_dict(spec_dict)
     t0 = time.perf_counter()
     table = solve_shard(spec.sampler, spec.solver, seed=spec.seed, n=spec.n, shard_size=spec.shard_size,
-                        shard_index=k, threads=threads)
+                        shard_index=k, threads=threads, progress=progress)
     conv = sum(1 for s in table.column("status").to_pylist() if s == "converged")
     return _table_bytes(table), conv, time.perf_counter() - t0
 
 
-def _run_local(spec, todo, threads, deliver):
+def _run_local(spec, todo, threads, deliver, progress):
     for k in todo:
-        deliver(k, *_shard_job(spec.to_dict(), k, threads))
+        deliver(k, *_shard_job(spec.to_dict(), k, threads, progress))
 
 
 def _run_ray(spec, todo, threads, deliver, address):
@@ -318,7 +318,7 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
 
         try:
             if executor == "local":
-                _run_local(spec, todo, threads, deliver)
+                _run_local(spec, todo, threads, deliver, progress)
             elif executor == "ray":
                 _run_ray(spec, todo, threads, deliver, address)
             else:

@@ -267,13 +267,14 @@ def __getattr__(name):  # TABLE_SCHEMA without importing pyarrow at import time
     raise AttributeError(name)
 
 
-def solve_problems(problems: ProblemSet, config: SolveConfig, *, seed: int, on_batch=None):
+def solve_problems(problems: ProblemSet, config: SolveConfig, *, seed: int, on_batch=None, progress: bool = False):
     """Solve ``problems`` in every mode of ``config``; returns a ``pyarrow.Table``.
 
     Problems are grouped by ``T``; a group is one batch of
     ``len(group) * len(modes)`` samples with per-sample gains.  Rows are
     ordered by ``(problem_id, mode order)``.  ``on_batch(n_problems,
-    n_converged_samples)`` is called after every batch (progress bars).
+    n_converged_samples)`` is called after every batch (progress bars);
+    ``progress`` shows the planner's per-iteration bar.
     ``batch_wall_time`` is the planner wall time of the row's batch [s].
     """
     import pyarrow as pa
@@ -302,7 +303,8 @@ def solve_problems(problems: ProblemSet, config: SolveConfig, *, seed: int, on_b
                            settings=settings)
         tasks = prob.tasks("priority")  # [end point, energy]; single mode = zero energy gain
         t0 = time.perf_counter()
-        res = plan(prob.system, prob.basis, tasks, prob.x0, prob.lam0, prob.T, settings=settings, gains=gains)
+        res = plan(prob.system, prob.basis, tasks, prob.x0, prob.lam0, prob.T, settings=settings, gains=gains,
+                   progress=progress)
         wall = time.perf_counter() - t0
         met = prob.metrics(res.lam)
         labels = res.status_labels()
@@ -338,7 +340,7 @@ def solve_problems(problems: ProblemSet, config: SolveConfig, *, seed: int, on_b
 
 
 def solve_shard(sampler: SamplerConfig, solver: SolveConfig, *, seed: int, n: int, shard_size: int,
-                shard_index: int, threads: int | None = 1, on_batch=None):
+                shard_index: int, threads: int | None = 1, on_batch=None, progress: bool = False):
     """The table of shard ``shard_index``: a pure function of its arguments
     (``batch_wall_time`` aside).  ``threads``: torch intra-op threads (None: leave)."""
     if threads is not None:
@@ -346,7 +348,7 @@ def solve_shard(sampler: SamplerConfig, solver: SolveConfig, *, seed: int, n: in
 
         torch.set_num_threads(threads)
     ids = problem_ids_of_shard(shard_index, shard_size, n)
-    return solve_problems(sample_problems(sampler, seed, ids), solver, seed=seed, on_batch=on_batch)
+    return solve_problems(sample_problems(sampler, seed, ids), solver, seed=seed, on_batch=on_batch, progress=progress)
 
 
 # ----------------------------------------------------------------------------- statistics

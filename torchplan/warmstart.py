@@ -123,7 +123,7 @@ def train(z: torch.Tensor, lam: torch.Tensor, *, hidden: int = 64, layers: int =
         loss = ((model.normalised(z[tr]) - target[tr]) ** 2).mean()
         loss.backward()
         opt.step()
-        losses.append(float(loss))
+        losses.append(float(loss.detach()))
         if n_val:
             with torch.no_grad():
                 val_losses.append(float(((model.normalised(z[val]) - target[val]) ** 2).mean()))
@@ -203,14 +203,13 @@ def evaluate(model: WarmStartMLP, problems, solver, *, mode: str = "priority", s
           for s in ("default", "learned")}
     both_ok = ok["default"] & ok["learned"]
     red = (it["default"][both_ok] - it["learned"][both_ok]) if both_ok.any() else np.array([])
-    e0 = {}
     return dict(mode=mode, n=len(problems), wall_time=wall, starts=stats,
                 both_converged=int(both_ok.sum()),
                 iteration_reduction_both_converged=dict(
                     mean=float(red.mean()) if red.size else float("nan"),
                     median=float(np.median(red)) if red.size else float("nan"),
                     mean_relative=float((red / np.maximum(it["default"][both_ok], 1)).mean()) if red.size else float("nan")),
-                table=table, **e0)
+                table=table)
 
 
 def eval_markdown(report: dict) -> str:
