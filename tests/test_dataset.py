@@ -1,5 +1,6 @@
 """Tests of torchplan.dataset: shards, meta, resume after SIGKILL, verify, lock, Ray executor."""
 import json
+import math
 import os
 import signal
 import subprocess
@@ -29,7 +30,13 @@ def spec(n=5, shard_size=2, max_iter=20, seed=5, modes=("single", "priority")):
 
 
 def no_wall(table):
-    return table.drop_columns(["batch_wall_time"]).to_pydict()
+    """Table contents without the wall-time column, NaN made comparable (NaN != NaN)."""
+    def fix(v):
+        if isinstance(v, float) and math.isnan(v):
+            return "nan"
+        return [fix(x) for x in v] if isinstance(v, list) else v
+
+    return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}
 
 
 def cli(*args, check=True):

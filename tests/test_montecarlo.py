@@ -20,7 +20,13 @@ FAST = SolveConfig(max_iter=40, dt=5.0, tol=2.0)
 
 
 def drop_wall(table):
-    return table.drop_columns(["batch_wall_time"]).to_pydict()
+    """Table contents without the wall-time column, NaN made comparable (NaN != NaN)."""
+    def fix(v):
+        if isinstance(v, float) and math.isnan(v):
+            return "nan"
+        return [fix(x) for x in v] if isinstance(v, list) else v
+
+    return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}
 
 
 # ----------------------------------------------------------------------------- sampler
