@@ -199,9 +199,9 @@ def test_cli_montecarlo_writes_table_summary_and_figures(tmp_path):
     out2 = tmp_path / "mc2"
     assert main(["montecarlo", "--n", "4", "--seed", "3", "--batch-size", "4", "--T", "300", "--r-min", "0",
                  "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30", "70", "--heading", "-0.2", "0.2",
-                 "--dt", "5", "--max-iter", "40", "--tol", "2", "--no-plots", "--out", str(out2)]) == 0
+                 "--dt", "5", "--max-iter", "2", "--tol", "2", "--no-plots", "--out", str(out2)]) == 0
     t2 = pq.read_table(out2 / "results.parquet").to_pydict()
-    # a different batch size changes batch composition but not the problems
+    # a different batch size (and budget) changes the batches but not the problems
     assert t2["target"] == t["target"] and t2["lam0"] == t["lam0"]
 
 
