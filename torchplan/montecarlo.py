@@ -391,6 +391,8 @@ def summarize(table, *, bound: float = RUDDER_BOUND) -> dict:
             iterations_converged=_stats([d["iterations"][i] for i in conv]),
             error_norm_all=_stats([d["error_norm"][i] for i in idx]),
             error_norm_converged=_stats([d["error_norm"][i] for i in conv]),
+            fraction_error_below={f"{t:g}": sum(d["error_norm"][i] <= t for i in idx) / n if n else float("nan")
+                                  for t in (1e-6, 1e-3, 1.0)},
             max_abs_rudder_converged=_stats([d["max_abs_rudder"][i] for i in conv]),
             energy_converged=_stats([d["energy"][i] for i in conv]),
             within_rudder_bound_converged=(sum(d["max_abs_rudder"][i] <= bound for i in conv) / k) if k else float("nan"),
@@ -414,7 +416,9 @@ def summary_markdown(summary: dict, *, title: str = "Monte Carlo study", config:
                      f"{c['max_iter']} | {c['diverged']} | {c['singular']} | {g(it, 'median')} | {g(it, 'p90')} | "
                      f"{g(it, 'max')} | {g(s['error_norm_converged'], 'max', '{:.2e}')} | {g(ru, 'median', '{:.3f}')} | "
                      f"{s['within_rudder_bound_converged']:.3f} |")
-    lines.append("")
+    lines += ["", "Fraction of all rows with final ||e1|| below 1e-6 / 1e-3 / 1 m: "
+              + "; ".join(f"{m} " + " / ".join(f"{v:.3f}" for v in s["fraction_error_below"].values())
+                          for m, s in summary.items()), ""]
     return "\n".join(lines)
 
 
