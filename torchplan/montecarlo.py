@@ -592,7 +592,10 @@ def cmd_montecarlo(args) -> int:
     out = Path(args.out)
     spec = ds.DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.batch_size)
     t0 = time.perf_counter()
-    ds.build(spec, out / "shards", executor=args.executor, address=args.address, threads=args.threads)
+    try:
+        ds.build(spec, out / "shards", executor=args.executor, address=args.address, threads=args.threads)
+    except (ds.LockedError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
     wall = time.perf_counter() - t0
     table = pa.concat_tables([pq.read_table(f) for f in ds.shard_paths(out / "shards", spec.n_shards)])
     tmp = out / "results.parquet.tmp"
