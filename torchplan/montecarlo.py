@@ -365,9 +365,11 @@ def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float
 
 def _stats(x) -> dict:
     x = np.asarray(x, dtype=np.float64)
+    bad = int((~np.isfinite(x)).sum())
+    x = x[np.isfinite(x)]
     if x.size == 0:
-        return dict(count=0)
-    return dict(count=int(x.size), mean=float(x.mean()), median=float(np.median(x)),
+        return dict(count=0, nonfinite=bad)
+    return dict(count=int(x.size), nonfinite=bad, mean=float(x.mean()), median=float(np.median(x)),
                 p90=float(np.percentile(x, 90)), min=float(x.min()), max=float(x.max()))
 
 
@@ -375,7 +377,8 @@ def summarize(table, *, bound: float = RUDDER_BOUND) -> dict:
     """Per-mode statistics of a results table (a ``pyarrow.Table``).
 
     success = status ``converged``; iteration and rudder statistics over the
-    converged rows; error statistics over all rows.
+    converged rows; error statistics over all rows (finite values; ``nonfinite``
+    counts the others).
     """
     d = table.to_pydict()
     out = {}
