@@ -17,9 +17,15 @@ python -m torchplan dataset --n 32 --seed 7 --shard-size 8 $SHORT --out "$OUT/ds
 python -m torchplan dataset --n 32 --seed 7 --shard-size 8 $SHORT --executor ray --out "$OUT/ds_ray"
 python -m torchplan dataset --verify "$OUT/ds_local"
 python -m torchplan dataset --verify "$OUT/ds_ray"
+python -m torchplan dataset --n 128 --seed 7 --shard-size 16 $SHORT --out "$OUT/ds128_local"
+python -m torchplan dataset --n 128 --seed 7 --shard-size 16 $SHORT --executor ray --out "$OUT/ds128_ray"
 
 # 3. Learned warm start: train on the study's converged task-priority solutions,
 #    evaluate on 64 held-out problems (another seed) against the paper's lam0.
-python -m torchplan warmstart train --data "$OUT/mc1000/results.parquet" --out "$OUT/ws.pt" --mode priority
-python -m torchplan warmstart eval --model "$OUT/ws.pt" --n 64 --seed 12345 --dt 5 --max-iter 500 \
-    --json "$OUT/ws_eval.json"
+#    (docs/montecarlo.md reports models trained on shard 0 alone and on all 1000 problems.)
+for MODE in single priority; do
+    MAXIT=$([ $MODE = single ] && echo 400 || echo 500)
+    python -m torchplan warmstart train --data "$OUT/mc1000/results.parquet" --out "$OUT/ws_$MODE.pt" --mode $MODE
+    python -m torchplan warmstart eval --model "$OUT/ws_$MODE.pt" --mode $MODE --n 64 --seed 12345 --dt 5 \
+        --max-iter $MAXIT --json "$OUT/ws_eval_$MODE.json"
+done
