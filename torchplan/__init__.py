@@ -3,24 +3,26 @@
 The endogenous configuration space method of Ratajczak, Karpinska and Tchon
 (Robotica), vectorised over many problems in PyTorch.
 """
-from .basis import ControlBasis, FourierBasis, ShipBasis
+from .basis import ControlBasis, FourierBasis, LegendreBasis, PiecewiseConstantBasis, ShipBasis
 from .jacobian import EndpointEval, endpoint_jacobian, endpoint_map
 from .linalg import pinv, projector
 from .planner import PlannerSettings, plan, priority_update
 from .result import PlanHistory, PlanResult, Status
 from .rollout import Integrator, Trajectory, rollout
 from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
-from .tasks import ControlEnergyTask, EndpointTask, FunctionTask, Task, TaskContext, TaskEval
+from .systems import Hovercraft, HovercraftParameters
+from .tasks import ControlBoundTask, ControlEnergyTask, EndpointTask, FunctionTask, ObstacleTask, Task, TaskContext, TaskEval
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle",
-    "ControlBasis", "FourierBasis", "ShipBasis",
+    "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft", "HovercraftParameters",
+    "ControlBasis", "FourierBasis", "ShipBasis", "LegendreBasis", "PiecewiseConstantBasis",
     "Integrator", "Trajectory", "rollout",
     "EndpointEval", "endpoint_jacobian", "endpoint_map",
     "pinv", "projector",
     "Task", "TaskContext", "TaskEval", "EndpointTask", "ControlEnergyTask", "FunctionTask",
+    "ControlBoundTask", "ObstacleTask",
     "PlannerSettings", "plan", "priority_update",
     "PlanResult", "PlanHistory", "Status",
 ]

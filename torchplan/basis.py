@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-__all__ = ["ControlBasis", "FourierBasis", "ShipBasis", "gauss_legendre_panels"]
+__all__ = ["ControlBasis", "FourierBasis", "ShipBasis", "LegendreBasis", "PiecewiseConstantBasis", "gauss_legendre_panels"]
 
 
 def gauss_legendre_panels(T: float, panels: int, order: int = 8, *, dtype=torch.float64, device=None):
@@ -173,3 +173,106 @@ class ShipBasis(ControlBasis):
 
     def __repr__(self) -> str:
         return f"ShipBasis(omega={self.omega:g})"
+
+
+def _per_control(name: str, value, m: int, *, minimum: int) -> tuple[int, ...]:
+    vals = [value] * m if isinstance(value, int) else list(value)
+    if len(vals) != m or any((not isinstance(k, int)) or k < minimum for k in vals):
+        raise ValueError(f"{name}: expected {m} integers >= {minimum} (one per control), got {value!r}")
+    return tuple(vals)
+
+
+def _check_horizon(T) -> float:
+    T = float(T)
+    if not (T > 0 and math.isfinite(T)):
+        raise ValueError(f"T: must be a positive finite horizon, got {T}")
+    return T
+
+
+class LegendreBasis(ControlBasis):
+    """Per control: Legendre polynomials ``P_0 .. P_k`` of ``s = 2 t / T - 1``.
+
+    Coefficients of control ``i`` are ``(c_0, ..., c_k)``; ``T`` is the
+    horizon the basis is scaled to (use the planning horizon).  The features
+    are orthogonal: ``int_0^T P_j P_k dt = T / (2k + 1) delta_jk``, so
+    ``gram(sigma, T)`` is block diagonal per control pair.  :meth:`gram`
+    uses one Gauss-Legendre panel with ``max(8, k_max + 1)`` nodes on the
+    basis horizon (exact for the degree ``2 k_max`` products); for another
+    ``T`` it falls back to the composite 8-node rule.
+    """
+
+    def __init__(self, m: int, degree: int | Sequence[int], *, T: float):
+        self.m = int(m)
+        self.degree = _per_control("degree", degree, self.m, minimum=0)
+        self.T = _check_horizon(T)
+        owner, order = [], []
+        for i, k in enumerate(self.degree):
+            owner += [i] * (k + 1)
+            order += list(range(k + 1))
+        self.owner = tuple(owner)
+        self._order = tuple(order)
+
+    def features(self, t: torch.Tensor) -> torch.Tensor:
+        s = 2.0 * t / self.T - 1.0
+        P = [torch.ones_like(s), s]
+        for k in range(1, max(self.degree)):  # Bonnet: (k+1) P_{k+1} = (2k+1) s P_k - k P_{k-1}
+            P.append(((2 * k + 1) * s * P[k] - k * P[k - 1]) / (k + 1))
+        return torch.stack([P[k] for k in self._order], dim=-1)
+
+    def quadrature_panels(self, T: float) -> int:
+        return max(1, int(math.ceil(max(self.degree) / 7)))  # 8 nodes: degree 15 per panel
+
+    def gram(self, sigma, T: float, *, dtype=torch.float64, device=None) -> torch.Tensor:
+        if float(T) != self.T:
+            return super().gram(sigma, T, dtype=dtype, device=device)
+        sigma = torch.as_tensor(sigma, dtype=dtype, device=device)
+        if sigma.dim() == 1:
+            sigma = torch.diag(sigma)
+        if sigma.shape != (self.m, self.m):
+            raise ValueError(f"sigma: expected shape ({self.m}, {self.m}) or ({self.m},), got {tuple(sigma.shape)}")
+        t, w = gauss_legendre_panels(self.T, 1, order=max(8, max(self.degree) + 1), dtype=dtype, device=device)
+        phi = self.features(t)
+        F = (phi * w[:, None]).T @ phi
+        own = torch.as_tensor(self.owner, device=device)
+        return sigma[own][:, own] * F
+
+    def __repr__(self) -> str:
+        return f"LegendreBasis(m={self.m}, degree={self.degree}, T={self.T:g})"
+
+
+class PiecewiseConstantBasis(ControlBasis):
+    """Per control: ``N`` equal pieces on ``[0, T]``, ``u_i(t) = c_{i,k}`` on piece ``k``.
+
+    Piece ``k`` is ``[k T/N, (k+1) T/N)`` (the last one includes ``T``); a time
+    within ``1e-9`` of a piece boundary (relative to the piece length) counts
+    as the later piece, so that fixed-step integrators whose grid contains
+    the boundaries switch exactly there.  Align the boundaries with the step
+    grid (``T / (N dt)`` integer) for an accurate rollout.  The Gram matrix
+    is ``T/N`` times the identity pattern; :meth:`quadrature_panels` puts one
+    Gauss panel per piece (nodes strictly inside), which makes it exact.
+    """
+
+    def __init__(self, m: int, pieces: int, *, T: float):
+        self.m = int(m)
+        if not (isinstance(pieces, int) and pieces >= 1):
+            raise ValueError(f"pieces: expected an integer >= 1, got {pieces!r}")
+        self.pieces = pieces
+        self.T = _check_horizon(T)
+        self.owner = tuple(i for i in range(self.m) for _ in range(pieces))
+
+    def piece_index(self, t: torch.Tensor) -> torch.Tensor:
+        """Index ``k`` of the piece holding ``t`` (long, same shape)."""
+        k = torch.floor(t * (self.pieces / self.T) + 1e-9)
+        return k.clamp(0, self.pieces - 1).long()
+
+    def features(self, t: torch.Tensor) -> torch.Tensor:
+        oh = torch.nn.functional.one_hot(self.piece_index(t), self.pieces).to(t.dtype)
+        return oh.repeat(*([1] * t.dim()), self.m)
+
+    def quadrature_panels(self, T: float) -> int:
+        if float(T) != self.T:
+            raise ValueError(f"T: the piecewise-constant basis is defined on [0, {self.T:g}], got T = {T}")
+        return self.pieces
+
+    def __repr__(self) -> str:
+        return f"PiecewiseConstantBasis(m={self.m}, pieces={self.pieces}, T={self.T:g})"

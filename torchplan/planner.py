@@ -33,7 +33,7 @@ from .systems.base import AffineSystem
 from .tasks import Task, TaskContext
 from .validation import as_batched, batch_size_of, check_finite_rows, check_positive, infer_dtype_device
 
-__all__ = ["PlannerSettings", "plan", "priority_update"]
+__all__ = ["PlannerSettings", "plan", "priority_update", "metric_inverse"]
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,11 @@ class PlannerSettings:
     improving in the primary task's null space (0: stop at once, the
     paper's rule).  Such a sample ends ``converged`` if ``||e_1|| <= tol``
     after its last update; ``iterations`` counts every update.
+    metric: ``None`` (Euclidean, the paper's algorithm) or an SPD ``W``
+    ``(d, d)`` on ``lam``; every task then uses the weighted pseudo-inverse
+    ``J#_W = W^{-1} J^T (J W^{-1} J^T)^{-1}`` and the ``W``-orthogonal
+    projectors ``P = I - J#_W J``.  The paper's inner product
+    ``<u1, u2> = int u1^T R u2 dt`` gives ``W = basis.gram(R, T)``.
     """
 
     gains: Sequence[float] | torch.Tensor = (0.08, 0.04)
@@ -62,6 +67,7 @@ class PlannerSettings:
     rcond: float | None = None
     history: bool = False
     extra_iterations: int = 0
+    metric: torch.Tensor | None = None
 
     def __post_init__(self):
         check_positive("tol", self.tol)
@@ -72,21 +78,40 @@ class PlannerSettings:
         if self.jacobian not in JACOBIAN_METHODS:
             raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
         check_positive("damping", self.damping, allow_zero=True)
+        if self.metric is not None:
+            metric_inverse(self.metric)  # validates
 
 
-def priority_update(evals, gains: torch.Tensor, *, damping: float = 0.0, rcond=None):
+def metric_inverse(W) -> torch.Tensor:
+    """``W^{-1}`` of an SPD metric ``W (d, d)`` (Cholesky); ``ValueError`` otherwise."""
+    W = torch.as_tensor(W)
+    if W.dim() != 2 or W.shape[0] != W.shape[1]:
+        raise ValueError(f"metric: expected a square (d, d) matrix, got shape {tuple(W.shape)}")
+    if not torch.isfinite(W).all() or not ((W - W.T).abs().max() <= 1e-10 * W.abs().max()):
+        raise ValueError("metric: must be finite and symmetric (e.g. W = basis.gram(R, T) with R SPD)")
+    W = 0.5 * (W + W.T)
+    Lc, info = torch.linalg.cholesky_ex(W)
+    if int(info) != 0:
+        raise ValueError("metric: not positive definite; use an SPD W such as basis.gram(R, T) with R positive definite")
+    return torch.cholesky_inverse(Lc)
+
+
+def priority_update(evals, gains: torch.Tensor, *, damping: float = 0.0, rcond=None, metric=None):
     """``sum_i gamma_i (P_0 ... P_{i-1}) J_i# e_i`` for one set of task evaluations.
 
     ``evals``: list of :class:`~torchplan.tasks.TaskEval` (batch ``B``);
-    ``gains``: ``(B, l)``.  Returns ``(step (B, d), primary_singular (B,))``.
+    ``gains``: ``(B, l)``; ``metric``: ``None`` (Euclidean) or SPD ``W (d, d)``
+    (weighted pseudo-inverses ``J#_W`` and projectors ``I - J#_W J``).
+    Returns ``(step (B, d), primary_singular (B,))``.
     """
     J1 = evals[0].jacobian
     B, _, d = J1.shape
     step = torch.zeros(B, d, dtype=J1.dtype, device=J1.device)
     P = None  # product P_0 ... P_{i-1}; None means identity
     primary_singular = None
+    kw = {} if metric is None else dict(metric_inv=metric_inverse(torch.as_tensor(metric, dtype=J1.dtype, device=J1.device)))
     for i, ev in enumerate(evals):
-        Jp, singular = pinv(ev.jacobian, damping=damping, rcond=rcond)
+        Jp, singular = pinv(ev.jacobian, damping=damping, rcond=rcond, **kw)
         if i == 0:
             primary_singular = singular
         term = (Jp @ ev.error.unsqueeze(-1)).squeeze(-1)  # (B, d)
@@ -163,6 +188,9 @@ def plan(
     if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
         raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
     x0, lam, T, gains, dtype, device, B = _check_inputs(system, basis, tasks, x0, lam0, T, gains)
+    if settings.metric is not None and tuple(torch.as_tensor(settings.metric).shape) != (basis.d, basis.d):
+        raise ValueError(f"metric: expected shape ({basis.d}, {basis.d}) for a basis with d = {basis.d}, "
+                         f"got {tuple(torch.as_tensor(settings.metric).shape)}")
     tasks = [t.bind(B, dtype=dtype, device=device) for t in tasks]
     sizes = [t.size(system, basis) for t in tasks]
     t_start = time.perf_counter()
@@ -226,7 +254,8 @@ def plan(
             active = active[keep]
             continue
         sub = [type(ev)(value=ev.value[keep], error=ev.error[keep], jacobian=ev.jacobian[keep]) for ev in evals]
-        step, singular = priority_update(sub, gains[active[keep]], damping=settings.damping, rcond=settings.rcond)
+        step, singular = priority_update(sub, gains[active[keep]], damping=settings.damping, rcond=settings.rcond,
+                                         metric=settings.metric)
         idx = active[keep]
         status[idx[singular]] = int(Status.SINGULAR)
         go = ~singular

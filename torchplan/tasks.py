@@ -21,7 +21,8 @@ from .basis import ControlBasis
 from .rollout import Integrator, Trajectory, rollout
 from .systems.base import AffineSystem
 
-__all__ = ["TaskContext", "TaskEval", "Task", "EndpointTask", "ControlEnergyTask", "FunctionTask"]
+__all__ = ["TaskContext", "TaskEval", "Task", "EndpointTask", "ControlEnergyTask", "FunctionTask",
+           "ControlBoundTask", "ObstacleTask", "trapezoid_weights"]
 
 
 @dataclass
@@ -177,3 +178,134 @@ class FunctionTask(Task):
                 rows.append(torch.zeros_like(lg) if g is None else g)
         val = val.detach()
         return TaskEval(value=val, error=val - self.rows(self._target, ctx), jacobian=torch.stack(rows, dim=1))
+
+
+# --- issue 7: inequality tasks as smooth zero-iff-satisfied penalties ---------
+
+
+def trapezoid_weights(t: torch.Tensor) -> torch.Tensor:
+    """Trapezoid-rule weights ``(K,)`` on an increasing grid ``t (K,)``."""
+    dt = t[1:] - t[:-1]
+    w = torch.zeros_like(t)
+    w[:-1] += 0.5 * dt
+    w[1:] += 0.5 * dt
+    return w
+
+
+class ControlBoundTask(Task):
+    """Keep control ``index`` inside ``[lower, upper]`` over ``[0, T]``.
+
+    Value (``s = 1``), target 0::
+
+        K(lam) = int_0^T  max(u_i - upper, 0)^2 + max(lower - u_i, 0)^2  dt
+
+    by the trapezoid rule on ``samples`` equally spaced times (so the check
+    is on that grid: choose ``samples`` fine enough for the basis).  ``K`` is
+    ``C^1``, zero iff ``lower <= u_i(t_k) <= upper`` on every grid time, and
+    positive otherwise.  ``J = dK/dlam (B, 1, d)`` comes by autograd through
+    ``u = Psi lam`` only (no rollout), so the task costs microseconds.
+
+    Inside the bounds ``K = 0`` *and* ``J = 0``: the Gram matrix ``J J^T`` is
+    singular, :func:`~torchplan.linalg.pinv` returns ``J# = 0`` and the
+    projector ``I - J# J = I``; the planner then treats the task as absent
+    for that sample (lower-priority tasks act in the null space of the
+    higher ones only).  The task cannot be the primary task for that reason.
+    """
+
+    name = "bound"
+
+    def __init__(self, index: int, lower: float = -float("inf"), upper: float = float("inf"), *,
+                 samples: int = 3001, name: str | None = None):
+        if not (lower < upper):
+            raise ValueError(f"lower/upper: need lower < upper, got lower={lower}, upper={upper}")
+        if not (isinstance(samples, int) and samples >= 2):
+            raise ValueError(f"samples: need an integer >= 2, got {samples!r}")
+        self.index = int(index)
+        self.lower = float(lower)
+        self.upper = float(upper)
+        self.samples = samples
+        if name is not None:
+            self.name = name
+        self._cache: dict = {}
+
+    def size(self, system, basis):
+        if not -basis.m <= self.index < basis.m:
+            raise ValueError(f"index: control {self.index} does not exist, the basis has m = {basis.m} controls")
+        return 1
+
+    def _grid(self, basis: ControlBasis, T: float, *, dtype, device):
+        key = (id(basis), float(T), dtype, str(device))
+        if key not in self._cache:
+            t = torch.linspace(0.0, float(T), self.samples, dtype=dtype, device=device)
+            self._cache[key] = (basis.psi(t)[:, self.index, :], trapezoid_weights(t))  # (K, d), (K,)
+        return self._cache[key]
+
+    def excess(self, u: torch.Tensor) -> torch.Tensor:
+        """``max(u - upper, 0) - max(lower - u, 0)``, the signed violation (same shape)."""
+        return torch.clamp(u - self.upper, min=0.0) - torch.clamp(self.lower - u, min=0.0)
+
+    def value(self, basis: ControlBasis, lam: torch.Tensor, T: float) -> torch.Tensor:
+        """``K(lam)`` of shape ``(B,)`` (differentiable)."""
+        Phi, w = self._grid(basis, T, dtype=lam.dtype, device=lam.device)
+        u = lam @ Phi.T  # (B, K)
+        return (self.excess(u) ** 2 * w).sum(dim=1)
+
+    def evaluate(self, ctx):
+        with torch.enable_grad():
+            lg = ctx.lam.detach().requires_grad_(True)
+            K = self.value(ctx.basis, lg, ctx.T)
+            (g,) = torch.autograd.grad(K.sum(), lg)
+        K = K.detach().unsqueeze(1)
+        return TaskEval(value=K, error=K, jacobian=g.unsqueeze(1))
+
+
+class ObstacleTask(FunctionTask):
+    """Keep the route a ``clearance`` away from circular obstacles.
+
+    ``centers (J, 2)``, ``radii (J,)`` in the units of the position
+    coordinates ``position`` (state indices; ``(0, 1)`` is ``(n, e)`` for the
+    ship, ``(x, y)`` for the hovercraft and the unicycle).  With the
+    trajectory sampled on ``times`` (differentiable rollout; ``0`` and ``T``
+    are added), the value (``s = 1``, target 0) is::
+
+        K = int_0^T sum_j max(radii_j + clearance - |p(t) - c_j|, 0)^2 dt
+
+    (trapezoid rule on the grid).  ``K = 0`` iff every sampled position keeps
+    the clearance; between grid times it is not checked, so take the grid
+    finer than ``clearance / speed``.  The Jacobian comes by reverse-mode
+    autograd through the rollout (:class:`FunctionTask`); as for
+    :class:`ControlBoundTask`, ``K = 0`` gives ``J = 0`` and the planner skips
+    the task at that sample.
+    """
+
+    def __init__(self, centers, radii, clearance: float = 0.0, times=None, *,
+                 position: tuple[int, int] = (0, 1), name: str = "obstacle"):
+        c = torch.as_tensor(centers, dtype=torch.float64)
+        c = c.unsqueeze(0) if c.dim() == 1 else c
+        r = torch.as_tensor(radii, dtype=torch.float64).flatten()
+        if c.dim() != 2 or c.shape[1] != 2:
+            raise ValueError(f"centers: expected shape (J, 2), got {tuple(c.shape)}")
+        if r.numel() == 1 and c.shape[0] > 1:
+            r = r.expand(c.shape[0]).clone()
+        if r.shape[0] != c.shape[0] or (r < 0).any():
+            raise ValueError(f"radii: expected {c.shape[0]} non-negative radii, got {r.tolist()}")
+        if not clearance >= 0:
+            raise ValueError(f"clearance: must be >= 0, got {clearance}")
+        if times is None:
+            raise ValueError("times: the obstacle task needs a sampling grid, e.g. torch.linspace(0, T, 301)")
+        self.centers, self.radii, self.clearance = c, r, float(clearance)
+        self.position = tuple(int(i) for i in position)
+        super().__init__(self._penetration, 1, times=times, name=name)
+
+    def distances(self, x: torch.Tensor) -> torch.Tensor:
+        """``|p - c_j|`` for states ``x (..., n)``: shape ``(..., J)``."""
+        p = x[..., list(self.position)]
+        c = self.centers.to(dtype=x.dtype, device=x.device)
+        d2 = ((p.unsqueeze(-2) - c) ** 2).sum(-1)
+        return torch.sqrt(d2 + 1e-24)
+
+    def _penetration(self, lam, tr: Trajectory) -> torch.Tensor:
+        r = self.radii.to(dtype=tr.x.dtype, device=tr.x.device)
+        pen = torch.clamp(r + self.clearance - self.distances(tr.x), min=0.0)  # (B, K, J)
+        w = trapezoid_weights(tr.times)
+        return ((pen**2).sum(-1) * w).sum(-1)

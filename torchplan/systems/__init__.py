@@ -1,6 +1,7 @@
 """Control systems: the abstract :class:`AffineSystem` and concrete models."""
 from .base import AffineSystem
+from .hovercraft import Hovercraft, HovercraftParameters
 from .ship import VARIANTS, ContainerShip, ShipParameters
 from .unicycle import Unicycle
 
-__all__ = ["AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "VARIANTS"]
+__all__ = ["AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "VARIANTS", "Hovercraft", "HovercraftParameters"]

@@ -1,0 +1,57 @@
+"""Small helpers shared by the issue-7 experiment scripts (not part of the package)."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+
+import torch
+
+RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results")
+FIGURES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "figures")
+
+
+def setup(threads: int = 1) -> None:
+    torch.set_num_threads(threads)
+    os.makedirs(RESULTS, exist_ok=True)
+    os.makedirs(FIGURES, exist_ok=True)
+
+
+def to_jsonable(obj):
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu().tolist()
+    if isinstance(obj, dict):
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_jsonable(v) for v in obj]
+    if isinstance(obj, float) and obj != obj:
+        return None
+    return obj
+
+
+def write_json(name: str, data) -> str:
+    """Write ``results/<name>.json`` atomically (temp file + rename)."""
+    path = os.path.join(RESULTS, name + ".json")
+    fd, tmp = tempfile.mkstemp(dir=RESULTS, suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        json.dump(to_jsonable(data), fh, indent=1)
+    os.replace(tmp, path)
+    return path
+
+
+def save_figure(fig, name: str) -> str:
+    """Save ``docs/figures/<name>.png`` atomically at a modest dpi (< 300 KB)."""
+    path = os.path.join(FIGURES, name + ".png")
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=90, bbox_inches="tight")
+    os.replace(tmp, path)
+    return path
+
+
+def pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt

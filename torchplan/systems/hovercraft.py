@@ -1,0 +1,130 @@
+"""An underactuated planar hovercraft / surface vessel with drift (issue 7).
+
+State ``x = (x, y, psi, u, v, r)``: position [m] in the earth frame, heading
+[rad], body surge and sway velocities [m/s] and yaw rate [rad/s].  Controls
+``(tau_u, tau_r)``: surge force and yaw torque; there is *no sway actuator*.
+The standard underactuated surface-vessel model (diagonal inertia, linear
+damping, e.g. Pettersen & Egeland's form)::
+
+    x'   = u cos psi - v sin psi
+    y'   = u sin psi + v cos psi
+    psi' = r
+    m11 u' =  m22 v r - d11 u + tau_u
+    m22 v' = -m11 u r - d22 v
+    m33 r' = (m11 - m22) u v - d33 r + tau_r
+
+Sway is driven only through the Coriolis coupling ``-m11 u r``, so the
+system is underactuated with drift (``f != 0``).  Output: ``"pose"``
+``y = (x, y, psi)`` (default, r = 3) or ``"position"`` ``y = (x, y)`` (r = 2).
+At rest (``u = v = r = 0``) with zero control the linearisation has no path
+from the controls to sway, so the end-point Jacobian is rank deficient there;
+start from a moving state or non-zero controls.  For a hovercraft
+``m11 = m22`` (no added mass) and the ``u v`` term in the yaw equation
+vanishes; the defaults keep a small difference so that it is exercised.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .base import AffineSystem
+
+__all__ = ["Hovercraft", "HovercraftParameters"]
+
+
+@dataclass(frozen=True)
+class HovercraftParameters:
+    """Inertia and linear damping (SI-like units, unit-mass scale; illustrative values)."""
+
+    m11: float = 1.0
+    m22: float = 1.2
+    m33: float = 0.2
+    d11: float = 0.2
+    d22: float = 0.5
+    d33: float = 0.3
+
+    def __post_init__(self):
+        for k, v in vars(self).items():
+            if not v > 0:
+                raise ValueError(f"{k}: must be positive, got {v}")
+
+
+class Hovercraft(AffineSystem):
+    """Batched 3-DOF underactuated hovercraft; see the module docstring.
+
+    Parameters
+    ----------
+    params: :class:`HovercraftParameters`.
+    output: ``"pose"`` (``(x, y, psi)``) or ``"position"`` (``(x, y)``).
+    """
+
+    n, m = 6, 2
+    state_names = ("x", "y", "psi", "u", "v", "r")
+    control_names = ("tau_u", "tau_r")
+    OUTPUTS = {"pose": (0, 1, 2), "position": (0, 1)}
+
+    def __init__(self, params: HovercraftParameters | None = None, *, output: str = "pose"):
+        if output not in self.OUTPUTS:
+            raise ValueError(f"output: expected one of {sorted(self.OUTPUTS)}, got {output!r}")
+        self.params = params or HovercraftParameters()
+        self.output = output
+        self._out = list(self.OUTPUTS[output])
+        self.r = len(self._out)
+        self.output_names = tuple(self.state_names[i] for i in self._out)
+
+    def __repr__(self) -> str:
+        return f"Hovercraft(output={self.output!r})"
+
+    def f(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.params
+        psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
+        c, s = torch.cos(psi), torch.sin(psi)
+        return torch.stack([
+            u * c - v * s,
+            u * s + v * c,
+            r,
+            (p.m22 * v * r - p.d11 * u) / p.m11,
+            (-p.m11 * u * r - p.d22 * v) / p.m22,
+            ((p.m11 - p.m22) * u * v - p.d33 * r) / p.m33,
+        ], dim=1)
+
+    def G(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.params
+        G = torch.zeros(x.shape[0], 6, 2, dtype=x.dtype, device=x.device)
+        G[:, 3, 0] = 1.0 / p.m11
+        G[:, 5, 1] = 1.0 / p.m33
+        return G
+
+    def h(self, x: torch.Tensor) -> torch.Tensor:
+        return x[:, self._out]
+
+    def dynamics(self, x: torch.Tensor, u_ctl: torch.Tensor) -> torch.Tensor:
+        p = self.params
+        F = self.f(x)
+        return F + torch.stack([torch.zeros_like(x[:, 0])] * 3
+                               + [u_ctl[:, 0] / p.m11, torch.zeros_like(x[:, 0]), u_ctl[:, 1] / p.m33], dim=1)
+
+    def linearize(self, x: torch.Tensor, u_ctl: torch.Tensor):
+        """Closed form of ``F = f + G u``, ``A = dF/dx`` and ``G``."""
+        p = self.params
+        psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
+        c, s = torch.cos(psi), torch.sin(psi)
+        z, o = torch.zeros_like(u), torch.ones_like(u)
+        F = self.dynamics(x, u_ctl)
+        a, b, k = p.m22 / p.m11, p.m11 / p.m22, (p.m11 - p.m22) / p.m33
+        A = torch.stack([
+            z, z, -u * s - v * c, c, -s, z,
+            z, z, u * c - v * s, s, c, z,
+            z, z, z, z, z, o,
+            z, z, z, -p.d11 / p.m11 * o, a * r, a * v,
+            z, z, z, -b * r, -p.d22 / p.m22 * o, -b * u,
+            z, z, z, k * v, k * u, -p.d33 / p.m33 * o,
+        ], dim=1).view(-1, 6, 6)
+        return F, A, self.G(x)
+
+    def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
+        C = torch.zeros(x.shape[0], self.r, 6, dtype=x.dtype, device=x.device)
+        for i, j in enumerate(self._out):
+            C[:, i, j] = 1.0
+        return C
