@@ -26,14 +26,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
     ap.add_argument("--max-iter", type=int, default=1500)
+    ap.add_argument("--dt", type=float, default=5.0, help="RK4 step [s] (paper case: 2 s; 5 s moves the end point by ~4e-5 m)")
     args = ap.parse_args()
     setup()
     rows = []
     for variant in args.variants:
-        prob = paper_problem(variant)
+        prob = paper_problem(variant, settings=tp.PlannerSettings(integrator=tp.Integrator(step_size=args.dt)))
         W = prob.basis.gram([1.0 / GAMMA_REF**2, 1.0 / DELTA_REF**2], prob.T)
         t0 = time.perf_counter()
-        res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64),
+        res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, settings=prob.settings, gains=torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64),
                          max_iter=args.max_iter, metric=W, history=True)
         wt = time.perf_counter() - t0
         m = prob.metrics(res.lam)

@@ -1,0 +1,154 @@
+"""Tables (markdown, stdout) and the rudder figure for docs/beyond_the_paper.md from results/*.json.
+
+    PYTHONPATH=$PWD python experiments/beyond_report.py > /tmp/tables.md
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import torch
+
+from _common import RESULTS, pyplot, save_figure
+import torchplan as tp
+from torchplan.problems import PAPER, paper_problem
+
+
+def load(name):
+    p = os.path.join(RESULTS, name + ".json")
+    if not os.path.exists(p):
+        return None
+    with open(p) as fh:
+        return json.load(fh)
+
+
+def fmt(x, spec=".4g"):
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def rudder():
+    rb = load("rudder_bound")
+    if not rb:
+        return
+    print(f"\n### Rudder bound (dt = {rb.get('dt', 5.0)} s, bound gain {rb['bound_gain']})\n")
+    print("| variant | stack | status | iterations | first ||e1||<=1e-6 at | max abs delta [rad] | time outside 0.175 | bound task K [rad^2 s] | rudder energy | thrust [N] | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rb["rows"]:
+        print(f"| {r['variant']} | {r['stack']} | {r['status']} | {r['iterations']} | {fmt(r.get('first_converged_iteration'))} | "
+              f"{r['max_abs_rudder']:.4f} | {100 * r['fraction_outside']:.1f} % | {fmt(r.get('bound_value'), '.3g')} | "
+              f"{r['energy']:.4f} | {r['thrust']:.1f} | {r['wall_time']:.0f} |")
+    plt = pyplot()
+    variants = sorted({r["variant"] for r in rb["rows"]})
+    fig, axes = plt.subplots(1, len(variants), figsize=(5 * len(variants), 3.4), squeeze=False)
+    t = torch.linspace(0, PAPER["T"], 1501, dtype=torch.float64)
+    for ax, v in zip(axes[0], variants):
+        basis = paper_problem(v).basis
+        for r in rb["rows"]:
+            if r["variant"] == v:
+                u = basis.controls(torch.tensor([r["lam"]], dtype=torch.float64), t)[0, :, 1]
+                ax.plot(t.numpy(), u.numpy(), label=r["stack"])
+        for s in (1, -1):
+            ax.axhline(s * PAPER["rudder_bound"], color="k", ls=":", lw=0.8)
+        ax.set_title(f"variant {v}")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("delta [rad]")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, "rudder_bound")
+
+
+def metric():
+    m, rb = load("metric"), load("rudder_bound")
+    if not m:
+        return
+    print("\n### Metric W = gram(R, T), R = diag(1/(3e5 N)^2, 1/(0.175 rad)^2)\n")
+    print("| variant | mode | metric | status | iterations | thrust [N] | thrust change [N] | max abs delta | rudder energy |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    if rb:
+        rows += [dict(r, mode=r["stack"], metric="Euclidean") for r in rb["rows"] if r["stack"] in ("single", "priority")]
+    rows += m["rows"]
+    rows.sort(key=lambda r: (r["variant"], r["mode"], r["metric"]))
+    for r in rows:
+        print(f"| {r['variant']} | {r['mode']} | {r['metric']} | {r['status']} | {r['iterations']} | {r['thrust']:.1f} | "
+              f"{r['thrust'] - PAPER['lam0'][0]:+.1f} | {r['max_abs_rudder']:.4f} | {r['energy']:.4f} |")
+
+
+def obstacle():
+    for name in ("obstacle", "obstacle_straight"):
+        o = load(name)
+        if not o:
+            continue
+        print(f"\n### {name} (variant {o['variant']}, dt = {o['dt']} s, centres {[[round(c, 1) for c in cc] for cc in o['centers']]}, r = {o['radius']} m, clearance {o['clearance']} m)\n")
+        print("| stack | status | iterations | min distance to obstacle edge [m] | obstacle task K [m^2 s] | rudder energy | max abs delta | thrust [N] |")
+        print("|---|---|---|---|---|---|---|---|")
+        b, s = o["baseline"], o["obstacle"]
+        print(f"| end point > energy | converged | {b['iterations']} | {b['min_clearance']:.1f} | – | {b['energy']:.4f} | {b['max_abs_rudder']:.4f} | {b['thrust']:.1f} |")
+        print(f"| end point > obstacle > energy | {s['status']} | {s['iterations']} | {s['min_clearance']:.1f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['max_abs_rudder']:.4f} | {s['thrust']:.1f} |")
+
+
+def hover():
+    h = load("hovercraft_mc")
+    if not h:
+        return
+    print(f"\n### Hovercraft Monte Carlo (N = {h['N']}, T = {h['T']} s, dt = {h['dt']} s, batch wall {h['wall_time']:.0f} s)\n")
+    print("| mode | converged | median iterations | max iterations | median energy / energy of lam* |")
+    print("|---|---|---|---|---|")
+    for mode, r in h["modes"].items():
+        print(f"| {mode} | {r['converged']}/{h['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | {fmt(r['energy_ratio_median'], '.3f')} |")
+
+
+def bases():
+    b = load("bases")
+    if not b:
+        return
+    print(f"\n### Bases (hovercraft, T = {b['T']} s, dt = {b['dt']} s, single-task gain {b['gain']})\n")
+    print("| basis | size | d | converged | median iterations | max iterations | median contraction per iteration | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in b["rows"]:
+        print(f"| {r['basis']} | {r['size']} | {r['d']} | {r['converged']}/{r['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | "
+              f"{fmt(r['rate_median'], '.3f')} | {r['wall_time']:.0f} |")
+
+
+def gap():
+    p = load("optimality_gap_paper")
+    if p:
+        print(f"\n### Optimality gap, paper case (dt = {p['dt']} s)\n")
+        print("| variant | mode | task-priority energy | best IPOPT energy | gap | IPOPT starts converged | IPOPT wall (all starts) [s] | CasADi vs torch end point |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in p["paper"]:
+            ok = sum(1 for x in r["ipopt_runs"] if x["success"])
+            wt = sum(x["wall_time"] for x in r["ipopt_runs"])
+            print(f"| {r['variant']} | {r['mode']} | {r['tp_energy']:.5f} | {fmt(r['ipopt_energy'], '.5f')} | "
+                  f"{fmt(100 * r['gap'] if r['gap'] is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
+    g = load("optimality_gap")
+    if g and g.get("random"):
+        R = g["random"]
+        gaps = np.array([r["gap"] for r in R if r["gap"] is not None])
+        conv = sum(r["tp_status"] == "converged" for r in R)
+        ip_ok = sum(r["ipopt_best"] is not None for r in R)
+        ip_t = np.array([sum(x["wall_time"] for x in r["ipopt_runs"]) for r in R])
+        ip_t1 = np.array([x["wall_time"] for r in R for x in r["ipopt_runs"]])
+        print(f"\n### Optimality gap, {len(R)} random reachable ship problems (T = {g.get('random_T')} s, dt = {g['dt']} s)\n")
+        print(f"task priority converged: {conv}/{len(R)}; IPOPT feasible optimum found: {ip_ok}/{len(R)}; "
+              f"task-priority batch wall time {R[0]['tp_wall_time_batch']:.1f} s for all {len(R)}.\n")
+        if gaps.size:
+            q = np.quantile(gaps, [0, 0.1, 0.5, 0.9, 1.0]) * 100
+            print("| gap quantile | min | 10 % | median | 90 % | max | share with gap < 1 % |")
+            print("|---|---|---|---|---|---|---|")
+            print("| (E_tp - E_ipopt)/E_ipopt | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gaps < 0.01):.0f} % |")
+        print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
+
+
+if __name__ == "__main__":
+    rudder()
+    metric()
+    obstacle()
+    hover()
+    bases()
+    gap()

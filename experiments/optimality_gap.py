@@ -1,0 +1,267 @@
+"""Issue 7.6: how far is the task-priority plan from the minimum-energy plan?
+
+Solves, with CasADi + IPOPT (optional dependency, ``pip install casadi``)::
+
+    min_lam  1/2 lam^T Q lam   s.t.   h(x_N(lam)) = y_d
+
+where ``x_N`` is the *same* discretised end-point map as the planner uses:
+same basis (controls evaluated at the four stage times of every step from
+the torch basis), same 3/8-rule RK4 as torchdiffeq's ``"rk4"``, same step.
+The problem is non-convex, so IPOPT runs from several starts and the best
+converged, feasible energy is kept.  The gap is
+``(E_task_priority - E_ipopt) / E_ipopt``.
+
+Results: ``results/optimality_gap_paper.json`` (paper case) and
+``results/optimality_gap.json`` (random problems), figure
+``docs/figures/optimality_gap.png``.
+
+Cases: the paper case (both variants; the task-priority plans are read from
+``results/rudder_bound.json`` when it has the same ``dt``, else solved here)
+and ``--random N`` reachable ship problems with horizon ``--random-T``.
+
+    PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/optimality_gap.py --random 50
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+
+import numpy as np
+import torch
+
+from _common import RESULTS, pyplot, save_figure, setup, write_json
+import torchplan as tp
+from torchplan.problems import PAPER, paper_problem
+
+
+def casadi_ship_rhs(ship: tp.ContainerShip):
+    """``x' = f(x) + G(x) u`` of :meth:`ContainerShip.dynamics` as a CasADi function of ``(x, u)``."""
+    import casadi as ca
+
+    c = ship._c
+    x = ca.SX.sym("x", 6)
+    u_ = ca.SX.sym("u", 2)
+    phi, u, v, r = x[2], x[3], x[4], x[5]
+    U2 = u * u + v * v
+    U = ca.sqrt(U2)
+    dx = ca.vertcat(
+        u * ca.cos(phi) - v * ca.sin(phi), u * ca.sin(phi) + v * ca.cos(phi), r,
+        c["uu"] * ca.fabs(u) * u + c["uvr"] * v * r + c["uG"] * u_[0],
+        U * (c["vv"] * v + c["vr"] * r) + c["vur"] * u * r + c["vd"] * U2 * u_[1],
+        U * (c["rv"] * v + c["rr"] * r) + c["rd"] * U2 * u_[1],
+    )
+    return ca.Function("rhs", [x, u_], [dx])
+
+
+def stage_psi(basis: tp.ControlBasis, T: float, dt: float) -> np.ndarray:
+    """``Psi`` at the RK4 (3/8 rule) stage times ``t0, t0+dt/3, t0+2dt/3, t1`` of each step: ``(N, 4, m, d)``.
+
+    The grid is torchdiffeq's: ``t_k = k dt``, last point ``T``.
+    """
+    N = int(round(T / dt))
+    if abs(N * dt - T) > 1e-9 * T:
+        raise ValueError(f"dt: T / dt must be an integer, got T={T}, dt={dt}")
+    t0 = torch.arange(N, dtype=torch.float64) * dt
+    t1 = torch.cat([t0[1:], torch.tensor([T], dtype=torch.float64)])
+    h = t1 - t0
+    ts = torch.stack([t0, t0 + h / 3.0, t0 + h * (2.0 / 3.0), t1], dim=1)  # (N, 4)
+    return basis.psi(ts).numpy(), h.numpy()
+
+
+def casadi_endpoint(ship, basis, x0, T, dt):
+    """CasADi function ``lam -> h(x_N)`` (MX, one step function folded ``N`` times)."""
+    import casadi as ca
+
+    rhs = casadi_ship_rhs(ship)
+    n, m, d = 6, 2, basis.d
+    Psi, h = stage_psi(basis, T, dt)
+    N = Psi.shape[0]
+    xk = ca.SX.sym("x", n)
+    uk = ca.SX.sym("u", 4 * m)
+    hk = ca.SX.sym("h")
+    U = [uk[m * j: m * (j + 1)] for j in range(4)]
+    k1 = rhs(xk, U[0])
+    k2 = rhs(xk + hk * k1 / 3.0, U[1])
+    k3 = rhs(xk + hk * (k2 - k1 / 3.0), U[2])
+    k4 = rhs(xk + hk * (k1 - k2 + k3), U[3])
+    step = ca.Function("step", [xk, ca.vertcat(uk, hk)], [xk + (k1 + 3.0 * (k2 + k3) + k4) * hk * 0.125])
+    F = step.mapaccum("F", N)
+    lam = ca.MX.sym("lam", d)
+    Abig = Psi.reshape(N * 4 * m, d)  # row k*4m + 4-stage*m ... (step slowest)
+    Umat = ca.reshape(ca.mtimes(ca.DM(Abig), lam), 4 * m, N)
+    X = F(ca.DM(np.asarray(x0, dtype=float)), ca.vertcat(Umat, ca.DM(h).T))
+    return ca.Function("endpoint", [lam], [X[:3, -1]]), lam
+
+
+def ipopt_min_energy(ship, basis, x0, T, dt, target, Q, starts, scale, *, max_iter=500):
+    """Best of IPOPT runs from ``starts (S, d)``; returns dict with per-start records."""
+    import casadi as ca
+
+    endpoint, _ = casadi_endpoint(ship, basis, x0, T, dt)
+    d = basis.d
+    z = ca.MX.sym("z", d)
+    lam = z * ca.DM(scale)
+    f = 0.5 * ca.mtimes([lam.T, ca.DM(Q), lam])
+    g = endpoint(lam) - ca.DM(np.asarray(target, dtype=float))
+    solver = ca.nlpsol("S", "ipopt", {"x": z, "f": f, "g": g},
+                       {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10,
+                        "ipopt.constr_viol_tol": 1e-8, "ipopt.max_iter": max_iter})
+    recs = []
+    for s in starts:
+        t0 = time.perf_counter()
+        sol = solver(x0=np.asarray(s) / scale, lbg=0.0, ubg=0.0)
+        wt = time.perf_counter() - t0
+        st = solver.stats()
+        lam_opt = np.asarray(sol["x"]).flatten() * scale
+        viol = float(np.abs(np.asarray(sol["g"])).max())
+        recs.append(dict(start=list(map(float, s)), lam=lam_opt.tolist(), energy=float(sol["f"]), viol=viol,
+                         success=bool(st["success"]), status=st["return_status"], iterations=int(st["iter_count"]),
+                         wall_time=wt))
+    ok = [r for r in recs if r["success"] and r["viol"] <= 1e-6]
+    best = min(ok, key=lambda r: r["energy"]) if ok else None
+    return dict(runs=recs, best=best)
+
+
+def check_discretisation(ship, basis, x0, T, dt, lam):
+    """Max |CasADi end point - torch end point| at ``lam`` (should be rounding)."""
+    endpoint, _ = casadi_endpoint(ship, basis, x0, T, dt)
+    y_ca = np.asarray(endpoint(np.asarray(lam, dtype=float))).flatten()
+    y_t = tp.endpoint_map(ship, basis, torch.tensor([x0], dtype=torch.float64), torch.tensor([lam], dtype=torch.float64),
+                          T, integrator=tp.Integrator(step_size=dt))[0].numpy()
+    return float(np.abs(y_ca - y_t).max())
+
+
+def paper_cases(args, Qs):
+    rows = []
+    cached = {}
+    path = os.path.join(RESULTS, "rudder_bound.json")
+    if os.path.exists(path):
+        with open(path) as fh:
+            rb = json.load(fh)
+        if rb.get("dt", 5.0) == args.dt:  # rudder_bound.py default dt = 5 s
+            for r in rb["rows"]:
+                cached[(r["variant"], r["stack"])] = r
+    rng = np.random.default_rng(0)
+    for variant in args.variants:
+        prob = paper_problem(variant)
+        ship, basis, T = prob.system, prob.basis, prob.T
+        Q = basis.gram(prob.sigma, T).numpy()
+        tp_rows = {}
+        for mode in ("single", "priority"):
+            if (variant, mode) in cached:
+                c = cached[(variant, mode)]
+                tp_rows[mode] = dict(lam=c["lam"], iterations=c["iterations"], wall_time=c["wall_time"], status=c["status"],
+                                     source="rudder_bound.json")
+        if len(tp_rows) < 2:
+            t0 = time.perf_counter()
+            res = tp.plan(ship, basis, prob.tasks("priority"), prob.x0, prob.lam0, T,
+                          gains=torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64),
+                          integrator=tp.Integrator(step_size=args.dt), max_iter=1500)
+            wt = time.perf_counter() - t0
+            for b, mode in enumerate(("single", "priority")):
+                tp_rows[mode] = dict(lam=res.lam[b].tolist(), iterations=int(res.iterations[b]), wall_time=wt,
+                                     status=tp.Status(int(res.status[b])).name.lower(), source="solved here (batch of 2)")
+        lam0 = np.asarray(PAPER["lam0"], dtype=float)
+        starts = [lam0, np.asarray(tp_rows["single"]["lam"]), np.asarray(tp_rows["priority"]["lam"])]
+        for _ in range(args.starts):
+            starts.append(lam0 + np.array([3e4 * rng.standard_normal(), *(0.2 * rng.standard_normal(4))]))
+        scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
+        disc = check_discretisation(ship, basis, list(PAPER["x0"]), T, args.dt, lam0.tolist())
+        ip = ipopt_min_energy(ship, basis, list(PAPER["x0"]), T, args.dt, PAPER["target"], Q, starts, scale)
+        for mode, r in tp_rows.items():
+            lam = np.asarray(r["lam"])
+            E = float(0.5 * lam @ Q @ lam)
+            Eopt = ip["best"]["energy"] if ip["best"] else float("nan")
+            rows.append(dict(case="paper", variant=variant, mode=mode, tp_energy=E, ipopt_energy=Eopt,
+                             gap=(E - Eopt) / Eopt if ip["best"] else None, tp_iterations=r["iterations"],
+                             tp_wall_time=r["wall_time"], tp_status=r["status"], tp_source=r["source"],
+                             ipopt_best=ip["best"], ipopt_runs=ip["runs"], discretisation_check=disc))
+            print(variant, mode, f"E_tp={E:.5g} E_ipopt={Eopt:.5g} gap={rows[-1]['gap']}", flush=True)
+    return rows
+
+
+def random_cases(args):
+    """``N`` reachable ship problems: targets are end points of random controls ``lam*``."""
+    variant = args.random_variant
+    T, dt = args.random_T, args.dt
+    ship = tp.ContainerShip(variant)
+    basis = tp.ShipBasis.for_horizon(T)
+    g = torch.Generator().manual_seed(7)
+    N = args.random
+    lam_star = torch.tensor(PAPER["lam0"], dtype=torch.float64).repeat(N, 1)
+    lam_star[:, 0] *= 1.0 + 0.1 * torch.randn(N, generator=g, dtype=torch.float64)
+    lam_star[:, 1:] = 0.1 * torch.randn(N, 4, generator=g, dtype=torch.float64)
+    x0 = torch.tensor(PAPER["x0"], dtype=torch.float64)
+    integ = tp.Integrator(step_size=dt)
+    y = tp.endpoint_map(ship, basis, x0.expand(N, -1), lam_star, T, integrator=integ)
+    lam0 = torch.tensor(PAPER["lam0"], dtype=torch.float64)
+    t0 = time.perf_counter()
+    res = tp.plan(ship, basis, [tp.EndpointTask(y), tp.ControlEnergyTask(PAPER["sigma"])], x0, lam0, T,
+                  gains=(0.08, 0.04), integrator=integ, max_iter=args.random_max_iter)
+    wt_tp = time.perf_counter() - t0
+    print(f"task priority: {N} problems in {wt_tp:.1f} s, converged {(res.status == 0).sum().item()}", flush=True)
+    Q = basis.gram(PAPER["sigma"], T).numpy()
+    scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
+    rows = []
+    for i in range(N):
+        lam_tp = res.lam[i].numpy()
+        starts = [lam0.numpy(), lam_star[i].numpy()] + ([lam_tp] if int(res.status[i]) == 0 else [])
+        ip = ipopt_min_energy(ship, basis, x0.tolist(), T, dt, y[i].tolist(), Q, starts, scale)
+        E = float(0.5 * lam_tp @ Q @ lam_tp)
+        Eopt = ip["best"]["energy"] if ip["best"] else float("nan")
+        rows.append(dict(case="random", index=i, variant=variant, T=T, target=y[i].tolist(), lam_star=lam_star[i].tolist(),
+                         tp_status=tp.Status(int(res.status[i])).name.lower(), tp_iterations=int(res.iterations[i]),
+                         tp_energy=E, ipopt_energy=Eopt, gap=(E - Eopt) / Eopt if ip["best"] and int(res.status[i]) == 0 else None,
+                         ipopt_best=ip["best"], ipopt_runs=ip["runs"], tp_wall_time_batch=wt_tp))
+        print(i, rows[-1]["tp_status"], f"E_tp={E:.4g} E_ipopt={Eopt:.4g} gap={rows[-1]['gap']}", flush=True)
+        if (i + 1) % 10 == 0 or i == N - 1:
+            yield rows
+
+
+def plot(rows_paper, rows_random):
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    gaps = np.array([r["gap"] for r in rows_random if r["gap"] is not None])
+    ax = axes[0]
+    if gaps.size:
+        ax.hist(np.clip(gaps, -0.05, None) * 100, bins=30, color="tab:blue")
+    ax.set_xlabel("energy gap (E_tp - E_ipopt) / E_ipopt [%]")
+    ax.set_ylabel("problems")
+    ax.set_title(f"random ship problems (N = {gaps.size} converged)")
+    ax = axes[1]
+    ip_t = [sum(x["wall_time"] for x in r["ipopt_runs"]) for r in rows_random]
+    tp_t = [r["tp_wall_time_batch"] / max(1, len(rows_random)) for r in rows_random]
+    ax.boxplot([tp_t, ip_t], labels=["task priority\n(batch wall / N)", "IPOPT\n(all starts)"])
+    ax.set_yscale("log")
+    ax.set_ylabel("wall time per problem [s]")
+    fig.tight_layout()
+    return fig
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
+    ap.add_argument("--dt", type=float, default=5.0)
+    ap.add_argument("--starts", type=int, default=4, help="random IPOPT starts on the paper case (besides lam0 and the plans)")
+    ap.add_argument("--random", type=int, default=50)
+    ap.add_argument("--random-T", type=float, default=600.0)
+    ap.add_argument("--random-variant", default="son-nomoto")
+    ap.add_argument("--random-max-iter", type=int, default=1500)
+    ap.add_argument("--skip-paper", action="store_true")
+    args = ap.parse_args()
+    setup()
+    rows_paper = [] if args.skip_paper else paper_cases(args, None)
+    if rows_paper:
+        write_json("optimality_gap_paper", dict(dt=args.dt, paper=rows_paper))
+    rows_random = []
+    if args.random:
+        for rows_random in random_cases(args):
+            write_json("optimality_gap", dict(dt=args.dt, random_T=args.random_T, random=rows_random))
+        save_figure(plot(rows_paper, rows_random), "optimality_gap")
+
+
+if __name__ == "__main__":
+    main()
