@@ -24,10 +24,10 @@ import torchplan as tp
 F64 = torch.float64
 
 
-def targets(hc, N, T, dt, seed=5):
+def targets(hc, N, T, dt, seed=5, amp_scale=1.0):
     g = torch.Generator().manual_seed(seed)
     ref = tp.FourierBasis.for_horizon(2, 3, T)
-    amp = torch.tensor([0.3 if o == 0 else 0.06 for o in ref.owner], dtype=F64)
+    amp = amp_scale * torch.tensor([0.3 if o == 0 else 0.06 for o in ref.owner], dtype=F64)
     lam = torch.randn(N, ref.d, dtype=F64, generator=g) * amp
     x0 = torch.zeros(N, 6, dtype=F64)
     x0[:, 3] = 0.5
@@ -39,11 +39,13 @@ def main():
     ap.add_argument("--N", type=int, default=32)
     ap.add_argument("--max-iter", type=int, default=200)
     ap.add_argument("--gain", type=float, default=0.5)
+    ap.add_argument("--amp", type=float, default=1.0, help="scale of the random target-generating controls")
+    ap.add_argument("--name", default="bases")
     args = ap.parse_args()
     setup()
     T, dt = 6.0, 0.1
     hc = tp.Hovercraft()
-    x0, y = targets(hc, args.N, T, dt)
+    x0, y = targets(hc, args.N, T, dt, amp_scale=args.amp)
     configs = [("fourier", k, tp.FourierBasis.for_horizon(2, k, T)) for k in (1, 2, 4)]
     configs += [("legendre", k, tp.LegendreBasis(2, k, T=T)) for k in (2, 4, 8)]
     configs += [("piecewise", k, tp.PiecewiseConstantBasis(2, k, T=T)) for k in (3, 5, 10)]
@@ -69,7 +71,7 @@ def main():
         rows.append(row)
         hists[f"{kind}-{size}"] = torch.nanmedian(H, dim=1).values.numpy()
         print({k: v for k, v in row.items() if k != "status"}, flush=True)
-        write_json("bases", dict(T=T, dt=dt, gain=args.gain, rows=rows))
+        write_json(args.name, dict(T=T, dt=dt, gain=args.gain, amp=args.amp, rows=rows))
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.8))
     styles = {"fourier": "-", "legendre": "--", "piecewise": ":"}
@@ -79,9 +81,9 @@ def main():
     ax.axhline(1e-6, color="k", lw=0.6)
     ax.set_xlabel("iteration")
     ax.set_ylabel("median ||e_1|| over active samples")
-    ax.set_title("hovercraft, 32 fixed targets, single-task, gain 0.5")
+    ax.set_title(f"hovercraft, {args.N} fixed targets (amplitude x{args.amp:g}), single-task, gain {args.gain:g}")
     ax.legend(fontsize=7, ncol=3)
-    save_figure(fig, "bases_convergence")
+    save_figure(fig, args.name + "_convergence")
 
 
 if __name__ == "__main__":

@@ -16,11 +16,30 @@ from torchplan.problems import PAPER, paper_problem
 
 
 def load(name):
+    """``results/<name>.json``; for rudder_bound and metric, the per-variant files merged."""
+    if name in ("rudder_bound", "metric"):
+        parts = [load1(f"{name}_{v}") for v in ("son-nomoto", "paper")]
+        parts = [p for p in parts if p]
+        if parts:
+            out = dict(parts[0])
+            out["rows"] = [r for p in parts for r in p["rows"]]
+            return out
+    return load1(name)
+
+
+def load1(name):
     p = os.path.join(RESULTS, name + ".json")
     if not os.path.exists(p):
         return None
     with open(p) as fh:
         return json.load(fh)
+
+
+def outside(variant, lam, bound, samples=6001):
+    basis = paper_problem(variant).basis
+    t = torch.linspace(0, PAPER["T"], samples, dtype=torch.float64)
+    u = basis.controls(torch.tensor([lam], dtype=torch.float64), t)[0, :, 1]
+    return float((u.abs() > bound).double().mean())
 
 
 def fmt(x, spec=".4g"):
@@ -36,11 +55,11 @@ def rudder():
     if not rb:
         return
     print(f"\n### Rudder bound (dt = {rb.get('dt', 5.0)} s, bound gain {rb['bound_gain']})\n")
-    print("| variant | stack | status | iterations | first ||e1||<=1e-6 at | max abs delta [rad] | time outside 0.175 | bound task K [rad^2 s] | rudder energy | thrust [N] | wall [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| variant | bound [rad] | stack | status | iterations | first ||e1||<=1e-6 at | max abs delta [rad] | time outside bound | bound task K [rad^2 s] | rudder energy | thrust [N] | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rb["rows"]:
-        print(f"| {r['variant']} | {r['stack']} | {r['status']} | {r['iterations']} | {fmt(r.get('first_converged_iteration'))} | "
-              f"{r['max_abs_rudder']:.4f} | {100 * r['fraction_outside']:.1f} % | {fmt(r.get('bound_value'), '.3g')} | "
+        print(f"| {r['variant']} | {r['bound']} | {r['stack']} | {r['status']} | {r['iterations']} | {fmt(r.get('first_converged_iteration'))} | "
+              f"{r['max_abs_rudder']:.4f} | {100 * outside(r['variant'], r['lam'], r['bound']):.1f} % | {fmt(r.get('bound_value'), '.3g')} | "
               f"{r['energy']:.4f} | {r['thrust']:.1f} | {r['wall_time']:.0f} |")
     plt = pyplot()
     variants = sorted({r["variant"] for r in rb["rows"]})
@@ -52,9 +71,10 @@ def rudder():
             if r["variant"] == v:
                 u = basis.controls(torch.tensor([r["lam"]], dtype=torch.float64), t)[0, :, 1]
                 ax.plot(t.numpy(), u.numpy(), label=r["stack"])
+        bnd = [r["bound"] for r in rb["rows"] if r["variant"] == v][0]
         for s in (1, -1):
-            ax.axhline(s * PAPER["rudder_bound"], color="k", ls=":", lw=0.8)
-        ax.set_title(f"variant {v}")
+            ax.axhline(s * bnd, color="k", ls=":", lw=0.8)
+        ax.set_title(f"variant {v}, bound {bnd} rad")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("delta [rad]")
         ax.legend(fontsize=7)
@@ -103,11 +123,11 @@ def hover():
         print(f"| {mode} | {r['converged']}/{h['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | {fmt(r['energy_ratio_median'], '.3f')} |")
 
 
-def bases():
-    b = load("bases")
+def bases(name="bases"):
+    b = load(name)
     if not b:
         return
-    print(f"\n### Bases (hovercraft, T = {b['T']} s, dt = {b['dt']} s, single-task gain {b['gain']})\n")
+    print(f"\n### Bases {name} (hovercraft, T = {b['T']} s, dt = {b['dt']} s, single-task gain {b['gain']}, target amplitude x{b.get('amp', 1.0)})\n")
     print("| basis | size | d | converged | median iterations | max iterations | median contraction per iteration | wall [s] |")
     print("|---|---|---|---|---|---|---|---|")
     for r in b["rows"]:
@@ -121,11 +141,19 @@ def gap():
         print(f"\n### Optimality gap, paper case (dt = {p['dt']} s)\n")
         print("| variant | mode | task-priority energy | best IPOPT energy | gap | IPOPT starts converged | IPOPT wall (all starts) [s] | CasADi vs torch end point |")
         print("|---|---|---|---|---|---|---|---|")
+        rb = load("rudder_bound") or dict(rows=[])
         for r in p["paper"]:
             ok = sum(1 for x in r["ipopt_runs"] if x["success"])
             wt = sum(x["wall_time"] for x in r["ipopt_runs"])
-            print(f"| {r['variant']} | {r['mode']} | {r['tp_energy']:.5f} | {fmt(r['ipopt_energy'], '.5f')} | "
-                  f"{fmt(100 * r['gap'] if r['gap'] is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
+            Eopt = r["ipopt_energy"]
+            if r["mode"] is not None:
+                plans = [(r["mode"], r["tp_energy"])]
+            else:
+                plans = [(q["stack"], q["energy"]) for q in rb["rows"] if q["variant"] == r["variant"]]
+            for mode, E in plans:
+                g = (E - Eopt) / Eopt if Eopt else None
+                print(f"| {r['variant']} | {mode} | {E:.5f} | {fmt(Eopt, '.5f')} | "
+                      f"{fmt(100 * g if g is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
     g = load("optimality_gap")
     if g and g.get("random"):
         R = g["random"]
@@ -145,10 +173,35 @@ def gap():
         print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
 
 
+SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, hovercraft=hover, bases=bases,
+                bases_hard=lambda: bases("bases_hard"), gap=gap)
+
+
+def fill_doc(path):
+    """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` with fresh tables."""
+    import contextlib
+    import io
+    import re
+
+    with open(path) as fh:
+        doc = fh.read()
+    for name, fn in SECTIONS.items():
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            fn()
+        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
+        doc = pat.sub(lambda m: m.group(1) + buf.getvalue().strip("\n") + "\n" + m.group(2), doc)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(doc)
+    os.replace(tmp, path)
+
+
 if __name__ == "__main__":
-    rudder()
-    metric()
-    obstacle()
-    hover()
-    bases()
-    gap()
+    import sys
+
+    if len(sys.argv) > 2 and sys.argv[1] == "--doc":
+        fill_doc(sys.argv[2])
+    else:
+        for fn in SECTIONS.values():
+            fn()

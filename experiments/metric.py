@@ -26,6 +26,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
     ap.add_argument("--max-iter", type=int, default=1500)
+    ap.add_argument("--out", default="metric", help="results/<out>.json")
     ap.add_argument("--dt", type=float, default=5.0, help="RK4 step [s] (paper case: 2 s; 5 s moves the end point by ~4e-5 m)")
     args = ap.parse_args()
     setup()
@@ -45,7 +46,7 @@ def main():
                              fraction_outside=float(m.fraction_outside[b]), lam=res.lam[b], wall_time=wt,
                              error_history=res.history.error_norm[:, b]))
             print({k: rows[-1][k] for k in ("variant", "mode", "status", "iterations", "energy", "max_abs_rudder", "thrust")}, flush=True)
-        write_json("metric", dict(R=[1.0 / GAMMA_REF**2, 1.0 / DELTA_REF**2], rows=rows))
+        write_json(args.out, dict(dt=args.dt, R=[1.0 / GAMMA_REF**2, 1.0 / DELTA_REF**2], rows=rows))
 
 
 if __name__ == "__main__":

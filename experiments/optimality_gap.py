@@ -96,8 +96,13 @@ def casadi_endpoint(ship, basis, x0, T, dt):
     return ca.Function("endpoint", [lam], [X[:3, -1]]), lam
 
 
-def ipopt_min_energy(ship, basis, x0, T, dt, target, Q, starts, scale, *, max_iter=500):
-    """Best of IPOPT runs from ``starts (S, d)``; returns dict with per-start records."""
+def ipopt_min_energy(ship, basis, x0, T, dt, target, Q, starts, scale, *, max_iter=500, fix_thrust=None):
+    """Best of IPOPT runs from ``starts (S, d)``; returns dict with per-start records.
+
+    ``fix_thrust``: if given, ``lam_1`` (the constant thrust) is fixed to it
+    (the Euclidean task-priority plans keep the thrust of ``lam0`` to ~1e-3 N,
+    so this is the problem they actually solve).
+    """
     import casadi as ca
 
     endpoint, _ = casadi_endpoint(ship, basis, x0, T, dt)
@@ -110,9 +115,15 @@ def ipopt_min_energy(ship, basis, x0, T, dt, target, Q, starts, scale, *, max_it
                        {"ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10,
                         "ipopt.constr_viol_tol": 1e-8, "ipopt.max_iter": max_iter})
     recs = []
+    lbx, ubx = -np.inf * np.ones(d), np.inf * np.ones(d)
+    if fix_thrust is not None:
+        lbx[0] = ubx[0] = fix_thrust / scale[0]
     for s in starts:
+        s = np.array(s, dtype=float)
+        if fix_thrust is not None:
+            s[0] = fix_thrust
         t0 = time.perf_counter()
-        sol = solver(x0=np.asarray(s) / scale, lbg=0.0, ubg=0.0)
+        sol = solver(x0=s / scale, lbg=0.0, ubg=0.0, lbx=lbx, ubx=ubx)
         wt = time.perf_counter() - t0
         st = solver.stats()
         lam_opt = np.asarray(sol["x"]).flatten() * scale
@@ -155,7 +166,7 @@ def paper_cases(args, Qs):
                 c = cached[(variant, mode)]
                 tp_rows[mode] = dict(lam=c["lam"], iterations=c["iterations"], wall_time=c["wall_time"], status=c["status"],
                                      source="rudder_bound.json")
-        if len(tp_rows) < 2:
+        if len(tp_rows) < 2 and args.solve_tp:
             t0 = time.perf_counter()
             res = tp.plan(ship, basis, prob.tasks("priority"), prob.x0, prob.lam0, T,
                           gains=torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64),
@@ -165,12 +176,16 @@ def paper_cases(args, Qs):
                 tp_rows[mode] = dict(lam=res.lam[b].tolist(), iterations=int(res.iterations[b]), wall_time=wt,
                                      status=tp.Status(int(res.status[b])).name.lower(), source="solved here (batch of 2)")
         lam0 = np.asarray(PAPER["lam0"], dtype=float)
-        starts = [lam0, np.asarray(tp_rows["single"]["lam"]), np.asarray(tp_rows["priority"]["lam"])]
+        starts = [lam0] + [np.asarray(r["lam"]) for r in tp_rows.values()]
         for _ in range(args.starts):
             starts.append(lam0 + np.array([3e4 * rng.standard_normal(), *(0.2 * rng.standard_normal(4))]))
         scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
         disc = check_discretisation(ship, basis, list(PAPER["x0"]), T, args.dt, lam0.tolist())
         ip = ipopt_min_energy(ship, basis, list(PAPER["x0"]), T, args.dt, PAPER["target"], Q, starts, scale)
+        if not tp_rows:  # IPOPT only; beyond_report.py takes the plans from rudder_bound.json
+            rows.append(dict(case="paper", variant=variant, mode=None, fixed_thrust=None, ipopt_energy=ip["best"]["energy"] if ip["best"] else None,
+                             ipopt_best=ip["best"], ipopt_runs=ip["runs"], discretisation_check=disc))
+            print(variant, "IPOPT best", rows[-1]["ipopt_energy"], flush=True)
         for mode, r in tp_rows.items():
             lam = np.asarray(r["lam"])
             E = float(0.5 * lam @ Q @ lam)
@@ -210,13 +225,17 @@ def random_cases(args):
         lam_tp = res.lam[i].numpy()
         starts = [lam0.numpy(), lam_star[i].numpy()] + ([lam_tp] if int(res.status[i]) == 0 else [])
         ip = ipopt_min_energy(ship, basis, x0.tolist(), T, dt, y[i].tolist(), Q, starts, scale)
+        ipf = ipopt_min_energy(ship, basis, x0.tolist(), T, dt, y[i].tolist(), Q, starts, scale, fix_thrust=float(lam_tp[0]))
         E = float(0.5 * lam_tp @ Q @ lam_tp)
         Eopt = ip["best"]["energy"] if ip["best"] else float("nan")
+        Efix = ipf["best"]["energy"] if ipf["best"] else float("nan")
         rows.append(dict(case="random", index=i, variant=variant, T=T, target=y[i].tolist(), lam_star=lam_star[i].tolist(),
                          tp_status=tp.Status(int(res.status[i])).name.lower(), tp_iterations=int(res.iterations[i]),
                          tp_energy=E, ipopt_energy=Eopt, gap=(E - Eopt) / Eopt if ip["best"] and int(res.status[i]) == 0 else None,
-                         ipopt_best=ip["best"], ipopt_runs=ip["runs"], tp_wall_time_batch=wt_tp))
-        print(i, rows[-1]["tp_status"], f"E_tp={E:.4g} E_ipopt={Eopt:.4g} gap={rows[-1]['gap']}", flush=True)
+                         ipopt_best=ip["best"], ipopt_runs=ip["runs"], tp_wall_time_batch=wt_tp, lam_tp=lam_tp.tolist(),
+                         ipopt_fixed_energy=Efix, ipopt_fixed_runs=ipf["runs"],
+                         gap_fixed=(E - Efix) / Efix if ipf["best"] and int(res.status[i]) == 0 else None))
+        print(i, rows[-1]["tp_status"], f"E_tp={E:.4g} E_ipopt={Eopt:.4g} E_ipopt_fixed={Efix:.4g} gap={rows[-1]['gap']}", flush=True)
         if (i + 1) % 10 == 0 or i == N - 1:
             yield rows
 
@@ -225,9 +244,13 @@ def plot(rows_paper, rows_random):
     plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
     gaps = np.array([r["gap"] for r in rows_random if r["gap"] is not None])
+    gf = np.array([r["gap_fixed"] for r in rows_random if r.get("gap_fixed") is not None])
     ax = axes[0]
     if gaps.size:
-        ax.hist(np.clip(gaps, -0.05, None) * 100, bins=30, color="tab:blue")
+        bins = np.linspace(-0.05, max(0.1, np.quantile(np.r_[gaps, gf], 0.98)), 30) * 100
+        ax.hist(np.clip(gaps * 100, bins[0], bins[-1]), bins=bins, color="tab:blue", alpha=0.6, label="thrust free")
+        ax.hist(np.clip(gf * 100, bins[0], bins[-1]), bins=bins, color="tab:orange", alpha=0.6, label="thrust fixed to the plan's")
+        ax.legend(fontsize=8)
     ax.set_xlabel("energy gap (E_tp - E_ipopt) / E_ipopt [%]")
     ax.set_ylabel("problems")
     ax.set_title(f"random ship problems (N = {gaps.size} converged)")
@@ -251,6 +274,8 @@ def main():
     ap.add_argument("--random-variant", default="son-nomoto")
     ap.add_argument("--random-max-iter", type=int, default=1500)
     ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--solve-tp", action="store_true", help="paper case: solve the task-priority plans here when "
+                    "results/rudder_bound.json lacks them (else IPOPT only)")
     args = ap.parse_args()
     setup()
     rows_paper = [] if args.skip_paper else paper_cases(args, None)

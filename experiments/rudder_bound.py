@@ -37,13 +37,15 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
     ap.add_argument("--bound-gain", type=float, default=0.1)
+    ap.add_argument("--bound", type=float, default=PAPER["rudder_bound"], help="|delta| bound [rad] (paper: 0.175)")
+    ap.add_argument("--out", default="rudder_bound", help="results/<out>.json")
     ap.add_argument("--max-iter", type=int, default=1500)
     ap.add_argument("--dt", type=float, default=5.0, help="RK4 step [s] (paper case: 2 s; 5 s moves the end point by ~4e-5 m)")
     ap.add_argument("--extra", type=int, default=300)
     args = ap.parse_args()
     setup()
     rows = []
-    bnd = PAPER["rudder_bound"]
+    bnd = args.bound
     for variant in args.variants:
         prob = paper_problem(variant, settings=tp.PlannerSettings(integrator=tp.Integrator(step_size=args.dt)))
         t0 = time.perf_counter()
@@ -52,7 +54,8 @@ def main():
         wt_base = time.perf_counter() - t0
         bound = tp.ControlBoundTask(1, -bnd, bnd, samples=3001)
         for r in summarize(prob, base, ["single", "priority"], bound):
-            rows.append(dict(variant=variant, stack=r["mode"], wall_time=wt_base, **r))
+            rows.append(dict(variant=variant, stack=r["mode"], wall_time=wt_base, bound=bnd, **r))
+            write_json(args.out, dict(dt=args.dt, bound=bnd, bound_gain=args.bound_gain, rows=rows))
             print(rows[-1]["variant"], rows[-1]["stack"], {k: rows[-1][k] for k in ("status", "iterations", "energy", "max_abs_rudder", "thrust")}, flush=True)
         for extra in (args.extra,):
             t0 = time.perf_counter()
@@ -66,9 +69,9 @@ def main():
             r["first_converged_iteration"] = int(met[0]) if met.numel() else None
             r["bound_at_first_convergence"] = float(res.history.task_values[1][int(met[0]), 0, 0]) if met.numel() else None
             r["error_history"] = res.history.error_norm[:, 0]
-            rows.append(dict(variant=variant, stack=r["mode"], wall_time=wt, **r))
+            rows.append(dict(variant=variant, stack=r["mode"], wall_time=wt, bound=bnd, **r))
             print(variant, r["mode"], {k: r[k] for k in ("status", "iterations", "energy", "max_abs_rudder", "thrust", "bound_value")}, f"{wt:.0f}s", flush=True)
-            write_json("rudder_bound", dict(dt=args.dt, bound=bnd, bound_gain=args.bound_gain, rows=rows))
+            write_json(args.out, dict(dt=args.dt, bound=bnd, bound_gain=args.bound_gain, rows=rows))
 
 
 if __name__ == "__main__":
