@@ -137,10 +137,17 @@ def bases(name="bases"):
 
 def gap():
     p = load("optimality_gap_paper")
+    new, old = load("optimality_gap_paper_fixed"), load("optimality_gap_paper_fixed_v1")
+    fixed_rows = (new["paper"] if new else [])
+    have = {r["variant"] for r in fixed_rows}
+    fixed_rows += [r for r in (old["paper"] if old else []) if r["variant"] not in have]  # first run: lam0 + random starts
+    if fixed_rows:
+        p = dict(p or dict(dt=(new or old)["dt"], paper=[]))
+        p["paper"] = p["paper"] + fixed_rows
     if p:
         print(f"\n### Optimality gap, paper case (dt = {p['dt']} s)\n")
-        print("| variant | mode | task-priority energy | best IPOPT energy | gap | IPOPT starts converged | IPOPT wall (all starts) [s] | CasADi vs torch end point |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| variant | IPOPT thrust | plan | task-priority energy | best IPOPT energy | gap | IPOPT starts succeeded | IPOPT wall (all starts) [s] | CasADi vs torch end point [m] |")
+        print("|---|---|---|---|---|---|---|---|---|")
         rb = load("rudder_bound") or dict(rows=[])
         for r in p["paper"]:
             ok = sum(1 for x in r["ipopt_runs"] if x["success"])
@@ -152,16 +159,20 @@ def gap():
                 plans = [(q["stack"], q["energy"]) for q in rb["rows"] if q["variant"] == r["variant"]]
             for mode, E in plans:
                 g = (E - Eopt) / Eopt if Eopt else None
-                print(f"| {r['variant']} | {mode} | {E:.5f} | {fmt(Eopt, '.5f')} | "
+                th = "free" if not r.get("fixed_thrust") else f"fixed {r['fixed_thrust']:.0f} N"
+                if r["ipopt_best"]:
+                    th += f" (best {r['ipopt_best']['lam'][0]:.3g} N)"
+                print(f"| {r['variant']} | {th} | {mode} | {E:.5f} | {fmt(Eopt, '.5f')} | "
                       f"{fmt(100 * g if g is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
     g = load("optimality_gap")
     if g and g.get("random"):
         R = g["random"]
         gaps = np.array([r["gap"] for r in R if r["gap"] is not None])
+        gfix = np.array([r["gap_fixed"] for r in R if r.get("gap_fixed") is not None])
         conv = sum(r["tp_status"] == "converged" for r in R)
         ip_ok = sum(r["ipopt_best"] is not None for r in R)
         ip_t = np.array([sum(x["wall_time"] for x in r["ipopt_runs"]) for r in R])
-        ip_t1 = np.array([x["wall_time"] for r in R for x in r["ipopt_runs"]])
+        ip_t1 = np.array([x["wall_time"] for r in R for x in r["ipopt_runs"] + r.get("ipopt_fixed_runs", [])])
         print(f"\n### Optimality gap, {len(R)} random reachable ship problems (T = {g.get('random_T')} s, dt = {g['dt']} s)\n")
         print(f"task priority converged: {conv}/{len(R)}; IPOPT feasible optimum found: {ip_ok}/{len(R)}; "
               f"task-priority batch wall time {R[0]['tp_wall_time_batch']:.1f} s for all {len(R)}.\n")
@@ -169,7 +180,10 @@ def gap():
             q = np.quantile(gaps, [0, 0.1, 0.5, 0.9, 1.0]) * 100
             print("| gap quantile | min | 10 % | median | 90 % | max | share with gap < 1 % |")
             print("|---|---|---|---|---|---|---|")
-            print("| (E_tp - E_ipopt)/E_ipopt | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gaps < 0.01):.0f} % |")
+            print("| IPOPT thrust free | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gaps < 0.01):.0f} % |")
+        if gfix.size:
+            q = np.quantile(gfix, [0, 0.1, 0.5, 0.9, 1.0]) * 100
+            print("| IPOPT thrust fixed to the plan's | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gfix < 0.01):.0f} % |")
         print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
 
 

@@ -62,18 +62,21 @@ def main():
     ap.add_argument("--gain", type=float, default=0.1)
     ap.add_argument("--extra", type=int, default=300)
     ap.add_argument("--max-iter", type=int, default=1500)
+    ap.add_argument("--warm", action="store_true", help="start from the baseline plan (end point already met) "
+                    "instead of the paper's lam0; then only extra_iterations serve the obstacle")
     args = ap.parse_args()
     setup()
     integ = tp.Integrator(step_size=args.dt)
     prob = paper_problem(args.variant, settings=tp.PlannerSettings(integrator=integ))
     base = None
-    path = os.path.join(RESULTS, "rudder_bound.json")
-    if os.path.exists(path):
-        with open(path) as fh:
-            rb = json.load(fh)
-        for r in rb["rows"]:
-            if r["variant"] == args.variant and r["stack"] == "priority" and rb.get("dt", 5.0) == args.dt:
-                base = dict(lam=r["lam"], iterations=r["iterations"], source="rudder_bound.json")
+    for name in ("rudder_bound", f"rudder_bound_{args.variant}"):
+        path = os.path.join(RESULTS, name + ".json")
+        if os.path.exists(path):
+            with open(path) as fh:
+                rb = json.load(fh)
+            for r in rb["rows"]:
+                if r["variant"] == args.variant and r["stack"] == "priority" and rb.get("dt", 5.0) == args.dt:
+                    base = dict(lam=r["lam"], iterations=r["iterations"], source=name + ".json")
     if base is None:
         res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, settings=prob.settings,
                       gains=(0.08, 0.04), max_iter=args.max_iter)
@@ -88,7 +91,8 @@ def main():
     obst = tp.ObstacleTask(centers, [args.radius] * len(centers), clearance=args.clearance, times=times)
     tasks = [tp.EndpointTask(prob.target), obst, tp.ControlEnergyTask(prob.sigma)]
     t0 = time.perf_counter()
-    res = tp.plan(prob.system, prob.basis, tasks, prob.x0, prob.lam0, prob.T, settings=prob.settings,
+    start = base["lam"] if args.warm else prob.lam0
+    res = tp.plan(prob.system, prob.basis, tasks, prob.x0, start, prob.T, settings=prob.settings,
                   gains=(0.08, args.gain, 0.04), max_iter=args.max_iter, extra_iterations=args.extra, history=True)
     wt = time.perf_counter() - t0
     t_o, x_o = route(prob, res.lam[0], args.dt)
@@ -98,7 +102,7 @@ def main():
         return float(d.min())
 
     m_b, m_o = prob.metrics(torch.tensor([base["lam"]], dtype=torch.float64)), prob.metrics(res.lam)
-    out = dict(variant=args.variant, dt=args.dt, centers=centers, radius=args.radius, clearance=args.clearance,
+    out = dict(variant=args.variant, dt=args.dt, warm=args.warm, gain=args.gain, extra=args.extra, centers=centers, radius=args.radius, clearance=args.clearance,
                baseline=dict(**base, min_clearance=min_clear(x_b), energy=float(m_b.energy[0]),
                              max_abs_rudder=float(m_b.max_abs_rudder[0]), thrust=float(m_b.thrust[0])),
                obstacle=dict(lam=res.lam[0], status=tp.Status(int(res.status[0])).name.lower(), iterations=int(res.iterations[0]),

@@ -148,13 +148,14 @@ def check_discretisation(ship, basis, x0, T, dt, lam):
 def paper_cases(args, Qs):
     rows = []
     cached = {}
-    path = os.path.join(RESULTS, "rudder_bound.json")
-    if os.path.exists(path):
-        with open(path) as fh:
-            rb = json.load(fh)
-        if rb.get("dt", 5.0) == args.dt:  # rudder_bound.py default dt = 5 s
-            for r in rb["rows"]:
-                cached[(r["variant"], r["stack"])] = r
+    for name in ["rudder_bound"] + [f"rudder_bound_{v}" for v in args.variants]:
+        path = os.path.join(RESULTS, name + ".json")
+        if os.path.exists(path):
+            with open(path) as fh:
+                rb = json.load(fh)
+            if rb.get("dt", 5.0) == args.dt:  # rudder_bound.py default dt = 5 s
+                for r in rb["rows"]:
+                    cached[(r["variant"], r["stack"])] = r
     rng = np.random.default_rng(0)
     for variant in args.variants:
         prob = paper_problem(variant)
@@ -181,16 +182,19 @@ def paper_cases(args, Qs):
             starts.append(lam0 + np.array([3e4 * rng.standard_normal(), *(0.2 * rng.standard_normal(4))]))
         scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
         disc = check_discretisation(ship, basis, list(PAPER["x0"]), T, args.dt, lam0.tolist())
-        ip = ipopt_min_energy(ship, basis, list(PAPER["x0"]), T, args.dt, PAPER["target"], Q, starts, scale)
+        fix = PAPER["lam0"][0] if args.fix_thrust else None
+        ip = ipopt_min_energy(ship, basis, list(PAPER["x0"]), T, args.dt, PAPER["target"], Q, starts, scale, fix_thrust=fix)
         if not tp_rows:  # IPOPT only; beyond_report.py takes the plans from rudder_bound.json
-            rows.append(dict(case="paper", variant=variant, mode=None, fixed_thrust=None, ipopt_energy=ip["best"]["energy"] if ip["best"] else None,
+            rows.append(dict(case="paper", variant=variant, mode=None, fixed_thrust=fix, ipopt_energy=ip["best"]["energy"] if ip["best"] else None,
                              ipopt_best=ip["best"], ipopt_runs=ip["runs"], discretisation_check=disc))
             print(variant, "IPOPT best", rows[-1]["ipopt_energy"], flush=True)
         for mode, r in tp_rows.items():
+            if mode not in ("single", "priority"):
+                continue
             lam = np.asarray(r["lam"])
             E = float(0.5 * lam @ Q @ lam)
             Eopt = ip["best"]["energy"] if ip["best"] else float("nan")
-            rows.append(dict(case="paper", variant=variant, mode=mode, tp_energy=E, ipopt_energy=Eopt,
+            rows.append(dict(case="paper", variant=variant, mode=mode, fixed_thrust=fix, tp_energy=E, ipopt_energy=Eopt,
                              gap=(E - Eopt) / Eopt if ip["best"] else None, tp_iterations=r["iterations"],
                              tp_wall_time=r["wall_time"], tp_status=r["status"], tp_source=r["source"],
                              ipopt_best=ip["best"], ipopt_runs=ip["runs"], discretisation_check=disc))
@@ -257,7 +261,8 @@ def plot(rows_paper, rows_random):
     ax = axes[1]
     ip_t = [sum(x["wall_time"] for x in r["ipopt_runs"]) for r in rows_random]
     tp_t = [r["tp_wall_time_batch"] / max(1, len(rows_random)) for r in rows_random]
-    ax.boxplot([tp_t, ip_t], labels=["task priority\n(batch wall / N)", "IPOPT\n(all starts)"])
+    ax.boxplot([tp_t, ip_t])
+    ax.set_xticks([1, 2], ["task priority\n(batch wall / N)", "IPOPT\n(all starts)"])
     ax.set_yscale("log")
     ax.set_ylabel("wall time per problem [s]")
     fig.tight_layout()
@@ -274,13 +279,15 @@ def main():
     ap.add_argument("--random-variant", default="son-nomoto")
     ap.add_argument("--random-max-iter", type=int, default=1500)
     ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--fix-thrust", action="store_true", help="paper case: fix lam_1 to the paper's 3e5 N "
+                    "(results/optimality_gap_paper_fixed.json)")
     ap.add_argument("--solve-tp", action="store_true", help="paper case: solve the task-priority plans here when "
                     "results/rudder_bound.json lacks them (else IPOPT only)")
     args = ap.parse_args()
     setup()
     rows_paper = [] if args.skip_paper else paper_cases(args, None)
     if rows_paper:
-        write_json("optimality_gap_paper", dict(dt=args.dt, paper=rows_paper))
+        write_json("optimality_gap_paper" + ("_fixed" if args.fix_thrust else ""), dict(dt=args.dt, paper=rows_paper))
     rows_random = []
     if args.random:
         for rows_random in random_cases(args):
