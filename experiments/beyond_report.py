@@ -187,7 +187,19 @@ def gap():
         print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
 
 
-SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, hovercraft=hover, bases=bases,
+def obstacle_hovercraft():
+    o = load("obstacle_hovercraft")
+    if not o:
+        print("(not run)")
+        return
+    print("| stack | status | iterations | min distance to disc edge [m] | obstacle task K [m^2 s] | energy | wall [s] |")
+    print("|---|---|---|---|---|---|---|")
+    b, s = o["baseline"], o["obstacle"]
+    print(f"| end point > energy | {b['status']} | {b['iterations']} | {b['min_clearance']:.3f} | – | {b['energy']:.4f} | {b['wall_time']:.0f} |")
+    print(f"| end point > obstacle > energy | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
+
+
+SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, obstacle_hovercraft=obstacle_hovercraft, hovercraft=hover, bases=bases,
                 bases_hard=lambda: bases("bases_hard"), gap=gap)
 
 
