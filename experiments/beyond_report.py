@@ -188,15 +188,16 @@ def gap():
 
 
 def obstacle_hovercraft():
-    o = load("obstacle_hovercraft")
-    if not o:
-        print("(not run)")
-        return
-    print("| stack | status | iterations | min distance to disc edge [m] | obstacle task K [m^2 s] | energy | wall [s] |")
-    print("|---|---|---|---|---|---|---|")
-    b, s = o["baseline"], o["obstacle"]
-    print(f"| end point > energy | {b['status']} | {b['iterations']} | {b['min_clearance']:.3f} | – | {b['energy']:.4f} | {b['wall_time']:.0f} |")
-    print(f"| end point > obstacle > energy | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
+    print("| stack | gamma_3 (energy) | extra iterations | status | iterations | min distance to disc edge [m] | obstacle task K [m^2 s] | energy | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, name in enumerate(("obstacle_hovercraft", "obstacle_hovercraft_g3small")):
+        o = load(name)
+        if not o:
+            continue
+        b, s = o["baseline"], o["obstacle"]
+        if k == 0:
+            print(f"| end point > energy | 0.02 | 50 | {b['status']} | {b['iterations']} | {b['min_clearance']:.3f} | – | {b['energy']:.4f} | {b['wall_time']:.0f} |")
+        print(f"| end point > obstacle > energy | {o.get('energy_gain', 0.02)} | {o.get('extra', 100)} | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
 
 
 SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, obstacle_hovercraft=obstacle_hovercraft, hovercraft=hover, bases=bases,

@@ -21,6 +21,13 @@ F64 = torch.float64
 
 
 def main():
+    import argparse
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--energy-gain", type=float, default=0.02)
+    ap.add_argument("--extra", type=int, default=100)
+    ap.add_argument("--name", default="obstacle_hovercraft")
+    args = ap.parse_args()
     setup()
     T, dt = 10.0, 0.1
     hc = tp.Hovercraft()
@@ -41,22 +48,22 @@ def main():
     radius, clearance = 0.4, 0.1
     obst = tp.ObstacleTask([c.tolist()], [radius], clearance=clearance, times=times)
     t0 = time.perf_counter()
-    res = tp.plan(hc, basis, [tp.EndpointTask(target), obst, energy], x0, lam0, T, gains=(0.5, 0.5, 0.02),
-                  extra_iterations=100, history=True, **kw)
+    res = tp.plan(hc, basis, [tp.EndpointTask(target), obst, energy], x0, lam0, T, gains=(0.5, 0.5, args.energy_gain),
+                  extra_iterations=args.extra, history=True, **kw)
     wt = time.perf_counter() - t0
     to = tp.rollout(hc, basis, x0, res.lam, T, integrator=integ, times=torch.linspace(0, T, 501, dtype=F64))
     xo = to.x[0].numpy()
     dist = lambda x: float(np.sqrt(((x[:, :2] - c) ** 2).sum(1)).min() - radius)
     Q = basis.gram([1.0, 1.0], T)
     E = lambda lam: float(0.5 * (lam @ Q * lam).sum())
-    out = dict(T=T, dt=dt, d=basis.d, target=target, center=c.tolist(), radius=radius, clearance=clearance,
+    out = dict(energy_gain=args.energy_gain, extra=args.extra, T=T, dt=dt, d=basis.d, target=target, center=c.tolist(), radius=radius, clearance=clearance,
                baseline=dict(status=tp.Status(int(base.status[0])).name.lower(), iterations=int(base.iterations[0]),
                              min_clearance=dist(xb), energy=E(base.lam), wall_time=wt_b),
                obstacle=dict(status=tp.Status(int(res.status[0])).name.lower(), iterations=int(res.iterations[0]),
                              error_norm=float(res.error_norm[0]), task_value=float(res.task_values[1][0, 0]),
                              min_clearance=dist(xo), energy=E(res.lam), wall_time=wt,
                              obstacle_history=res.history.task_values[1][:, 0, 0]))
-    write_json("obstacle_hovercraft", out)
+    write_json(args.name, out)
     print(json.dumps({k: {kk: vv for kk, vv in v.items() if not isinstance(vv, torch.Tensor)} if isinstance(v, dict) else v
                       for k, v in out.items()}), flush=True)
     plt = pyplot()
@@ -71,9 +78,9 @@ def main():
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"hovercraft, Fourier d = {basis.d}, r = {radius} m, clearance {clearance} m")
+    ax.set_title(f"hovercraft, d = {basis.d}, r = {radius} m, clearance {clearance} m, gamma_3 = {args.energy_gain:g}")
     ax.legend(fontsize=8)
-    save_figure(fig, "obstacle_hovercraft")
+    save_figure(fig, args.name)
 
 
 if __name__ == "__main__":
