@@ -1,0 +1,234 @@
+"""Tables (markdown, stdout) and the rudder figure for docs/beyond_the_paper.md from results/*.json.
+
+    PYTHONPATH=$PWD python experiments/beyond_report.py > /tmp/tables.md
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import torch
+
+from _common import RESULTS, pyplot, save_figure
+import torchplan as tp
+from torchplan.problems import PAPER, paper_problem
+
+
+def load(name):
+    """``results/<name>.json``; for rudder_bound and metric, the per-variant files merged."""
+    if name in ("rudder_bound", "metric"):
+        parts = [load1(f"{name}_{v}") for v in ("son-nomoto", "paper")]
+        parts = [p for p in parts if p]
+        if parts:
+            out = dict(parts[0])
+            out["rows"] = [r for p in parts for r in p["rows"]]
+            return out
+    return load1(name)
+
+
+def load1(name):
+    p = os.path.join(RESULTS, name + ".json")
+    if not os.path.exists(p):
+        return None
+    with open(p) as fh:
+        return json.load(fh)
+
+
+def outside(variant, lam, bound, samples=6001):
+    basis = paper_problem(variant).basis
+    t = torch.linspace(0, PAPER["T"], samples, dtype=torch.float64)
+    u = basis.controls(torch.tensor([lam], dtype=torch.float64), t)[0, :, 1]
+    return float((u.abs() > bound).double().mean())
+
+
+def fmt(x, spec=".4g"):
+    if x is None:
+        return "–"
+    if isinstance(x, float):
+        return format(x, spec)
+    return str(x)
+
+
+def rudder():
+    rb = load("rudder_bound")
+    if not rb:
+        return
+    print(f"\n### Rudder bound (dt = {rb.get('dt', 5.0)} s, bound gain {rb['bound_gain']})\n")
+    print("| variant | bound [rad] | stack | status | iterations | first ||e1||<=1e-6 at | max abs delta [rad] | time outside bound | bound task K [rad^2 s] | rudder energy | thrust [N] | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rb["rows"]:
+        print(f"| {r['variant']} | {r['bound']} | {r['stack']} | {r['status']} | {r['iterations']} | {fmt(r.get('first_converged_iteration'))} | "
+              f"{r['max_abs_rudder']:.4f} | {100 * outside(r['variant'], r['lam'], r['bound']):.1f} % | {fmt(r.get('bound_value'), '.3g')} | "
+              f"{r['energy']:.4f} | {r['thrust']:.1f} | {r['wall_time']:.0f} |")
+    plt = pyplot()
+    variants = sorted({r["variant"] for r in rb["rows"]})
+    fig, axes = plt.subplots(1, len(variants), figsize=(5 * len(variants), 3.4), squeeze=False)
+    t = torch.linspace(0, PAPER["T"], 1501, dtype=torch.float64)
+    for ax, v in zip(axes[0], variants):
+        basis = paper_problem(v).basis
+        for r in rb["rows"]:
+            if r["variant"] == v:
+                u = basis.controls(torch.tensor([r["lam"]], dtype=torch.float64), t)[0, :, 1]
+                ax.plot(t.numpy(), u.numpy(), label=r["stack"])
+        bnd = [r["bound"] for r in rb["rows"] if r["variant"] == v][0]
+        for s in (1, -1):
+            ax.axhline(s * bnd, color="k", ls=":", lw=0.8)
+        ax.set_title(f"variant {v}, bound {bnd} rad")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("delta [rad]")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, "rudder_bound")
+
+
+def metric():
+    m, rb = load("metric"), load("rudder_bound")
+    if not m:
+        return
+    print("\n### Metric W = gram(R, T), R = diag(1/(3e5 N)^2, 1/(0.175 rad)^2)\n")
+    print("| variant | mode | metric | status | iterations | thrust [N] | thrust change [N] | max abs delta | rudder energy |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    rows = []
+    if rb:
+        rows += [dict(r, mode=r["stack"], metric="Euclidean") for r in rb["rows"] if r["stack"] in ("single", "priority")]
+    rows += m["rows"]
+    rows.sort(key=lambda r: (r["variant"], r["mode"], r["metric"]))
+    for r in rows:
+        print(f"| {r['variant']} | {r['mode']} | {r['metric']} | {r['status']} | {r['iterations']} | {r['thrust']:.1f} | "
+              f"{r['thrust'] - PAPER['lam0'][0]:+.1f} | {r['max_abs_rudder']:.4f} | {r['energy']:.4f} |")
+
+
+def obstacle():
+    for name in ("obstacle", "obstacle_straight"):
+        o = load(name)
+        if not o:
+            continue
+        print(f"\n### {name} (variant {o['variant']}, dt = {o['dt']} s, centres {[[round(c, 1) for c in cc] for cc in o['centers']]}, r = {o['radius']} m, clearance {o['clearance']} m)\n")
+        print("| stack | status | iterations | min distance to obstacle edge [m] | obstacle task K [m^2 s] | rudder energy | max abs delta | thrust [N] |")
+        print("|---|---|---|---|---|---|---|---|")
+        b, s = o["baseline"], o["obstacle"]
+        print(f"| end point > energy | converged | {b['iterations']} | {b['min_clearance']:.1f} | – | {b['energy']:.4f} | {b['max_abs_rudder']:.4f} | {b['thrust']:.1f} |")
+        print(f"| end point > obstacle > energy | {s['status']} | {s['iterations']} | {s['min_clearance']:.1f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['max_abs_rudder']:.4f} | {s['thrust']:.1f} |")
+
+
+def hover():
+    h = load("hovercraft_mc")
+    if not h:
+        return
+    print(f"\n### Hovercraft Monte Carlo (N = {h['N']}, T = {h['T']} s, dt = {h['dt']} s, batch wall {h['wall_time']:.0f} s)\n")
+    print("| mode | converged | median iterations | max iterations | median energy / energy of lam* |")
+    print("|---|---|---|---|---|")
+    for mode, r in h["modes"].items():
+        print(f"| {mode} | {r['converged']}/{h['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | {fmt(r['energy_ratio_median'], '.3f')} |")
+
+
+def bases(name="bases"):
+    b = load(name)
+    if not b:
+        return
+    print(f"\n### Bases {name} (hovercraft, T = {b['T']} s, dt = {b['dt']} s, single-task gain {b['gain']}, target amplitude x{b.get('amp', 1.0)})\n")
+    print("| basis | size | d | converged | median iterations | max iterations | median contraction per iteration | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in b["rows"]:
+        print(f"| {r['basis']} | {r['size']} | {r['d']} | {r['converged']}/{r['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | "
+              f"{fmt(r['rate_median'], '.3f')} | {r['wall_time']:.0f} |")
+
+
+def gap():
+    p = load("optimality_gap_paper")
+    new, old = load("optimality_gap_paper_fixed"), load("optimality_gap_paper_fixed_v1")
+    fixed_rows = (new["paper"] if new else [])
+    have = {r["variant"] for r in fixed_rows}
+    fixed_rows += [r for r in (old["paper"] if old else []) if r["variant"] not in have]  # first run: lam0 + random starts
+    if fixed_rows:
+        p = dict(p or dict(dt=(new or old)["dt"], paper=[]))
+        p["paper"] = p["paper"] + fixed_rows
+    if p:
+        print(f"\n### Optimality gap, paper case (dt = {p['dt']} s)\n")
+        print("| variant | IPOPT thrust | plan | task-priority energy | best IPOPT energy | gap | IPOPT starts succeeded | IPOPT wall (all starts) [s] | CasADi vs torch end point [m] |")
+        print("|---|---|---|---|---|---|---|---|---|")
+        rb = load("rudder_bound") or dict(rows=[])
+        for r in p["paper"]:
+            ok = sum(1 for x in r["ipopt_runs"] if x["success"])
+            wt = sum(x["wall_time"] for x in r["ipopt_runs"])
+            Eopt = r["ipopt_energy"]
+            if r["mode"] is not None:
+                plans = [(r["mode"], r["tp_energy"])]
+            else:
+                plans = [(q["stack"], q["energy"]) for q in rb["rows"] if q["variant"] == r["variant"]]
+            for mode, E in plans:
+                g = (E - Eopt) / Eopt if Eopt else None
+                th = "free" if not r.get("fixed_thrust") else f"fixed {r['fixed_thrust']:.0f} N"
+                if r["ipopt_best"]:
+                    th += f" (best {r['ipopt_best']['lam'][0]:.3g} N)"
+                print(f"| {r['variant']} | {th} | {mode} | {E:.5f} | {fmt(Eopt, '.5f')} | "
+                      f"{fmt(100 * g if g is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
+    g = load("optimality_gap")
+    if g and g.get("random"):
+        R = g["random"]
+        gaps = np.array([r["gap"] for r in R if r["gap"] is not None])
+        gfix = np.array([r["gap_fixed"] for r in R if r.get("gap_fixed") is not None])
+        conv = sum(r["tp_status"] == "converged" for r in R)
+        ip_ok = sum(r["ipopt_best"] is not None for r in R)
+        ip_t = np.array([sum(x["wall_time"] for x in r["ipopt_runs"]) for r in R])
+        ip_t1 = np.array([x["wall_time"] for r in R for x in r["ipopt_runs"] + r.get("ipopt_fixed_runs", [])])
+        print(f"\n### Optimality gap, {len(R)} random reachable ship problems (T = {g.get('random_T')} s, dt = {g['dt']} s)\n")
+        print(f"task priority converged: {conv}/{len(R)}; IPOPT feasible optimum found: {ip_ok}/{len(R)}; "
+              f"task-priority batch wall time {R[0]['tp_wall_time_batch']:.1f} s for all {len(R)}.\n")
+        if gaps.size:
+            q = np.quantile(gaps, [0, 0.1, 0.5, 0.9, 1.0]) * 100
+            print("| gap quantile | min | 10 % | median | 90 % | max | share with gap < 1 % |")
+            print("|---|---|---|---|---|---|---|")
+            print("| IPOPT thrust free | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gaps < 0.01):.0f} % |")
+        if gfix.size:
+            q = np.quantile(gfix, [0, 0.1, 0.5, 0.9, 1.0]) * 100
+            print("| IPOPT thrust fixed to the plan's | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gfix < 0.01):.0f} % |")
+        print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
+
+
+def obstacle_hovercraft():
+    print("| stack | gamma_3 (energy) | extra iterations | status | iterations | min distance to disc edge [m] | obstacle task K [m^2 s] | energy | wall [s] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for k, name in enumerate(("obstacle_hovercraft", "obstacle_hovercraft_g3small")):
+        o = load(name)
+        if not o:
+            continue
+        b, s = o["baseline"], o["obstacle"]
+        if k == 0:
+            print(f"| end point > energy | 0.02 | 50 | {b['status']} | {b['iterations']} | {b['min_clearance']:.3f} | – | {b['energy']:.4f} | {b['wall_time']:.0f} |")
+        print(f"| end point > obstacle > energy | {o.get('energy_gain', 0.02)} | {o.get('extra', 100)} | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
+
+
+SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, obstacle_hovercraft=obstacle_hovercraft, hovercraft=hover, bases=bases,
+                bases_hard=lambda: bases("bases_hard"), gap=gap)
+
+
+def fill_doc(path):
+    """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` with fresh tables."""
+    import contextlib
+    import io
+    import re
+
+    with open(path) as fh:
+        doc = fh.read()
+    for name, fn in SECTIONS.items():
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            fn()
+        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
+        doc = pat.sub(lambda m: m.group(1) + buf.getvalue().strip("\n") + "\n" + m.group(2), doc)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        fh.write(doc)
+    os.replace(tmp, path)
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) > 2 and sys.argv[1] == "--doc":
+        fill_doc(sys.argv[2])
+    else:
+        for fn in SECTIONS.values():
+            fn()
