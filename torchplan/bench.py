@@ -408,6 +408,10 @@ def cmd_bench(args) -> int:
         raise CLIError(f"--iters: must be >= 1, got {args.iters}")
     if not (args.dt > 0):
         raise CLIError(f"--dt: must be positive, got {args.dt}")
+    if args.json:
+        parent = os.path.dirname(os.path.abspath(args.json))
+        if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+            raise CLIError(f"--json: folder {parent!r} does not exist or is not writable; create it first")
     out = run_bench(quick=args.quick, device=args.device, sizes=args.sizes, settings=args.settings, dt=args.dt,
                     iters=args.iters, baseline=not args.no_baseline, converge=not args.no_converge,
                     memory=not args.no_memory, json_path=args.json, converge_max_b=args.converge_max_b,

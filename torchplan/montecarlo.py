@@ -233,6 +233,8 @@ class SolveConfig:
             raise ValueError(f"max_iter: expected a non-negative integer, got {self.max_iter!r}")
         if not (self.dt > 0):
             raise ValueError(f"dt: must be positive, got {self.dt}")
+        if not (self.tol > 0 and math.isfinite(self.tol)):
+            raise ValueError(f"tol: must be positive and finite, got {self.tol}")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
