@@ -149,3 +149,31 @@ def test_ray_executor_equals_local(tmp_path):
     assert verify(tmp_path / "ray") == []
     m = json.loads((tmp_path / "ray" / "meta.json").read_text())
     assert m["config"] == s.to_dict() and len(m["shards"]) == 2
+
+
+def test_failed_write_keeps_finished_shards_valid(tmp_path, monkeypatch):
+    """A write that fails mid-run (disk full, read-only folder) loses no finished shard; a rerun completes."""
+    import errno
+
+    import torchplan.dataset as ds
+
+    real = ds.atomic_write_bytes
+
+    def failing(path, data):
+        if Path(path).name == shard_name(1):  # the second shard's write fails
+            raise OSError(errno.EROFS, "Read-only file system", str(path))
+        real(path, data)
+
+    s = spec(n=5, shard_size=2, max_iter=5)
+    monkeypatch.setattr(ds, "atomic_write_bytes", failing)
+    with pytest.raises(OSError):
+        build(s, tmp_path / "d", progress=False)
+    problems = verify(tmp_path / "d")
+    assert any(shard_name(1) in p for p in problems) and not any(shard_name(0) in p for p in problems)
+    assert not list((tmp_path / "d").glob("*.tmp"))  # no half-written files left behind
+    first = pq.read_table(tmp_path / "d" / shard_name(0))
+    monkeypatch.setattr(ds, "atomic_write_bytes", real)
+    build(s, tmp_path / "d", progress=False)
+    assert verify(tmp_path / "d") == []
+    assert pq.read_table(tmp_path / "d" / shard_name(0)).equals(first)  # kept, not rewritten
+    assert read_dataset(tmp_path / "d").num_rows == 5 * 2

@@ -412,6 +412,9 @@ def cmd_dataset(args) -> int:
                      progress=not args.no_progress)
     except (LockedError, ValueError) as exc:
         raise CLIError(str(exc)) from None
+    except OSError as exc:
+        raise CLIError(f"--out: writing {args.out} failed ({exc.strerror or exc}); finished shards are intact "
+                       "(check with --verify) and a rerun resumes") from None
     wall = time.perf_counter() - t0
     rows = sum(s["rows"] for s in meta["shards"].values())
     print(f"torchplan dataset: {args.out}: {spec.n_shards} shards, {rows} rows, {wall:.1f} s this run "
