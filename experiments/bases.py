@@ -12,7 +12,6 @@ Reports success, iterations and the median per-iteration contraction of
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np

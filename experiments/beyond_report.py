@@ -11,7 +11,6 @@ import numpy as np
 import torch
 
 from _common import RESULTS, pyplot, save_figure
-import torchplan as tp
 from torchplan.problems import PAPER, paper_problem
 
 

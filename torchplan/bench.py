@@ -35,6 +35,8 @@ import subprocess
 import sys
 import time
 
+from .atomic import atomic_write_json
+
 __all__ = ["add_parser", "run_bench", "sample_problems", "SETTINGS", "machine_info"]
 
 #: name -> (jacobian, integrator keyword arguments)
@@ -367,10 +369,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
 
 
 def _write_json(path, obj):
-    tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(obj, fh, indent=1)
-    os.replace(tmp, path)
+    atomic_write_json(path, obj)
 
 
 def add_parser(sub) -> None:

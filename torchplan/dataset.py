@@ -7,7 +7,7 @@ Monte Carlo table, :data:`torchplan.montecarlo.COLUMNS`) and ``DIR/meta.json``.
 - Shard ``k`` holds problems ``k K ... min(N, (k+1) K) - 1`` and is a pure
   function of ``(config, k)`` (``batch_wall_time`` aside), see
   :mod:`torchplan.montecarlo`.
-- Each shard is written to ``.shard-0000k.parquet.tmp`` and renamed atomically;
+- Each shard is written to a temporary file (``.shard-0000k.parquet.*.tmp``) and renamed atomically;
   ``meta.json`` (also written by temp + rename) then records its row count,
   byte size and sha256.  A rerun skips complete shards, so an interrupted run
   (Ctrl-C, ``kill -9``) resumes where it stopped and loses nothing finished.
@@ -37,7 +37,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .montecarlo import COLUMNS, SamplerConfig, SolveConfig, solve_shard
+from .atomic import atomic_write_bytes, atomic_write_text
+from .montecarlo import SamplerConfig, SolveConfig, solve_shard
 
 __all__ = ["DatasetSpec", "build", "verify", "shard_paths", "shard_name", "DatasetLock", "LockedError",
            "atomic_write_text", "read_dataset", "add_parser"]
@@ -86,21 +87,6 @@ def shard_name(k: int) -> str:
 
 def shard_paths(out, n_shards: int) -> list[Path]:
     return [Path(out) / shard_name(k) for k in range(n_shards)]
-
-
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file, fsync and rename."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path, text: str) -> None:
-    atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _sha256(path) -> str:

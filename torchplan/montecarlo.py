@@ -46,12 +46,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_write, atomic_write_text
 
 __all__ = [
     "SamplerConfig", "SolveConfig", "ProblemSet", "sample_problems", "problem_ids_of_shard",
@@ -603,15 +604,13 @@ def cmd_montecarlo(args) -> int:
         raise CLIError(str(exc)) from None
     wall = time.perf_counter() - t0
     table = pa.concat_tables([pq.read_table(f) for f in ds.shard_paths(out / "shards", spec.n_shards)])
-    tmp = out / "results.parquet.tmp"
-    pq.write_table(table, tmp)
-    os.replace(tmp, out / "results.parquet")
+    atomic_write(out / "results.parquet", lambda tmp: pq.write_table(table, tmp))
     summary = summarize(table)
     meta = json.loads((out / "shards" / "meta.json").read_text())
     solve_time = sum(s["wall_time"] for s in meta["shards"].values())
     config = dict(spec.to_dict(), executor=args.executor, wall_time_this_run=wall, solve_time_all_shards=solve_time)
-    ds.atomic_write_text(out / "summary.json", json.dumps(dict(config=config, modes=summary), indent=1))
-    ds.atomic_write_text(out / "summary.md", summary_markdown(summary, config=config))
+    atomic_write_text(out / "summary.json", json.dumps(dict(config=config, modes=summary), indent=1))
+    atomic_write_text(out / "summary.md", summary_markdown(summary, config=config))
     figs = [] if args.no_plots else plot_study(table, out)
     print(summary_markdown(summary))
     print(f"wrote {out / 'results.parquet'} ({table.num_rows} rows), summary.json, summary.md"

@@ -19,15 +19,15 @@ import json
 import math
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass, field
 
 import torch
 
+from .atomic import atomic_savefig, atomic_write_text
 from .planner import PlannerSettings, plan
 from .problems import PAPER, ShipProblem
-from .result import PlanResult, Status
+from .result import PlanResult
 from .rollout import Integrator, rollout
 from .tasks import ControlEnergyTask, EndpointTask
 
@@ -192,45 +192,6 @@ def run_paper(variant: str = "paper", *, omega: float | None = None, max_iter: i
                   rudder_bound=PAPER["rudder_bound"], torch=torch.__version__, python=platform.python_version())
     return PaperRun(problem=problem, settings=settings, result=res, lam_history=lam_hist, wall_time=wall,
                     config=config)
-
-
-# ----------------------------------------------------------------------------- atomic files
-def _public_mode(path: str) -> None:
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(path, 0o666 & ~mask)
-
-
-def atomic_write_text(path: str, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder + rename."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=os.path.basename(path))
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        _public_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_savefig(fig, path: str, **kwargs) -> None:
-    """``fig.savefig`` to a temporary file in the same folder, then rename to ``path``."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", **kwargs)
-        _public_mode(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 # ----------------------------------------------------------------------------- outputs

@@ -31,7 +31,7 @@ from .result import PlanHistory, PlanResult, Status
 from .rollout import Integrator
 from .systems.base import AffineSystem
 from .tasks import Task, TaskContext
-from .validation import as_batched, batch_size_of, check_finite_rows, check_positive, infer_dtype_device
+from .validation import as_batched, batch_size_of, check_positive, infer_dtype_device
 
 __all__ = ["PlannerSettings", "plan", "priority_update", "metric_inverse"]
 

@@ -21,7 +21,6 @@ CLI::
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+
+from .atomic import atomic_write
 
 __all__ = ["WarmStartMLP", "features", "TrainResult", "train", "save_model", "load_model", "predict_lam0",
            "evaluate", "add_parser"]
@@ -138,9 +139,7 @@ def save_model(model: WarmStartMLP, path, *, config: dict | None = None) -> None
     path = Path(path)
     ckpt = dict(format="torchplan.warmstart/1", hidden=model.hidden, layers=model.layers,
                 state_dict=model.state_dict(), config=json.dumps(config or {}))
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(ckpt, tmp)
-    tmp.replace(path)
+    atomic_write(path, lambda tmp: torch.save(ckpt, tmp))
 
 
 def load_model(path) -> tuple[WarmStartMLP, dict]:
@@ -181,7 +180,7 @@ def evaluate(model: WarmStartMLP, problems, solver, *, mode: str = "priority", s
 
     import pyarrow as pa
 
-    from .montecarlo import ProblemSet, SolveConfig, solve_problems, summarize
+    from .montecarlo import ProblemSet, solve_problems, summarize
 
     solver = dc.replace(solver, modes=(mode,))
     learned = ProblemSet(problem_id=problems.problem_id, x0=problems.x0, target=problems.target, T=problems.T,
@@ -315,7 +314,7 @@ def cmd_eval(args) -> int:
         raise CLIError(str(exc)) from None
     print(eval_markdown(report))
     if args.json:
-        from .dataset import atomic_write_text
+        from .atomic import atomic_write_text
 
         rep = {k: v for k, v in report.items() if k != "table"}
         rep["model_config"] = cfg
