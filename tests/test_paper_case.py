@@ -1,7 +1,10 @@
 """The paper's experiment (DESIGN.md §2): convergence, energy, thrust, and an independent scipy check.
 
 Both modes of one variant are solved in one batch (per-sample gains; gamma_2 = 0
-is exactly the single-task algorithm, see test_planner).
+is exactly the single-task algorithm, see test_planner).  The solves use the
+compiled fused RK4 (``Integrator(compile=True)``, equal to torchdiffeq's rk4 to
+~1e-13, see test_fused) to keep the suite short; the default eager torchdiffeq
+path solves the same case in test_readme and test_paper.
 """
 import math
 
@@ -21,7 +24,8 @@ pytestmark = pytest.mark.slow
 def solved(request):
     prob = paper_problem(request.param)
     gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64)
-    res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=gains)
+    res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=gains,
+                  integrator=tp.Integrator(compile=True))
     return request.param, prob, res
 
 

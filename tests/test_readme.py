@@ -33,7 +33,7 @@ def test_readme_example_runs_and_converges(tmp_path):
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=1800)
     assert p.returncode == 0, p.stderr
     assert "converged 2" in p.stdout
-    lines = [ln for ln in p.stdout.splitlines() if "iterations" in ln and "||e1||" in ln]
+    lines = [ln for ln in p.stdout.splitlines() if ln.split()[:1] in (["single"], ["priority"])]
     assert len(lines) == 2
     for ln in lines:
         err = float(re.search(r"\|\|e1\|\| = ([0-9.e+-]+)", ln).group(1))
