@@ -43,8 +43,10 @@ def add_solve_parser(sub) -> None:
     p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
     p.add_argument("--jacobian", choices=["autograd", "variational"], default="variational")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--compile", action="store_true",
-                   help="torch.compile the fused RK4 step (first call compiles for ~30 s; then ~5-10x faster)")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the fused RK4 step (default; the first call compiles for ~10-30 s, then "
+                        "~10x faster than eager; falls back to eager with a warning where compiling fails); "
+                        "--no-compile: torchdiffeq's rk4, eager")
     p.add_argument("--problems", metavar="FILE.jsonl", help="one JSON object per line with any of x0, target, T, lam0")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--progress", action="store_true", help="show a progress bar")

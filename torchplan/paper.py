@@ -15,6 +15,7 @@ six figures of the paper, a convergence figure, ``results.json`` and
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import os
@@ -345,8 +346,10 @@ def add_parser(sub) -> None:
     p.add_argument("--jacobian", choices=["variational", "autograd"], default="variational")
     p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--compile", action="store_true",
-                   help="torch.compile the fused RK4 step (first call compiles for ~30 s; then ~5-10x faster)")
+    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
+                   help="torch.compile the fused RK4 step (default; the first call compiles for ~10-30 s, then "
+                        "~10x faster than eager; falls back to eager with a warning where compiling fails); "
+                        "--no-compile: torchdiffeq's rk4, eager")
     p.set_defaults(func=cmd_paper)
 
 
