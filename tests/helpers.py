@@ -25,3 +25,13 @@ def central_fd_jacobian(fun, lam, rel=1e-5, abs_=1e-6):
     pts = torch.cat([lam + E, lam - E], dim=0)  # (2d, d)
     vals = fun(pts)
     return ((vals[:d] - vals[d:]) / (2 * h[:, None])).T
+
+
+def table_without_wall_time(table):
+    """A pyarrow table's contents without ``batch_wall_time``, NaN made comparable (NaN != NaN)."""
+    def fix(v):
+        if isinstance(v, float) and math.isnan(v):
+            return "nan"
+        return [fix(x) for x in v] if isinstance(v, list) else v
+
+    return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}

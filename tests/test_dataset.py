@@ -1,6 +1,5 @@
 """Tests of torchplan.dataset: shards, meta, resume after SIGKILL, verify, lock, Ray executor."""
 import json
-import math
 import os
 import signal
 import subprocess
@@ -15,6 +14,8 @@ import torch
 from torchplan.dataset import DatasetLock, DatasetSpec, build, read_dataset, shard_name, verify
 from torchplan.montecarlo import COLUMNS, SamplerConfig, SolveConfig, solve_shard
 
+from .helpers import table_without_wall_time
+
 torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -27,16 +28,6 @@ PROBLEM_ARGS = ["--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950
 def spec(n=5, shard_size=2, max_iter=20, seed=5, modes=("single", "priority")):
     return DatasetSpec(sampler=SMALL, solver=SolveConfig(max_iter=max_iter, dt=5.0, tol=2.0, modes=modes),
                        seed=seed, n=n, shard_size=shard_size)
-
-
-def no_wall(table):
-    """Table contents without the wall-time column, NaN made comparable (NaN != NaN)."""
-    def fix(v):
-        if isinstance(v, float) and math.isnan(v):
-            return "nan"
-        return [fix(x) for x in v] if isinstance(v, list) else v
-
-    return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}
 
 
 def cli(*args, check=True):
@@ -60,7 +51,7 @@ def test_build_writes_shards_meta_and_verifies(tmp_path):
     assert verify(tmp_path) == []
     # each shard is the pure function of (config, shard index)
     t1 = pq.read_table(tmp_path / shard_name(1))
-    assert no_wall(t1) == no_wall(solve_shard(SMALL, s.solver, seed=5, n=5, shard_size=2, shard_index=1))
+    assert table_without_wall_time(t1) == table_without_wall_time(solve_shard(SMALL, s.solver, seed=5, n=5, shard_size=2, shard_index=1))
     assert read_dataset(tmp_path).num_rows == 10
     # rerun: nothing to do, files untouched
     mtimes = [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("shard-*"))]
@@ -74,7 +65,7 @@ def test_build_writes_shards_meta_and_verifies(tmp_path):
 def test_truncated_and_missing_shards_detected_and_regenerated(tmp_path):
     s = spec(max_iter=5)
     build(s, tmp_path, progress=False)
-    before = no_wall(read_dataset(tmp_path))
+    before = table_without_wall_time(read_dataset(tmp_path))
     p1 = tmp_path / shard_name(1)
     data = p1.read_bytes()
     p1.write_bytes(data[: len(data) // 2])
@@ -85,7 +76,7 @@ def test_truncated_and_missing_shards_detected_and_regenerated(tmp_path):
     assert r.returncode == 1 and shard_name(1) in r.stdout and shard_name(2) in r.stdout
     build(s, tmp_path, progress=False)
     assert verify(tmp_path) == []
-    assert no_wall(read_dataset(tmp_path)) == before
+    assert table_without_wall_time(read_dataset(tmp_path)) == before
     # a same-size corruption is caught by the checksum
     data = bytearray(p1.read_bytes())
     data[len(data) // 3] ^= 0xFF
@@ -145,7 +136,7 @@ def test_ray_executor_equals_local(tmp_path):
     s = spec(n=4, shard_size=2, max_iter=10)
     build(s, tmp_path / "local", progress=False)
     build(s, tmp_path / "ray", executor="ray", progress=False)  # local Ray instance, num_cpus=2
-    assert no_wall(read_dataset(tmp_path / "ray")) == no_wall(read_dataset(tmp_path / "local"))
+    assert table_without_wall_time(read_dataset(tmp_path / "ray")) == table_without_wall_time(read_dataset(tmp_path / "local"))
     assert verify(tmp_path / "ray") == []
     m = json.loads((tmp_path / "ray" / "meta.json").read_text())
     assert m["config"] == s.to_dict() and len(m["shards"]) == 2

@@ -11,22 +11,14 @@ import torch
 from torchplan.montecarlo import (COLUMNS, SamplerConfig, SolveConfig, sample_problems, solve_problems, solve_shard,
                                   summarize, wilson_interval, problem_ids_of_shard)
 
+from .helpers import table_without_wall_time
+
 torch.set_num_threads(1)
 
 # Short, nearby problems: T = 300 s (60 RK4 steps of 5 s); the ship's free run ends near (991, 19).
 SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
                       T_range=(300.0, 300.0))
 FAST = SolveConfig(max_iter=40, dt=5.0, tol=2.0)
-
-
-def drop_wall(table):
-    """Table contents without the wall-time column, NaN made comparable (NaN != NaN)."""
-    def fix(v):
-        if isinstance(v, float) and math.isnan(v):
-            return "nan"
-        return [fix(x) for x in v] if isinstance(v, list) else v
-
-    return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}
 
 
 # ----------------------------------------------------------------------------- sampler
@@ -131,7 +123,7 @@ def test_same_seed_identical_table_and_all_rows():
     a = solve_shard(SMALL, FAST, seed=11, n=5, shard_size=3, shard_index=1)
     b = solve_shard(SMALL, FAST, seed=11, n=5, shard_size=3, shard_index=1)
     assert a.column_names == list(COLUMNS)
-    assert drop_wall(a) == drop_wall(b)
+    assert table_without_wall_time(a) == table_without_wall_time(b)
     d = a.to_pydict()
     assert d["problem_id"] == [3, 3, 4, 4] and d["mode"] == ["single", "priority"] * 2
     assert set(d["status"]) <= {"converged", "max_iter", "diverged", "singular"}
