@@ -8,9 +8,9 @@ from .jacobian import EndpointEval, endpoint_jacobian, endpoint_map
 from .linalg import pinv, projector
 from .metrics import ControlMetrics, control_metrics
 from .planner import PlannerSettings, plan, priority_update
-from .problems import PAPER, ShipProblem, paper_problem
+from .ship.problem import PAPER, ShipProblem, paper_problem
 from .result import PlanHistory, PlanResult, Status
-from .rollout import Integrator, Trajectory, rollout
+from .integrate import Integrator, Trajectory, rollout
 from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
 from .systems import Hovercraft, HovercraftParameters
 from .tasks import ControlBoundTask, ControlEnergyTask, EndpointTask, FunctionTask, ObstacleTask, Task, TaskContext, TaskEval

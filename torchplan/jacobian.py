@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from .basis import ControlBasis
-from .rollout import Integrator, rollout
+from .integrate import Integrator, Trajectory, rollout
 from .systems.base import AffineSystem
 
 __all__ = ["EndpointEval", "endpoint_jacobian", "endpoint_map", "JACOBIAN_METHODS"]
@@ -25,11 +25,16 @@ JACOBIAN_METHODS = ("variational", "autograd")
 
 @dataclass
 class EndpointEval:
-    """``y (B, r)`` end-point output, ``J (B, r, d)`` its Jacobian, ``x_T (B, n)``."""
+    """``y (B, r)`` end-point output, ``J (B, r, d)`` its Jacobian, ``x_T (B, n)``.
+
+    ``trajectory``: the rollout behind it (its ``backend``, ``compiled`` and
+    ``fallback`` say what ran).
+    """
 
     y: torch.Tensor
     J: torch.Tensor
     x_T: torch.Tensor
+    trajectory: Trajectory | None = None
 
 
 def endpoint_map(system, basis, x0, lam, T, *, integrator: Integrator = Integrator()) -> torch.Tensor:
@@ -51,12 +56,13 @@ def endpoint_jacobian(
     if method == "variational":
         tr = rollout(system, basis, x0, lam, T, integrator=integrator, sensitivity=True)
         C = system.output_jacobian(tr.x_T)
-        return EndpointEval(y=system.h(tr.x_T), J=C @ tr.xi_T, x_T=tr.x_T)
+        return EndpointEval(y=system.h(tr.x_T), J=C @ tr.xi_T, x_T=tr.x_T, trajectory=tr)
     if method == "autograd":
         with torch.enable_grad():
             lg = lam.detach().requires_grad_(True)
             tr = rollout(system, basis, x0.detach(), lg, T, integrator=integrator)
             y = system.h(tr.x_T)
             rows = [torch.autograd.grad(y[:, i].sum(), lg, retain_graph=i < y.shape[1] - 1)[0] for i in range(y.shape[1])]
-        return EndpointEval(y=y.detach(), J=torch.stack(rows, dim=1), x_T=tr.x_T.detach())
+        tr.x_T = tr.x_T.detach()
+        return EndpointEval(y=y.detach(), J=torch.stack(rows, dim=1), x_T=tr.x_T, trajectory=tr)
     raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {method!r}")

@@ -1,4 +1,4 @@
-"""The discrete task-priority update, batched over samples (DESIGN.md §1).
+"""The discrete task-priority update, batched over samples (``docs/method.md``).
 
 For ``l`` tasks, with ``P_0 = I`` and ``P_i = I - J_i# J_i``::
 
@@ -20,7 +20,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
@@ -28,12 +28,26 @@ from .basis import ControlBasis
 from .jacobian import JACOBIAN_METHODS, endpoint_jacobian
 from .linalg import pinv, projector
 from .result import PlanHistory, PlanResult, Status
-from .rollout import Integrator
+from .integrate import Integrator
 from .systems.base import AffineSystem
 from .tasks import Task, TaskContext
 from .validation import as_batched, batch_size_of, check_positive, infer_dtype_device
 
-__all__ = ["PlannerSettings", "plan", "priority_update", "metric_inverse"]
+__all__ = ["PlannerSettings", "IterationState", "plan", "priority_update", "metric_inverse"]
+
+
+@dataclass(frozen=True)
+class IterationState:
+    """What a :func:`plan` callback sees before iteration ``iteration``'s evaluation.
+
+    ``index (B_a,)``: the global indices of the active samples, whose current
+    coefficients are ``lam (B_a, d)``.  Both are copies: changing them does
+    not change the plan.
+    """
+
+    iteration: int
+    index: torch.Tensor
+    lam: torch.Tensor
 
 
 @dataclass(frozen=True)
@@ -45,7 +59,8 @@ class PlannerSettings:
     jacobian: ``"variational"`` or ``"autograd"``.  integrator: torchdiffeq
     settings.  damping: ``mu`` of the damped pseudo-inverse (0: plain).
     rcond: singularity threshold of the Gram matrices (default per dtype).
-    history: record ``||e_1||`` and task values per iteration.
+    history: record ``||e_1||`` and task values per iteration;
+    history_lam: also record ``lam`` per iteration (``PlanHistory.lam``; implies ``history``).
     extra_iterations: after a sample first meets ``tol``, keep updating it
     for up to this many more iterations so that lower-priority tasks keep
     improving in the primary task's null space (0: stop at once, the
@@ -66,6 +81,7 @@ class PlannerSettings:
     damping: float = 0.0
     rcond: float | None = None
     history: bool = False
+    history_lam: bool = False
     extra_iterations: int = 0
     metric: torch.Tensor | None = None
 
@@ -160,6 +176,7 @@ def plan(
     *,
     settings: PlannerSettings | None = None,
     progress: bool = False,
+    callback: Callable[[IterationState], None] | None = None,
     **overrides,
 ) -> PlanResult:
     """Solve a batch of motion-planning problems by the task-priority method.
@@ -174,6 +191,8 @@ def plan(
         (``plan(..., gains=(0.08,), tol=1e-8)``).  ``gains`` may also be
         ``(B, l)`` for per-sample gains.
     progress: show a tqdm bar over iterations.
+    callback: called once per iteration, before the active samples are
+        evaluated, with an :class:`IterationState` (read-only copies).
 
     dtype and device follow the tensor inputs (float64 when given lists).
     Returns a :class:`PlanResult`.
@@ -189,9 +208,7 @@ def plan(
     if settings.metric is not None and tuple(torch.as_tensor(settings.metric).shape) != (basis.d, basis.d):
         raise ValueError(f"metric: expected shape ({basis.d}, {basis.d}) for a basis with d = {basis.d}, "
                          f"got {tuple(torch.as_tensor(settings.metric).shape)}")
-    tasks = [t.bind(B, dtype=dtype, device=device) for t in tasks]
-    for t in tasks:
-        t.validate(system, basis)
+    tasks = [t.bind(system, basis, T, batch_size=B, dtype=dtype, device=device) for t in tasks]
     sizes = [t.size(system, basis) for t in tasks]
     t_start = time.perf_counter()
 
@@ -201,7 +218,9 @@ def plan(
     values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
     y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
     x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
-    hist_err, hist_vals = [], [[] for _ in tasks]
+    hist_err, hist_vals, hist_lam = [], [[] for _ in tasks], []
+    record = settings.history or settings.history_lam
+    ran: dict = {}  # (backend, compiled, fallback) of every rollout, in order
     active = torch.arange(B, device=device)
     first_conv = torch.full((B,), -1, dtype=torch.long, device=device)  # iteration of first ||e1|| <= tol
 
@@ -214,8 +233,14 @@ def plan(
         if active.numel() == 0:
             break
         la = lam[active]
-        system.begin_iteration(it, active)
+        if callback is not None:
+            callback(IterationState(iteration=it, index=active.clone(), lam=la.clone()))
+        if settings.history_lam:
+            hl = torch.full_like(lam, float("nan"))
+            hl[active] = la
+            hist_lam.append(hl)
         ep = endpoint_jacobian(system, basis, x0[active], la, T, method=settings.jacobian, integrator=settings.integrator)
+        ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
         ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=la,
                           x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
         evals = [t.evaluate(ctx) for t in tasks]
@@ -227,7 +252,7 @@ def plan(
         y_T[active], x_T[active] = ep.y, ep.x_T
         for v, ev in zip(values, evals):
             v[active] = ev.value
-        if settings.history:
+        if record:
             h = torch.full((B,), float("nan"), dtype=dtype, device=device)
             h[active] = e1
             hist_err.append(h)
@@ -267,9 +292,12 @@ def plan(
         bar.close()
 
     history = None
-    if settings.history:
-        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals])
+    if record:
+        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals],
+                              lam=torch.stack(hist_lam) if settings.history_lam else None)
     return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
                       task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
                       wall_time=time.perf_counter() - t_start, history=history,
-                      info=dict(T=T, settings=settings))
+                      info=dict(T=T, settings=settings), backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
+                      compiled=any(c for _, c, _ in ran),
+                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None)

@@ -25,10 +25,15 @@ class Status(IntEnum):
 
 @dataclass
 class PlanHistory:
-    """Per-iteration record, ``(I+1, B)``: NaN where a sample was no longer active."""
+    """Per-iteration record, ``(I+1, B)``: NaN where a sample was no longer active.
+
+    ``lam (I+1, B, d)``: the coefficients evaluated at each iteration (only
+    with ``PlannerSettings(history_lam=True)``).
+    """
 
     error_norm: torch.Tensor
     task_values: list[torch.Tensor]  # each (I+1, B, s_i)
+    lam: torch.Tensor | None = None
 
 
 @dataclass
@@ -38,7 +43,10 @@ class PlanResult:
     lam ``(B, d)``: final coefficients; status ``(B,)`` (:class:`Status`
     codes); iterations ``(B,)``: updates applied; error_norm ``(B,)``: final
     ``||e_1||``; task_values: per task ``(B, s_i)`` at the final ``lam``;
-    y_T ``(B, r)``, x_T ``(B, n)``: final end point.
+    y_T ``(B, r)``, x_T ``(B, n)``: final end point.  backend: the
+    integration backend(s) that ran (``"+"``-joined if several); compiled:
+    whether compiled code ran; fallback: why a preferred backend did not run
+    (``None``: it did).
     """
 
     lam: torch.Tensor
@@ -52,6 +60,9 @@ class PlanResult:
     wall_time: float = 0.0
     history: PlanHistory | None = None
     info: dict = field(default_factory=dict)
+    backend: str = ""
+    compiled: bool = False
+    fallback: str | None = None
 
     def __len__(self) -> int:
         return self.lam.shape[0]

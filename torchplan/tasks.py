@@ -8,9 +8,14 @@ update, and the Jacobian ``dK_i/dlam (B, s_i, d)``.
 Per-sample task data (targets) are given for the whole batch; the planner
 passes the indices of the active samples in ``ctx.index`` and tasks select
 their rows with :meth:`Task.rows`.
+
+Tasks are immutable: :meth:`Task.bind` returns a *bound copy* that holds what
+depends on the problem (targets as tensors, Gram matrices, sampling grids),
+so one task object can be reused with any system, basis or horizon.
 """
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Callable
@@ -18,8 +23,9 @@ from typing import Callable
 import torch
 
 from .basis import ControlBasis
-from .rollout import Integrator, Trajectory, rollout
+from .integrate import Integrator, Trajectory, rollout
 from .systems.base import AffineSystem
+from .validation import as_batched
 
 __all__ = ["TaskContext", "TaskEval", "Task", "EndpointTask", "ControlEnergyTask", "FunctionTask",
            "ControlBoundTask", "ObstacleTask", "trapezoid_weights"]
@@ -61,16 +67,19 @@ class Task(ABC):
     def evaluate(self, ctx: TaskContext) -> TaskEval:
         """Value, error and Jacobian for the active samples."""
 
-    def bind(self, batch_size: int, *, dtype, device) -> "Task":
-        """Check per-sample data against the batch size; returns ``self``.
+    def bind(self, system: AffineSystem, basis: ControlBasis, T: float, *, batch_size: int, dtype, device) -> "Task":
+        """A bound copy for one problem batch (``self`` is left unchanged).
 
-        The planner calls this once before iterating.  The default has no
-        per-sample data.
+        The planner calls this once before iterating.  Subclasses check
+        their data against the system, the basis and the batch size and
+        precompute what depends on them in :meth:`_bind`.
         """
-        return self
+        bound = copy.copy(self)
+        bound._bind(system, basis, float(T), batch_size=batch_size, dtype=dtype, device=device)
+        return bound
 
-    def validate(self, system: AffineSystem, basis: ControlBasis) -> None:
-        """Check bound data against the system and basis (called after :meth:`bind`)."""
+    def _bind(self, system, basis, T: float, *, batch_size: int, dtype, device) -> None:
+        """Set the bound copy's data (called on the copy).  Default: nothing to bind."""
 
     @staticmethod
     def rows(data: torch.Tensor, ctx: TaskContext) -> torch.Tensor:
@@ -94,13 +103,8 @@ class EndpointTask(Task):
     def size(self, system, basis):
         return system.r
 
-    def bind(self, batch_size, *, dtype, device):
-        from .validation import as_batched
-
+    def _bind(self, system, basis, T, *, batch_size, dtype, device):
         self._target = as_batched("target", self.target, batch_size, dtype=dtype, device=device)
-        return self
-
-    def validate(self, system, basis):
         if self._target.shape[-1] != system.r:
             raise ValueError(f"target: expected {system.r} entries per sample (outputs {system.output_names or system.r}), "
                              f"got shape {tuple(self._target.shape)}")
@@ -122,16 +126,16 @@ class ControlEnergyTask(Task):
 
     def __init__(self, sigma):
         self.sigma = sigma
-        self._cache: dict = {}
 
     def size(self, system, basis):
         return 1
 
     def gram(self, basis: ControlBasis, T: float, *, dtype, device) -> torch.Tensor:
-        key = (id(basis), float(T), dtype, str(device))
-        if key not in self._cache:
-            self._cache[key] = basis.gram(self.sigma, T, dtype=dtype, device=device)
-        return self._cache[key]
+        """``Q = int_0^T Psi^T sigma Psi dt`` ``(d, d)`` of ``basis``."""
+        return basis.gram(self.sigma, T, dtype=dtype, device=device)
+
+    def _bind(self, system, basis, T, *, batch_size, dtype, device):
+        self._Q = self.gram(basis, T, dtype=dtype, device=device)
 
     def energy(self, basis: ControlBasis, lam: torch.Tensor, T: float) -> torch.Tensor:
         """``1/2 lam^T Q lam`` of shape ``(B,)``."""
@@ -139,8 +143,7 @@ class ControlEnergyTask(Task):
         return 0.5 * ((lam @ Q) * lam).sum(dim=1)
 
     def evaluate(self, ctx):
-        Q = self.gram(ctx.basis, ctx.T, dtype=ctx.lam.dtype, device=ctx.lam.device)
-        Ql = ctx.lam @ Q  # Q symmetric
+        Ql = ctx.lam @ self._Q  # Q symmetric
         K = 0.5 * (Ql * ctx.lam).sum(dim=1, keepdim=True)
         return TaskEval(value=K, error=K, jacobian=Ql.unsqueeze(1))
 
@@ -166,12 +169,9 @@ class FunctionTask(Task):
     def size(self, system, basis):
         return self._size
 
-    def bind(self, batch_size, *, dtype, device):
-        from .validation import as_batched
-
+    def _bind(self, system, basis, T, *, batch_size, dtype, device):
         tgt = torch.zeros(self._size) if self.target is None else self.target
         self._target = as_batched(f"{self.name}.target", tgt, batch_size, dtype=dtype, device=device)
-        return self
 
     def evaluate(self, ctx):
         with torch.enable_grad():
@@ -188,7 +188,7 @@ class FunctionTask(Task):
         return TaskEval(value=val, error=val - self.rows(self._target, ctx), jacobian=torch.stack(rows, dim=1))
 
 
-# --- issue 7: inequality tasks as smooth zero-iff-satisfied penalties ---------
+# --- inequality tasks as smooth zero-iff-satisfied penalties -----------------
 
 
 def trapezoid_weights(t: torch.Tensor) -> torch.Tensor:
@@ -234,7 +234,6 @@ class ControlBoundTask(Task):
         self.samples = samples
         if name is not None:
             self.name = name
-        self._cache: dict = {}
 
     def size(self, system, basis):
         if not -basis.m <= self.index < basis.m:
@@ -242,11 +241,13 @@ class ControlBoundTask(Task):
         return 1
 
     def _grid(self, basis: ControlBasis, T: float, *, dtype, device):
-        key = (id(basis), float(T), dtype, str(device))
-        if key not in self._cache:
-            t = torch.linspace(0.0, float(T), self.samples, dtype=dtype, device=device)
-            self._cache[key] = (basis.psi(t)[:, self.index, :], trapezoid_weights(t))  # (K, d), (K,)
-        return self._cache[key]
+        """``(Phi (K, d), w (K,))``: the bounded control's basis rows on the grid and trapezoid weights."""
+        t = torch.linspace(0.0, float(T), self.samples, dtype=dtype, device=device)
+        return basis.psi(t)[:, self.index, :], trapezoid_weights(t)
+
+    def _bind(self, system, basis, T, *, batch_size, dtype, device):
+        self.size(system, basis)
+        self._Phi, self._w = self._grid(basis, T, dtype=dtype, device=device)
 
     def excess(self, u: torch.Tensor) -> torch.Tensor:
         """``max(u - upper, 0) - max(lower - u, 0)``, the signed violation (same shape)."""
@@ -254,14 +255,16 @@ class ControlBoundTask(Task):
 
     def value(self, basis: ControlBasis, lam: torch.Tensor, T: float) -> torch.Tensor:
         """``K(lam)`` of shape ``(B,)`` (differentiable)."""
-        Phi, w = self._grid(basis, T, dtype=lam.dtype, device=lam.device)
+        return self._value(lam, *self._grid(basis, T, dtype=lam.dtype, device=lam.device))
+
+    def _value(self, lam, Phi, w):
         u = lam @ Phi.T  # (B, K)
         return (self.excess(u) ** 2 * w).sum(dim=1)
 
     def evaluate(self, ctx):
         with torch.enable_grad():
             lg = ctx.lam.detach().requires_grad_(True)
-            K = self.value(ctx.basis, lg, ctx.T)
+            K = self._value(lg, self._Phi, self._w)
             (g,) = torch.autograd.grad(K.sum(), lg)
         K = K.detach().unsqueeze(1)
         return TaskEval(value=K, error=K, jacobian=g.unsqueeze(1))

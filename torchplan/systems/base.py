@@ -7,18 +7,26 @@ and device:
 * ``G(x)``: ``(B, n, m)``
 * ``h(x)``: ``(B, r)``
 
-``linearize`` returns the drift-plus-control value and its state Jacobian
-``A = d(f + G u)/dx`` (``(B, n, n)``) used by the variational equations; the
-default obtains ``A`` by reverse-mode autograd with the batch-sum trick (``n``
-backward passes, never ``B``), so any system written in torch operations works.
-Systems may override it with a closed form (the container ship and the
-unicycle do, and the tests check those against this default).
+A system is defined in one of two ways:
+
+* **pointwise** (preferred): implement :meth:`AffineSystem.rhs`, the
+  components of ``F(x, u) = f(x) + G(x) u`` written once against a math
+  namespace (see :mod:`torchplan.systems.symbolic`).  ``f``, ``G``,
+  ``dynamics``, ``linearize`` and ``variational_pointwise`` all follow from
+  it; the derivatives are generated symbolically, never written by hand.
+  The container ship, the hovercraft and the unicycle are defined so.
+* **batched**: implement :meth:`f` and :meth:`G` on ``(B, n)`` tensors;
+  ``linearize`` then obtains ``A = d(f + G u)/dx`` (``(B, n, n)``) by
+  reverse-mode autograd with the batch-sum trick (``n`` backward passes,
+  never ``B``), so any system written in torch operations works.
 """
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
 
 import torch
+
+from . import symbolic
 
 __all__ = ["AffineSystem"]
 
@@ -40,7 +48,8 @@ class AffineSystem(ABC):
     """A control-affine system with output, evaluated on batches.
 
     Subclasses set the integer attributes ``n`` (state), ``m`` (controls) and
-    ``r`` (outputs) and implement :meth:`f`, :meth:`G` and :meth:`h`.
+    ``r`` (outputs), implement :meth:`h` and either :meth:`rhs` (pointwise,
+    see the module docstring) or both :meth:`f` and :meth:`G`.
     """
 
     n: int
@@ -51,13 +60,46 @@ class AffineSystem(ABC):
     control_names: tuple[str, ...] = ()
     output_names: tuple[str, ...] = ()
 
-    @abstractmethod
-    def f(self, x: torch.Tensor) -> torch.Tensor:
-        """Drift ``(B, n) -> (B, n)``."""
+    def rhs(self, x: tuple, u: tuple, ops) -> tuple:
+        """Pointwise ``F(x, u) = f(x) + G(x) u``: ``n`` components.
 
-    @abstractmethod
+        ``x`` holds ``n`` state components and ``u`` ``m`` control components
+        (tensors of one broadcastable shape, sympy or CasADi symbols, or
+        floats); ``ops`` supplies ``sin``, ``cos``, ``sqrt`` and ``abs`` for
+        them.  Use only ``+ - * /``, powers and those functions.  Optional:
+        systems without it implement :meth:`f` and :meth:`G`.
+        """
+        raise NotImplementedError
+
+    @property
+    def pointwise(self) -> bool:
+        """Whether the system defines :meth:`rhs` (and so can be traced symbolically)."""
+        return type(self).rhs is not AffineSystem.rhs
+
+    def symbolic_key(self) -> tuple:
+        """Hashable identity of the model for caches of generated code.
+
+        Two systems with the same key must have the same :meth:`rhs`.  The
+        default is the type and the public attributes' ``repr``; systems with
+        parameters that this misses override it.
+        """
+        attrs = tuple(sorted((k, repr(v)) for k, v in vars(self).items() if not k.startswith("_")))
+        return (type(self).__module__, type(self).__qualname__, attrs)
+
+    def _components(self, x: torch.Tensor, u: torch.Tensor):
+        return tuple(x.unbind(-1)), tuple(u.unbind(-1))
+
+    def f(self, x: torch.Tensor) -> torch.Tensor:
+        """Drift ``(B, n) -> (B, n)`` (default: :meth:`rhs` at ``u = 0``)."""
+        if not self.pointwise:
+            raise NotImplementedError(f"{type(self).__name__}: implement rhs(x, u, ops), or f(x) and G(x)")
+        return self.dynamics(x, torch.zeros(x.shape[0], self.m, dtype=x.dtype, device=x.device))
+
     def G(self, x: torch.Tensor) -> torch.Tensor:
-        """Input matrix ``(B, n) -> (B, n, m)``."""
+        """Input matrix ``(B, n) -> (B, n, m)`` (default: generated ``dF/du``)."""
+        if not self.pointwise:
+            raise NotImplementedError(f"{type(self).__name__}: implement rhs(x, u, ops), or f(x) and G(x)")
+        return self.linearize(x, torch.zeros(x.shape[0], self.m, dtype=x.dtype, device=x.device))[2]
 
     @abstractmethod
     def h(self, x: torch.Tensor) -> torch.Tensor:
@@ -66,6 +108,9 @@ class AffineSystem(ABC):
     # ------------------------------------------------------------------
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """``f(x) + G(x) u`` for ``x (B, n)``, ``u (B, m)``; returns ``(B, n)``."""
+        if self.pointwise:
+            xs, us = self._components(x, u)
+            return torch.stack(torch.broadcast_tensors(*self.rhs(xs, us, symbolic.TORCH)), dim=-1)
         return self.f(x) + (self.G(x) @ u.unsqueeze(-1)).squeeze(-1)
 
     def linearize(self, x: torch.Tensor, u: torch.Tensor):
@@ -73,8 +118,11 @@ class AffineSystem(ABC):
 
         Returns ``(F, A, Gx)``: ``F = f + G u`` ``(B, n)``, ``A = dF/dx``
         ``(B, n, n)`` and ``Gx = G(x)`` ``(B, n, m)`` (``dF/du``).
-        Default: autograd (``n`` backward passes over the batch sum).
+        Pointwise systems: the generated derivatives of :meth:`rhs`; others:
+        autograd (``n`` backward passes over the batch sum).
         """
+        if self.pointwise:
+            return self._linearize_generated(x, u)
         with torch.enable_grad():
             xg = x.detach().requires_grad_(True)
             Gx = self.G(xg)
@@ -82,8 +130,26 @@ class AffineSystem(ABC):
             A = _rows_by_autograd(F, xg)
         return F.detach(), A.detach(), Gx.detach()
 
+    def _linearize_generated(self, x: torch.Tensor, u: torch.Tensor):
+        # (B, 1) columns and one cat per matrix: at small B the cost is the number of torch calls
+        lin = symbolic.linearization(self)
+        B, n, m = x.shape[0], self.n, self.m
+        F, a, g = lin.fn(*x.split(1, dim=1), *u.split(1, dim=1))
+        z = torch.zeros(B, 1, dtype=x.dtype, device=x.device)
+
+        def col(e):
+            return e if isinstance(e, torch.Tensor) and e.shape == z.shape else e + z
+
+        def dense(entries, nz, cols):
+            flat = [z] * (n * cols)
+            for (i, j), e in zip(nz, entries):
+                flat[i * cols + j] = col(e)
+            return torch.cat(flat, dim=1).view(B, n, cols)
+
+        return torch.cat([col(Fi) for Fi in F], dim=1), dense(a, lin.a_nz, n), dense(g, lin.g_nz, m)
+
     def variational_pointwise(self, x, xi, u, psi):
-        """Optional fast path: the variational right-hand side, component by component.
+        """The variational right-hand side, component by component.
 
         ``x``: ``n`` state components; ``xi``: ``n`` sensitivity blocks
         (block ``i`` is ``d x_i / d lam``); ``u``: ``m`` control components;
@@ -94,13 +160,25 @@ class AffineSystem(ABC):
         Returns ``(F, dxi)``: ``n`` components ``F_i = (f + G u)_i`` and
         ``n`` blocks ``dxi_i = sum_j A_ij xi_j + sum_k G_ik psi_k``.
 
-        Systems that override it are stepped in this layout by the compiled
-        fused RK4 backend (every operation elementwise along the batch,
-        which ``torch.compile`` fuses into vectorised loops); the default is
-        not implemented and the backend then uses :meth:`linearize` in
-        matrix form.
+        Pointwise systems (those with :meth:`rhs`) get it from the generated
+        derivatives, and the compiled fused RK4 backend steps them in this
+        layout (every operation elementwise along the batch, which
+        ``torch.compile`` fuses into vectorised loops); for the others it is
+        not implemented and the backend uses :meth:`linearize` in matrix form.
         """
-        raise NotImplementedError
+        if not self.pointwise:
+            raise NotImplementedError(f"{type(self).__name__} has no pointwise rhs")
+        lin = symbolic.linearization(self)
+        F, a, g = lin.fn(*x, *u)
+        dxi: list = [None] * self.n
+        for (i, j), Aij in zip(lin.a_nz, a):
+            term = xi[j] if isinstance(Aij, float) and Aij == 1.0 else Aij * xi[j]
+            dxi[i] = term if dxi[i] is None else dxi[i] + term
+        for (i, k), Gik in zip(lin.g_nz, g):
+            term = Gik * psi[k]
+            dxi[i] = term if dxi[i] is None else dxi[i] + term
+        zero = torch.zeros_like(xi[0])
+        return tuple(F), tuple(zero if v is None else v for v in dxi)
 
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         """``C = dh/dx`` of shape ``(B, r, n)`` (default: autograd)."""
@@ -108,14 +186,6 @@ class AffineSystem(ABC):
             xg = x.detach().requires_grad_(True)
             C = _rows_by_autograd(self.h(xg), xg)
         return C.detach()
-
-    def begin_iteration(self, iteration: int, index: torch.Tensor) -> None:
-        """Hook called by the planner before each iteration's rollout.
-
-        ``index (B_a,)`` holds the global sample indices of the rows the
-        system will see next (the active batch).  The default does nothing;
-        wrappers such as :class:`torchplan.faults.FaultInjection` use it.
-        """
 
     def check_state(self, x: torch.Tensor, name: str = "x0") -> None:
         """Raise ``ValueError`` for states where the model is undefined.

@@ -3,7 +3,7 @@
 State ``x = (n, e, phi, u, v, r)`` (north, east [m], heading [rad], surge,
 sway [m/s], yaw rate [rad/s]); controls ``(Gamma [N], delta [rad])``; output
 ``y = (n, e, phi)``.  Kinematics ``eta' = R(phi) nu``; dynamics in the prime
-system with the state-dependent speed ``U = sqrt(u^2 + v^2)`` (DESIGN.md §2)::
+system with the state-dependent speed ``U = sqrt(u^2 + v^2)`` (``docs/method.md``)::
 
     (m'+m'_x) L/U^2 u_dot = X'_uu |u'| u' + (m'+m'_y) v' r' + 2(1-t_d) Gamma/(rho U^2 L^2)
     (m'+m'_y) L/U^2 v_dot = Y'_v v' + (Y'_r + s (m'+m'_x) u') r' + Y'_delta delta
@@ -11,7 +11,8 @@ system with the state-dependent speed ``U = sqrt(u^2 + v^2)`` (DESIGN.md §2)::
 
 with ``u' = u/U``, ``v' = v/U``, ``r' = r L/U``.  Multiplying out, ``U`` only
 appears as ``U`` and ``U^2``; the form below is algebraically identical and
-is what :meth:`ContainerShip.linearize` differentiates in closed form.
+is what :meth:`ContainerShip.rhs` writes, once; every derivative is generated
+from it (:mod:`torchplan.systems.symbolic`).
 
 ``variant="paper"`` uses ``s = +1`` (the sign printed in the paper),
 ``variant="son-nomoto"`` uses ``s = -1`` (Fossen's container.m).  Both put
@@ -25,7 +26,7 @@ import torch
 
 from .base import AffineSystem
 
-__all__ = ["ShipParameters", "ContainerShip", "VARIANTS"]
+__all__ = ["ShipParameters", "ShipCoefficients", "ship_coefficients", "ContainerShip", "VARIANTS"]
 
 VARIANTS = {"paper": 1.0, "son-nomoto": -1.0}
 
@@ -49,6 +50,40 @@ class ShipParameters:
     t_d: float = 0.175
     rho: float = 1000.0
     L: float = 175.0
+
+
+@dataclass(frozen=True)
+class ShipCoefficients:
+    """Dimensional coefficients of the expanded equations (module docstring), from :class:`ShipParameters`.
+
+    With ``mx = m' + m'_x``, ``my = m' + m'_y``, ``iz = I'_z + J'_z``:
+    ``u_dot = uu |u| u + uvr v r + uG Gamma``,
+    ``v_dot = U (vv v + vr r) + vur u r + vd U^2 delta``,
+    ``r_dot = U (rv v + rr r) + rd U^2 delta``.
+    """
+
+    uu: float
+    uvr: float
+    uG: float
+    vv: float
+    vr: float
+    vur: float
+    vd: float
+    rv: float
+    rr: float
+    rd: float
+
+
+def ship_coefficients(p: ShipParameters, variant: str) -> ShipCoefficients:
+    """The :class:`ShipCoefficients` of parameters ``p`` and a sign ``variant`` (``"paper"``: s = +1)."""
+    s = VARIANTS[variant]
+    L = p.L
+    mx, my, iz = p.m + p.m_x, p.m + p.m_y, p.I_z + p.J_z
+    return ShipCoefficients(
+        uu=p.X_uu / (mx * L), uvr=my / mx, uG=2.0 * (1.0 - p.t_d) / (p.rho * L**3 * mx),
+        vv=p.Y_v / (my * L), vr=p.Y_r / my, vur=s * mx / my, vd=p.Y_delta / (my * L),
+        rv=p.N_v / (iz * L * L), rr=p.N_r / (iz * L), rd=p.N_delta / (iz * L * L),
+    )
 
 
 class ContainerShip(AffineSystem):
@@ -76,129 +111,33 @@ class ContainerShip(AffineSystem):
         self.variant = variant
         self.params = params or ShipParameters()
         self.min_speed = float(min_speed)
-        p = self.params
-        s = VARIANTS[variant]
-        L = p.L
-        mx, my, iz = p.m + p.m_x, p.m + p.m_y, p.I_z + p.J_z
-        # dimensional coefficients of the expanded equations
-        self._c = dict(
-            uu=p.X_uu / (mx * L), uvr=my / mx, uG=2.0 * (1.0 - p.t_d) / (p.rho * L**3 * mx),
-            vv=p.Y_v / (my * L), vr=p.Y_r / my, vur=s * mx / my, vd=p.Y_delta / (my * L),
-            rv=p.N_v / (iz * L * L), rr=p.N_r / (iz * L), rd=p.N_delta / (iz * L * L),
-        )
+        self.coefficients = ship_coefficients(self.params, variant)
 
     def __repr__(self) -> str:
         return f"ContainerShip(variant={self.variant!r})"
 
-    # -- the three maps -------------------------------------------------
-    def _parts(self, x):
-        c = self._c
-        phi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
-        U2 = u * u + v * v
-        U = torch.sqrt(U2)
-        return c, phi, u, v, r, U, U2
+    def symbolic_key(self) -> tuple:
+        return ("ContainerShip", self.variant, self.params)
 
-    def f(self, x: torch.Tensor) -> torch.Tensor:
-        c, phi, u, v, r, U, U2 = self._parts(x)
-        cp, sp = torch.cos(phi), torch.sin(phi)
-        return torch.stack([
-            u * cp - v * sp,
-            u * sp + v * cp,
-            r,
-            c["uu"] * u.abs() * u + c["uvr"] * v * r,
-            c["vv"] * U * v + c["vr"] * U * r + c["vur"] * u * r,
-            c["rv"] * U * v + c["rr"] * U * r,
-        ], dim=1)
-
-    def G(self, x: torch.Tensor) -> torch.Tensor:
-        c, phi, u, v, r, U, U2 = self._parts(x)
-        z = torch.zeros_like(u)
-        col_delta = torch.stack([z, z, z, z, c["vd"] * U2, c["rd"] * U2], dim=1)
-        col_gamma = torch.stack([z, z, z, z + c["uG"], z, z], dim=1)
-        return torch.stack([col_gamma, col_delta], dim=2)
+    def rhs(self, x, u, ops):
+        """``F = f(x) + G(x) u`` component by component (the equations of the module docstring)."""
+        c = self.coefficients
+        _, _, phi, su, sv, yr = x  # surge u, sway v, yaw rate r
+        gamma, delta = u
+        U2 = su * su + sv * sv
+        U = ops.sqrt(U2)
+        cp, sp = ops.cos(phi), ops.sin(phi)
+        return (
+            su * cp - sv * sp,
+            su * sp + sv * cp,
+            yr,
+            c.uu * ops.abs(su) * su + c.uvr * sv * yr + c.uG * gamma,
+            U * (c.vv * sv + c.vr * yr) + c.vur * su * yr + c.vd * U2 * delta,
+            U * (c.rv * sv + c.rr * yr) + c.rd * U2 * delta,
+        )
 
     def h(self, x: torch.Tensor) -> torch.Tensor:
         return x[:, :3]
-
-    def dynamics(self, x: torch.Tensor, u_ctl: torch.Tensor) -> torch.Tensor:
-        c = self._c
-        phi, u, v, r = x[:, 2:3], x[:, 3:4], x[:, 4:5], x[:, 5:6]
-        U2 = u * u + v * v
-        U = torch.sqrt(U2)
-        cp, sp = torch.cos(phi), torch.sin(phi)
-        dlt = u_ctl[:, 1:2]
-        return torch.cat([
-            u * cp - v * sp, u * sp + v * cp, r,
-            c["uu"] * u.abs() * u + c["uvr"] * v * r + c["uG"] * u_ctl[:, 0:1],
-            U * (c["vv"] * v + c["vr"] * r) + c["vur"] * u * r + c["vd"] * U2 * dlt,
-            U * (c["rv"] * v + c["rr"] * r) + c["rd"] * U2 * dlt,
-        ], dim=1)
-
-    # -- closed-form linearisation (checked against autograd in the tests)
-    def linearize(self, x: torch.Tensor, u_ctl: torch.Tensor):
-        # Written with (B, 1) columns and a single cat per matrix: at small B
-        # the cost is the number of torch calls, not arithmetic.
-        c = self._c
-        phi, u, v, r = x[:, 2:3], x[:, 3:4], x[:, 4:5], x[:, 5:6]
-        gam, dlt = u_ctl[:, 0:1], u_ctl[:, 1:2]
-        U2 = u * u + v * v
-        U = torch.sqrt(U2)
-        cp, sp = torch.cos(phi), torch.sin(phi)
-        au = u.abs()
-        uc, vs, us, vc = u * cp, v * sp, u * sp, v * cp
-        sv = c["vv"] * v + c["vr"] * r  # sway:  U*sv + k*u*r + g*U^2*delta
-        sr = c["rv"] * v + c["rr"] * r  # yaw:   U*sr + g*U^2*delta
-        gv, gr = c["vd"] * U2, c["rd"] * U2
-        F = torch.cat([uc - vs, us + vc, r, c["uu"] * au * u + c["uvr"] * v * r + c["uG"] * gam,
-                       U * sv + c["vur"] * u * r + gv * dlt, U * sr + gr * dlt], dim=1)
-        z = torch.zeros_like(u)
-        one = torch.ones_like(u)
-        Uu, Uv = u / U, v / U  # dU/du, dU/dv
-        tv, tr_ = (2.0 * c["vd"]) * dlt, (2.0 * c["rd"]) * dlt
-        A = torch.cat([
-            z, z, -us - vc, cp, -sp, z,
-            z, z, uc - vs, sp, cp, z,
-            z, z, z, z, z, one,
-            z, z, z, (2.0 * c["uu"]) * au, c["uvr"] * r, c["uvr"] * v,
-            z, z, z, Uu * sv + c["vur"] * r + tv * u, Uv * sv + c["vv"] * U + tv * v, c["vr"] * U + c["vur"] * u,
-            z, z, z, Uu * sr + tr_ * u, Uv * sr + c["rv"] * U + tr_ * v, c["rr"] * U,
-        ], dim=1).view(-1, 6, 6)
-        Gx = torch.cat([z, z, z, z, z, z, one * c["uG"], z, z, gv, z, gr], dim=1).view(-1, 6, 2)
-        return F, A, Gx
-
-    def variational_pointwise(self, x, xi, u_ctl, psi):
-        """:meth:`linearize` and ``A xi + G Psi`` entry by entry (non-zeros only).
-
-        Same expressions as :meth:`linearize`; see
-        :meth:`AffineSystem.variational_pointwise` for the layout.
-        """
-        c = self._c
-        _, _, phi, u, v, r = x
-        xi_phi, xi_u, xi_v, xi_r = xi[2], xi[3], xi[4], xi[5]
-        gam, dlt = u_ctl
-        psi_g, psi_d = psi
-        U2 = u * u + v * v
-        U = torch.sqrt(U2)
-        cp, sp = torch.cos(phi), torch.sin(phi)
-        au = u.abs()
-        uc, vs, us, vc = u * cp, v * sp, u * sp, v * cp
-        sv = c["vv"] * v + c["vr"] * r
-        sr = c["rv"] * v + c["rr"] * r
-        gv, gr = c["vd"] * U2, c["rd"] * U2
-        F = (uc - vs, us + vc, r, c["uu"] * au * u + c["uvr"] * v * r + c["uG"] * gam,
-             U * sv + c["vur"] * u * r + gv * dlt, U * sr + gr * dlt)
-        Uu, Uv = u / U, v / U
-        tv, tr_ = (2.0 * c["vd"]) * dlt, (2.0 * c["rd"]) * dlt
-        dxi = (
-            (-us - vc) * xi_phi + cp * xi_u - sp * xi_v,
-            (uc - vs) * xi_phi + sp * xi_u + cp * xi_v,
-            xi_r,
-            ((2.0 * c["uu"]) * au) * xi_u + (c["uvr"] * r) * xi_v + (c["uvr"] * v) * xi_r + c["uG"] * psi_g,
-            (Uu * sv + c["vur"] * r + tv * u) * xi_u + (Uv * sv + c["vv"] * U + tv * v) * xi_v
-            + (c["vr"] * U + c["vur"] * u) * xi_r + gv * psi_d,
-            (Uu * sr + tr_ * u) * xi_u + (Uv * sr + c["rv"] * U + tr_ * v) * xi_v + (c["rr"] * U) * xi_r + gr * psi_d,
-        )
-        return F, dxi
 
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         C = torch.zeros(x.shape[0], 3, 6, dtype=x.dtype, device=x.device)

@@ -51,7 +51,7 @@ class CasadiShipPlanner:
         import casadi as ca
         import torch
 
-        from .rollout import time_grid
+        from ..integrate import time_grid
 
         self.T, self.step_size = float(T), float(step_size)
         grid = time_grid(T, step_size, dtype=torch.float64).numpy()

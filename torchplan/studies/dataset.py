@@ -2,11 +2,11 @@
 
 ``torchplan dataset --n N --seed S --shard-size K --out DIR`` writes
 ``DIR/shard-00000.parquet``, ``shard-00001.parquet``, ... (the columns of the
-Monte Carlo table, :data:`torchplan.montecarlo.COLUMNS`) and ``DIR/meta.json``.
+results table, :data:`torchplan.ship.batch.COLUMNS`) and ``DIR/meta.json``.
 
 - Shard ``k`` holds problems ``k K ... min(N, (k+1) K) - 1`` and is a pure
   function of ``(config, k)`` (``batch_wall_time`` aside), see
-  :mod:`torchplan.montecarlo`.
+  :mod:`torchplan.studies.sampling`.
 - Each shard is written to a temporary file (``.shard-0000k.parquet.*.tmp``) and renamed atomically;
   ``meta.json`` (also written by temp + rename) then records its row count,
   byte size and sha256.  A rerun skips complete shards, so an interrupted run
@@ -37,11 +37,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from .atomic import atomic_write_bytes, atomic_write_text
-from .montecarlo import SamplerConfig, SolveConfig, solve_shard
+from ..atomic import atomic_write_bytes, atomic_write_text
+from ..ship.batch import SolveConfig, solve_batch, table_schema
+from .sampling import SamplerConfig, problem_ids_of_shard, sample_problems
 
 __all__ = ["DatasetSpec", "build", "verify", "shard_paths", "shard_name", "DatasetLock", "LockedError",
-           "atomic_write_text", "read_dataset", "add_parser"]
+           "read_dataset", "solve_shard"]
 
 FORMAT_VERSION = 1
 
@@ -107,9 +108,20 @@ def _table_bytes(table) -> bytes:
 
 
 def _schema_json() -> list:
-    from .montecarlo import _schema
+    return [[f.name, str(f.type)] for f in table_schema()]
 
-    return [[f.name, str(f.type)] for f in _schema()]
+
+def solve_shard(sampler: SamplerConfig, solver: SolveConfig, *, seed: int, n: int, shard_size: int,
+                shard_index: int, threads: int | None = 1, on_batch=None, progress: bool = False):
+    """The table of shard ``shard_index``: a pure function of its arguments
+    (``batch_wall_time`` aside).  ``threads``: torch intra-op threads (None: leave)."""
+    if threads is not None:
+        import torch
+
+        torch.set_num_threads(threads)
+    ids = problem_ids_of_shard(shard_index, shard_size, n)
+    return solve_batch(sample_problems(sampler, seed, ids), solver, seed=seed, on_batch=on_batch,
+                       progress=progress).table
 
 
 # ----------------------------------------------------------------------------- lock
@@ -161,7 +173,7 @@ def _versions() -> dict:
     import pyarrow
     import torch
 
-    from . import __version__
+    from .. import __version__
 
     return dict(torchplan=__version__, torch=torch.__version__, numpy=numpy.__version__,
                 pyarrow=pyarrow.__version__, python=platform.python_version())
@@ -174,7 +186,7 @@ def _new_meta(spec: DatasetSpec) -> dict:
                 columns=_schema_json(), shards={})
 
 
-def _read_meta(out) -> dict | None:
+def read_meta(out) -> dict | None:
     p = Path(out) / "meta.json"
     if not p.exists():
         return None
@@ -188,7 +200,6 @@ def _check_shard(path, expected_rows: int, record: dict | None) -> str | None:
     """``None`` if the shard file is complete, else what is wrong with it."""
     import pyarrow.parquet as pq
 
-    from .montecarlo import _schema
 
     if not path.exists():
         return "missing"
@@ -201,7 +212,7 @@ def _check_shard(path, expected_rows: int, record: dict | None) -> str | None:
         t = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001  (any pyarrow error means unreadable)
         return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
-    if not t.schema.equals(_schema()):
+    if not t.schema.equals(table_schema()):
         return "schema differs from the expected columns"
     if t.num_rows != expected_rows:
         return f"{t.num_rows} rows, expected {expected_rows}"
@@ -260,7 +271,7 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with DatasetLock(out):
-        meta = _read_meta(out)
+        meta = read_meta(out)
         if meta is not None and meta.get("config") != spec.to_dict():
             raise ValueError(f"out: {out} holds a dataset of another config (seed/n/shard size/sampler/solver); "
                              "use a new directory or the same options")
@@ -320,7 +331,7 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
 def verify(out) -> list[str]:
     """Problems found in dataset ``out`` (empty list: every shard complete and intact)."""
     out = Path(out)
-    meta = _read_meta(out)
+    meta = read_meta(out)
     if meta is None:
         return [f"{out}/meta.json: missing (not a dataset directory)"]
     spec = DatasetSpec.from_dict(meta["config"])
@@ -342,67 +353,7 @@ def read_dataset(out):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    meta = _read_meta(out)
+    meta = read_meta(out)
     if meta is None:
         raise ValueError(f"data: {out} has no meta.json; build it with `torchplan dataset --out {out} ...`")
     return pa.concat_tables([pq.read_table(p) for p in shard_paths(out, meta["n_shards"])])
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_parser(sub) -> None:
-    from .montecarlo import add_executor_arguments, add_problem_arguments
-
-    p = sub.add_parser("dataset", help="write a sharded warm-start dataset of solved problems (resumable)",
-                       description="Sample and solve N problems, written as Parquet shards plus meta.json; "
-                                   "rerun the same command to resume or repair; --verify DIR checks a dataset.")
-    p.add_argument("--n", type=int, help="number of problems")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--shard-size", type=int, default=256, help="problems per shard (one batch per T and shard)")
-    p.add_argument("--out", help="dataset directory")
-    p.add_argument("--verify", metavar="DIR", help="check the shards of DIR instead of writing (exit 1 if any is bad)")
-    p.add_argument("--no-progress", action="store_true")
-    add_problem_arguments(p)
-    add_executor_arguments(p)
-    p.set_defaults(func=cmd_dataset)
-
-
-def cmd_dataset(args) -> int:
-    from .cli import CLIError
-    from .montecarlo import configs_from_args
-
-    if args.verify:
-        if not Path(args.verify).is_dir():
-            raise CLIError(f"--verify: {args.verify!r} is not a directory")
-        problems = verify(args.verify)
-        if problems:
-            print(f"torchplan dataset --verify {args.verify}: {len(problems)} problem(s); rerun the writing "
-                  "command to regenerate them:")
-            for p in problems:
-                print(f"  {p}")
-            return 1
-        meta = _read_meta(args.verify)
-        rows = sum(s["rows"] for s in meta["shards"].values())
-        print(f"torchplan dataset --verify {args.verify}: OK, {meta['n_shards']} shards, {rows} rows")
-        return 0
-    if args.n is None or args.out is None:
-        raise CLIError("--n and --out: required (or use --verify DIR)")
-    if args.n <= 0 or args.shard_size <= 0:
-        raise CLIError(f"--n/--shard-size: must be positive integers, got {args.n}, {args.shard_size}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: must be >= 0, got {args.seed}")
-    sampler, solver = configs_from_args(args)
-    spec = DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.shard_size)
-    t0 = time.perf_counter()
-    try:
-        meta = build(spec, args.out, executor=args.executor, address=args.address, threads=args.threads,
-                     progress=not args.no_progress)
-    except (LockedError, ValueError) as exc:
-        raise CLIError(str(exc)) from None
-    except OSError as exc:
-        raise CLIError(f"--out: writing {args.out} failed ({exc.strerror or exc}); finished shards are intact "
-                       "(check with --verify) and a rerun resumes") from None
-    wall = time.perf_counter() - t0
-    rows = sum(s["rows"] for s in meta["shards"].values())
-    print(f"torchplan dataset: {args.out}: {spec.n_shards} shards, {rows} rows, {wall:.1f} s this run "
-          f"({args.n / wall:.2f} problems/s)" if wall > 0 else "")
-    return 0

@@ -1,4 +1,4 @@
-"""The paper's container-ship experiment: ``torchplan paper`` (DESIGN.md §2).
+"""The paper's container-ship experiment: ``torchplan paper`` (``docs/method.md``).
 
 Both algorithms run in ONE batch of two samples with per-sample gains
 ``[[0.08, 0], [0.08, 0.04]]``: sample 0 is the single-task (Jacobian
@@ -15,33 +15,30 @@ six figures of the paper, a convergence figure, ``results.json`` and
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import platform
-import time
 from dataclasses import dataclass, field
 
 import torch
 
-from .atomic import atomic_savefig, atomic_write_text
-from .planner import PlannerSettings, plan
-from .problems import PAPER, ShipProblem
-from .result import PlanResult
-from .rollout import Integrator, rollout
-from .tasks import ControlEnergyTask, EndpointTask
+from ..atomic import atomic_savefig, atomic_write_text
+from ..integrate import Integrator, rollout
+from ..planner import PlannerSettings
+from ..result import PlanResult
+from .batch import SolveConfig, paper_problem_set, solve_batch
+from .problem import MODE_GAINS, PAPER, ShipProblem
 
 __all__ = ["ALGORITHMS", "LABELS", "GAINS", "PaperRun", "run_paper", "write_outputs", "write_figures",
-           "trajectories", "results_markdown", "add_parser", "FIGURES", "EXTRA_FIGURES",
-           "atomic_write_text", "atomic_savefig"]
+           "trajectories", "results_markdown", "FIGURES", "EXTRA_FIGURES"]
 
 #: sample order of the batch
 ALGORITHMS = ("single", "priority")
 LABELS = {"single": "single-task (Jacobian pseudo-inverse)", "priority": "task-priority (end point > rudder energy)"}
 SHORT = {"single": "single-task", "priority": "task-priority"}
 #: per-sample gains (gamma_1, gamma_2); gamma_2 = 0 is the single-task algorithm
-GAINS = ((PAPER["gains"][0], 0.0), tuple(PAPER["gains"]))
+GAINS = tuple(MODE_GAINS[a] for a in ALGORITHMS)
 #: file names written by :func:`write_outputs` (the paper's Figs 1-6 + convergence)
 FIGURES = {
     "fig1": "fig1_route_single.png",
@@ -54,28 +51,6 @@ FIGURES = {
 }
 FIGSIZE = (7.0, 5.0)
 DPI = 100  # every PNG is FIGSIZE * DPI = 700 x 500 pixels
-
-
-class _RecordingEnergyTask(ControlEnergyTask):
-    """The rudder-energy task that also records ``lam`` of the active samples
-    at every evaluation (one evaluation per planner iteration)."""
-
-    name = "energy"
-
-    def __init__(self, sigma):
-        super().__init__(sigma)
-        self.records: list[tuple[torch.Tensor, torch.Tensor]] = []
-
-    def evaluate(self, ctx):
-        self.records.append((ctx.index.clone(), ctx.lam.detach().clone()))
-        return super().evaluate(ctx)
-
-    def lam_history(self, B: int, d: int, *, dtype, device) -> torch.Tensor:
-        """``(I+1, B, d)``, NaN where a sample was not active."""
-        H = torch.full((len(self.records), B, d), float("nan"), dtype=dtype, device=device)
-        for k, (idx, lam) in enumerate(self.records):
-            H[k, idx] = lam
-        return H
 
 
 @dataclass
@@ -167,32 +142,27 @@ class PaperRun:
 
 def run_paper(variant: str = "paper", *, omega: float | None = None, max_iter: int = 1000, extra_iterations: int = 0,
               tol: float = 1e-6, jacobian: str = "variational", dt: float = 2.0, progress: bool = False,
-              compile: bool = False) -> PaperRun:
+              compile: bool = False, backend: str = "auto", device: str = "cpu") -> PaperRun:
     """Solve the paper's experiment with both algorithms in one batch of two.
 
-    ``omega`` defaults to ``2 pi / T``; ``dt`` is the RK4 step [s]; ``compile``
-    runs the fused RK4 step through ``torch.compile``.  The other
-    options are :class:`~torchplan.planner.PlannerSettings` fields.
+    ``omega`` defaults to ``2 pi / T``; ``dt`` is the RK4 step [s];
+    ``backend``/``compile`` choose the integrator
+    (:class:`~torchplan.integrate.Integrator`).  The other options are
+    :class:`~torchplan.ship.batch.SolveConfig` fields.
     """
+    solve = SolveConfig(variant=variant, modes=ALGORITHMS, omega=omega, max_iter=max_iter, tol=tol, jacobian=jacobian,
+                        dt=dt, extra_iterations=extra_iterations, backend=backend, compile=compile, device=device)
+    group = solve_batch(paper_problem_set(), solve, progress=progress, history_lam=True).groups[0]
     problem = ShipProblem(variant=variant, omega=omega)
-    settings = PlannerSettings(gains=torch.tensor(GAINS, dtype=torch.float64), tol=tol, max_iter=max_iter,
-                               jacobian=jacobian, integrator=Integrator(step_size=dt, compile=compile), history=True,
-                               extra_iterations=extra_iterations)
-    energy = _RecordingEnergyTask(problem.sigma)
-    tasks = [EndpointTask(problem.target), energy]
-    x0 = torch.tensor([problem.x0] * 2, dtype=torch.float64)
-    lam0 = torch.tensor([problem.lam0] * 2, dtype=torch.float64)
-    t0 = time.perf_counter()
-    res = plan(problem.system, problem.basis, tasks, x0, lam0, problem.T, settings=settings, progress=progress)
-    wall = time.perf_counter() - t0
-    lam_hist = energy.lam_history(2, lam0.shape[1], dtype=lam0.dtype, device=lam0.device)
+    res = group.result
     config = dict(variant=variant, omega=problem.basis.omega, omega_default=omega is None, T=problem.T,
                   x0=list(problem.x0), target=list(problem.target), lam0=list(problem.lam0),
                   gains=[list(g) for g in GAINS], sigma=list(problem.sigma), tol=tol, max_iter=max_iter,
-                  extra_iterations=extra_iterations, jacobian=jacobian, dt=dt,
+                  extra_iterations=extra_iterations, jacobian=jacobian, dt=dt, backend=res.backend,
+                  compiled=res.compiled, backend_fallback=res.fallback,
                   rudder_bound=PAPER["rudder_bound"], torch=torch.__version__, python=platform.python_version())
-    return PaperRun(problem=problem, settings=settings, result=res, lam_history=lam_hist, wall_time=wall,
-                    config=config)
+    return PaperRun(problem=problem, settings=solve.settings(), result=res, lam_history=res.history.lam,
+                    wall_time=group.wall_time, config=config)
 
 
 # ----------------------------------------------------------------------------- outputs
@@ -327,60 +297,3 @@ def write_outputs(run: PaperRun, out: str) -> list[str]:
     atomic_write_text(jpath, json.dumps(doc, indent=1) + "\n")
     atomic_write_text(mpath, results_markdown(run.config, rows, stop_rows=stop_rows))
     return paths + [jpath, mpath]
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_parser(sub) -> None:
-    """Register ``torchplan paper``."""
-    p = sub.add_parser("paper", help="regenerate the paper's ship experiment (figures + results table)",
-                       description="Run the single-task and the task-priority algorithm on the paper's "
-                                   "container-ship case (one batch) and write Figs 1-6, a convergence figure, "
-                                   "results.json and results.md.")
-    p.add_argument("--out", default=os.path.join("results", "paper"), help="output folder (default results/paper)")
-    p.add_argument("--variant", choices=["paper", "son-nomoto"], default="paper")
-    p.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default 2*pi/T)")
-    p.add_argument("--max-iter", type=int, default=1000)
-    p.add_argument("--extra-iterations", type=int, default=0,
-                   help="keep iterating up to N more times after primary convergence (default 0: the paper's rule)")
-    p.add_argument("--tol", type=float, default=1e-6)
-    p.add_argument("--jacobian", choices=["variational", "autograd"], default="variational")
-    p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--compile", action=argparse.BooleanOptionalAction, default=True,
-                   help="torch.compile the fused RK4 step (default; the first call compiles for ~10-30 s, then "
-                        "~10x faster than eager; falls back to eager with a warning where compiling fails); "
-                        "--no-compile: torchdiffeq's rk4, eager")
-    p.set_defaults(func=cmd_paper)
-
-
-def cmd_paper(args) -> int:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from .cli import CLIError
-
-    if args.omega is not None and not (math.isfinite(args.omega) and args.omega > 0):
-        raise CLIError(f"--omega: must be a positive frequency in rad/s, got {args.omega}; e.g. {2 * math.pi / PAPER['T']:.6g}")
-    if args.max_iter < 0 or args.extra_iterations < 0:
-        raise CLIError("--max-iter/--extra-iterations: must be non-negative integers")
-    if not (math.isfinite(args.dt) and 0 < args.dt <= PAPER["T"]):
-        raise CLIError(f"--dt: must be a step in (0, {PAPER['T']:g}] s, got {args.dt}")
-    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", torch.get_num_threads())))
-    try:
-        run = run_paper(args.variant, omega=args.omega, max_iter=args.max_iter,
-                        extra_iterations=args.extra_iterations, tol=args.tol, jacobian=args.jacobian, dt=args.dt, compile=args.compile,
-                        progress=not args.no_progress)
-    except ValueError as exc:
-        raise CLIError(str(exc).splitlines()[0]) from None
-    paths = write_outputs(run, args.out)
-    print(f"torchplan paper: variant {args.variant}, omega {run.config['omega']:.6g} rad/s, "
-          f"RK4 dt = {args.dt:g} s, {run.wall_time:.1f} s")
-    hdr = f"{'algorithm':<14} {'status':<10} {'iter':>5} {'||e1||':>10} {'thrust [N]':>12} {'max|delta|':>11} {'energy':>9} {'outside':>8}"
-    print(hdr)
-    print("-" * len(hdr))
-    for r in run.rows("final"):
-        print(f"{SHORT[r['algorithm']]:<14} {r['status']:<10} {r['iterations']:>5} {r['error_norm']:>10.3e} "
-              f"{r['thrust']:>12.6g} {r['max_abs_rudder']:>11.4f} {r['energy']:>9.4f} "
-              f"{100 * r['fraction_outside_bound']:>7.1f}%")
-    print(f"wrote {len(paths)} files to {args.out}")
-    return 0

@@ -35,9 +35,9 @@ import subprocess
 import sys
 import time
 
-from .atomic import atomic_write_json
+from ..atomic import atomic_write_json
 
-__all__ = ["add_parser", "run_bench", "sample_problems", "SETTINGS", "machine_info"]
+__all__ = ["run_bench", "sample_problems", "SETTINGS", "machine_info"]
 
 #: name -> (jacobian, integrator keyword arguments)
 SETTINGS = {
@@ -63,7 +63,7 @@ def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float
     import numpy as np
     import torch
 
-    from .problems import PAPER, ShipProblem
+    from ..ship.problem import PAPER, ShipProblem
 
     rng = np.random.default_rng(seed)
     rho = rng.uniform(r_min, r_max, B)
@@ -105,7 +105,7 @@ def machine_info(device: str = "cpu") -> dict:
 
 
 def _integrator(name, dt):
-    from .rollout import Integrator
+    from ..integrate import Integrator
 
     jac, kw = SETTINGS[name]
     return jac, Integrator(step_size=dt, **kw)
@@ -155,8 +155,8 @@ def _warm(name, dt, device, sizes, log):
 
 # ----------------------------------------------------------------------------- baseline
 def _baseline(dt, *, n_problems, iters, w1_iter, log):
-    from .baseline import CasadiShipPlanner
-    from .problems import paper_problem
+    from ..ship.baseline import CasadiShipPlanner
+    from ..ship.problem import paper_problem
 
     pp = paper_problem()
     cp = CasadiShipPlanner(pp.system, pp.basis, pp.T, dt, jit=True)
@@ -246,7 +246,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
     """
     import torch
 
-    from .problems import paper_problem
+    from ..ship.problem import paper_problem
 
     torch.set_num_threads(1)
     cuda = device.startswith("cuda")
@@ -273,7 +273,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
     def save():
         if json_path:
             out["total_time"] = time.perf_counter() - t_all
-            _write_json(json_path, out)
+            atomic_write_json(json_path, out)
 
     cp = None
     if baseline:
@@ -366,56 +366,3 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
     save()
     out["total_time"] = time.perf_counter() - t_all
     return out
-
-
-def _write_json(path, obj):
-    atomic_write_json(path, obj)
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmark torchplan against a compiled CasADi baseline",
-                       description="W1 (paper problem), W2 (random ship problems), memory per sample, and a "
-                                   "per-problem CasADi baseline measured in the same run (docs/benchmarks.md).")
-    p.add_argument("--quick", action="store_true", help="small smoke run (< 2 min): B in {1, 16}, eager settings")
-    p.add_argument("--device", default="cpu", help="cpu or cuda")
-    p.add_argument("--json", metavar="FILE", help="write all figures to FILE (JSON)")
-    p.add_argument("--sizes", type=int, nargs="+", metavar="B", help="batch sizes for W2")
-    p.add_argument("--settings", nargs="+", metavar="NAME", help=f"subset of {', '.join(SETTINGS)}")
-    p.add_argument("--iters", type=int, help="iterations per throughput measurement (default 3; quick 2)")
-    p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
-    p.add_argument("--no-baseline", action="store_true", help="skip the CasADi baseline")
-    p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
-    p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")
-    p.add_argument("--converge-max-b", type=int, default=256, help="largest B of the time-to-convergence runs")
-    p.set_defaults(func=cmd_bench)
-
-
-def cmd_bench(args) -> int:
-    import torch
-
-    from .cli import CLIError
-
-    if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
-        raise CLIError(f"--device: expected cpu or cuda, got {args.device!r}")
-    if args.device.startswith("cuda") and not torch.cuda.is_available():
-        raise CLIError("--device: cuda is not available on this machine; use --device cpu")
-    if args.sizes and any(b < 1 for b in args.sizes):
-        raise CLIError(f"--sizes: batch sizes must be positive, got {args.sizes}")
-    if args.settings and any(s not in SETTINGS for s in args.settings):
-        raise CLIError(f"--settings: unknown {[s for s in args.settings if s not in SETTINGS]}; choose from {list(SETTINGS)}")
-    if args.iters is not None and args.iters < 1:
-        raise CLIError(f"--iters: must be >= 1, got {args.iters}")
-    if not (args.dt > 0):
-        raise CLIError(f"--dt: must be positive, got {args.dt}")
-    if args.json:
-        parent = os.path.dirname(os.path.abspath(args.json))
-        if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
-            raise CLIError(f"--json: folder {parent!r} does not exist or is not writable; create it first")
-    out = run_bench(quick=args.quick, device=args.device, sizes=args.sizes, settings=args.settings, dt=args.dt,
-                    iters=args.iters, baseline=not args.no_baseline, converge=not args.no_converge,
-                    memory=not args.no_memory, json_path=args.json, converge_max_b=args.converge_max_b,
-                    log=lambda s: print(s, flush=True))
-    if args.json:
-        _write_json(args.json, out)
-        print(f"wrote {args.json}")
-    return 0

@@ -1,4 +1,6 @@
-"""Ready-made problems: the container-ship experiment of the paper (DESIGN.md §2).
+"""The container-ship experiment of the paper: its constants, modes and :class:`ShipProblem`.
+
+Every constant of the paper's experiment lives here (``docs/method.md``).
 
 :class:`ShipProblem` bundles everything one batch of ship problems needs
 (system, basis, tasks, start, guess, horizon, gains) and :meth:`ShipProblem.solve`
@@ -12,15 +14,15 @@ from dataclasses import dataclass, field, replace
 
 import torch
 
-from .basis import ShipBasis
-from .metrics import ControlMetrics, control_metrics
-from .planner import PlannerSettings, plan
-from .result import PlanResult
-from .validation import check_positive
-from .systems.ship import ContainerShip
-from .tasks import ControlEnergyTask, EndpointTask
+from ..basis import ShipBasis
+from ..metrics import ControlMetrics, control_metrics
+from ..planner import PlannerSettings, plan
+from ..result import PlanResult
+from ..validation import check_positive
+from ..systems.ship import ContainerShip
+from ..tasks import ControlEnergyTask, EndpointTask
 
-__all__ = ["ShipProblem", "paper_problem", "PAPER", "MODES"]
+__all__ = ["ShipProblem", "paper_problem", "PAPER", "MODES", "MODE_GAINS", "mode_gains"]
 
 MODES = ("single", "priority")
 
@@ -34,6 +36,23 @@ PAPER = dict(
     sigma=(0.0, 1.0),
     rudder_bound=0.175,
 )
+
+
+
+def mode_gains(mode: str, gains=PAPER["gains"]) -> tuple[float, float]:
+    """Gains ``(gamma_1, gamma_2)`` of ``mode`` on the tasks ``[end point, rudder energy]``.
+
+    ``"single"`` uses ``(gamma_1, 0)``: a zero energy gain is exactly the
+    single-task (Jacobian pseudo-inverse) algorithm.
+    """
+    if mode not in MODES:
+        raise ValueError(f"mode: expected one of {MODES}, got {mode!r}")
+    g1, g2 = (float(g) for g in gains)
+    return (g1, 0.0) if mode == "single" else (g1, g2)
+
+
+#: the paper's per-mode gains
+MODE_GAINS = {m: mode_gains(m) for m in MODES}
 
 
 @dataclass

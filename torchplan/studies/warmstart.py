@@ -29,10 +29,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from .atomic import atomic_write
+from ..atomic import atomic_write
 
 __all__ = ["WarmStartMLP", "features", "TrainResult", "train", "save_model", "load_model", "predict_lam0",
-           "evaluate", "add_parser"]
+           "evaluate"]
 
 N_FEATURES = 10
 
@@ -174,29 +174,34 @@ def training_data(table, *, mode: str = "priority"):
 
 
 def evaluate(model: WarmStartMLP, problems, solver, *, mode: str = "priority", seed: int = 0) -> dict:
-    """Solve ``problems`` (a :class:`~torchplan.montecarlo.ProblemSet`) from the default and from
-    the learned ``lam0`` in one mode; returns per-start statistics and the per-problem iterations."""
+    """Solve ``problems`` (a :class:`~torchplan.ship.batch.ProblemSet`) from the default and from
+    the learned ``lam0`` in one mode; returns per-start statistics and the per-problem iterations.
+
+    ``report["table"]`` is the results table with a ``start`` column
+    (``"default"`` or ``"learned"``) after the ``mode`` column.
+    """
     import dataclasses as dc
 
     import pyarrow as pa
 
-    from .montecarlo import ProblemSet, solve_problems, summarize
+    from ..ship.batch import ProblemSet, solve_batch
+    from .montecarlo import summarize
 
     solver = dc.replace(solver, modes=(mode,))
     learned = ProblemSet(problem_id=problems.problem_id, x0=problems.x0, target=problems.target, T=problems.T,
                          lam0=predict_lam0(model, problems.x0, problems.target, problems.T))
-    # One batch: the two starts of a problem get ids 2 i (default) and 2 i + 1 (learned).
+    # One batch: the two starts of a problem are solved as ids 2 i (default) and 2 i + 1 (learned).
     both = ProblemSet(problem_id=np.concatenate([2 * problems.problem_id, 2 * problems.problem_id + 1]),
                       x0=np.concatenate([problems.x0, learned.x0]), target=np.concatenate([problems.target, learned.target]),
                       T=np.concatenate([problems.T, learned.T]), lam0=np.concatenate([problems.lam0, learned.lam0]))
     t0 = time.perf_counter()
-    table = solve_problems(both, solver, seed=seed)
+    table = solve_batch(both, solver, seed=seed).table
     wall = time.perf_counter() - t0
     d = table.to_pydict()
     start = ["learned" if pid % 2 else "default" for pid in d["problem_id"]]
-    table = table.set_column(table.schema.get_field_index("mode"), "mode", pa.array(start))
+    table = table.add_column(table.schema.get_field_index("mode") + 1, "start", pa.array(start))
     table = table.set_column(0, "problem_id", pa.array([pid // 2 for pid in d["problem_id"]], pa.int64()))
-    stats = summarize(table)
+    stats = summarize(table, by="start")
     it = {s: np.array([d["iterations"][i] for i in range(len(start)) if start[i] == s]) for s in ("default", "learned")}
     ok = {s: np.array([d["status"][i] == "converged" for i in range(len(start)) if start[i] == s])
           for s in ("default", "learned")}
@@ -226,97 +231,3 @@ def eval_markdown(report: dict) -> str:
     lines += ["", f"Converged from both starts: {report['both_converged']}; iterations saved by the learned start: "
                   f"mean {r['mean']:.1f}, median {r['median']:.1f} ({100 * r['mean_relative']:.1f} % of the default's)."]
     return "\n".join(lines)
-
-
-# ----------------------------------------------------------------------------- CLI
-def add_parser(sub) -> None:
-    from .montecarlo import add_problem_arguments
-
-    p = sub.add_parser("warmstart", help="learned warm start: train an MLP (x0, target, T) -> lam0, evaluate it")
-    wsub = p.add_subparsers(dest="warmstart_command", metavar="{train,eval}")
-    wsub.required = True
-    t = wsub.add_parser("train", help="fit the MLP to a dataset's converged solutions")
-    t.add_argument("--data", required=True, nargs="+", help="dataset directories (torchplan dataset) or results.parquet files")
-    t.add_argument("--out", required=True, help="model file (.pt)")
-    t.add_argument("--mode", choices=["single", "priority"], default="priority", help="which solutions to learn")
-    t.add_argument("--hidden", type=int, default=64)
-    t.add_argument("--layers", type=int, default=2)
-    t.add_argument("--epochs", type=int, default=2000)
-    t.add_argument("--lr", type=float, default=3e-3)
-    t.add_argument("--val-fraction", type=float, default=0.1)
-    t.add_argument("--seed", type=int, default=0)
-    t.set_defaults(func=cmd_train)
-    e = wsub.add_parser("eval", help="solve held-out problems from the learned and the default lam0")
-    e.add_argument("--model", required=True)
-    e.add_argument("--n", type=int, default=64, help="held-out problems")
-    e.add_argument("--seed", type=int, default=12345, help="sampler seed of the held-out problems (not the training seed)")
-    e.add_argument("--json", metavar="FILE", help="also write the report as JSON")
-    add_problem_arguments(e)
-    e.set_defaults(func=cmd_eval, mode="priority")
-    for a in e._actions:  # eval solves one mode
-        if a.dest == "mode":
-            a.choices, a.default = ["single", "priority"], "priority"
-
-
-def _read_tables(paths):
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from .dataset import read_dataset
-
-    tables = []
-    for p in paths:
-        p = Path(p)
-        if p.is_dir() and (p / "meta.json").exists():
-            tables.append(read_dataset(p))
-        elif p.is_dir() and (p / "results.parquet").exists():
-            tables.append(pq.read_table(p / "results.parquet"))
-        elif p.is_file():
-            tables.append(pq.read_table(p))
-        else:
-            raise ValueError(f"data: {p} is neither a dataset directory nor a Parquet file")
-    return pa.concat_tables(tables)
-
-
-def cmd_train(args) -> int:
-    from .cli import CLIError
-
-    torch.set_num_threads(1)
-    try:
-        z, lam = training_data(_read_tables(args.data), mode=args.mode)
-        res = train(z, lam, hidden=args.hidden, layers=args.layers, epochs=args.epochs, lr=args.lr,
-                    val_fraction=args.val_fraction, seed=args.seed)
-    except ValueError as exc:
-        raise CLIError(str(exc)) from None
-    cfg = dict(data=[str(p) for p in args.data], mode=args.mode, hidden=args.hidden, layers=args.layers,
-               epochs=args.epochs, lr=args.lr, seed=args.seed, n_train=res.n_train, n_val=res.n_val,
-               loss_first=res.loss[0], loss_last=res.loss[-1], val_loss_last=res.val_loss[-1])
-    save_model(res.model, args.out, config=cfg)
-    print(f"torchplan warmstart train: {res.n_train} train / {res.n_val} validation rows, {args.epochs} epochs, "
-          f"loss {res.loss[0]:.4g} -> {res.loss[-1]:.4g}, validation {res.val_loss[-1]:.4g} "
-          f"(standardised MSE), {res.wall_time:.1f} s; wrote {args.out}")
-    return 0
-
-
-def cmd_eval(args) -> int:
-    from .cli import CLIError
-    from .montecarlo import configs_from_args, sample_problems
-
-    torch.set_num_threads(1)
-    if args.n <= 0:
-        raise CLIError(f"--n: must be positive, got {args.n}")
-    sampler, solver = configs_from_args(args)
-    try:
-        model, cfg = load_model(args.model)
-        problems = sample_problems(sampler, args.seed, range(args.n))
-        report = evaluate(model, problems, solver, mode=args.mode, seed=args.seed)
-    except ValueError as exc:
-        raise CLIError(str(exc)) from None
-    print(eval_markdown(report))
-    if args.json:
-        from .atomic import atomic_write_text
-
-        rep = {k: v for k, v in report.items() if k != "table"}
-        rep["model_config"] = cfg
-        atomic_write_text(args.json, json.dumps(rep, indent=1))
-    return 0

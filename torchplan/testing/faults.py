@@ -12,7 +12,7 @@ from typing import Sequence
 
 import torch
 
-from .systems.base import AffineSystem
+from ..systems.base import AffineSystem
 
 __all__ = ["FaultInjection"]
 

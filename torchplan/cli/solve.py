@@ -1,0 +1,113 @@
+"""``torchplan solve``: ship problems from the command line or a JSONL file, solved as one batch."""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+
+from .common import CLIError, add_solver_arguments, solve_config_from_args
+
+__all__ = ["add_parser", "cmd_solve", "read_problems"]
+
+#: per-problem JSON keys of the output, in order (columns of the results table)
+ROW_KEYS = ("lam", "status", "iterations", "error_norm", "energy", "max_abs_rudder", "thrust",
+            "fraction_outside_bound", "y_T", "T", "backend")
+
+
+def add_parser(sub) -> None:
+    from ..ship.problem import PAPER
+
+    p = sub.add_parser("solve", help="solve ship planning problems (defaults: the paper case)",
+                       description="Solve container-ship problems by the task-priority method; "
+                                   "defaults reproduce the paper's experiment.")
+    g = p.add_argument_group("problem")
+    g.add_argument("--x0", type=float, nargs=6, metavar=("n", "e", "phi", "u", "v", "r"), default=list(PAPER["x0"]))
+    g.add_argument("--target", type=float, nargs=3, metavar=("n", "e", "phi"), default=list(PAPER["target"]))
+    g.add_argument("--T", type=float, default=PAPER["T"], help="horizon [s] (default 1500)")
+    g.add_argument("--lam0", type=float, nargs=5, metavar="L", default=list(PAPER["lam0"]))
+    g.add_argument("--problems", metavar="FILE.jsonl", help="one JSON object per line with any of x0, target, T, lam0")
+    add_solver_arguments(p, gains=True, omega=True)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
+    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.set_defaults(func=cmd_solve)
+
+
+_KEYS = {"x0": 6, "target": 3, "lam0": 5, "T": None}
+
+
+def read_problems(path: str, defaults: dict) -> list[dict]:
+    """Parse a JSONL problem file; every bad line is reported before anything is solved."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            lines = fh.read().splitlines()
+    except OSError as exc:
+        raise CLIError(f"--problems: cannot read {path!r}: {exc.strerror}") from None
+    problems, errors = [], []
+    for no, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            obj = json.loads(line)
+            if not isinstance(obj, dict):
+                raise ValueError("expected a JSON object")
+            unknown = set(obj) - set(_KEYS)
+            if unknown:
+                raise ValueError(f"unknown keys {sorted(unknown)} (allowed: {sorted(_KEYS)})")
+            prob = dict(defaults)
+            for key, width in _KEYS.items():
+                if key not in obj:
+                    continue
+                val = obj[key]
+                if width is None:
+                    if isinstance(val, bool) or not isinstance(val, (int, float)) or not (math.isfinite(val) and val > 0):
+                        raise ValueError(f"{key} must be a positive number")
+                    prob[key] = float(val)
+                else:
+                    if (not isinstance(val, list) or len(val) != width
+                            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in val)):
+                        raise ValueError(f"{key} must be a list of {width} finite numbers")
+                    prob[key] = [float(v) for v in val]
+            problems.append(prob)
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            errors.append(f"line {no}: {exc}")
+    if errors:
+        more = f" (+{len(errors) - 3} more)" if len(errors) > 3 else ""
+        raise CLIError(f"--problems {path}: " + "; ".join(errors[:3]) + more)
+    if not problems:
+        raise CLIError(f"--problems {path}: no problems in the file")
+    return problems
+
+
+def cmd_solve(args) -> int:
+    from ..ship.batch import ProblemSet, solve_batch
+
+    config = solve_config_from_args(args)
+    defaults = dict(x0=args.x0, target=args.target, T=args.T, lam0=args.lam0)
+    problems = read_problems(args.problems, defaults) if args.problems else [defaults]
+    try:
+        t0 = time.perf_counter()
+        table = solve_batch(ProblemSet.from_rows(problems), config, progress=args.progress).table.to_pydict()
+        wall = time.perf_counter() - t0
+    except ValueError as exc:
+        raise CLIError(str(exc).splitlines()[0]) from None
+    rows = [dict({k: table[k][i] for k in ROW_KEYS}, wall_time=table["batch_wall_time"][i])
+            for i in range(len(problems))]
+    config = dict(variant=args.variant, mode=args.mode, gains=args.gains, omega=args.omega, tol=args.tol,
+                  max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device, compile=args.compile,
+                  problems=args.problems, n_problems=len(rows), wall_time=wall,
+                  backend="+".join(dict.fromkeys(table["backend"])))
+    if args.json:
+        json.dump({"results": rows, "config": config}, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    print(f"torchplan solve: {len(rows)} problem(s), variant {args.variant}, mode {args.mode}, "
+          f"RK4 dt = {args.dt:g} s ({config['backend']}), {wall:.1f} s")
+    hdr = f"{'#':>3} {'status':<10} {'iter':>5} {'||e1||':>10} {'thrust [N]':>12} {'max|delta|':>11} {'energy':>9}  lam"
+    print(hdr)
+    print("-" * len(hdr))
+    for i, r in enumerate(rows):
+        lam = " ".join(f"{v:.6g}" for v in r["lam"])
+        print(f"{i:>3} {r['status']:<10} {r['iterations']:>5} {r['error_norm']:>10.3e} {r['thrust']:>12.6g} "
+              f"{r['max_abs_rudder']:>11.4f} {r['energy']:>9.4f}  [{lam}]")
+    return 0

@@ -1,0 +1,22 @@
+"""Batched integration of ``x' = f(x) + G(x) Psi(t) lam`` (and its variational equations).
+
+:func:`rollout` integrates with the backend named by :class:`Integrator`
+(``backend="auto"`` picks one, see :func:`auto_order`); every backend is
+one module registered in :mod:`torchplan.integrate.registry`:
+
+* :mod:`~torchplan.integrate.reference` -- ``"torchdiffeq"``, the reference
+  integrator (every method, time grids);
+* :mod:`~torchplan.integrate.fused` -- ``"fused"``, torchdiffeq's RK4 written
+  out eagerly (end points, any system);
+* :mod:`~torchplan.integrate.compiled` -- ``"compiled"``, the fused step
+  through ``torch.compile``.
+
+The right-hand sides they share are in :mod:`torchplan.integrate.rhs`.
+"""
+from . import compiled, fused, reference  # noqa: F401  (register the built-in backends)
+from .registry import (Backend, BackendUnavailable, RolloutRequest, auto_order, backend_names, get_backend,
+                       register_backend, rollout)
+from .settings import FIXED_STEP_METHODS, Integrator, Trajectory, time_grid
+
+__all__ = ["Integrator", "Trajectory", "rollout", "time_grid", "FIXED_STEP_METHODS", "Backend", "BackendUnavailable",
+           "RolloutRequest", "register_backend", "get_backend", "backend_names", "auto_order"]

@@ -1,0 +1,247 @@
+"""The one batch solve of container-ship problems and its table.
+
+:func:`solve_batch` takes a :class:`ProblemSet` (columns of problems) and a
+:class:`SolveConfig`, groups the problems by horizon ``T`` and solves every
+requested mode of every problem of a group in ONE planner batch, with
+per-sample gains from :data:`~torchplan.ship.problem.MODE_GAINS` (single
+task: the energy task gets zero gain, which is exactly the single-task
+algorithm).  It returns a :class:`BatchSolution` whose ``table`` is a
+``pyarrow.Table`` with :data:`COLUMNS` (the Parquet schema of Monte Carlo
+results and datasets), rows ordered by ``(problem_id, mode order)``.
+
+``torchplan solve``, ``paper``, ``montecarlo``, ``dataset`` and
+``warmstart eval`` all solve through it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from ..integrate import Integrator
+from ..jacobian import JACOBIAN_METHODS
+from ..planner import PlannerSettings, plan
+from ..result import PlanResult
+from ..systems.ship import VARIANTS
+from .problem import MODES, PAPER, ShipProblem, mode_gains
+
+__all__ = ["ProblemSet", "SolveConfig", "BatchSolution", "GroupSolution", "solve_batch", "table_schema", "COLUMNS",
+           "paper_problem_set"]
+
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+@dataclass
+class ProblemSet:
+    """``N`` problems as NumPy arrays: problem_id ``(N,)``, x0 ``(N, 6)``,
+    target ``(N, 3)``, T ``(N,)``, lam0 ``(N, 5)``."""
+
+    problem_id: np.ndarray
+    x0: np.ndarray
+    target: np.ndarray
+    T: np.ndarray
+    lam0: np.ndarray
+
+    def __post_init__(self):
+        self.problem_id = np.asarray(self.problem_id, dtype=np.int64).reshape(-1)
+        N = len(self.problem_id)
+        for name, width in (("x0", 6), ("target", 3), ("lam0", 5)):
+            a = np.asarray(getattr(self, name), dtype=np.float64)
+            if a.shape != (N, width):
+                raise ValueError(f"{name}: expected shape ({N}, {width}), got {a.shape}")
+            setattr(self, name, a)
+        self.T = np.asarray(self.T, dtype=np.float64).reshape(-1)
+        if self.T.shape != (N,):
+            raise ValueError(f"T: expected {N} horizons, got {self.T.shape}")
+
+    def __len__(self) -> int:
+        return len(self.problem_id)
+
+    def subset(self, mask) -> "ProblemSet":
+        return ProblemSet(*(getattr(self, f.name)[mask] for f in dataclasses.fields(self)))
+
+    @classmethod
+    def from_rows(cls, rows: list[dict]) -> "ProblemSet":
+        """From dicts with keys ``x0``, ``target``, ``T``, ``lam0``; ids ``0 .. N-1``."""
+        return cls(problem_id=np.arange(len(rows)), x0=[r["x0"] for r in rows], target=[r["target"] for r in rows],
+                   T=[r["T"] for r in rows], lam0=[r["lam0"] for r in rows])
+
+
+def paper_problem_set() -> ProblemSet:
+    """The paper's experiment as a one-problem :class:`ProblemSet`."""
+    return ProblemSet.from_rows([dict(x0=PAPER["x0"], target=PAPER["target"], T=PAPER["T"], lam0=PAPER["lam0"])])
+
+
+@dataclass(frozen=True)
+class SolveConfig:
+    """How ship problems are solved (every problem in every mode of ``modes``).
+
+    variant: ``"paper"`` or ``"son-nomoto"``.  modes: subset of ``("single",
+    "priority")``.  gains: ``(gamma_1, gamma_2)`` (default: the paper's;
+    single mode uses ``(gamma_1, 0)``).  omega: basis frequency [rad/s]
+    (``None``: ``2 pi / T`` per problem).  max_iter, tol, jacobian,
+    extra_iterations: :class:`~torchplan.planner.PlannerSettings`.  dt: RK4
+    step [s].  backend, compile: :class:`~torchplan.integrate.Integrator`.
+    device: torch device; dtype: ``"float64"`` or ``"float32"``.
+    """
+
+    variant: str = "paper"
+    modes: tuple = ("single", "priority")
+    gains: tuple | None = None
+    omega: float | None = None
+    max_iter: int = 300
+    dt: float = 2.0
+    tol: float = 1e-6
+    jacobian: str = "variational"
+    extra_iterations: int = 0
+    backend: str = "auto"
+    compile: bool = False
+    device: str = "cpu"
+    dtype: str = "float64"
+
+    def __post_init__(self):
+        object.__setattr__(self, "modes", tuple(self.modes))
+        bad = [m for m in self.modes if m not in MODES]
+        if not self.modes or bad or len(set(self.modes)) != len(self.modes):
+            raise ValueError(f"modes: expected a non-empty subset of {MODES}, got {self.modes!r}")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant: expected one of {tuple(VARIANTS)}, got {self.variant!r}")
+        if self.gains is not None:
+            g = tuple(float(v) for v in self.gains)
+            if len(g) != 2 or not all(math.isfinite(v) and v >= 0 for v in g):
+                raise ValueError(f"gains: expected two non-negative gains (gamma_1, gamma_2), got {self.gains!r}")
+            object.__setattr__(self, "gains", g)
+        if self.omega is not None and not (math.isfinite(self.omega) and self.omega > 0):
+            raise ValueError(f"omega: must be a positive frequency [rad/s], got {self.omega}")
+        for name in ("max_iter", "extra_iterations"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"{name}: expected a non-negative integer, got {v!r}")
+        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"dt: must be a positive step [s], got {self.dt}")
+        if not (math.isfinite(self.tol) and self.tol > 0):
+            raise ValueError(f"tol: must be positive and finite, got {self.tol}")
+        if self.jacobian not in JACOBIAN_METHODS:
+            raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
+        if self.dtype not in DTYPES:
+            raise ValueError(f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
+        self.integrator()  # validates backend
+
+    def mode_gains(self, mode: str) -> tuple[float, float]:
+        return mode_gains(mode, PAPER["gains"] if self.gains is None else self.gains)
+
+    def integrator(self) -> Integrator:
+        return Integrator(step_size=float(self.dt), backend=self.backend, compile=self.compile)
+
+    def settings(self) -> PlannerSettings:
+        return PlannerSettings(tol=self.tol, max_iter=self.max_iter, jacobian=self.jacobian,
+                               integrator=self.integrator(), extra_iterations=self.extra_iterations)
+
+    @property
+    def torch_dtype(self) -> torch.dtype:
+        return DTYPES[self.dtype]
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["modes"] = list(self.modes)
+        d["gains"] = None if self.gains is None else list(self.gains)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "SolveConfig":
+        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in d.items()})
+
+
+#: columns of the results table, in order
+COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "status", "iterations",
+           "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend",
+           "batch_wall_time")
+
+
+def table_schema():
+    """The ``pyarrow`` schema of :data:`COLUMNS`."""
+    import pyarrow as pa
+
+    vec = pa.list_(pa.float64())
+    types = dict(problem_id=pa.int64(), seed=pa.int64(), variant=pa.string(), mode=pa.string(), x0=vec, target=vec,
+                 T=pa.float64(), lam0=vec, lam=vec, status=pa.string(), iterations=pa.int64(),
+                 error_norm=pa.float64(), energy=pa.float64(), max_abs_rudder=pa.float64(), thrust=pa.float64(),
+                 fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64())
+    return pa.schema([(c, types[c]) for c in COLUMNS])
+
+
+@dataclass
+class GroupSolution:
+    """One planner batch: the problems of one horizon ``T`` in every mode (mode-major sample order)."""
+
+    T: float
+    problem_ids: np.ndarray
+    modes: tuple
+    problem: ShipProblem
+    result: PlanResult
+    wall_time: float
+
+
+@dataclass
+class BatchSolution:
+    """``table``: the results (:data:`COLUMNS`); ``groups``: the planner batches behind it."""
+
+    table: object
+    groups: list[GroupSolution] = field(default_factory=list)
+
+
+def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, progress: bool = False,
+                on_batch=None, history: bool = False, history_lam: bool = False) -> BatchSolution:
+    """Solve ``problems`` in every mode of ``config`` (see the module docstring).
+
+    seed: written to the ``seed`` column (``-1``: not sampled).
+    on_batch(n_problems, n_converged_samples): called after each planner batch.
+    progress: the planner's per-iteration bar.  history, history_lam: keep
+    the planner's per-iteration record in ``groups[k].result.history``.
+    """
+    import pyarrow as pa
+
+    modes, M = config.modes, len(config.modes)
+    dtype, device = config.torch_dtype, config.device
+    settings = dataclasses.replace(config.settings(), history=history, history_lam=history_lam)
+    cols: dict[str, list] = {c: [] for c in COLUMNS}
+    order, groups = [], []
+    for T in sorted(set(problems.T.tolist())):
+        g = problems.subset(problems.T == T)
+        n = len(g)
+
+        def rep(a):  # (n, k) -> (M n, k): mode-major blocks
+            return torch.tensor(np.concatenate([a] * M), dtype=dtype, device=device)
+
+        gains = torch.tensor([config.mode_gains(m) for m in modes for _ in range(n)], dtype=dtype, device=device)
+        prob = ShipProblem(variant=config.variant, T=float(T), x0=rep(g.x0), target=rep(g.target), lam0=rep(g.lam0),
+                           omega=config.omega, settings=settings)
+        t0 = time.perf_counter()
+        res = plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, settings=settings,
+                   gains=gains, progress=progress)
+        wall = time.perf_counter() - t0
+        groups.append(GroupSolution(T=float(T), problem_ids=g.problem_id, modes=modes, problem=prob, result=res,
+                                    wall_time=wall))
+        met = prob.metrics(res.lam)
+        per_sample = dict(lam=res.lam.tolist(), status=res.status_labels(), iterations=res.iterations.tolist(),
+                          error_norm=res.error_norm.tolist(), energy=met.energy.tolist(),
+                          max_abs_rudder=met.max_abs_rudder.tolist(), thrust=met.thrust.tolist(),
+                          fraction_outside_bound=met.fraction_outside.tolist(), y_T=res.y_T.tolist())
+        for mi, mode in enumerate(modes):
+            for k in range(n):
+                j = mi * n + k
+                order.append((int(g.problem_id[k]), mi))
+                row = dict(problem_id=int(g.problem_id[k]), seed=int(seed), variant=config.variant, mode=mode,
+                           x0=g.x0[k].tolist(), target=g.target[k].tolist(), T=float(T), lam0=g.lam0[k].tolist(),
+                           backend=res.backend, batch_wall_time=wall, **{c: v[j] for c, v in per_sample.items()})
+                for c in COLUMNS:
+                    cols[c].append(row[c])
+        if on_batch is not None:
+            on_batch(n, int(res.converged.sum()))
+    perm = sorted(range(len(order)), key=order.__getitem__)
+    table = pa.table({c: [cols[c][i] for i in perm] for c in COLUMNS}, schema=table_schema())
+    return BatchSolution(table=table, groups=groups)
