@@ -97,7 +97,7 @@ def main(argv=None) -> int:
         with open(args.from_json, encoding="utf-8") as fh:
             data = json.load(fh)
     else:
-        from torchplan.bench import _write_json, run_bench
+        from torchplan.studies.bench import _write_json, run_bench
 
         data = run_bench(quick=args.quick, device=args.device, log=lambda s: print(s, flush=True))
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)

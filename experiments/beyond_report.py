@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from _common import RESULTS, pyplot, save_figure
-from torchplan.problems import PAPER, paper_problem
+from torchplan.ship.problem import PAPER, paper_problem
 
 
 def load(name):

@@ -17,7 +17,7 @@ import torch
 
 from _common import setup, write_json
 import torchplan as tp
-from torchplan.problems import paper_problem
+from torchplan.ship.problem import paper_problem
 
 GAMMA_REF, DELTA_REF = 3e5, 0.175
 

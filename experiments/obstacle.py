@@ -21,7 +21,7 @@ import torch
 
 from _common import RESULTS, pyplot, save_figure, setup, write_json
 import torchplan as tp
-from torchplan.problems import PAPER, paper_problem
+from torchplan.ship.problem import PAPER, paper_problem
 
 
 def route(prob, lam, dt, K=601):

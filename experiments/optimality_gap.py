@@ -33,26 +33,19 @@ import torch
 
 from _common import RESULTS, pyplot, save_figure, setup, write_json
 import torchplan as tp
-from torchplan.problems import PAPER, paper_problem
+from torchplan.ship.problem import PAPER, paper_problem
 
 
 def casadi_ship_rhs(ship: tp.ContainerShip):
-    """``x' = f(x) + G(x) u`` of :meth:`ContainerShip.dynamics` as a CasADi function of ``(x, u)``."""
+    """``x' = f(x) + G(x) u`` as a CasADi function of ``(x, u)``, from the ship's one definition (``ship.rhs``)."""
     import casadi as ca
 
-    c = ship._c
-    x = ca.SX.sym("x", 6)
-    u_ = ca.SX.sym("u", 2)
-    phi, u, v, r = x[2], x[3], x[4], x[5]
-    U2 = u * u + v * v
-    U = ca.sqrt(U2)
-    dx = ca.vertcat(
-        u * ca.cos(phi) - v * ca.sin(phi), u * ca.sin(phi) + v * ca.cos(phi), r,
-        c["uu"] * ca.fabs(u) * u + c["uvr"] * v * r + c["uG"] * u_[0],
-        U * (c["vv"] * v + c["vr"] * r) + c["vur"] * u * r + c["vd"] * U2 * u_[1],
-        U * (c["rv"] * v + c["rr"] * r) + c["rd"] * U2 * u_[1],
-    )
-    return ca.Function("rhs", [x, u_], [dx])
+    from torchplan.systems.symbolic import casadi_ops
+
+    x = ca.SX.sym("x", ship.n)
+    u = ca.SX.sym("u", ship.m)
+    dx = ca.vertcat(*ship.rhs([x[i] for i in range(ship.n)], [u[k] for k in range(ship.m)], casadi_ops()))
+    return ca.Function("rhs", [x, u], [dx])
 
 
 def stage_psi(basis: tp.ControlBasis, T: float, dt: float) -> np.ndarray:

@@ -31,9 +31,10 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import torch  # noqa: E402
 
-from torchplan.paper import ALGORITHMS, atomic_write_text, run_paper, write_figures  # noqa: E402
-from torchplan.problems import PAPER, ShipProblem  # noqa: E402
-from torchplan.rollout import Integrator  # noqa: E402
+from torchplan.atomic import atomic_write_text  # noqa: E402
+from torchplan.ship.paper import ALGORITHMS, run_paper, write_figures  # noqa: E402
+from torchplan.ship.problem import PAPER, ShipProblem  # noqa: E402
+from torchplan.integrate import Integrator  # noqa: E402
 
 VARIANTS = ("paper", "son-nomoto")
 OMEGA_K = (2, 1, 4)  # omega = k pi / T
@@ -160,7 +161,7 @@ def report(cells: list[dict], histories: dict, docs: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
-    from torchplan.paper import EXTRA_FIGURES, FIGURES
+    from torchplan.ship.paper import EXTRA_FIGURES, FIGURES
 
     figdir = os.path.join(docs, "figures")
     allnames = {**FIGURES, **EXTRA_FIGURES}

@@ -16,7 +16,7 @@ import torch
 
 from _common import setup, write_json
 import torchplan as tp
-from torchplan.problems import PAPER, paper_problem
+from torchplan.ship.problem import PAPER, paper_problem
 
 
 def summarize(prob, res, mode, bound_task=None):

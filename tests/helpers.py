@@ -35,3 +35,9 @@ def table_without_wall_time(table):
         return [fix(x) for x in v] if isinstance(v, list) else v
 
     return {c: fix(v) for c, v in table.drop_columns(["batch_wall_time"]).to_pydict().items()}
+
+
+def bind(task, ctx, batch_size=None):
+    """``task`` bound to the system, basis, horizon, dtype and device of a :class:`~torchplan.tasks.TaskContext`."""
+    return task.bind(ctx.system, ctx.basis, ctx.T, batch_size=batch_size or ctx.lam.shape[0], dtype=ctx.lam.dtype,
+                     device=ctx.lam.device)

@@ -4,11 +4,11 @@ import pytest
 import torch
 
 from torchplan import Integrator, endpoint_jacobian, plan
-from torchplan.problems import paper_problem
+from torchplan.ship.problem import paper_problem
 from torchplan.tasks import ControlEnergyTask, EndpointTask
 
 pytest.importorskip("casadi")
-from torchplan.baseline import CasadiShipPlanner  # noqa: E402
+from torchplan.ship.baseline import CasadiShipPlanner  # noqa: E402
 
 f64 = torch.float64
 

@@ -4,9 +4,9 @@ import json
 import numpy as np
 import torch
 
-from torchplan.bench import sample_problems
+from torchplan.studies.bench import sample_problems
 from torchplan.cli import main
-from torchplan.problems import PAPER
+from torchplan.ship.problem import PAPER
 
 
 def test_sample_problems_deterministic_annulus():

@@ -1,4 +1,4 @@
-"""Tests of torchplan.dataset: shards, meta, resume after SIGKILL, verify, lock, Ray executor."""
+"""Tests of torchplan.studies.dataset: shards, meta, resume after SIGKILL, verify, lock, Ray executor."""
 import json
 import os
 import signal
@@ -11,8 +11,10 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from torchplan.dataset import DatasetLock, DatasetSpec, build, read_dataset, shard_name, verify
-from torchplan.montecarlo import COLUMNS, SamplerConfig, SolveConfig, solve_shard
+from torchplan.studies.dataset import DatasetLock, DatasetSpec, build, read_dataset, shard_name, verify
+from torchplan.ship.batch import COLUMNS, SolveConfig
+from torchplan.studies.dataset import solve_shard
+from torchplan.studies.sampling import SamplerConfig
 
 from .helpers import table_without_wall_time
 
@@ -146,7 +148,7 @@ def test_failed_write_keeps_finished_shards_valid(tmp_path, monkeypatch):
     """A write that fails mid-run (disk full, read-only folder) loses no finished shard; a rerun completes."""
     import errno
 
-    import torchplan.dataset as ds
+    import torchplan.studies.dataset as ds
 
     real = ds.atomic_write_bytes
 

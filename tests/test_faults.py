@@ -5,8 +5,8 @@ import pytest
 import torch
 
 import torchplan as tp
-from torchplan.faults import FaultInjection
-from torchplan.problems import paper_problem
+from torchplan.testing.faults import FaultInjection
+from torchplan.ship.problem import paper_problem
 
 
 def _uni_problem(B, seed):
@@ -27,7 +27,7 @@ def test_unicycle_faults_isolated(value, jacobian):
     lam0 = [0.5, 0, 0, 0.1, 0, 0]
     clean = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, 1.0, **kw)
     faulty_sys = FaultInjection(tp.Unicycle(), samples=[2, 7], after_iteration=4, value=value)
-    faulty = tp.plan(faulty_sys, basis, tasks, x0, lam0, 1.0, **kw)
+    faulty = tp.plan(faulty_sys, basis, tasks, x0, lam0, 1.0, callback=faulty_sys.callback, **kw)
     labels = faulty.status_labels()
     assert labels[2] == labels[7] == "diverged"
     assert faulty.iterations[2] == faulty.iterations[7] == 4
@@ -47,7 +47,7 @@ def test_ship_fault_isolated():
     kw = dict(gains=(0.5,), max_iter=40, integrator=tp.Integrator(step_size=5.0))
     clean = tp.plan(prob.system, prob.basis, prob.tasks("single"), prob.x0, prob.lam0, prob.T, **kw)
     fs = FaultInjection(prob.system, samples=[1], after_iteration=2)
-    faulty = tp.plan(fs, prob.basis, prob.tasks("single"), prob.x0, prob.lam0, prob.T, **kw)
+    faulty = tp.plan(fs, prob.basis, prob.tasks("single"), prob.x0, prob.lam0, prob.T, callback=fs.callback, **kw)
     assert faulty.status_labels()[1] == "diverged"
     keep = [0, 2, 3]
     assert torch.equal(faulty.lam[keep], clean.lam[keep])

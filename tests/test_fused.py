@@ -11,8 +11,8 @@ import torch
 from torchdiffeq import odeint
 
 from torchplan import ContainerShip, FourierBasis, Integrator, ShipBasis, Unicycle, endpoint_jacobian, rollout
-from torchplan.problems import paper_problem
-from torchplan.rollout import time_grid
+from torchplan.ship.problem import paper_problem
+from torchplan.integrate import time_grid
 from torchplan.systems.base import AffineSystem
 
 f64 = torch.float64

@@ -1,4 +1,4 @@
-"""Tests of torchplan.montecarlo: sampler determinism and region, solving tables, statistics, CLI."""
+"""Tests of the Monte Carlo study (sampling, batch solve, statistics, CLI): sampler determinism and region, solving tables, statistics, CLI."""
 import hashlib
 import json
 import math
@@ -8,8 +8,10 @@ import pyarrow as pa
 import pytest
 import torch
 
-from torchplan.montecarlo import (COLUMNS, SamplerConfig, SolveConfig, sample_problems, solve_problems, solve_shard,
-                                  summarize, wilson_interval, problem_ids_of_shard)
+from torchplan.ship.batch import COLUMNS, SolveConfig, solve_batch
+from torchplan.studies.dataset import solve_shard
+from torchplan.studies.montecarlo import summarize, wilson_interval
+from torchplan.studies.sampling import SamplerConfig, problem_ids_of_shard, sample_problems
 
 from .helpers import table_without_wall_time
 
@@ -135,10 +137,10 @@ def test_same_seed_identical_table_and_all_rows():
 def test_single_mode_rows_equal_a_direct_single_task_solve():
     # Shared batch with per-sample gains (0.08, 0) must equal the single-task algorithm solved on its own.
     problems = sample_problems(SMALL, 4, range(3))
-    table = solve_problems(problems, FAST, seed=4).to_pydict()
-    from torchplan.problems import ShipProblem
+    table = solve_batch(problems, FAST, seed=4).table.to_pydict()
+    from torchplan.ship.problem import ShipProblem
     from torchplan.planner import PlannerSettings
-    from torchplan.rollout import Integrator
+    from torchplan.integrate import Integrator
 
     prob = ShipProblem(T=300.0, x0=torch.tensor(problems.x0), target=torch.tensor(problems.target),
                        lam0=torch.tensor(problems.lam0),
@@ -161,7 +163,7 @@ def test_groups_per_T():
                         T_range=(300.0, 330.0), T_step=30.0)
     problems = sample_problems(cfg, 0, range(6))
     assert len(set(problems.T.tolist())) == 2
-    t = solve_problems(problems, SolveConfig(max_iter=2, dt=5.0, modes=("priority",)), seed=0).to_pydict()
+    t = solve_batch(problems, SolveConfig(max_iter=2, dt=5.0, modes=("priority",)), seed=0).table.to_pydict()
     assert t["problem_id"] == list(range(6)) and t["T"] == problems.T.tolist()
     walls = {T: w for T, w in zip(t["T"], t["batch_wall_time"])}
     assert len(walls) == 2  # one batch (one wall time) per T

@@ -16,7 +16,7 @@ import sys
 import pytest
 import torch
 
-from torchplan.paper import ALGORITHMS, EXTRA_FIGURES, FIGURES, run_paper
+from torchplan.ship.paper import ALGORITHMS, EXTRA_FIGURES, FIGURES, run_paper
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 FAST = ["--dt", "15", "--tol", "200", "--max-iter", "100"]

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import torchplan as tp
-from torchplan.problems import PAPER, paper_problem
+from torchplan.ship.problem import PAPER, paper_problem
 
 from .ship_reference import integrate
 

@@ -12,8 +12,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
-from torchplan import plotting  # noqa: E402
-from torchplan.plotting import SHIP_BEAM, SHIP_LENGTH, ship_outline  # noqa: E402
+from torchplan.ship import plotting  # noqa: E402
+from torchplan.ship.plotting import SHIP_BEAM, SHIP_LENGTH, ship_outline  # noqa: E402
 
 
 @pytest.fixture(autouse=True)
@@ -162,7 +162,7 @@ def test_convergence_log_scale_and_stopped_samples():
 
 # ----------------------------------------------------------------------------- import hygiene
 def test_importing_torchplan_does_not_import_pyplot():
-    code = ("import sys, torch; d = torch.get_default_dtype(); import torchplan, torchplan.plotting, torchplan.paper, "
+    code = ("import sys, torch; d = torch.get_default_dtype(); import torchplan, torchplan.ship.plotting, torchplan.ship.paper, "
             "torchplan.cli; torchplan.cli.build_parser(); "
             "print('matplotlib.pyplot' in sys.modules, torch.get_default_dtype() == d)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -66,7 +66,8 @@ def test_planner_inputs(x0, lam0, target, gains, T, tol, max_iter, dtype):
 def test_problem_files_either_parse_or_name_the_line(tmp_path_factory, lines):
     import json
 
-    from torchplan.cli import CLIError, read_problems
+    from torchplan.cli import CLIError
+    from torchplan.cli.solve import read_problems
 
     path = tmp_path_factory.mktemp("p") / "p.jsonl"
     text = "\n".join(json.dumps(x) if isinstance(x, dict) else x for x in lines)

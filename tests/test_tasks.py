@@ -6,7 +6,7 @@ import torch
 
 import torchplan as tp
 
-from .helpers import central_fd_jacobian
+from .helpers import bind, central_fd_jacobian
 
 
 def _ctx(system, basis, x0, lam, T, integ=tp.Integrator(step_size=0.05)):
@@ -20,8 +20,8 @@ def test_endpoint_task_error_per_sample_targets():
     x0 = torch.zeros(3, 3, dtype=torch.float64)
     lam = torch.randn(3, 6, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     targets = torch.tensor([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]], dtype=torch.float64)
-    task = tp.EndpointTask(targets).bind(3, dtype=torch.float64, device="cpu")
     ctx = _ctx(uni, basis, x0, lam, 1.0)
+    task = bind(tp.EndpointTask(targets), ctx)
     ctx.index = torch.tensor([2, 0, 1])  # active samples in another order
     ev = task.evaluate(ctx)
     torch.testing.assert_close(ev.error, ctx.y - targets[[2, 0, 1]])
@@ -35,7 +35,7 @@ def test_control_energy_task_matches_fd():
     ctx = _ctx(tp.ContainerShip(), basis, torch.tensor([[0, 0, 0, 2.0, 0, 0]], dtype=torch.float64), lam, 10.0,
                tp.Integrator(step_size=5.0))
     ctx.T = T
-    ev = task.evaluate(ctx)
+    ev = bind(task, ctx).evaluate(ctx)
     # closed form over whole periods (omega = 2 pi / T): T * l2^2 + T/2 (l3^2 + l4^2 + l5^2), halved
     l2, l3, l4, l5 = lam[0, 1:].tolist()
     K = 0.5 * (T * l2**2 + T / 2 * (l3**2 + l4**2 + l5**2))
@@ -54,10 +54,11 @@ def test_function_task_jacobian_matches_fd():
     def path_cost(lam, traj):
         return (traj.x[..., :2] ** 2).sum(-1).mean(-1, keepdim=True)
 
-    task = tp.FunctionTask(path_cost, 1, times=times, name="path").bind(1, dtype=torch.float64, device="cpu")
     x0 = torch.tensor([[0.2, -0.1, 0.4]], dtype=torch.float64)
     lam = torch.tensor([[1.0, 0.3, -0.2, 0.5, 0.1, 0.2]], dtype=torch.float64)
-    ev = task.evaluate(_ctx(uni, basis, x0, lam, 1.0, integ))
+    ctx = _ctx(uni, basis, x0, lam, 1.0, integ)
+    task = bind(tp.FunctionTask(path_cost, 1, times=times, name="path"), ctx)
+    ev = task.evaluate(ctx)
 
     def value(L):
         tr = tp.rollout(uni, basis, x0.expand(L.shape[0], -1), L, 1.0, integrator=integ, times=times)

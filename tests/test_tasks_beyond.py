@@ -7,6 +7,7 @@ import torch
 import torchplan as tp
 from torchplan.planner import priority_update
 from torchplan.tasks import TaskContext
+from .helpers import bind
 
 F64 = torch.float64
 
@@ -54,7 +55,7 @@ def test_bound_jacobian_vs_central_differences():
     lam[0, 0] = 0.3
     ctx = TaskContext(system=tp.Unicycle(), basis=b, T=T, integrator=tp.Integrator(step_size=0.1),
                       index=torch.arange(1), lam=lam, x0=torch.zeros(1, 3, dtype=F64), y=None, J_endpoint=None, x_T=None)
-    ev = task.evaluate(ctx)
+    ev = bind(task, ctx).evaluate(ctx)
     assert ev.value.item() > 0.1
     fd = central_fd(lambda L: task.value(b, L, T), lam[0], torch.full((b.d,), 1e-6, dtype=F64))
     assert (ev.jacobian[0, 0] - fd).abs().max() <= 1e-6 * fd.abs().max()
@@ -68,9 +69,9 @@ def test_satisfied_bound_is_skipped_by_the_planner():
     x0 = torch.zeros(2, 3, dtype=F64)
     lam = torch.tensor([[0.4, 0.1, 0.0, 0.2, 0.05, 0.0], [0.4, 0.1, 0.0, 0.2, 0.05, 0.0]], dtype=F64)
     ctx = ctx_for(uni, b, x0, lam, T, integ)
-    end, en = tp.EndpointTask([1.0, 0.5, 0.3]).bind(2, dtype=F64, device=None), tp.ControlEnergyTask([1.0, 1.0])
-    loose = tp.ControlBoundTask(0, -5.0, 5.0)
-    tight = tp.ControlBoundTask(0, -0.1, 0.1)
+    end, en = bind(tp.EndpointTask([1.0, 0.5, 0.3]), ctx), bind(tp.ControlEnergyTask([1.0, 1.0]), ctx)
+    loose = bind(tp.ControlBoundTask(0, -5.0, 5.0), ctx)
+    tight = bind(tp.ControlBoundTask(0, -0.1, 0.1), ctx)
     e_end, e_en = end.evaluate(ctx), en.evaluate(ctx)
     ev_loose = loose.evaluate(ctx)
     assert ev_loose.value.abs().max() == 0 and ev_loose.jacobian.abs().max() == 0
@@ -126,9 +127,9 @@ def test_obstacle_value_and_jacobian_vs_central_differences():
     obst = tp.ObstacleTask([mid.tolist(), [50.0, 50.0]], [0.2, 1.0], clearance=0.1, times=times)
     far = tp.ObstacleTask([[50.0, 50.0]], [1.0], clearance=0.1, times=times)
     ctx = ctx_for(hc, b, x0, lam, T, integ)
-    ev = obst.bind(1, dtype=F64, device=None).evaluate(ctx)
+    ev = bind(obst, ctx).evaluate(ctx)
     assert ev.value.item() > 0
-    ev_far = far.bind(1, dtype=F64, device=None).evaluate(ctx)
+    ev_far = bind(far, ctx).evaluate(ctx)
     assert ev_far.value.item() == 0 and ev_far.jacobian.abs().max() == 0
 
     def value(L):

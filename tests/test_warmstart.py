@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from torchplan.montecarlo import SamplerConfig, SolveConfig, sample_problems, solve_problems
-from torchplan.warmstart import (WarmStartMLP, evaluate, features, load_model, predict_lam0, save_model, train,
+from torchplan.ship.batch import SolveConfig, solve_batch
+from torchplan.studies.sampling import SamplerConfig, sample_problems
+from torchplan.studies.warmstart import (WarmStartMLP, evaluate, features, load_model, predict_lam0, save_model, train,
                                  training_data)
 
 torch.set_num_threads(1)
@@ -67,7 +68,7 @@ def test_checkpoint_round_trip_weights_only(tmp_path):
 
 def test_train_and_eval_end_to_end(tmp_path):
     solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, modes=("priority",))
-    table = solve_problems(sample_problems(SMALL, 21, range(12)), solver, seed=21)
+    table = solve_batch(sample_problems(SMALL, 21, range(12)), solver, seed=21).table
     z, lam = training_data(table, mode="priority")
     assert 4 <= len(z) <= 12
     res = train(z, lam, hidden=16, layers=1, epochs=300, seed=0)

@@ -43,9 +43,19 @@ class ControlBasis(ABC):
     def d(self) -> int:
         return len(self.owner)
 
-    @abstractmethod
     def features(self, t: torch.Tensor) -> torch.Tensor:
-        """``phi(t)``: shape ``t.shape + (d,)``."""
+        """``phi(t)``: shape ``t.shape + (d,)`` (default: :meth:`feature_list` on tensors, stacked)."""
+        from .systems.symbolic import TORCH
+
+        return torch.stack([f if isinstance(f, torch.Tensor) else torch.full_like(t, f)
+                            for f in self.feature_list(t, TORCH)], dim=-1)
+
+    def feature_list(self, t, ops) -> list:
+        """The ``d`` features ``phi_j(t)`` written against a math namespace ``ops``
+        (see :mod:`torchplan.systems.symbolic`): the same definition serves
+        torch tensors, CasADi and sympy symbols.  Bases that cannot be written
+        so (piecewise-constant) override :meth:`features` instead."""
+        raise NotImplementedError(f"{type(self).__name__} has no pointwise feature definition")
 
     def mask(self, *, dtype=torch.float64, device=None) -> torch.Tensor:
         """``(m, d)`` 0/1 matrix with ``mask[i, j] = (owner[j] == i)``."""
@@ -129,14 +139,14 @@ class FourierBasis(ControlBasis):
         """Basis with ``omega = 2 pi / T``."""
         return cls(m, harmonics, omega=2.0 * math.pi / T)
 
-    def features(self, t: torch.Tensor) -> torch.Tensor:
+    def feature_list(self, t, ops) -> list:
         kmax = max(self.harmonics)
         wt = self.omega * t
-        cols = {(0, 1): torch.ones_like(t)}
+        cols = {(0, 1): 1.0}
         for j in range(1, kmax + 1):
-            cols[(j, 0)] = torch.sin(j * wt)
-            cols[(j, 1)] = torch.cos(j * wt)
-        return torch.stack([cols[k] for k in self._kind], dim=-1)
+            cols[(j, 0)] = ops.sin(j * wt)
+            cols[(j, 1)] = ops.cos(j * wt)
+        return [cols[k] for k in self._kind]
 
     def quadrature_panels(self, T: float) -> int:
         cycles = self.omega * T / (2 * math.pi) * max(1, max(self.harmonics))
@@ -163,10 +173,9 @@ class ShipBasis(ControlBasis):
         """Basis with the default ``omega = 2 pi / T``."""
         return cls(omega=2.0 * math.pi / T)
 
-    def features(self, t: torch.Tensor) -> torch.Tensor:
+    def feature_list(self, t, ops) -> list:
         wt = self.omega * t
-        one = torch.ones_like(t)
-        return torch.stack([one, one, torch.sin(wt), torch.cos(wt), torch.sin(2.0 * wt)], dim=-1)
+        return [1.0, 1.0, ops.sin(wt), ops.cos(wt), ops.sin(2.0 * wt)]
 
     def quadrature_panels(self, T: float) -> int:
         return max(64, int(math.ceil(32 * self.omega * T / (2 * math.pi))))
@@ -212,12 +221,12 @@ class LegendreBasis(ControlBasis):
         self.owner = tuple(owner)
         self._order = tuple(order)
 
-    def features(self, t: torch.Tensor) -> torch.Tensor:
+    def feature_list(self, t, ops) -> list:
         s = 2.0 * t / self.T - 1.0
-        P = [torch.ones_like(s), s]
+        P = [1.0, s]
         for k in range(1, max(self.degree)):  # Bonnet: (k+1) P_{k+1} = (2k+1) s P_k - k P_{k-1}
             P.append(((2 * k + 1) * s * P[k] - k * P[k - 1]) / (k + 1))
-        return torch.stack([P[k] for k in self._order], dim=-1)
+        return [P[k] for k in self._order]
 
     def quadrature_panels(self, T: float) -> int:
         return max(1, int(math.ceil(max(self.degree) / 7)))  # 8 nodes: degree 15 per panel

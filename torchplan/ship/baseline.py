@@ -1,7 +1,9 @@
 """A compiled per-problem CasADi baseline of the ship planner (``bench`` extra).
 
-The same algorithm as :func:`torchplan.plan` on :class:`~torchplan.problems.ShipProblem`,
-one problem at a time:
+The same algorithm as :func:`torchplan.plan` on :class:`~torchplan.ship.problem.ShipProblem`,
+one problem at a time, built from the same definitions (the ship's
+:meth:`~torchplan.systems.ship.ContainerShip.rhs` and the basis's
+:meth:`~torchplan.basis.ControlBasis.feature_list` on CasADi symbols):
 
 * end-point map ``y_T = h(x(T; x0, lam))`` with torchdiffeq's 3/8-rule RK4
   on the same grid (``t_k = k*dt``, last point ``T``); the steps are one
@@ -40,9 +42,10 @@ class CasadiShipPlanner:
 
     Parameters
     ----------
-    system: a :class:`~torchplan.systems.ship.ContainerShip` (its coefficients are used).
-    basis: a :class:`~torchplan.basis.ShipBasis`.
-    T, step_size: horizon and RK4 step (the grid of :func:`torchplan.rollout.time_grid`).
+    system: a pointwise system (:meth:`~torchplan.systems.base.AffineSystem.rhs`), e.g.
+        :class:`~torchplan.systems.ship.ContainerShip`.
+    basis: a basis with :meth:`~torchplan.basis.ControlBasis.feature_list`, e.g. :class:`~torchplan.basis.ShipBasis`.
+    T, step_size: horizon and RK4 step (the grid of :func:`torchplan.integrate.time_grid`).
     jit: compile the function to C with the system compiler (``"shell"``);
         falls back to CasADi's virtual machine if that fails (see ``self.compiled``).
     """
@@ -52,31 +55,21 @@ class CasadiShipPlanner:
         import torch
 
         from ..integrate import time_grid
+        from ..systems.symbolic import casadi_ops
 
         self.T, self.step_size = float(T), float(step_size)
         grid = time_grid(T, step_size, dtype=torch.float64).numpy()
         self.steps = len(grid) - 1
-        c = system._c
-        omega = basis.omega
-        x = ca.SX.sym("x", 6)
-        lam = ca.SX.sym("lam", 5)
+        ops = casadi_ops()
+        n, m, d = system.n, system.m, basis.d
+        x = ca.SX.sym("x", n)
+        lam = ca.SX.sym("lam", d)
         tdt = ca.SX.sym("tdt", 2)  # (t0, dt)
 
         def rhs(t, x):
-            phi, u, v, r = x[2], x[3], x[4], x[5]
-            wt = omega * t
-            gam = lam[0]
-            dlt = lam[1] + lam[2] * ca.sin(wt) + lam[3] * ca.cos(wt) + lam[4] * ca.sin(2.0 * wt)
-            U2 = u * u + v * v
-            U = ca.sqrt(U2)
-            return ca.vertcat(
-                u * ca.cos(phi) - v * ca.sin(phi),
-                u * ca.sin(phi) + v * ca.cos(phi),
-                r,
-                c["uu"] * ca.fabs(u) * u + c["uvr"] * v * r + c["uG"] * gam,
-                U * (c["vv"] * v + c["vr"] * r) + c["vur"] * u * r + c["vd"] * U2 * dlt,
-                U * (c["rv"] * v + c["rr"] * r) + c["rd"] * U2 * dlt,
-            )
+            phi = basis.feature_list(t, ops)
+            u = [sum(phi[j] * lam[j] for j in range(d) if basis.owner[j] == k) for k in range(m)]
+            return ca.vertcat(*system.rhs([x[i] for i in range(n)], u, ops))
 
         t0, dt = tdt[0], tdt[1]
         k1 = rhs(t0, x)
@@ -87,8 +80,8 @@ class CasadiShipPlanner:
         step = ca.Function("rk4_38", [x, tdt, lam], [x_next])
         acc = step.mapaccum("rollout", self.steps)
 
-        X0 = ca.MX.sym("x0", 6)
-        LAM = ca.MX.sym("lam", 5)
+        X0 = ca.MX.sym("x0", n)
+        LAM = ca.MX.sym("lam", d)
         TDT = ca.DM(np.stack([grid[:-1], np.diff(grid)]))  # (2, steps)
         XS = acc(X0, TDT, ca.repmat(LAM, 1, self.steps))
         yT = XS[:3, -1]
@@ -105,7 +98,7 @@ class CasadiShipPlanner:
         t_build = time.perf_counter()
         try:
             self.fn = ca.Function("endpoint_and_jacobian", [X0, LAM], [yT, J], opts)
-            self.fn(np.zeros(6) + [0, 0, 0, 2, 0, 0], np.zeros(5))  # trigger the JIT
+            self.fn(np.ones(n), np.zeros(d))  # trigger the JIT
             self.compiled = bool(jit)
         except Exception:  # no working C compiler: CasADi's VM
             self.fn = ca.Function("endpoint_and_jacobian", [X0, LAM], [yT, J])

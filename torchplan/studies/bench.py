@@ -217,7 +217,7 @@ def memory_probe(name: str, B: int, dt: float, device: str) -> dict:
 
 
 def _memory(name, B, dt, device, log):
-    code = (f"import json,torch;from torchplan.bench import memory_probe;"
+    code = (f"import json,torch;from torchplan.studies.bench import memory_probe;"
             f"print(json.dumps(memory_probe({name!r},{B},{dt},{device!r})))")
     # glibc keeps freed multi-MB tensors in its heap (RSS stays up); serving them by mmap makes
     # the RSS peak track live memory (set TORCHPLAN_BENCH_MALLOC=default to measure without it)

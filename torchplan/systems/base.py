@@ -135,18 +135,15 @@ class AffineSystem(ABC):
         lin = symbolic.linearization(self)
         B, n, m = x.shape[0], self.n, self.m
         F, a, g = lin.fn(*x.split(1, dim=1), *u.split(1, dim=1))
-        z = torch.zeros(B, 1, dtype=x.dtype, device=x.device)
-
-        def col(e):
-            return e if isinstance(e, torch.Tensor) and e.shape == z.shape else e + z
+        z = x.new_zeros(B, 1)
 
         def dense(entries, nz, cols):
             flat = [z] * (n * cols)
             for (i, j), e in zip(nz, entries):
-                flat[i * cols + j] = col(e)
+                flat[i * cols + j] = e if isinstance(e, torch.Tensor) else z + e  # constants: a float
             return torch.cat(flat, dim=1).view(B, n, cols)
 
-        return torch.cat([col(Fi) for Fi in F], dim=1), dense(a, lin.a_nz, n), dense(g, lin.g_nz, m)
+        return dense(F, [(i, 0) for i in range(n)], 1).view(B, n), dense(a, lin.a_nz, n), dense(g, lin.g_nz, m)
 
     def variational_pointwise(self, x, xi, u, psi):
         """The variational right-hand side, component by component.

@@ -1,4 +1,4 @@
-"""An underactuated planar hovercraft / surface vessel with drift (issue 7).
+"""An underactuated planar hovercraft / surface vessel with drift.
 
 State ``x = (x, y, psi, u, v, r)``: position [m] in the earth frame, heading
 [rad], body surge and sway velocities [m/s] and yaw rate [rad/s].  Controls
@@ -76,52 +76,25 @@ class Hovercraft(AffineSystem):
     def __repr__(self) -> str:
         return f"Hovercraft(output={self.output!r})"
 
-    def f(self, x: torch.Tensor) -> torch.Tensor:
-        p = self.params
-        psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
-        c, s = torch.cos(psi), torch.sin(psi)
-        return torch.stack([
-            u * c - v * s,
-            u * s + v * c,
-            r,
-            (p.m22 * v * r - p.d11 * u) / p.m11,
-            (-p.m11 * u * r - p.d22 * v) / p.m22,
-            ((p.m11 - p.m22) * u * v - p.d33 * r) / p.m33,
-        ], dim=1)
+    def symbolic_key(self) -> tuple:
+        return ("Hovercraft", self.params)
 
-    def G(self, x: torch.Tensor) -> torch.Tensor:
+    def rhs(self, x, u, ops):
         p = self.params
-        G = torch.zeros(x.shape[0], 6, 2, dtype=x.dtype, device=x.device)
-        G[:, 3, 0] = 1.0 / p.m11
-        G[:, 5, 1] = 1.0 / p.m33
-        return G
+        _, _, psi, su, sv, yr = x  # surge u, sway v, yaw rate r
+        tau_u, tau_r = u
+        c, s = ops.cos(psi), ops.sin(psi)
+        return (
+            su * c - sv * s,
+            su * s + sv * c,
+            yr,
+            (p.m22 * sv * yr - p.d11 * su + tau_u) / p.m11,
+            (-p.m11 * su * yr - p.d22 * sv) / p.m22,
+            ((p.m11 - p.m22) * su * sv - p.d33 * yr + tau_r) / p.m33,
+        )
 
     def h(self, x: torch.Tensor) -> torch.Tensor:
         return x[:, self._out]
-
-    def dynamics(self, x: torch.Tensor, u_ctl: torch.Tensor) -> torch.Tensor:
-        p = self.params
-        F = self.f(x)
-        return F + torch.stack([torch.zeros_like(x[:, 0])] * 3
-                               + [u_ctl[:, 0] / p.m11, torch.zeros_like(x[:, 0]), u_ctl[:, 1] / p.m33], dim=1)
-
-    def linearize(self, x: torch.Tensor, u_ctl: torch.Tensor):
-        """Closed form of ``F = f + G u``, ``A = dF/dx`` and ``G``."""
-        p = self.params
-        psi, u, v, r = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
-        c, s = torch.cos(psi), torch.sin(psi)
-        z, o = torch.zeros_like(u), torch.ones_like(u)
-        F = self.dynamics(x, u_ctl)
-        a, b, k = p.m22 / p.m11, p.m11 / p.m22, (p.m11 - p.m22) / p.m33
-        A = torch.stack([
-            z, z, -u * s - v * c, c, -s, z,
-            z, z, u * c - v * s, s, c, z,
-            z, z, z, z, z, o,
-            z, z, z, -p.d11 / p.m11 * o, a * r, a * v,
-            z, z, z, -b * r, -p.d22 / p.m22 * o, -b * u,
-            z, z, z, k * v, k * u, -p.d33 / p.m33 * o,
-        ], dim=1).view(-1, 6, 6)
-        return F, A, self.G(x)
 
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         C = torch.zeros(x.shape[0], self.r, 6, dtype=x.dtype, device=x.device)

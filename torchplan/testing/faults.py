@@ -1,10 +1,15 @@
 """Fault injection for reliability tests: a system wrapper that poisons chosen samples.
 
-``FaultInjection(system, samples=[3, 7], after_iteration=5)`` behaves exactly
-like ``system`` except that, from planner iteration ``after_iteration`` on,
-the rows of the listed global sample indices return ``value`` (NaN by
-default, or ``inf``) from every map.  The planner must then end those samples
-``diverged`` and leave every other sample bit-identical to a clean run.
+``faulty = FaultInjection(system, samples=[3, 7], after_iteration=5)`` behaves
+exactly like ``system`` except that, from planner iteration
+``after_iteration`` on, the rows of the listed global sample indices return
+``value`` (NaN by default, or ``inf``) from every map.  It learns the
+iteration and the active samples through the planner callback::
+
+    plan(faulty, basis, tasks, x0, lam0, T, callback=faulty.callback)
+
+The planner must then end those samples ``diverged`` and leave every other
+sample bit-identical to a clean run.
 """
 from __future__ import annotations
 
@@ -12,6 +17,7 @@ from typing import Sequence
 
 import torch
 
+from ..planner import IterationState
 from ..systems.base import AffineSystem
 
 __all__ = ["FaultInjection"]
@@ -31,10 +37,10 @@ class FaultInjection(AffineSystem):
         self._rows: torch.Tensor | None = None  # (B_a,) bool: poisoned rows of the active batch
         self.injected = 0  #: number of (iteration, sample) pairs poisoned so far
 
-    def begin_iteration(self, iteration, index):
-        self.base.begin_iteration(iteration, index)
-        if iteration >= self.after_iteration:
-            self._rows = torch.isin(index, self.samples.to(index.device))
+    def callback(self, state: IterationState) -> None:
+        """Planner callback: poison the listed samples from ``after_iteration`` on."""
+        if state.iteration >= self.after_iteration:
+            self._rows = torch.isin(state.index, self.samples.to(state.index.device))
             self.injected += int(self._rows.sum())
         else:
             self._rows = None
