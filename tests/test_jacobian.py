@@ -3,7 +3,6 @@ import math
 
 import pytest
 import torch
-
 import torchplan as tp
 
 from .helpers import central_fd_jacobian

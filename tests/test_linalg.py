@@ -1,8 +1,10 @@
 """Pseudo-inverse and projector identities on random batched matrices."""
 import pytest
 import torch
-
 import torchplan as tp
+from torchplan.linalg import pinv, projector
+from torchplan.planner import PlannerSettings, metric_inverse, priority_update
+from torchplan.tasks import TaskEval
 
 
 @pytest.mark.parametrize("s,d", [(1, 5), (3, 5), (3, 8), (2, 2)])
@@ -40,3 +42,99 @@ def test_damped_pseudo_inverse():
     assert not singular.any()
     ref = J[0].T @ torch.linalg.inv(J[0] @ J[0].T + mu**2 * torch.eye(2, dtype=torch.float64))
     torch.testing.assert_close(Jp[0], ref, rtol=1e-12, atol=1e-14)
+
+
+F64 = torch.float64
+
+
+def random_spd(d, g, cond=1e4):
+    Qm, _ = torch.linalg.qr(torch.randn(d, d, dtype=F64, generator=g))
+    ev = torch.logspace(0, torch.log10(torch.tensor(cond)).item(), d, dtype=F64)
+    return Qm @ torch.diag(ev) @ Qm.T
+
+
+@pytest.mark.parametrize("s,d", [(1, 5), (3, 5), (3, 9)])
+def test_weighted_pinv_identities(s, d):
+    g = torch.Generator().manual_seed(s * 10 + d)
+    J = torch.randn(6, s, d, dtype=F64, generator=g)
+    W = random_spd(d, g)
+    Jp, sing = pinv(J, metric_inv=metric_inverse(W))
+    assert not sing.any()
+    I_s = torch.eye(s, dtype=F64)
+    assert (J @ Jp - I_s).abs().max() < 1e-10
+    P = projector(J, Jp)
+    assert (J @ P).abs().max() < 1e-10 * J.abs().max()
+    assert (P @ P - P).abs().max() < 1e-10
+    I = torch.eye(d, dtype=F64)
+    orth = P.transpose(-1, -2) @ W @ (I - P)
+    assert orth.abs().max() < 1e-10 * W.abs().max()
+    # the Euclidean projector is NOT W-orthogonal (the test can fail)
+    Pe = projector(J, pinv(J)[0])
+    assert (Pe.transpose(-1, -2) @ W @ (I - Pe)).abs().max() > 1e-3 * W.abs().max()
+    # minimum W-norm among all solutions of J dlam = e
+    e = torch.randn(6, s, 1, dtype=F64, generator=g)
+    dl = Jp @ e
+    n = P @ torch.randn(6, d, 1, dtype=F64, generator=g)
+    wn = lambda x: (x.transpose(-1, -2) @ W @ x).flatten()
+    assert (wn(dl) < wn(dl + n)).all()
+
+
+def test_identity_metric_is_euclidean_and_default_is_bitwise():
+    g = torch.Generator().manual_seed(3)
+    J = torch.randn(4, 3, 5, dtype=F64, generator=g)
+    Jp0, s0 = pinv(J)
+    Jp1, s1 = pinv(J, metric_inv=torch.eye(5, dtype=F64))
+    assert (Jp0 - Jp1).abs().max() < 1e-12
+    Jp2, _ = pinv(J, metric_inv=None)
+    assert torch.equal(Jp0, Jp2)
+    # by hand: J^T (J J^T)^-1
+    ref = J.transpose(-1, -2) @ torch.linalg.inv(J @ J.transpose(-1, -2))
+    assert (Jp0 - ref).abs().max() < 1e-12
+
+
+def test_priority_update_metric():
+    g = torch.Generator().manual_seed(5)
+    B, d = 3, 6
+    J1 = torch.randn(B, 3, d, dtype=F64, generator=g)
+    J2 = torch.randn(B, 1, d, dtype=F64, generator=g)
+    e1 = torch.randn(B, 3, dtype=F64, generator=g)
+    e2 = torch.randn(B, 1, dtype=F64, generator=g)
+    evals = [TaskEval(e1, e1, J1), TaskEval(e2, e2, J2)]
+    gains = torch.tensor([[0.5, 0.25]], dtype=F64).expand(B, 2)
+    W = random_spd(d, g)
+    step, sing = priority_update(evals, gains, metric=W)
+    Wi = torch.linalg.inv(W)
+    Jp1 = Wi @ J1.transpose(-1, -2) @ torch.linalg.inv(J1 @ Wi @ J1.transpose(-1, -2))
+    Jp2 = Wi @ J2.transpose(-1, -2) @ torch.linalg.inv(J2 @ Wi @ J2.transpose(-1, -2))
+    P1 = torch.eye(d, dtype=F64) - Jp1 @ J1
+    ref = 0.5 * (Jp1 @ e1[..., None]) + 0.25 * (P1 @ Jp2 @ e2[..., None])
+    assert (step - ref.squeeze(-1)).abs().max() < 1e-10
+    # the secondary term does not disturb the primary task to first order
+    assert (J1 @ (step - 0.5 * (Jp1 @ e1[..., None]).squeeze(-1)).unsqueeze(-1)).abs().max() < 1e-10
+    default, _ = priority_update(evals, gains)
+    assert torch.equal(default, priority_update(evals, gains, metric=None)[0])
+
+
+def test_metric_validation():
+    with pytest.raises(ValueError, match="metric"):
+        PlannerSettings(metric=torch.tensor([[1.0, 2.0], [2.0, 1.0]], dtype=F64))  # indefinite
+    with pytest.raises(ValueError, match="metric"):
+        PlannerSettings(metric=torch.tensor([[1.0, 0.5], [0.0, 1.0]], dtype=F64))  # not symmetric
+    b = tp.FourierBasis.for_horizon(2, 1, 2.0)
+    with pytest.raises(ValueError, match="metric: expected shape"):
+        tp.plan(tp.Unicycle(), b, [tp.EndpointTask([1.0, 0.5, 0.2])], [0.0, 0.0, 0.0], [1.0] * 6, 2.0,
+                metric=torch.eye(4, dtype=F64), gains=(0.5,))
+
+
+def test_plan_with_metric_converges_and_changes_the_path():
+    """Unicycle, W from the basis Gram with a heavy weight on omega: converges, and differently."""
+    T = 2.0
+    b = tp.FourierBasis.for_horizon(2, 1, T)
+    W = b.gram([1.0, 100.0], T)
+    kw = dict(gains=(0.5,), max_iter=200, integrator=tp.Integrator(step_size=0.02))
+    tgt = [1.0, 0.6, 0.4]
+    lam0 = [0.5, 0.1, 0.0, 0.2, 0.0, 0.0]
+    rw = tp.plan(tp.Unicycle(), b, [tp.EndpointTask(tgt)], [0.0, 0.0, 0.0], lam0, T, metric=W, **kw)
+    re = tp.plan(tp.Unicycle(), b, [tp.EndpointTask(tgt)], [0.0, 0.0, 0.0], lam0, T, **kw)
+    assert int(rw.status[0]) == int(tp.Status.CONVERGED) and int(re.status[0]) == int(tp.Status.CONVERGED)
+    assert (rw.lam - re.lam).abs().max() > 1e-3

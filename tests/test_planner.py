@@ -3,7 +3,6 @@ import math
 
 import pytest
 import torch
-
 import torchplan as tp
 
 UNI_T = 1.0

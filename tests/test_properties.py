@@ -5,10 +5,9 @@ import math
 
 import pytest
 import torch
+import torchplan as tp
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-import torchplan as tp
 from torchplan.result import Status
 
 BASIS = tp.FourierBasis(2, 1, omega=2 * math.pi)

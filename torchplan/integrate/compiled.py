@@ -99,6 +99,7 @@ class CompiledBackend(FusedBackend):
         with torch.no_grad():
             lam = req.lam.detach()
             if system.pointwise:
+                system.generated_linearization()  # generate (sympy) outside the compiled region
                 tt = torch.stack([grid[:-1], grid[1:] - grid[:-1], grid[1:]], dim=1)  # (steps, 3)
                 K = req.integrator.unroll
                 chunk = self._fn(_steps_pointwise, key + (K,))

@@ -113,7 +113,8 @@ class SolveConfig:
         if self.gains is not None:
             g = tuple(float(v) for v in self.gains)
             if len(g) != 2 or not all(math.isfinite(v) and v >= 0 for v in g):
-                raise ValueError(f"gains: expected two non-negative gains (gamma_1, gamma_2), got {self.gains!r}")
+                raise ValueError(f"gains: must be non-negative, got {list(self.gains)}; give two gains (gamma_1, gamma_2) "
+                                 "such as the paper's (0.08, 0.04)")
             object.__setattr__(self, "gains", g)
         if self.omega is not None and not (math.isfinite(self.omega) and self.omega > 0):
             raise ValueError(f"omega: must be a positive frequency [rad/s], got {self.omega}")

@@ -130,9 +130,16 @@ class AffineSystem(ABC):
             A = _rows_by_autograd(F, xg)
         return F.detach(), A.detach(), Gx.detach()
 
+    def generated_linearization(self) -> symbolic.Linearization:
+        """The evaluator of ``F`` and the non-zeros of ``A``, ``G`` generated from :meth:`rhs` (cached)."""
+        lin = self.__dict__.get("_generated_linearization")
+        if lin is None:
+            lin = self.__dict__["_generated_linearization"] = symbolic.linearization(self)
+        return lin
+
     def _linearize_generated(self, x: torch.Tensor, u: torch.Tensor):
         # (B, 1) columns and one cat per matrix: at small B the cost is the number of torch calls
-        lin = symbolic.linearization(self)
+        lin = self.generated_linearization()
         B, n, m = x.shape[0], self.n, self.m
         F, a, g = lin.fn(*x.split(1, dim=1), *u.split(1, dim=1))
         z = x.new_zeros(B, 1)
@@ -165,7 +172,7 @@ class AffineSystem(ABC):
         """
         if not self.pointwise:
             raise NotImplementedError(f"{type(self).__name__} has no pointwise rhs")
-        lin = symbolic.linearization(self)
+        lin = self.generated_linearization()
         F, a, g = lin.fn(*x, *u)
         dxi: list = [None] * self.n
         for (i, j), Aij in zip(lin.a_nz, a):

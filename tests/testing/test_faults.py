@@ -3,10 +3,9 @@ import math
 
 import pytest
 import torch
-
 import torchplan as tp
-from torchplan.testing.faults import FaultInjection
 from torchplan.ship.problem import paper_problem
+from torchplan.testing.faults import FaultInjection
 
 
 def _uni_problem(B, seed):

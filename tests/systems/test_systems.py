@@ -1,7 +1,6 @@
 """Systems: closed-form linearisations vs autograd, shapes, dtype, input checks."""
 import pytest
 import torch
-
 import torchplan as tp
 from torchplan.systems.base import AffineSystem
 

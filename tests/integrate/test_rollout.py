@@ -4,11 +4,10 @@ import math
 import numpy as np
 import pytest
 import torch
-
 import torchplan as tp
 
-from .helpers import ship_batch
-from .ship_reference import integrate
+from ..helpers import ship_batch
+from ..ship_reference import integrate
 
 
 @pytest.mark.parametrize("variant", ["paper", "son-nomoto"])

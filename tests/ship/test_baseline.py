@@ -2,7 +2,6 @@
 import numpy as np
 import pytest
 import torch
-
 from torchplan import Integrator, endpoint_jacobian, plan
 from torchplan.ship.problem import paper_problem
 from torchplan.tasks import ControlEnergyTask, EndpointTask

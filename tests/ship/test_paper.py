@@ -15,7 +15,6 @@ import sys
 
 import pytest
 import torch
-
 from torchplan.ship.paper import ALGORITHMS, EXTRA_FIGURES, FIGURES, run_paper
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))

@@ -11,11 +11,10 @@ import math
 import numpy as np
 import pytest
 import torch
-
 import torchplan as tp
 from torchplan.ship.problem import PAPER, paper_problem
 
-from .ship_reference import integrate
+from ..ship_reference import integrate
 
 pytestmark = pytest.mark.slow
 

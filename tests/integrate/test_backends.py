@@ -1,4 +1,4 @@
-"""Fused RK4 backend (torchplan/rollout.py) against torchdiffeq's rk4.
+"""The fused and compiled RK4 backends (torchplan/integrate/) against torchdiffeq's rk4; backend selection.
 
 Tolerances: end points and sensitivities 1e-10 relative (measured ~1e-15;
 the schemes are the same, only the operation order differs), planner lam
@@ -8,11 +8,20 @@ import math
 
 import pytest
 import torch
-from torchdiffeq import odeint
 
-from torchplan import ContainerShip, FourierBasis, Integrator, ShipBasis, Unicycle, endpoint_jacobian, rollout
-from torchplan.ship.problem import paper_problem
+import torchplan as tp
+from torchdiffeq import odeint
+from torchplan import (
+    ContainerShip,
+    FourierBasis,
+    Integrator,
+    ShipBasis,
+    Unicycle,
+    endpoint_jacobian,
+    rollout,
+)
 from torchplan.integrate import time_grid
+from torchplan.ship.problem import paper_problem
 from torchplan.systems.base import AffineSystem
 
 f64 = torch.float64
@@ -96,16 +105,54 @@ def test_ship_pointwise_matches_linearize_and_autograd():
     assert rel(torch.stack(dxi, 0).permute(2, 0, 1), want) < 1e-13
 
 
-def test_integrator_backend_options():
-    assert Integrator().resolved_backend == "torchdiffeq"  # the reference integrator by default
-    assert Integrator(compile=True).resolved_backend == "fused"
-    assert Integrator(backend="fused").resolved_backend == "fused"
-    assert Integrator(method="euler", step_size=1.0).resolved_backend == "torchdiffeq"
-    assert Integrator(options={"perturb": False}).resolved_backend == "torchdiffeq"
+def test_backend_selection_is_recorded():
+    """Every trajectory names the backend that ran; auto falls back explicitly, explicit names refuse."""
+    uni, basis = tp.Unicycle(), tp.FourierBasis(2, 1, omega=1.0)
+    x0, lam = torch.zeros(2, 3, dtype=f64), torch.ones(2, basis.d, dtype=f64)
+
+    def run(integ, **kw):
+        return tp.rollout(uni, basis, x0, lam, 1.0, integrator=integ, **kw)
+
+    step = dict(step_size=0.1)
+    assert run(Integrator(**step)).backend == "torchdiffeq"  # the reference integrator by default
+    tr = run(Integrator(backend="fused", **step), sensitivity=True)
+    assert (tr.backend, tr.compiled, tr.fallback) == ("fused", False, None)
+    tr = run(Integrator(compile=True, **step))  # state-only: not compiled, said so
+    assert tr.backend == "fused" and not tr.compiled and "compiled: compiles sensitivity rollouts only" in tr.fallback
+    tr = run(Integrator(compile=True, **step), times=[0.5])  # time grid: the reference backend
+    assert tr.backend == "torchdiffeq" and "fused: returns end points only" in tr.fallback
+    with pytest.raises(ValueError, match="'fused' returns end points only"):
+        run(Integrator(backend="fused", **step), times=[0.5])
     for kw, word in [(dict(backend="jax"), "backend"), (dict(method="dopri5", backend="fused"), "backend"),
-                     (dict(unroll=0), "unroll"), (dict(backend="fused", options={"perturb": False}), "options")]:
+                     (dict(unroll=0), "unroll"), (dict(backend="fused", options={"perturb": False}), "backend")]:
         with pytest.raises(ValueError, match=word):
             Integrator(**kw)
+
+
+def test_compile_failure_falls_back_once_and_is_recorded(monkeypatch):
+    """A failing torch.compile: one warning, the eager fused backend runs, every result says why."""
+    from torchplan.integrate import get_backend
+
+    backend = get_backend("compiled")
+    backend.reset()
+
+    def broken(*args, **kwargs):
+        raise OSError("no C++ compiler found")
+
+    monkeypatch.setattr(backend, "_run", broken)
+    uni, basis = tp.Unicycle(), tp.FourierBasis(2, 1, omega=1.0)
+    x0, lam = torch.zeros(1, 3, dtype=f64), torch.ones(1, basis.d, dtype=f64)
+    integ = Integrator(step_size=0.1, compile=True)
+    try:
+        with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+            first = tp.rollout(uni, basis, x0, lam, 1.0, integrator=integ, sensitivity=True)
+        second = tp.rollout(uni, basis, x0, lam, 1.0, integrator=integ, sensitivity=True)  # no second warning needed
+        ref = tp.rollout(uni, basis, x0, lam, 1.0, integrator=Integrator(step_size=0.1, backend="fused"), sensitivity=True)
+    finally:
+        backend.reset()
+    for tr in (first, second):
+        assert tr.backend == "fused" and not tr.compiled and "no C++ compiler" in tr.fallback
+        assert torch.equal(tr.xi_T, ref.xi_T)
 
 
 def test_planner_fused_matches_torchdiffeq_lam():

@@ -11,7 +11,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
-
 from torchplan.ship import plotting  # noqa: E402
 from torchplan.ship.plotting import SHIP_BEAM, SHIP_LENGTH, ship_outline  # noqa: E402
 

@@ -7,13 +7,16 @@ import numpy as np
 import pyarrow as pa
 import pytest
 import torch
-
 from torchplan.ship.batch import COLUMNS, SolveConfig, solve_batch
 from torchplan.studies.dataset import solve_shard
 from torchplan.studies.montecarlo import summarize, wilson_interval
-from torchplan.studies.sampling import SamplerConfig, problem_ids_of_shard, sample_problems
+from torchplan.studies.sampling import (
+    SamplerConfig,
+    problem_ids_of_shard,
+    sample_problems,
+)
 
-from .helpers import table_without_wall_time
+from ..helpers import table_without_wall_time
 
 torch.set_num_threads(1)
 
@@ -138,9 +141,9 @@ def test_single_mode_rows_equal_a_direct_single_task_solve():
     # Shared batch with per-sample gains (0.08, 0) must equal the single-task algorithm solved on its own.
     problems = sample_problems(SMALL, 4, range(3))
     table = solve_batch(problems, FAST, seed=4).table.to_pydict()
-    from torchplan.ship.problem import ShipProblem
-    from torchplan.planner import PlannerSettings
     from torchplan.integrate import Integrator
+    from torchplan.planner import PlannerSettings
+    from torchplan.ship.problem import ShipProblem
 
     prob = ShipProblem(T=300.0, x0=torch.tensor(problems.x0), target=torch.tensor(problems.target),
                        lam0=torch.tensor(problems.lam0),

@@ -1,6 +1,5 @@
 """Every malformed argument of every command: exit code 2, one line on stderr, no traceback."""
 import pytest
-
 from torchplan.cli import main
 
 CASES = {

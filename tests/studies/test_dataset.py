@@ -10,13 +10,19 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 import torch
-
-from torchplan.studies.dataset import DatasetLock, DatasetSpec, build, read_dataset, shard_name, verify
 from torchplan.ship.batch import COLUMNS, SolveConfig
-from torchplan.studies.dataset import solve_shard
+from torchplan.studies.dataset import (
+    DatasetLock,
+    DatasetSpec,
+    build,
+    read_dataset,
+    shard_name,
+    solve_shard,
+    verify,
+)
 from torchplan.studies.sampling import SamplerConfig
 
-from .helpers import table_without_wall_time
+from ..helpers import table_without_wall_time
 
 torch.set_num_threads(1)
 

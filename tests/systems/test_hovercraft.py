@@ -1,7 +1,6 @@
 """The underactuated hovercraft (issue 7): closed-form linearisation and planning."""
 import pytest
 import torch
-
 import torchplan as tp
 from torchplan.systems.base import AffineSystem
 

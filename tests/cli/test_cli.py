@@ -4,7 +4,6 @@ import subprocess
 import sys
 
 import pytest
-
 from torchplan.cli import main
 
 # a short ship problem: T = 300 s, RK4 at 5 s, a target reachable with moderate rudder
@@ -60,7 +59,7 @@ def test_table_output(capsys):
     (["--T", "-1"], "T: must be positive"),
     (["--T", "abc"], "invalid float value"),
     (["--x0", "0", "0", "0", "0", "0", "0"], "zero speed"),
-    (["--dt", "0"], "step_size"),
+    (["--dt", "0"], "dt"),
     (["--gains", "-1", "0.1"], "gains: must be non-negative"),
     (["--tol", "0"], "tol"),
     (["--max-iter", "-3"], "max_iter"),

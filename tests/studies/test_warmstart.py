@@ -4,11 +4,18 @@ import json
 import numpy as np
 import pytest
 import torch
-
 from torchplan.ship.batch import SolveConfig, solve_batch
 from torchplan.studies.sampling import SamplerConfig, sample_problems
-from torchplan.studies.warmstart import (WarmStartMLP, evaluate, features, load_model, predict_lam0, save_model, train,
-                                 training_data)
+from torchplan.studies.warmstart import (
+    WarmStartMLP,
+    evaluate,
+    features,
+    load_model,
+    predict_lam0,
+    save_model,
+    train,
+    training_data,
+)
 
 torch.set_num_threads(1)
 
@@ -80,11 +87,12 @@ def test_train_and_eval_end_to_end(tmp_path):
         assert st["n"] == 4 and sum(st["status_counts"].values()) == 4
     t = rep["table"].to_pydict()
     assert sorted(t["problem_id"]) == [0, 0, 1, 1, 2, 2, 3, 3]
-    learned = [t["lam0"][i] for i in range(8) if t["mode"][i] == "learned"]
+    assert set(t["mode"]) == {"priority"}
+    learned = [t["lam0"][i] for i in range(8) if t["start"][i] == "learned"]
     assert np.allclose(learned, predict_lam0(res.model, held_out.x0, held_out.target, held_out.T))
     # through the CLI
-    from torchplan.cli import main
     import pyarrow.parquet as pq
+    from torchplan.cli import main
 
     pq.write_table(table, tmp_path / "results.parquet")
     assert main(["warmstart", "train", "--data", str(tmp_path / "results.parquet"), "--out", str(tmp_path / "m.pt"),

@@ -3,10 +3,9 @@ import json
 
 import numpy as np
 import torch
-
-from torchplan.studies.bench import sample_problems
 from torchplan.cli import main
 from torchplan.ship.problem import PAPER
+from torchplan.studies.bench import sample_problems
 
 
 def test_sample_problems_deterministic_annulus():
