@@ -13,7 +13,7 @@ and times ``(K,)`` to ``(B, K, m)``.
 from __future__ import annotations
 
 import math
-from abc import ABC, abstractmethod
+from abc import ABC
 from typing import Sequence
 
 import numpy as np
