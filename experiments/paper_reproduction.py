@@ -1,4 +1,4 @@
-"""Reproduction study of the paper's ship experiment (issue 3, docs/paper_reproduction.md).
+"""Reproduction study of the paper's ship experiment (docs/paper_reproduction.md).
 
 Grid: model variant {paper, son-nomoto} x omega in {2 pi/T, pi/T, 4 pi/T}
 x (stop at primary convergence | continue up to N extra iterations) x both

@@ -1,4 +1,4 @@
-"""An independent NumPy model of the container ship (prime-system form, DESIGN.md §2).
+"""An independent NumPy model of the container ship (prime-system form, docs/method.md).
 
 Written separately from torchplan.systems.ship so the tests compare two codings.
 """

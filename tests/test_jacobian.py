@@ -39,11 +39,23 @@ def test_unicycle_jacobians_agree():
 
 
 def test_generic_autograd_linearisation_path():
-    """A system without a closed-form linearize uses the autograd default and agrees."""
+    """A system given batched (f and G, no pointwise rhs) uses the autograd default and agrees."""
 
-    class PlainUnicycle(tp.Unicycle):
-        linearize = tp.AffineSystem.linearize
-        output_jacobian = tp.AffineSystem.output_jacobian
+    class PlainUnicycle(tp.AffineSystem):
+        n, m, r = 3, 2, 3
+
+        def f(self, x):
+            return torch.zeros_like(x)
+
+        def G(self, x):
+            c, s = torch.cos(x[:, 2]), torch.sin(x[:, 2])
+            z, o = torch.zeros_like(c), torch.ones_like(c)
+            return torch.stack([c, z, s, z, z, o], dim=1).view(-1, 3, 2)
+
+        def h(self, x):
+            return x
+
+    assert not PlainUnicycle().pointwise and tp.Unicycle().pointwise
 
     T = 1.0
     basis = tp.FourierBasis(2, 1, omega=2 * math.pi)

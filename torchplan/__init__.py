@@ -15,7 +15,7 @@ from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
 from .systems import Hovercraft, HovercraftParameters
 from .tasks import ControlBoundTask, ControlEnergyTask, EndpointTask, FunctionTask, ObstacleTask, Task, TaskContext, TaskEval
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: F401,E402
 
 __all__ = [
     "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft", "HovercraftParameters",

@@ -3,7 +3,7 @@
 All bases here are *separable*: coefficient ``lam_j`` multiplies one scalar
 feature ``phi_j(t)`` and drives one control ``owner[j]``, so
 ``Psi(t)[i, j] = phi_j(t) if owner[j] == i else 0``.  That covers the Fourier
-basis, the paper's ship basis and (issue 7) Legendre and piecewise-constant
+basis, the paper's ship basis, Legendre and piecewise-constant
 bases.
 
 Shapes: ``features(t)`` maps ``t`` of any shape ``S`` to ``S + (d,)``;

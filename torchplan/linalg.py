@@ -6,7 +6,7 @@ Moore-Penrose right inverse of a full-row-rank ``J``) computed with
 inverse, plus a per-sample flag of numerically singular Gram matrices.
 ``projector(J, J#) = I - J# J`` projects onto the null space of ``J``.
 
-Weighted metric (issue 7): with an SPD metric ``W (d, d)`` on ``lam``,
+Weighted metric: with an SPD metric ``W (d, d)`` on ``lam``,
 ``pinv(J, metric_inv=W^{-1})`` returns ``J#_W = W^{-1} J^T (J W^{-1} J^T)^{-1}``,
 the right inverse of minimum ``W``-norm ``||dlam||_W^2 = dlam^T W dlam``.
 ``projector(J, J#_W) = I - J#_W J`` is then the ``W``-orthogonal projector

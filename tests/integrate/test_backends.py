@@ -22,7 +22,7 @@ from torchplan import (
 )
 from torchplan.integrate import time_grid
 from torchplan.ship.problem import paper_problem
-from torchplan.systems.base import AffineSystem
+from torchplan.systems.base import linearize_autograd
 
 f64 = torch.float64
 TDQ = Integrator(backend="torchdiffeq")
@@ -96,7 +96,7 @@ def test_ship_pointwise_matches_linearize_and_autograd():
     u = torch.randn(B, 2, generator=g, dtype=f64) * torch.tensor([1e5, 0.1], dtype=f64)
     xi = torch.randn(B, 6, d, generator=g, dtype=f64)
     psi = torch.randn(2, d, generator=g, dtype=f64)
-    F_ad, A_ad, G_ad = AffineSystem.linearize(ship, x, u)  # autograd reference
+    F_ad, A_ad, G_ad = linearize_autograd(ship, x, u)  # autograd reference
     want = A_ad @ xi + G_ad @ psi
     # batch-last layout of the fused backend
     F, dxi = ship.variational_pointwise(tuple(x.T[i:i + 1] for i in range(6)), tuple(xi[:, i, :].T for i in range(6)),

@@ -20,7 +20,7 @@ def test_rk4_end_point_matches_scipy(variant):
     tr = tp.rollout(tp.ContainerShip(variant), tp.ShipBasis(omega=w), x0, lam, T)
     for k in range(3):
         ref = integrate(x0[k].numpy(), lam[k].numpy(), T, w, variant)
-        # DESIGN.md §3: RK4 at dt = 2 s is within ~1e-6 m of an adaptive solve on the paper case
+        # docs/method.md (numerics): RK4 at dt = 2 s is within ~1e-6 m of an adaptive solve on the paper case
         assert np.abs(tr.x_T[k, :3].numpy() - ref[:3]).max() < 1e-4
         assert np.abs(tr.x_T[k, 3:].numpy() - ref[3:]).max() < 1e-7
 

@@ -1,8 +1,8 @@
-"""The underactuated hovercraft (issue 7): closed-form linearisation and planning."""
+"""The underactuated hovercraft: generated linearisation and planning."""
 import pytest
 import torch
 import torchplan as tp
-from torchplan.systems.base import AffineSystem
+from torchplan.systems.base import AffineSystem, linearize_autograd
 
 F64 = torch.float64
 
@@ -14,7 +14,7 @@ def test_linearize_matches_autograd_default(output):
     x = torch.randn(7, 6, dtype=F64, generator=g) * torch.tensor([50, 50, 3, 2, 1, 0.5], dtype=F64)
     u = torch.randn(7, 2, dtype=F64, generator=g)
     F, A, G = hc.linearize(x, u)
-    F0, A0, G0 = AffineSystem.linearize(hc, x, u)
+    F0, A0, G0 = linearize_autograd(hc, x, u)
     assert (F - F0).abs().max() < 1e-12
     assert (A - A0).abs().max() < 1e-12
     assert (G - G0).abs().max() == 0

@@ -2,7 +2,7 @@
 import pytest
 import torch
 import torchplan as tp
-from torchplan.systems.base import AffineSystem
+from torchplan.systems.base import AffineSystem, linearize_autograd
 
 
 def random_ship_states(B, gen):
@@ -21,7 +21,7 @@ def test_ship_linearize_matches_autograd(variant):
     x = random_ship_states(32, gen)
     u = torch.stack([3e5 * torch.rand(32, generator=gen), 0.3 * torch.randn(32, generator=gen)], 1).double()
     F, A, G = ship.linearize(x, u)
-    F0, A0, G0 = AffineSystem.linearize(ship, x, u)
+    F0, A0, G0 = linearize_autograd(ship, x, u)
     assert F.shape == (32, 6) and A.shape == (32, 6, 6) and G.shape == (32, 6, 2)
     torch.testing.assert_close(F, F0, rtol=1e-13, atol=1e-15)
     torch.testing.assert_close(A, A0, rtol=1e-12, atol=1e-15)
@@ -30,7 +30,7 @@ def test_ship_linearize_matches_autograd(variant):
 
 
 def test_ship_equations_against_prime_system():
-    """Expanded coefficients equal the prime-system equations of DESIGN.md §2 (both variants)."""
+    """Expanded coefficients equal the prime-system equations of docs/method.md (both variants)."""
     p = tp.ShipParameters()
     x = torch.tensor([[10.0, -5.0, 0.3, 3.0, 0.4, 0.01]], dtype=torch.float64)
     u_ctl = torch.tensor([[2.5e5, 0.12]], dtype=torch.float64)
@@ -65,7 +65,7 @@ def test_unicycle_linearize_matches_autograd():
     x = torch.randn(16, 3, generator=gen, dtype=torch.float64)
     u = torch.randn(16, 2, generator=gen, dtype=torch.float64)
     F, A, G = uni.linearize(x, u)
-    F0, A0, G0 = AffineSystem.linearize(uni, x, u)
+    F0, A0, G0 = linearize_autograd(uni, x, u)
     torch.testing.assert_close(F, F0, rtol=1e-14, atol=1e-15)
     torch.testing.assert_close(A, A0, rtol=1e-14, atol=1e-15)
     torch.testing.assert_close(G, G0, rtol=0, atol=0)
@@ -90,3 +90,25 @@ def test_ship_rejects_zero_speed():
 def test_unknown_variant():
     with pytest.raises(ValueError, match="variant"):
         tp.ContainerShip("fossen")
+
+
+@pytest.mark.parametrize("variant", ["paper", "son-nomoto"])
+def test_generated_linearisation_equals_the_former_closed_form(variant):
+    """The derivatives generated from ``ContainerShip.rhs`` equal the hand-derived ones to 1e-12 relative."""
+    import dataclasses
+
+    from .ship_closed_form import closed_form_linearize
+
+    ship = tp.ContainerShip(variant)
+    g = torch.Generator().manual_seed(7)
+    x = torch.randn(64, 6, dtype=torch.float64, generator=g) * torch.tensor([1e3, 1e3, 3.0, 2.0, 0.5, 0.02],
+                                                                             dtype=torch.float64)
+    x[:, 3] += 4.0
+    x[0, 3] = -3.0  # |u| branch
+    u = torch.randn(64, 2, dtype=torch.float64, generator=g) * torch.tensor([3e5, 0.3], dtype=torch.float64)
+    new = ship.linearize(x, u)
+    old = closed_form_linearize(dataclasses.asdict(ship.coefficients), x, u)
+    for a, b in zip(new, old):
+        assert ((a - b).abs().max() / b.abs().max()).item() < 1e-12
+    F_ad, A_ad, G_ad = linearize_autograd(ship, x, u)  # and both equal autograd of the one definition
+    assert ((new[1] - A_ad).abs().max() / A_ad.abs().max()).item() < 1e-12

@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 
 from .fused import FusedBackend, fixed_steps
-from .registry import BackendUnavailable, RolloutRequest, register_backend
+from .backend import BackendUnavailable, RolloutRequest, register_backend
 from .rhs import pointwise_variational_rhs, rk38_step, variational_rhs
 from .settings import Trajectory
 

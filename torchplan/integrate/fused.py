@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .registry import Backend, RolloutRequest, register_backend
+from .backend import Backend, RolloutRequest, register_backend
 from .rhs import rk38_step, state_rhs, variational_rhs
 from .settings import Integrator, Trajectory, time_grid
 

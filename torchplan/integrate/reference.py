@@ -8,7 +8,7 @@ from __future__ import annotations
 import torch
 from torchdiffeq import odeint
 
-from .registry import Backend, RolloutRequest, register_backend
+from .backend import Backend, RolloutRequest, register_backend
 from .rhs import state_rhs, variational_rhs
 from .settings import Trajectory
 

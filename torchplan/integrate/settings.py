@@ -5,6 +5,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from .backend import backend_names, get_backend
+
 __all__ = ["Integrator", "Trajectory", "time_grid", "FIXED_STEP_METHODS"]
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "rk4", "explicit_adams", "implicit_adams", "heun2", "heun3")
@@ -41,8 +43,6 @@ class Integrator:
     unroll: int = 1
 
     def __post_init__(self):
-        from .registry import backend_names
-
         names = ("auto",) + backend_names()
         if self.backend not in names:
             raise ValueError(f"backend: expected one of {names}, got {self.backend!r}")
@@ -54,8 +54,6 @@ class Integrator:
         if not (self.rtol > 0 and self.atol > 0):
             raise ValueError(f"rtol/atol: must be positive, got rtol={self.rtol}, atol={self.atol}")
         if self.backend not in ("auto", "torchdiffeq"):
-            from .registry import get_backend
-
             reason = get_backend(self.requested_backend).check_settings(self)
             if reason:
                 raise ValueError(f"backend: {self.backend!r} {reason}; use backend='torchdiffeq'")

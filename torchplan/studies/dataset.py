@@ -173,7 +173,7 @@ def _versions() -> dict:
     import pyarrow
     import torch
 
-    from .. import __version__
+    from .._version import __version__
 
     return dict(torchplan=__version__, torch=torch.__version__, numpy=numpy.__version__,
                 pyarrow=pyarrow.__version__, python=platform.python_version())

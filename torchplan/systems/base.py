@@ -28,7 +28,7 @@ import torch
 
 from . import symbolic
 
-__all__ = ["AffineSystem"]
+__all__ = ["AffineSystem", "linearize_autograd"]
 
 
 def _rows_by_autograd(out: torch.Tensor, inp: torch.Tensor) -> torch.Tensor:
@@ -42,6 +42,22 @@ def _rows_by_autograd(out: torch.Tensor, inp: torch.Tensor) -> torch.Tensor:
         (g,) = torch.autograd.grad(out[:, i].sum(), inp, retain_graph=True, allow_unused=True)
         rows.append(torch.zeros_like(inp) if g is None else g)
     return torch.stack(rows, dim=1)
+
+
+def linearize_autograd(system: "AffineSystem", x: torch.Tensor, u: torch.Tensor):
+    """``(F, A, Gx)`` of ``system.dynamics`` by reverse-mode autograd (the batch-sum trick).
+
+    ``n`` backward passes for ``A = dF/dx`` and ``m`` for ``Gx = dF/du``, never
+    ``B``.  The default ``linearize`` of systems without :meth:`AffineSystem.rhs`,
+    and an independent reference for the generated derivatives of those with it.
+    """
+    with torch.enable_grad():
+        xg = x.detach().requires_grad_(True)
+        ug = u.detach().requires_grad_(True)
+        F = system.dynamics(xg, ug)
+        A = _rows_by_autograd(F, xg)
+        Gx = _rows_by_autograd(F, ug)
+    return F.detach(), A.detach(), Gx.detach()
 
 
 class AffineSystem(ABC):
@@ -123,12 +139,7 @@ class AffineSystem(ABC):
         """
         if self.pointwise:
             return self._linearize_generated(x, u)
-        with torch.enable_grad():
-            xg = x.detach().requires_grad_(True)
-            Gx = self.G(xg)
-            F = self.f(xg) + (Gx @ u.detach().unsqueeze(-1)).squeeze(-1)
-            A = _rows_by_autograd(F, xg)
-        return F.detach(), A.detach(), Gx.detach()
+        return linearize_autograd(self, x, u)
 
     def generated_linearization(self) -> symbolic.Linearization:
         """The evaluator of ``F`` and the non-zeros of ``A``, ``G`` generated from :meth:`rhs` (cached)."""
