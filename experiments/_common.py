@@ -1,4 +1,4 @@
-"""Small helpers shared by the issue-7 experiment scripts (not part of the package)."""
+"""Small helpers shared by the experiment scripts (not part of the package)."""
 from __future__ import annotations
 
 import json
