@@ -74,6 +74,18 @@ class ControlBasis(ABC):
         P = self.psi(t)  # (K, m, d)
         return torch.einsum("kmd,bd->bkm", P, lam)
 
+    def spec(self) -> dict | None:
+        """A JSON-safe description ``{"type": ClassName, ...}`` that :meth:`from_spec`
+        rebuilds the basis from (used by ``PlanResult.save``); ``None``: not describable."""
+        return None
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "ControlBasis":
+        """The basis of :meth:`spec` (the spec's other keys as keyword arguments)."""
+        if spec.get("type") != cls.__name__:
+            raise ValueError(f"spec: expected type {cls.__name__!r}, got {spec.get('type')!r}")
+        return cls(**{k: v for k, v in spec.items() if k != "type"})
+
     def quadrature_panels(self, T: float) -> int:
         """Panels of composite Gauss-Legendre used by :meth:`gram`."""
         return 256
@@ -152,6 +164,9 @@ class FourierBasis(ControlBasis):
         cycles = self.omega * T / (2 * math.pi) * max(1, max(self.harmonics))
         return max(64, int(math.ceil(16 * cycles)))
 
+    def spec(self) -> dict:
+        return {"type": "FourierBasis", "m": self.m, "harmonics": list(self.harmonics), "omega": self.omega}
+
     def __repr__(self) -> str:
         return f"FourierBasis(m={self.m}, harmonics={self.harmonics}, omega={self.omega:g})"
 
@@ -179,6 +194,9 @@ class ShipBasis(ControlBasis):
 
     def quadrature_panels(self, T: float) -> int:
         return max(64, int(math.ceil(32 * self.omega * T / (2 * math.pi))))
+
+    def spec(self) -> dict:
+        return {"type": "ShipBasis", "omega": self.omega}
 
     def __repr__(self) -> str:
         return f"ShipBasis(omega={self.omega:g})"
@@ -245,6 +263,9 @@ class LegendreBasis(ControlBasis):
         own = torch.as_tensor(self.owner, device=device)
         return sigma[own][:, own] * F
 
+    def spec(self) -> dict:
+        return {"type": "LegendreBasis", "m": self.m, "degree": list(self.degree), "T": self.T}
+
     def __repr__(self) -> str:
         return f"LegendreBasis(m={self.m}, degree={self.degree}, T={self.T:g})"
 
@@ -282,6 +303,9 @@ class PiecewiseConstantBasis(ControlBasis):
         if float(T) != self.T:
             raise ValueError(f"T: the piecewise-constant basis is defined on [0, {self.T:g}], got T = {T}")
         return self.pieces
+
+    def spec(self) -> dict:
+        return {"type": "PiecewiseConstantBasis", "m": self.m, "pieces": self.pieces, "T": self.T}
 
     def __repr__(self) -> str:
         return f"PiecewiseConstantBasis(m={self.m}, pieces={self.pieces}, T={self.T:g})"

@@ -298,6 +298,8 @@ def plan(
     return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
                       task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
                       wall_time=time.perf_counter() - t_start, history=history,
-                      info=dict(T=T, settings=settings), backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
+                      info=dict(T=T, settings=settings, system=system, basis=basis, x0=x0,  # for PlanResult.trajectory/save
+                                target=getattr(tasks[0], "target", None)),
+                      backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
                       compiled=any(c for _, c, _ in ran),
                       fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None)

@@ -1,12 +1,35 @@
-"""Per-sample status codes and the batched :class:`PlanResult`."""
+"""Per-sample status codes and the batched :class:`PlanResult`.
+
+A result can be written to a JSON file and read back (:meth:`PlanResult.save`,
+:meth:`PlanResult.load`): every tensor is stored with its dtype and shape and
+its values in full precision, so the round trip is bit-exact; systems and bases
+are stored as their ``spec()`` (``{"type": "ContainerShip", "variant":
+"paper", ...}``) and rebuilt only from the classes torchplan defines, so a
+file cannot make the loader run code.
+"""
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 
 import torch
 
-__all__ = ["Status", "PlanResult", "PlanHistory"]
+from .atomic import atomic_write_text
+from .basis import ControlBasis, FourierBasis, LegendreBasis, PiecewiseConstantBasis, ShipBasis
+from .integrate import Integrator, Trajectory, rollout, time_grid
+from .systems import AffineSystem, ContainerShip, Hovercraft, Unicycle
+
+__all__ = ["Status", "PlanResult", "PlanHistory", "FORMAT", "FORMAT_VERSION", "SPEC_TYPES"]
+
+#: ``"format"`` and ``"version"`` of the files :meth:`PlanResult.save` writes
+FORMAT = "torchplan.PlanResult"
+FORMAT_VERSION = 1
+#: the classes a saved ``spec()`` may name (nothing else is ever instantiated by :meth:`PlanResult.load`)
+SPEC_TYPES = {cls.__name__: cls for cls in (ContainerShip, Hovercraft, Unicycle, ShipBasis, FourierBasis,
+                                            LegendreBasis, PiecewiseConstantBasis)}
 
 
 class Status(IntEnum):
@@ -47,6 +70,11 @@ class PlanResult:
     integration backend(s) that ran (``"+"``-joined if several); compiled:
     whether compiled code ran; fallback: why a preferred backend did not run
     (``None``: it did).
+
+    info: what :func:`~torchplan.planner.plan` was given and :meth:`trajectory`
+    needs: ``T``, ``settings`` (:class:`~torchplan.planner.PlannerSettings`;
+    a dict of its fields after :meth:`load`), ``system``, ``basis``,
+    ``x0 (B, n)`` and the primary task's ``target``.
     """
 
     lam: torch.Tensor
@@ -72,7 +100,37 @@ class PlanResult:
         """``(B,)`` bool mask of converged samples."""
         return self.status == Status.CONVERGED
 
+    @property
+    def success(self) -> torch.Tensor:
+        """``(B,)`` bool: the sample converged (``||e_1|| <= tol``); same as :attr:`converged`."""
+        return self.status == Status.CONVERGED
+
+    @property
+    def message(self) -> list[str]:
+        """One sentence per sample saying how it ended, e.g.
+        ``"converged: ||e1|| = 8.1e-07 <= tol 1e-06 after 269 iterations"``."""
+        settings = self.info.get("settings")
+        tol, max_iter = _setting(settings, "tol"), _setting(settings, "max_iter")
+        out = []
+        for s, it, err in zip(self.status.tolist(), self.iterations.tolist(), self.error_norm.tolist()):
+            after = f"after {it} iteration{'' if it == 1 else 's'}"
+            e = f"||e1|| = {err:.2g}" if math.isfinite(err) else "||e1|| is not finite"
+            if s == Status.CONVERGED:
+                out.append(f"converged: {e}" + (f" <= tol {tol:g}" if tol is not None else "") + f" {after}")
+            elif s == Status.MAX_ITER:
+                budget = f" (max_iter = {max_iter})" if max_iter is not None else ""
+                out.append(f"max_iter: iteration budget spent{budget}, {e}"
+                           + (f" > tol {tol:g}" if tol is not None else "") + f" {after}")
+            elif s == Status.DIVERGED:
+                out.append(f"diverged: a value, a Jacobian or lam became non-finite {after}")
+            elif s == Status.SINGULAR:
+                out.append(f"singular: the primary Gram matrix J J^T became numerically singular {after}, {e}")
+            else:
+                out.append(f"running: not finished {after}, {e}")
+        return out
+
     def status_labels(self) -> list[str]:
+        """Per sample the :class:`Status` label (``"converged"``, ``"max_iter"``, ...)."""
         return [Status(int(s)).label for s in self.status.tolist()]
 
     def counts(self) -> dict[str, int]:
@@ -81,11 +139,256 @@ class PlanResult:
         return {s.label: labels.count(s.label) for s in Status if s is not Status.RUNNING}
 
     def task_value(self, name: str) -> torch.Tensor:
+        """The final value ``(B, s_i)`` of the task called ``name``."""
         return self.task_values[self.task_names.index(name)]
 
     def summary(self) -> str:
+        """One line: samples per status, iterations, worst ``||e1||`` and wall time."""
         c = self.counts()
         parts = ", ".join(f"{k} {v}" for k, v in c.items() if v)
         it = self.iterations.double()
         return (f"{len(self)} samples: {parts}; iterations median {it.median().item():.0f}, max {int(it.max())}; "
                 f"max ||e1|| {self.error_norm.max().item():.3g}; {self.wall_time:.2f} s")
+
+    # ------------------------------------------------------------------ the plan as motion
+    def _problem(self):
+        missing = [k for k in ("system", "basis", "x0", "T") if self.info.get(k) is None]
+        if missing:
+            raise ValueError(f"info: this result has no {', '.join(missing)} (a system or basis without spec() is "
+                             "not saved); pass them when loading: PlanResult.load(path, system=..., basis=...)")
+        return self.info["system"], self.info["basis"], self.info["x0"], float(self.info["T"])
+
+    def controls(self, times) -> torch.Tensor:
+        """``u(t) = Psi(t) lam`` of every sample at ``times (K,)``: ``(B, K, m)``."""
+        _, basis, _, _ = self._problem()
+        return basis.controls(self.lam, torch.as_tensor(times, dtype=self.lam.dtype, device=self.lam.device))
+
+    def trajectory(self, times=None, *, integrator: Integrator | None = None) -> Trajectory:
+        """Roll the plan out: the states of every sample on ``times``.
+
+        times: increasing grid in ``[0, T]`` (``0`` and ``T`` are added when
+        missing); ``None``: the integrator's step grid (501 points for an
+        adaptive method).  integrator: default the plan's
+        (``info["settings"].integrator``); a backend that gives end points
+        only is replaced by ``"auto"`` (same method and step, so the last
+        state equals ``x_T`` to rounding).  Returns the
+        :class:`~torchplan.integrate.Trajectory` of
+        :func:`~torchplan.integrate.rollout`: ``times (K,)``, ``x (B, K, n)``.
+        """
+        system, basis, x0, T = self._problem()
+        if integrator is None:
+            settings = self.info.get("settings")
+            integrator = _setting(settings, "integrator") or Integrator()
+        if integrator.backend in ("fused", "compiled"):
+            integrator = dataclasses.replace(integrator, backend="auto")
+        if times is None:
+            if integrator.fixed_step:
+                times = time_grid(T, float(integrator.step_size), dtype=self.lam.dtype, device=self.lam.device)
+            else:
+                times = torch.linspace(0.0, T, 501, dtype=self.lam.dtype, device=self.lam.device)
+        x0 = x0.to(dtype=self.lam.dtype, device=self.lam.device)
+        return rollout(system, basis, x0, self.lam, T, integrator=integrator, times=times)
+
+    # ------------------------------------------------------------------ save / load
+    def to_dict(self) -> dict:
+        """A JSON-safe dict of the whole result (strict JSON: no NaN literals).
+
+        Every tensor becomes ``{"__tensor__": dtype, "shape": [...], "data":
+        nested lists}`` with non-finite values as the strings ``"nan"``,
+        ``"inf"``, ``"-inf"``; ``info["system"]``/``info["basis"]`` become
+        their ``spec()`` and ``info["settings"]`` a dict.  ``success``,
+        ``status_labels`` and ``message`` are added for readers and ignored
+        by :meth:`from_dict`.
+        """
+        h = self.history
+        return {
+            "format": FORMAT, "version": FORMAT_VERSION,
+            "lam": _enc(self.lam), "status": _enc(self.status), "iterations": _enc(self.iterations),
+            "error_norm": _enc(self.error_norm), "task_values": [_enc(v) for v in self.task_values],
+            "task_names": list(self.task_names), "y_T": _enc(self.y_T), "x_T": _enc(self.x_T),
+            "wall_time": _enc_value("wall_time", self.wall_time),
+            "history": None if h is None else {"error_norm": _enc(h.error_norm),
+                                                "task_values": [_enc(v) for v in h.task_values],
+                                                "lam": None if h.lam is None else _enc(h.lam)},
+            "info": _enc_info(self.info, self.lam.dtype),
+            "backend": self.backend, "compiled": bool(self.compiled), "fallback": self.fallback,
+            "success": self.success.tolist(), "status_labels": self.status_labels(), "message": self.message,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict, *, system: AffineSystem | None = None, basis: ControlBasis | None = None,
+                  device=None) -> "PlanResult":
+        """The result of :meth:`to_dict` (tensors on ``device``, default CPU).
+
+        ``system``/``basis`` replace the stored specs (needed for systems or
+        bases without ``spec()``).
+        """
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise ValueError(f"d: not a saved PlanResult (expected \"format\": {FORMAT!r}); "
+                             "write one with PlanResult.save(path)")
+        if d.get("version") != FORMAT_VERSION:
+            raise ValueError(f"d: PlanResult file version {d.get('version')!r} is not supported (this torchplan "
+                             f"reads version {FORMAT_VERSION}); upgrade torchplan")
+
+        def dec(x):
+            return None if x is None else _dec(x, device)
+
+        h = d.get("history")
+        history = None if h is None else PlanHistory(error_norm=dec(h["error_norm"]),
+                                                     task_values=[dec(v) for v in h["task_values"]],
+                                                     lam=dec(h.get("lam")))
+        given = {k: v for k, v in (("system", system), ("basis", basis)) if v is not None}
+        info = _dec_info({k: v for k, v in (d.get("info") or {}).items() if k not in given}, device)
+        info.update(given)
+        return cls(lam=dec(d["lam"]), status=dec(d["status"]), iterations=dec(d["iterations"]),
+                   error_norm=dec(d["error_norm"]), task_values=[dec(v) for v in d["task_values"]],
+                   task_names=list(d["task_names"]), y_T=dec(d["y_T"]), x_T=dec(d["x_T"]),
+                   wall_time=float(_dec_value(d.get("wall_time", 0.0))), history=history, info=info,
+                   backend=d.get("backend", ""), compiled=bool(d.get("compiled", False)), fallback=d.get("fallback"))
+
+    def save(self, path) -> None:
+        """Write :meth:`to_dict` as JSON to ``path`` (atomically: the old file or the new one, never half)."""
+        atomic_write_text(path, json.dumps(self.to_dict(), allow_nan=False) + "\n")
+
+    @classmethod
+    def load(cls, path, *, system: AffineSystem | None = None, basis: ControlBasis | None = None,
+             device=None) -> "PlanResult":
+        """Read a file written by :meth:`save` (plain JSON: loading runs no code from the file).
+
+        ``system``/``basis``: pass them when the saved ones had no ``spec()``;
+        device: where the tensors go (default CPU).
+        """
+        with open(path, encoding="utf-8") as fh:
+            try:
+                d = json.load(fh)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"path: {str(path)!r} is not JSON ({exc}); expected a file written by "
+                                 "PlanResult.save") from None
+        return cls.from_dict(d, system=system, basis=basis, device=device)
+
+
+# ---------------------------------------------------------------------- JSON encoding
+_NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+
+
+def _enc_value(name, v):
+    if isinstance(v, float) and not math.isfinite(v):
+        return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    return v
+
+
+def _dec_value(v):
+    return _NONFINITE[v] if isinstance(v, str) and v in _NONFINITE else v
+
+
+def _enc(t: torch.Tensor) -> dict:
+    t = t.detach().cpu()
+    if t.is_complex():
+        raise ValueError(f"tensor: complex dtype {t.dtype} cannot be saved; save the real and imaginary parts")
+    data = t.tolist()
+    if t.is_floating_point():
+        def walk(x):
+            return [walk(v) for v in x] if isinstance(x, list) else _enc_value("", x)
+
+        data = walk(data)
+    return {"__tensor__": str(t.dtype).removeprefix("torch."), "shape": list(t.shape), "data": data}
+
+
+def _dec(d: dict, device=None) -> torch.Tensor:
+    name = d.get("__tensor__") if isinstance(d, dict) else None
+    dtype = getattr(torch, name, None) if isinstance(name, str) else None
+    if not isinstance(dtype, torch.dtype):
+        raise ValueError(f"tensor: expected {{\"__tensor__\": dtype, \"shape\", \"data\"}}, got {str(d)[:80]}")
+    if dtype.is_floating_point:
+        def walk(x):
+            return [walk(v) for v in x] if isinstance(x, list) else float(_dec_value(x))
+
+        data = walk(d["data"])
+    else:
+        data = d["data"]
+    t = torch.tensor(data, dtype=dtype, device=device)
+    return t.reshape(d["shape"])
+
+
+def _is_tensor_dict(v) -> bool:
+    return isinstance(v, dict) and "__tensor__" in v
+
+
+def _enc_settings(s) -> dict:
+    items = {f.name: getattr(s, f.name) for f in dataclasses.fields(s)} if dataclasses.is_dataclass(s) else dict(s)
+    out = {}
+    for k, v in items.items():
+        if isinstance(v, torch.Tensor):
+            v = _enc(v)
+        elif isinstance(v, Integrator):
+            v = dataclasses.asdict(v)
+        elif isinstance(v, tuple):
+            v = list(v)
+        out[k] = v
+    return out
+
+
+def _dec_settings(d: dict) -> dict:
+    """The saved planner settings as a dict (the integrator as an :class:`Integrator`, tensors as tensors);
+    ``PlannerSettings(**d)`` rebuilds the settings object."""
+    out = {}
+    for k, v in d.items():
+        if k == "integrator" and isinstance(v, dict):
+            v = Integrator(**v)
+        elif _is_tensor_dict(v):
+            v = _dec(v)
+        elif k == "gains" and isinstance(v, list):
+            v = tuple(v)
+        out[k] = v
+    return out
+
+
+def _setting(settings, name):
+    """A field of the planner settings, an object or (after :meth:`PlanResult.load`) a dict."""
+    return settings.get(name) if isinstance(settings, dict) else getattr(settings, name, None)
+
+
+def _enc_info(info: dict, dtype) -> dict:
+    out = {}
+    for k, v in info.items():
+        if k in ("system", "basis"):
+            out[k] = None if v is None else v.spec()
+        elif k == "settings" and (dataclasses.is_dataclass(v) or isinstance(v, dict)):
+            out[k] = {"__settings__": _enc_settings(v)}
+        elif k == "target" and v is not None and not isinstance(v, torch.Tensor):
+            out[k] = _enc(torch.as_tensor(v, dtype=dtype))
+        elif isinstance(v, torch.Tensor):
+            out[k] = _enc(v)
+        else:
+            v = _enc_value(k, v)
+            try:
+                json.dumps(v, allow_nan=False)
+            except (TypeError, ValueError):
+                raise ValueError(f"info[{k!r}]: a {type(v).__name__} cannot be saved as JSON; store numbers, "
+                                 "strings, lists, dicts or tensors in PlanResult.info") from None
+            out[k] = v
+    return out
+
+
+def _from_spec(kind: str, spec):
+    if spec is None:
+        return None
+    cls = SPEC_TYPES.get(spec.get("type")) if isinstance(spec, dict) else None
+    if cls is None:
+        raise ValueError(f"info[{kind!r}]: unknown type {spec.get('type') if isinstance(spec, dict) else spec!r} "
+                         f"(known: {sorted(SPEC_TYPES)}); pass it: PlanResult.load(path, {kind}=...)")
+    return cls.from_spec(spec)
+
+
+def _dec_info(d: dict, device=None) -> dict:
+    out = {}
+    for k, v in d.items():
+        if k in ("system", "basis"):
+            out[k] = _from_spec(k, v)
+        elif isinstance(v, dict) and "__settings__" in v:
+            out[k] = _dec_settings(v["__settings__"])
+        elif _is_tensor_dict(v):
+            out[k] = _dec(v, device)
+        else:
+            out[k] = _dec_value(v)
+    return out

@@ -198,5 +198,19 @@ class AffineSystem(ABC):
         (the ship at zero speed) override it.
         """
 
+    def spec(self) -> dict | None:
+        """A JSON-safe description ``{"type": ClassName, ...}`` that :meth:`from_spec`
+        rebuilds the system from (used by ``PlanResult.save``); ``None``: not
+        describable (the default; a saved plan then cannot be rolled out again
+        unless the system is passed to ``PlanResult.load``)."""
+        return None
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "AffineSystem":
+        """The system of :meth:`spec` (default: the spec's other keys as keyword arguments)."""
+        if spec.get("type") != cls.__name__:
+            raise ValueError(f"spec: expected type {cls.__name__!r}, got {spec.get('type')!r}")
+        return cls(**{k: v for k, v in spec.items() if k != "type"})
+
     def __repr__(self) -> str:  # pragma: no cover - cosmetic
         return f"{type(self).__name__}(n={self.n}, m={self.m}, r={self.r})"

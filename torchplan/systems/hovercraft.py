@@ -24,6 +24,7 @@ vanishes; the defaults keep a small difference so that it is exercised.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -78,6 +79,16 @@ class Hovercraft(AffineSystem):
 
     def symbolic_key(self) -> tuple:
         return ("Hovercraft", self.params)
+
+    def spec(self) -> dict:
+        return {"type": "Hovercraft", "params": dataclasses.asdict(self.params), "output": self.output}
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "Hovercraft":
+        spec = dict(spec)
+        if spec.get("params") is not None:
+            spec["params"] = HovercraftParameters(**spec["params"])
+        return super().from_spec(spec)
 
     def rhs(self, x, u, ops):
         p = self.params

@@ -20,6 +20,7 @@ from it (:mod:`torchplan.systems.symbolic`).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -118,6 +119,17 @@ class ContainerShip(AffineSystem):
 
     def symbolic_key(self) -> tuple:
         return ("ContainerShip", self.variant, self.params)
+
+    def spec(self) -> dict:
+        return {"type": "ContainerShip", "variant": self.variant, "params": dataclasses.asdict(self.params),
+                "min_speed": self.min_speed}
+
+    @classmethod
+    def from_spec(cls, spec: dict) -> "ContainerShip":
+        spec = dict(spec)
+        if spec.get("params") is not None:
+            spec["params"] = ShipParameters(**spec["params"])
+        return super().from_spec(spec)
 
     def rhs(self, x, u, ops):
         """``F = f(x) + G(x) u`` component by component (the equations of the module docstring)."""

@@ -20,6 +20,9 @@ class Unicycle(AffineSystem):
     control_names = ("v", "omega")
     output_names = ("x", "y", "theta")
 
+    def spec(self) -> dict:
+        return {"type": "Unicycle"}
+
     def rhs(self, x, u, ops):
         _, _, th = x
         v, w = u
