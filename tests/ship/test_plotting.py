@@ -1,5 +1,6 @@
 """Tests of torchplan.plotting on small synthetic data (Agg backend)."""
 import math
+import re
 import subprocess
 import sys
 
@@ -157,6 +158,102 @@ def test_convergence_log_scale_and_stopped_samples():
     assert fig2 is fig
     assert sum(ln.get_gid() == "torchplan-tol" for ln in a1.get_lines()) == 1
     assert "iteration" in a2.get_xlabel()
+
+
+# ----------------------------------------------------------------------------- legends, styles, units
+def legend_texts(ax):
+    leg = ax.get_legend()
+    return [t.get_text() for t in leg.get_texts()] if leg is not None else []
+
+
+def curves(ax, labels):
+    return [ln for ln in ax.get_lines() if ln.get_label() in labels]
+
+
+def test_route_legend_says_the_time_between_hull_outlines():
+    t, x = straight_run(heading=0.4)
+    fig = plotting.plot_route(t, x, label="single-task", target=(1, 2, 0))
+    assert "hull outline every 150 s (to scale)" in legend_texts(fig.axes[0])
+    fig = plotting.plot_route(t, x, label="a", outline_every=100.0)
+    texts = legend_texts(fig.axes[0])
+    assert "hull outline every 100 s (to scale)" in texts
+    # overlay: one legend entry for the outlines, two route styles
+    fig = plotting.plot_route(t, x * 0.5, label="b", outline_every=100.0, ax=fig.axes[0])
+    texts = legend_texts(fig.axes[0])
+    assert sum("hull outline" in s for s in texts) == 1 and {"a", "b"} <= set(texts)
+    a, b = curves(fig.axes[0], ("a", "b"))
+    assert a.get_linestyle() != b.get_linestyle()
+
+
+def test_state_targets_are_legend_entries_on_every_axis():
+    t, x = straight_run(K=51)
+    fig = plotting.plot_states(t, x, label="single-task", target=(2000.0, 3500.0, -2 * math.pi / 3))
+    expected = ["target n_d = 2000 m", "target e_d = 3500 m", "target phi_d = -2.094 rad"]
+    for ax, name in zip(fig.axes, expected):
+        texts = legend_texts(ax)
+        assert name in texts and "single-task" in texts
+        (line,) = [ln for ln in ax.get_lines() if ln.get_label() == name]
+        assert line.get_linestyle() == ":"
+    # a second overlay with the same target adds no second target entry, and a different line style
+    fig = plotting.plot_states(t, x + 1.0, label="task-priority", target=(2000.0, 3500.0, -2 * math.pi / 3), ax=fig.axes)
+    for ax, name in zip(fig.axes, expected):
+        assert legend_texts(ax).count(name) == 1
+        a, b = curves(ax, ("single-task", "task-priority"))
+        assert a.get_linestyle() != b.get_linestyle()
+
+
+def test_rudder_overlay_curves_differ_in_line_style_from_each_other_and_the_bounds():
+    t = np.linspace(0.0, 1500.0, 301)
+    fig = plotting.plot_rudder(t, 0.3 * np.sin(t / 200.0), label="single-task")
+    plotting.plot_rudder(t, 0.1 * np.sin(t / 200.0), label="task-priority", ax=fig.axes[0])
+    ax = fig.axes[0]
+    a, b = curves(ax, ("single-task", "task-priority"))
+    bound = [ln for ln in ax.get_lines() if ln.get_gid() == "torchplan-rudder-bound"][0]
+    assert len({a.get_linestyle(), b.get_linestyle(), bound.get_linestyle()}) == 3
+    assert "bound +-0.175 rad" in legend_texts(ax)
+
+
+def test_convergence_axes_have_units_and_curves_differ_without_colour():
+    err = [3600.0 * 0.9 ** k for k in range(80)]
+    en = list(np.linspace(5.0, 2.0, 80))
+    fig = plotting.plot_convergence(err, en, label="single-task", color="tab:blue", tol=1e-6)
+    plotting.plot_convergence(err[:60], en[:60], label="task-priority", color="tab:blue", tol=1e-6, ax=fig.axes)
+    a1, a2 = fig.axes
+    assert a1.get_ylabel() == "||e1|| [m]" and a2.get_ylabel().endswith("[rad$^2$ s]")
+    assert a2.get_xlabel() == "iteration [-]"  # the shared x-axis is labelled once, at the bottom
+    for ax in (a1, a2):
+        s, p = curves(ax, ("single-task", "task-priority"))
+        # same colour on purpose: style and marker alone must tell them apart
+        assert s.get_linestyle() != p.get_linestyle() and s.get_marker() != p.get_marker()
+        assert s.get_marker() not in ("", "None", None)
+        assert {"single-task", "task-priority"} <= set(legend_texts(ax))
+    # a curve keeps its style across the two axes
+    assert curves(a1, ("single-task",))[0].get_linestyle() == curves(a2, ("single-task",))[0].get_linestyle()
+    assert "tol 1e-06 m" in legend_texts(a1)
+
+
+def test_every_axis_has_a_unit():
+    t, x = straight_run(K=51)
+    figs = [plotting.plot_route(t, x, target=(1, 2, 0)), plotting.plot_states(t, x, target=(1, 2, 0)),
+            plotting.plot_rudder(t, x[:, 2]), plotting.plot_convergence([1.0, 0.1], [2.0, 1.0])]
+    for fig in figs:
+        # stacked axes share the x-axis: it is labelled on the bottom one
+        for text in [ax.get_ylabel() for ax in fig.axes] + [fig.axes[-1].get_xlabel()]:
+            assert re.search(r"\[[^\]]+\]", text), (fig, text)
+
+
+def test_results_markdown_gives_units():
+    from torchplan.ship.paper import results_markdown
+
+    cfg = dict(variant="paper", T=1500.0, omega=0.0042, dt=2.0, tol=1e-6, max_iter=1000, extra_iterations=0,
+               jacobian="variational", gains=[[0.08, 0.0], [0.08, 0.04]], rudder_bound=0.175)
+    row = dict(algorithm="single", status="converged", iterations=269, error_norm=8.1e-7, lam=[3e5, 0, 0.1, 0, 0],
+               thrust=3e5, max_abs_rudder=0.67, energy=2.19, fraction_outside_bound=0.25, wall_time=20.0)
+    md = results_markdown(cfg, [row, dict(row, algorithm="priority")])
+    header = [ln for ln in md.splitlines() if ln.startswith("| algorithm")][0]
+    for unit in ("‖e1‖ [m]", "thrust [kN]", "max abs δ [rad]", "½λᵀQλ [rad² s]", "[% of T]", "wall time [s]"):
+        assert unit in header, unit
+    assert "| 8.100e-07 |" in md and "½∫₀ᵀ δ(t)² dt [rad² s]" in md
 
 
 # ----------------------------------------------------------------------------- import hygiene

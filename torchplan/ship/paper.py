@@ -261,10 +261,13 @@ def results_markdown(config: dict, rows: list[dict], *, stop_rows: list[dict] | 
              f"extra_iterations = {config['extra_iterations']}, Jacobian: {config['jacobian']}; "
              f"both algorithms in one batch, gains {config['gains']}.", ""]
 
+    bound = config.get("rudder_bound", PAPER["rudder_bound"])
+
     def table(rows, heading):
         out = [heading, "",
-               "| algorithm | status | iterations | final ‖e1‖ | λ | thrust [kN] | max abs δ [rad] | "
-               "rudder energy ½λᵀQλ | time with abs δ > 0.175 | wall time [s] |",
+               "| algorithm | status | iterations | final ‖e1‖ [m] | λ [N, rad, rad, rad, rad] | thrust [kN] | "
+               f"max abs δ [rad] | rudder energy ½λᵀQλ [rad² s] | time with abs δ > {bound:g} rad [% of T] | "
+               "wall time [s] |",
                "|---|---|---:|---:|---|---:|---:|---:|---:|---:|"]
         for r in rows:
             lam = ", ".join(f"{v:.6g}" for v in r["lam"])
@@ -278,7 +281,10 @@ def results_markdown(config: dict, rows: list[dict], *, stop_rows: list[dict] | 
         lines += table(rows, f"## After up to {config['extra_iterations']} extra iterations")
     else:
         lines += table(rows, "## Results")
-    lines += ["Wall time is that of the batched solve of both algorithms together.", "",
+    lines += ["‖e1‖ [m] is the norm of the end-point error (n − n_d [m], e − e_d [m], φ − φ_d [rad]), the heading "
+              "error counted as metres; the rudder energy ½λᵀQλ = ½∫₀ᵀ δ(t)² dt [rad² s]; thrust Γ = λ₁ [N], "
+              "δ(t) = λ₂ + λ₃ sin ωt + λ₄ cos ωt + λ₅ sin 2ωt [rad].", "",
+              "Wall time is that of the batched solve of both algorithms together.", "",
               "Figures: " + ", ".join(f"[{n}]({n})" for n in list(FIGURES.values()) + list(EXTRA_FIGURES.values())),
               ""]
     return "\n".join(lines)
