@@ -24,6 +24,7 @@ COMMANDS = {
     "montecarlo": "montecarlo",
     "dataset": "dataset",
     "warmstart": "warmstart",
+    "plot": "plot",
 }
 
 

@@ -30,6 +30,7 @@ def add_parser(sub) -> None:
     add_solver_arguments(p, gains=True, omega=True)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--plot", metavar="DIR", help="also write result.json and the route/state/rudder/convergence figures to DIR")
     p.set_defaults(func=cmd_solve)
 
 
@@ -87,7 +88,8 @@ def cmd_solve(args) -> int:
     problems = read_problems(args.problems, defaults) if args.problems else [defaults]
     try:
         t0 = time.perf_counter()
-        table = solve_batch(ProblemSet.from_rows(problems), config, progress=args.progress).table.to_pydict()
+        solution = solve_batch(ProblemSet.from_rows(problems), config, progress=args.progress, history=bool(args.plot))
+        table = solution.table.to_pydict()
         wall = time.perf_counter() - t0
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
@@ -97,6 +99,10 @@ def cmd_solve(args) -> int:
                   max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device, compile=args.compile,
                   problems=args.problems, n_problems=len(rows), wall_time=wall,
                   backend="+".join(dict.fromkeys(table["backend"])))
+    if args.plot:
+        from .plot import write_solution
+
+        write_solution(solution, args.plot)
     if args.json:
         json.dump({"results": rows, "config": config}, sys.stdout)
         sys.stdout.write("\n")
