@@ -194,8 +194,10 @@ def plan(
     callback: called once per iteration, before the active samples are
         evaluated, with an :class:`IterationState` (read-only copies).
 
-    dtype and device follow the tensor inputs (float64 when given lists).
-    Returns a :class:`PlanResult`.
+    Returns
+    -------
+    PlanResult
+        dtype and device follow the tensor inputs (float64 when given lists).
     """
     settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
     tasks = list(tasks)

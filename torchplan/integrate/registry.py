@@ -136,6 +136,8 @@ def rollout(system, basis, x0: torch.Tensor, lam: torch.Tensor, T: float, *, int
         when missing and the trajectory is returned on it.
     sensitivity: also integrate the variational equations (returns ``xi_T``).
 
+    Notes
+    -----
     The backend is ``integrator.backend``; with ``"auto"`` the first of
     :func:`auto_order` that can serve the request.  An explicitly named
     backend that cannot serve it raises ``ValueError``.  The returned

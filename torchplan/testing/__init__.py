@@ -1,0 +1,1 @@
+"""Test support: fault injection for the reliability tests (``faults``)."""
