@@ -215,7 +215,12 @@ def plot_convergence(error_norm, energy=None, *, ax=None, label: str | None = No
     mk = MARKERS[k % len(MARKERS)] if marker is None else marker
     style = dict(color=color, label=label, lw=1.5, ls=ls, marker=mk, ms=4, gid=_CURVE_GID)
     it = np.arange(err.shape[0])
-    (line,) = a1.semilogy(it, err, markevery=max(1, int(np.isfinite(err).sum()) // 12), **style)
+
+    def every(y):  # ~12 markers, shifted per curve so that coinciding curves show both marker kinds
+        step = max(1, int(np.isfinite(y).sum()) // 12)
+        return (k * step // 3 % step, step)
+
+    (line,) = a1.semilogy(it, err, markevery=every(err), **style)
     if tol is not None and not any(ln.get_gid() == "torchplan-tol" for ln in a1.get_lines()):
         a1.axhline(tol, color="k", ls=":", lw=1.0, gid="torchplan-tol", label=f"tol {tol:g} m")
     a1.set_ylabel(ERROR_LABEL)
@@ -225,7 +230,7 @@ def plot_convergence(error_norm, energy=None, *, ax=None, label: str | None = No
     if energy is not None:
         en = _np([np.nan if v is None else v for v in energy] if isinstance(energy, list) else energy)
         style["color"] = line.get_color()
-        a2.semilogy(np.arange(en.shape[0]), en, markevery=max(1, int(np.isfinite(en).sum()) // 12), **style)
+        a2.semilogy(np.arange(en.shape[0]), en, markevery=every(en), **style)
         if label is not None:
             a2.legend(loc="best", fontsize=8)
     a2.set_ylabel(ENERGY_LABEL)
