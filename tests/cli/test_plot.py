@@ -96,3 +96,20 @@ def test_plot_errors_are_one_line_with_exit_code_2(tmp_path, capsys, solved):
     assert main(["plot", str(tmp_path / "uni.json"), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "container ship" in err and "Unicycle" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("args", [[], ["{res}", "--samples", "x"], ["{res}", "--samples", "-1"], ["{tmp}"],
+                                  ["{tmp}/nope.json"], ["{tmp}/text.json"], ["{res}", "--out", "{tmp}/file/sub"],
+                                  ["{res}", "--bogus"]], ids=lambda a: " ".join(a) or "(none)")
+def test_malformed_plot_arguments(args, solved, tmp_path, capsys):
+    out, _ = solved
+    (tmp_path / "text.json").write_text("not json")
+    (tmp_path / "file").write_text("a file, not a folder")
+    argv = ["plot", *[a.replace("{res}", str(out / "result.json")).replace("{tmp}", str(tmp_path)) for a in args]]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 2 and len(err) == 1 and err[0].startswith("torchplan"), err
+    assert not list(tmp_path.glob("*.png"))

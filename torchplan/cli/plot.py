@@ -44,6 +44,8 @@ def cmd_plot(args) -> int:
         paths = write_result_figures(result, args.out, samples=args.samples, prefix=args.prefix)
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
+    except OSError as exc:
+        raise CLIError(f"--out: cannot write to {args.out!r}: {exc.strerror or exc}") from None
     print(f"torchplan plot: {len(result)} sample(s), wrote {len(paths)} files to {args.out}")
     return 0
 
