@@ -190,6 +190,15 @@ def test_system_without_spec_saves_and_needs_the_system_to_roll_out(tmp_path):
     torch.testing.assert_close(back.trajectory().x[:, -1], res.x_T, rtol=0, atol=1e-12)
 
 
+def test_a_result_that_holds_its_system_still_pickles():
+    import pickle
+
+    res = uni_plan(B=2, max_iter=3)
+    back = pickle.loads(pickle.dumps(res))  # the system's generated code is a cache, rebuilt on demand
+    assert_results_equal(res, back)
+    assert torch.equal(back.trajectory().x, res.trajectory().x)
+
+
 # ----------------------------------------------------------------------------- specs
 def test_system_and_basis_specs_rebuild_equal_models():
     from torchplan.result import SPEC_TYPES

@@ -198,6 +198,12 @@ class AffineSystem(ABC):
         (the ship at zero speed) override it.
         """
 
+    def __getstate__(self) -> dict:
+        # pickling (multiprocessing, Ray, a PlanResult that holds the system): the generated code is a cache
+        state = dict(self.__dict__)
+        state.pop("_generated_linearization", None)
+        return state
+
     def spec(self) -> dict | None:
         """A JSON-safe description ``{"type": ClassName, ...}`` that :meth:`from_spec`
         rebuilds the system from (used by ``PlanResult.save``); ``None``: not
