@@ -29,6 +29,7 @@ nav:
       - Ship experiment: api/ship.md
       - Studies: api/studies.md
       - Command line: api/cli.md
+      - Testing support: api/testing.md
 validation:
   nav:
     omitted_files: warn

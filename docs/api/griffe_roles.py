@@ -16,7 +16,7 @@ ROLE = re.compile(r":(?:py:)?(?:class|func|meth|attr|mod|data|exc|obj|const):`(~
 #: modules rendered by docs/api/*.md (targets outside them are written as plain code)
 DOCUMENTED = ("torchplan.planner", "torchplan.result", "torchplan.tasks", "torchplan.systems", "torchplan.basis",
               "torchplan.integrate", "torchplan.jacobian", "torchplan.linalg", "torchplan.metrics", "torchplan.ship",
-              "torchplan.studies", "torchplan.cli")
+              "torchplan.studies", "torchplan.cli", "torchplan.testing")
 
 
 class SphinxRoles(griffe.Extension):
