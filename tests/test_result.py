@@ -2,6 +2,8 @@
 import json
 import math
 import re
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -167,6 +169,15 @@ def test_load_refuses_unknown_types_and_foreign_files(tmp_path):
     (tmp_path / "bad.json").write_text("{not json")
     with pytest.raises(ValueError, match="is not JSON"):
         PlanResult.load(tmp_path / "bad.json")
+    d = res.to_dict()
+    d["lam"]["__tensor__"] = "onnx"  # only dtype names are looked up, never other attributes of torch
+    (tmp_path / "dtype.json").write_text(json.dumps(d))
+    code = ("import sys, torchplan; from torchplan.result import PlanResult\n"
+            "try:\n    PlanResult.load(sys.argv[1])\nexcept ValueError as e:\n    print(str(e)[:17])\n"
+            "print('torch.onnx' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path / "dtype.json")], capture_output=True, text=True,
+                       check=True)
+    assert p.stdout.split("\n")[:2] == ["tensor: expected ", "False"], p.stdout + p.stderr
     d = res.to_dict()
     d["version"] = 99
     (tmp_path / "new.json").write_text(json.dumps(d))

@@ -206,7 +206,7 @@ class PlanResult:
             "lam": _enc(self.lam), "status": _enc(self.status), "iterations": _enc(self.iterations),
             "error_norm": _enc(self.error_norm), "task_values": [_enc(v) for v in self.task_values],
             "task_names": list(self.task_names), "y_T": _enc(self.y_T), "x_T": _enc(self.x_T),
-            "wall_time": _enc_value("wall_time", self.wall_time),
+            "wall_time": _enc_value(self.wall_time),
             "history": None if h is None else {"error_norm": _enc(h.error_norm),
                                                 "task_values": [_enc(v) for v in h.task_values],
                                                 "lam": None if h.lam is None else _enc(h.lam)},
@@ -269,9 +269,13 @@ class PlanResult:
 
 # ---------------------------------------------------------------------- JSON encoding
 _NONFINITE = {"nan": math.nan, "inf": math.inf, "-inf": -math.inf}
+#: dtypes a saved tensor may have (looked up by name, never by attribute access on torch)
+_DTYPES = {str(d).removeprefix("torch."): d for d in (torch.float64, torch.float32, torch.float16, torch.bfloat16,
+                                                      torch.int64, torch.int32, torch.int16, torch.int8, torch.uint8,
+                                                      torch.bool)}
 
 
-def _enc_value(name, v):
+def _enc_value(v):
     if isinstance(v, float) and not math.isfinite(v):
         return "nan" if math.isnan(v) else ("inf" if v > 0 else "-inf")
     return v
@@ -283,12 +287,13 @@ def _dec_value(v):
 
 def _enc(t: torch.Tensor) -> dict:
     t = t.detach().cpu()
-    if t.is_complex():
-        raise ValueError(f"tensor: complex dtype {t.dtype} cannot be saved; save the real and imaginary parts")
+    if str(t.dtype).removeprefix("torch.") not in _DTYPES:
+        raise ValueError(f"tensor: dtype {t.dtype} cannot be saved (supported: {sorted(_DTYPES)}); "
+                         "convert it, e.g. to float64")
     data = t.tolist()
     if t.is_floating_point():
         def walk(x):
-            return [walk(v) for v in x] if isinstance(x, list) else _enc_value("", x)
+            return [walk(v) for v in x] if isinstance(x, list) else _enc_value(x)
 
         data = walk(data)
     return {"__tensor__": str(t.dtype).removeprefix("torch."), "shape": list(t.shape), "data": data}
@@ -296,8 +301,8 @@ def _enc(t: torch.Tensor) -> dict:
 
 def _dec(d: dict, device=None) -> torch.Tensor:
     name = d.get("__tensor__") if isinstance(d, dict) else None
-    dtype = getattr(torch, name, None) if isinstance(name, str) else None
-    if not isinstance(dtype, torch.dtype):
+    dtype = _DTYPES.get(name) if isinstance(name, str) else None
+    if dtype is None:
         raise ValueError(f"tensor: expected {{\"__tensor__\": dtype, \"shape\", \"data\"}}, got {str(d)[:80]}")
     if dtype.is_floating_point:
         def walk(x):
@@ -360,7 +365,7 @@ def _enc_info(info: dict, dtype) -> dict:
         elif isinstance(v, torch.Tensor):
             out[k] = _enc(v)
         else:
-            v = _enc_value(k, v)
+            v = _enc_value(v)
             try:
                 json.dumps(v, allow_nan=False)
             except (TypeError, ValueError):
