@@ -2,20 +2,31 @@
 
 The endogenous configuration space method of Ratajczak, Karpinska and Tchon
 (Robotica), vectorised over many problems in PyTorch.
+
+The public names of ``__all__`` are imported on first use (PEP 562), so
+``import torchplan`` and the command line's ``--help`` do not import torch.
 """
-from .basis import ControlBasis, FourierBasis, LegendreBasis, PiecewiseConstantBasis, ShipBasis
-from .jacobian import EndpointEval, endpoint_jacobian, endpoint_map
-from .linalg import pinv, projector
-from .metrics import ControlMetrics, control_metrics
-from .planner import PlannerSettings, plan, priority_update
-from .ship.problem import PAPER, ShipProblem, paper_problem
-from .result import PlanHistory, PlanResult, Status
-from .integrate import Integrator, Trajectory, rollout
-from .systems import AffineSystem, ContainerShip, ShipParameters, Unicycle
-from .systems import Hovercraft, HovercraftParameters
-from .tasks import ControlBoundTask, ControlEnergyTask, EndpointTask, FunctionTask, ObstacleTask, Task, TaskContext, TaskEval
+from __future__ import annotations
+
+import importlib
 
 __version__ = "0.1.0"
+
+#: public name -> submodule of :mod:`torchplan` that defines it
+_EXPORTS = {
+    **dict.fromkeys(("ControlBasis", "FourierBasis", "LegendreBasis", "PiecewiseConstantBasis", "ShipBasis"), "basis"),
+    **dict.fromkeys(("EndpointEval", "endpoint_jacobian", "endpoint_map"), "jacobian"),
+    **dict.fromkeys(("pinv", "projector"), "linalg"),
+    **dict.fromkeys(("ControlMetrics", "control_metrics"), "metrics"),
+    **dict.fromkeys(("PlannerSettings", "plan", "priority_update"), "planner"),
+    **dict.fromkeys(("PAPER", "ShipProblem", "paper_problem"), "ship.problem"),
+    **dict.fromkeys(("PlanHistory", "PlanResult", "Status"), "result"),
+    **dict.fromkeys(("Integrator", "Trajectory", "rollout"), "integrate"),
+    **dict.fromkeys(("AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft",
+                     "HovercraftParameters"), "systems"),
+    **dict.fromkeys(("ControlBoundTask", "ControlEnergyTask", "EndpointTask", "FunctionTask", "ObstacleTask", "Task",
+                     "TaskContext", "TaskEval"), "tasks"),
+}
 
 __all__ = [
     "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft", "HovercraftParameters",
@@ -29,3 +40,16 @@ __all__ = [
     "PlanResult", "PlanHistory", "Status",
     "ControlMetrics", "control_metrics", "PAPER", "ShipProblem", "paper_problem",
 ]
+
+
+def __getattr__(name: str):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value  # later look-ups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
