@@ -1,10 +1,13 @@
 """The ``torchplan`` command: an explicit table of subcommands, one module each.
 
-Exit codes: 0 success, 2 bad input (one-line message, no traceback), 130
-interrupted.  Command modules are imported when the parser is built; they
-import the library (and optional extras such as casadi or ray) only when the
-command runs, so a missing extra gives a one-line error from its command
-instead of a missing subcommand.
+Exit codes (``docs/cli.md``): 0 success, 1 ``dataset --verify`` found a bad
+shard, 2 bad input (one line on stderr, no traceback), 3 ``solve``: some
+problem did not converge (its results are still printed), 130 interrupted.
+
+Building the parser imports no torch (``--help``, ``--version`` and argument
+errors answer at once); a command imports the library, and optional extras
+such as casadi or ray, only when it runs, so a missing extra gives a one-line
+error from its command instead of a missing subcommand.
 """
 from __future__ import annotations
 
@@ -12,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-from .common import CLIError, Parser
+from .common import CLIError, Parser, configure_logging
 
 __all__ = ["main", "build_parser", "CLIError", "COMMANDS"]
 
@@ -28,7 +31,11 @@ COMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="torchplan", description="Batched task-priority motion planning (endogenous configuration space method).")
+    from .. import __version__
+
+    parser = Parser(prog="torchplan", description="Batched task-priority motion planning (endogenous configuration "
+                                                  "space method).  Every command: see docs/cli.md.")
+    parser.add_argument("--version", action="version", version=f"torchplan {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
     sub.required = True
     for module in COMMANDS.values():
@@ -36,17 +43,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _prog(args) -> str:
+    sub = getattr(args, "warmstart_command", None)
+    return f"torchplan {args.command}" + (f" {sub}" if sub else "")
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except CLIError as exc:
-        print(f"torchplan {args.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print(f"torchplan {args.command}: interrupted", file=sys.stderr)
-        return 130
+    prog = _prog(args)
+    with configure_logging(args, prog):
+        try:
+            return int(args.func(args) or 0)
+        except CLIError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
+        except KeyboardInterrupt:
+            print(f"{prog}: interrupted", file=sys.stderr)
+            return 130
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,9 +1,7 @@
 """``torchplan bench``: throughput against the CasADi baseline (``docs/benchmarks.md``)."""
 from __future__ import annotations
 
-import os
-
-from .common import CLIError
+from .common import CLIError, add_output_arguments, check_output_file
 
 __all__ = ["add_parser", "cmd_bench"]
 
@@ -23,35 +21,37 @@ def add_parser(sub) -> None:
     p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
     p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")
     p.add_argument("--converge-max-b", type=int, default=256, help="largest B of the time-to-convergence runs")
+    add_output_arguments(p)  # no bar: one line per measurement on stdout (-q: none)
     p.set_defaults(func=cmd_bench)
 
 
 def cmd_bench(args) -> int:
+    # checks that need no torch first: a bad argument answers at once
+    if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
+        raise CLIError(f"--device: expected cpu or cuda, got {args.device!r}")
+    if args.sizes and any(b < 1 for b in args.sizes):
+        raise CLIError(f"--sizes: batch sizes must be positive, got {args.sizes}")
+    if args.iters is not None and args.iters < 1:
+        raise CLIError(f"--iters: must be >= 1, got {args.iters}")
+    if not (args.dt > 0):
+        raise CLIError(f"--dt: must be positive, got {args.dt}")
+    if args.converge_max_b < 1:
+        raise CLIError(f"--converge-max-b: must be >= 1, got {args.converge_max_b}")
+    if args.json:
+        check_output_file("--json", args.json)  # before the run, not after it
     import torch
 
     from ..atomic import atomic_write_json
     from ..studies.bench import SETTINGS, run_bench
 
-    if args.device not in ("cpu", "cuda") and not args.device.startswith("cuda:"):
-        raise CLIError(f"--device: expected cpu or cuda, got {args.device!r}")
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise CLIError("--device: cuda is not available on this machine; use --device cpu")
-    if args.sizes and any(b < 1 for b in args.sizes):
-        raise CLIError(f"--sizes: batch sizes must be positive, got {args.sizes}")
     if args.settings and any(s not in SETTINGS for s in args.settings):
         raise CLIError(f"--settings: unknown {[s for s in args.settings if s not in SETTINGS]}; choose from {list(SETTINGS)}")
-    if args.iters is not None and args.iters < 1:
-        raise CLIError(f"--iters: must be >= 1, got {args.iters}")
-    if not (args.dt > 0):
-        raise CLIError(f"--dt: must be positive, got {args.dt}")
-    if args.json:
-        parent = os.path.dirname(os.path.abspath(args.json))
-        if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
-            raise CLIError(f"--json: folder {parent!r} does not exist or is not writable; create it first")
     out = run_bench(quick=args.quick, device=args.device, sizes=args.sizes, settings=args.settings, dt=args.dt,
                     iters=args.iters, baseline=not args.no_baseline, converge=not args.no_converge,
                     memory=not args.no_memory, json_path=args.json, converge_max_b=args.converge_max_b,
-                    log=lambda s: print(s, flush=True))
+                    log=(lambda s: None) if args.quiet else (lambda s: print(s, flush=True)))
     if args.json:
         atomic_write_json(args.json, out)
         print(f"wrote {args.json}")

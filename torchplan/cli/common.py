@@ -1,27 +1,197 @@
-"""What every command shares: the error type, the parser class and the flag groups.
+"""What every command shares: the error type, the parser class, output conventions and the flag groups.
 
-The solver flags are built from :class:`~torchplan.ship.batch.SolveConfig`
-(one name, default and check for every command); a command picks its own
-defaults where they differ (``solve`` and ``paper`` compile by default).
+The solver flags carry the names and checks of
+:class:`~torchplan.ship.batch.SolveConfig` (one name, default and check for
+every command); a command picks its own defaults where they differ
+(``solve`` and ``paper`` compile by default).  Nothing here imports torch at
+module level: ``--help`` and argument errors answer without it.
+
+Output conventions (``docs/cli.md``): results on stdout; messages on stderr
+through :mod:`logging` (logger ``torchplan``; ``-q`` warnings only, ``-v``
+debug); a progress bar on stderr when it is a terminal
+(``--progress/--no-progress`` force it on or off).
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
+import difflib
+import logging
 import math
+import os
+import re
+import sys
+import tempfile
 
-__all__ = ["CLIError", "Parser", "check_device", "add_solver_arguments", "solve_config_from_args",
-           "add_problem_arguments", "configs_from_args", "add_executor_arguments"]
+from . import defaults
+
+__all__ = ["CLIError", "Parser", "HelpFormatter", "check_device", "add_output_arguments", "progress_enabled",
+           "configure_logging", "logger", "check_output_dir", "check_output_file", "flag_message",
+           "add_solver_arguments", "solve_config_from_args", "add_problem_arguments", "configs_from_args",
+           "add_executor_arguments"]
+
+#: messages of every command (handler and level set by :func:`configure_logging`)
+logger = logging.getLogger("torchplan.cli")
 
 
 class CLIError(Exception):
     """Bad input detected by a command: printed as one line, exit code 2."""
 
 
+def _format_default(value) -> str:
+    if isinstance(value, (list, tuple)):
+        return " ".join(_format_default(v) for v in value)
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: ...)`` to every option whose default means something.
+
+    Left out: options without a default (``None``), switches (``store_true``)
+    and help texts that already state their default.
+    """
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        d = action.default
+        if (not action.option_strings or d is None or d is argparse.SUPPRESS or "default" in text
+                or isinstance(action, (argparse._StoreTrueAction, argparse._StoreFalseAction))):
+            return text
+        if isinstance(action, argparse.BooleanOptionalAction):
+            shown = action.option_strings[0] if d else action.option_strings[1]
+        else:
+            shown = _format_default(d)
+        return f"{text} (default: {shown.replace('%', '%%')})".lstrip()
+
+
 class Parser(argparse.ArgumentParser):
-    def error(self, message):  # one line, exit 2 (argparse prints usage too)
-        self.exit(2, f"{self.prog}: error: {message}\n")
+    """Errors: one line ``PROG: error: ...`` (the subcommand's prog), exit 2, with a "did you mean"."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extras = self.parse_known_args(args, namespace)
+        if extras:  # report from the innermost subcommand, which knows the options
+            self._selected(ns).error(f"unrecognized arguments: {' '.join(extras)}")
+        return ns
+
+    def _selected(self, ns) -> "Parser":
+        for action in self._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                chosen = action.choices.get(getattr(ns, action.dest, None))
+                if isinstance(chosen, Parser):
+                    return chosen._selected(ns)
+        return self
+
+    def suggestion(self, message: str) -> str:
+        """``"; did you mean X?"`` for a mistyped option or choice in ``message`` ("" if none is close)."""
+        m = re.match(r"unrecognized arguments: (\S+)", message)
+        if m and m.group(1).startswith("-"):
+            word = m.group(1).split("=", 1)[0]
+            options = [o for o in self._option_string_actions if o.startswith("--") or not word.startswith("--")]
+        else:
+            m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+            if not m:
+                return ""
+            word, options = m.group(1), re.findall(r"'([^']*)'", m.group(2))
+        close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
+        return f"; did you mean {close[0]}?" if close else ""
+
+    def error(self, message):  # one line, exit 2 (argparse prints the usage too)
+        self.exit(2, f"{self.prog}: error: {message}{self.suggestion(message)}\n")
 
 
+# ----------------------------------------------------------------------------- output conventions
+def add_output_arguments(p) -> None:
+    """``--progress/--no-progress``, ``-q/--quiet`` and ``-v/--verbose`` (every command)."""
+    g = p.add_argument_group("output")
+    g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: on when stderr is a terminal and not --quiet)")
+    g.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr, no progress bar")
+    g.add_argument("-v", "--verbose", action="store_true", help="debug messages on stderr")
+
+
+def progress_enabled(args, stream=None) -> bool:
+    """The progress switch of ``args``: ``--progress``/``--no-progress``, else on for a terminal unless ``-q``."""
+    if getattr(args, "progress", None) is not None:
+        return bool(args.progress)
+    stream = sys.stderr if stream is None else stream
+    return not getattr(args, "quiet", False) and bool(getattr(stream, "isatty", lambda: False)())
+
+
+@contextlib.contextmanager
+def configure_logging(args, prog: str):
+    """Send the ``torchplan`` loggers to stderr as ``PROG: message`` while a command runs."""
+    root = logging.getLogger("torchplan")
+    level = logging.DEBUG if getattr(args, "verbose", False) else (
+        logging.WARNING if getattr(args, "quiet", False) else logging.INFO)
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{prog}: %(message)s"))
+    saved = root.level, root.propagate
+    root.addHandler(handler)
+    root.setLevel(level)
+    root.propagate = False
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(saved[0])
+        root.propagate = saved[1]
+
+
+def _first_line(exc: OSError) -> str:
+    return exc.strerror or str(exc).splitlines()[0]
+
+
+def check_output_dir(flag: str, path) -> None:
+    """``CLIError`` unless ``path`` is (or can be made) a folder we can write into; creates it."""
+    path = os.fspath(path)
+    if os.path.exists(path) and not os.path.isdir(path):
+        raise CLIError(f"{flag}: {path!r} exists and is not a folder; give a folder (new or existing)")
+    try:
+        os.makedirs(path, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise CLIError(f"{flag}: cannot write into {path!r} ({_first_line(exc)}); give a writable folder") from None
+
+
+def check_output_file(flag: str, path) -> None:
+    """``CLIError`` unless a file can be written at ``path`` (its folder must exist and be writable)."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise CLIError(f"{flag}: {path!r} is a folder; give a file name")
+    parent = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(parent):
+        raise CLIError(f"{flag}: folder {parent!r} does not exist; create it first")
+    try:
+        with tempfile.TemporaryFile(dir=parent):
+            pass
+    except OSError as exc:
+        raise CLIError(f"{flag}: cannot write into {parent!r} ({_first_line(exc)}); give a writable path") from None
+
+
+#: library argument names -> the flag that sets them
+_FLAGS = {"T_range": "--T", "T_step": "--T", "T": "--T", "box_n": "--box-n", "box_e": "--box-e",
+          "r_min": "--r-min", "r_max": "--r-max", "heading": "--heading", "lam0_spread": "--lam0-spread",
+          "lam0": "--lam0", "x0": "--x0", "target": "--target", "max_iter": "--max-iter",
+          "extra_iterations": "--extra-iterations", "dt": "--dt", "tol": "--tol", "gains": "--gains",
+          "omega": "--omega", "variant": "--variant", "jacobian": "--jacobian", "modes": "--mode",
+          "device": "--device", "out": "--out", "executor": "--executor", "n": "--n", "seed": "--seed"}
+
+
+def flag_message(exc: Exception) -> str:
+    """The first line of a library ``ValueError``, its leading argument name replaced by the flag."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    name, sep, rest = text.partition(":")
+    return f"{_FLAGS[name]}:{rest}" if sep and name in _FLAGS else text
+
+
+# ----------------------------------------------------------------------------- solver and problem flags
 def check_device(device: str) -> None:
     """``CLIError`` unless torch can allocate on ``device``."""
     import torch
@@ -34,9 +204,7 @@ def check_device(device: str) -> None:
 
 def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="priority", max_iter: int = 1000,
                          compile: bool = True, gains: bool = False, omega: bool = False) -> None:
-    """The solver flag group (names and defaults of :class:`~torchplan.ship.batch.SolveConfig`)."""
-    from ..ship.problem import PAPER
-
+    """The solver flag group (names and checks of :class:`~torchplan.ship.batch.SolveConfig`)."""
     g = p.add_argument_group("solver")
     g.add_argument("--variant", choices=["paper", "son-nomoto"], default="paper",
                    help="ship model: the paper's printed sign (s = +1) or Fossen's (s = -1)")
@@ -45,20 +213,26 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                        help="single: end-point task alone; priority: end point > rudder energy"
                             + ("; both: each problem in both modes" if "both" in modes else ""))
     if gains:
-        g.add_argument("--gains", type=float, nargs=2, metavar=("g1", "g2"), default=list(PAPER["gains"]),
+        g.add_argument("--gains", type=float, nargs=2, metavar=("g1", "g2"), default=list(defaults.PAPER["gains"]),
                        help="task gains (gamma_1, gamma_2); single mode uses (gamma_1, 0)")
     if omega:
-        g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default 2*pi/T)")
-    g.add_argument("--max-iter", type=int, default=max_iter, help=f"iteration budget (default {max_iter})")
-    g.add_argument("--tol", type=float, default=1e-6, help="primary tolerance on ||e1|| (default 1e-6)")
-    g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s] (default 2)")
+        g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default: 2*pi/T)")
+    g.add_argument("--max-iter", type=int, default=max_iter, help="iteration budget")
+    g.add_argument("--tol", type=float, default=1e-6, help="primary tolerance on ||e1|| [m]")
+    g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
     g.add_argument("--jacobian", choices=["variational", "autograd"], default="variational",
                    help="end-point Jacobian: variational equations or reverse-mode autograd")
-    g.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    g.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     g.add_argument("--compile", action=argparse.BooleanOptionalAction, default=compile,
-                   help="torch.compile the fused RK4 step (the first call compiles for ~10-30 s, then ~10x faster "
+                   help="compile the fused RK4 step (the first call compiles for ~10-30 s, then ~10x faster "
                         "than eager; falls back to eager with a warning where compiling fails); "
-                        f"--no-compile: torchdiffeq's rk4, eager (default: {'compile' if compile else 'no-compile'})")
+                        "--no-compile: torchdiffeq's rk4, eager")
+
+
+def log_compiling(config) -> None:
+    """The "compiling..." line before a first compile (the bar would sit at 0 % meanwhile)."""
+    if config.compile and getattr(config, "backend", "auto") in ("auto", "compiled"):
+        logger.info("compiling the RK4 kernel on first use (~10-30 s; --no-compile runs eagerly)...")
 
 
 def solve_config_from_args(args, *, modes=None):
@@ -76,54 +250,61 @@ def solve_config_from_args(args, *, modes=None):
                            jacobian=args.jacobian, compile=args.compile, device=args.device,
                            extra_iterations=getattr(args, "extra_iterations", 0))
     except ValueError as exc:
-        raise CLIError(str(exc).splitlines()[0]) from None
+        raise CLIError(flag_message(exc)) from None
 
 
 def add_problem_arguments(p) -> None:
     """Sampler and solver options shared by ``montecarlo``, ``dataset`` and ``warmstart eval``."""
-    from ..studies.sampling import SamplerConfig
-
-    s = SamplerConfig()
+    s = defaults.SAMPLER
     g = p.add_argument_group("problem distribution")
-    g.add_argument("--r-min", type=float, default=s.r_min, help="annulus inner radius [m] (default %(default)s)")
-    g.add_argument("--r-max", type=float, default=s.r_max, help="annulus outer radius [m] (default %(default)s)")
+    g.add_argument("--r-min", type=float, default=s["r_min"], help="annulus inner radius [m]")
+    g.add_argument("--r-max", type=float, default=s["r_max"], help="annulus outer radius [m]")
     g.add_argument("--box-n", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="target n offset range [m] (default [-r_max, r_max])")
+                   help="target n offset range [m] (default: -r_max r_max)")
     g.add_argument("--box-e", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="target e offset range [m] (default [-r_max, r_max])")
-    g.add_argument("--heading", type=float, nargs=2, default=list(s.heading), metavar=("LO", "HI"),
-                   help="target heading range [rad] (default [-pi, pi))")
+                   help="target e offset range [m] (default: -r_max r_max)")
+    g.add_argument("--heading", type=float, nargs=2, default=list(s["heading"]), metavar=("LO", "HI"),
+                   help="target heading range [rad], LO <= phi < HI")
     g.add_argument("--T", type=float, nargs="+", default=None, metavar="T",
-                   help="horizon [s]: one value, or LO HI STEP for a grid (default 1500)")
-    g.add_argument("--lam0-spread", type=float, nargs=5, default=list(s.lam0_spread), metavar="W",
-                   help="half-widths of the uniform lam0 perturbation around the paper's lam0 (default 0)")
+                   help=f"horizon [s]: one value, or LO HI STEP for a grid (default: {s['T_range'][0]:g})")
+    g.add_argument("--lam0-spread", type=float, nargs=5, default=list(s["lam0_spread"]), metavar="W",
+                   help="half-widths of the uniform lam0 perturbation around the paper's lam0")
     add_solver_arguments(p, modes=("single", "priority", "both"), mode_default="both", max_iter=300, compile=False)
+
+
+def _horizons(T):
+    """``(T_range, T_step)`` of the ``--T`` numbers."""
+    if T is None:
+        return tuple(defaults.SAMPLER["T_range"]), 0.0
+    if len(T) not in (1, 3):
+        raise CLIError(f"--T: give one horizon or LO HI STEP, got {len(T)} numbers")
+    if not all(math.isfinite(v) and v > 0 for v in T[:2]) or (len(T) == 3 and not (math.isfinite(T[2]) and T[2] >= 0)):
+        raise CLIError(f"--T: horizons must be positive and the step non-negative, got {' '.join(f'{v:g}' for v in T)}")
+    if len(T) == 1:
+        return (T[0], T[0]), 0.0
+    if T[1] < T[0]:
+        raise CLIError(f"--T: expected LO HI STEP with LO <= HI, got {' '.join(f'{v:g}' for v in T)}; "
+                       f"e.g. --T {T[1]:g} {T[0]:g} {T[2]:g}")
+    return (T[0], T[1]), T[2]
 
 
 def configs_from_args(args):
     """``(SamplerConfig, SolveConfig)`` of the problem and solver flags (``CLIError`` on bad input)."""
-    from ..studies.sampling import SamplerConfig
-
-    if args.T is None:
-        T_range, T_step = (1500.0, 1500.0), 0.0
-    elif len(args.T) == 1:
-        T_range, T_step = (args.T[0], args.T[0]), 0.0
-    elif len(args.T) == 3:
-        T_range, T_step = (args.T[0], args.T[1]), args.T[2]
-    else:
-        raise CLIError(f"--T: give one horizon or LO HI STEP, got {len(args.T)} numbers")
+    T_range, T_step = _horizons(args.T)
     box = [-args.r_max, args.r_max] if math.isfinite(args.r_max) else None
     box_n = args.box_n or box
     box_e = args.box_e or box
     if box_n is None or box_e is None:
         raise CLIError("--box-n/--box-e: required when --r-max is infinite")
     solver = solve_config_from_args(args)
+    from ..studies.sampling import SamplerConfig
+
     try:
         sampler = SamplerConfig(box_n=tuple(box_n), box_e=tuple(box_e), r_min=args.r_min, r_max=args.r_max,
                                 heading=tuple(args.heading), T_range=T_range, T_step=T_step,
                                 lam0_spread=tuple(args.lam0_spread))
     except ValueError as exc:
-        raise CLIError(str(exc)) from None
+        raise CLIError(flag_message(exc)) from None
     return sampler, solver
 
 
@@ -131,5 +312,5 @@ def add_executor_arguments(p) -> None:
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local: shards in this process; ray: one Ray task per shard (needs the 'dist' extra)")
     p.add_argument("--address", default=None,
-                   help="Ray cluster address (e.g. ray://head:10001 or auto); default: start a local Ray (num_cpus=2)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads per shard (default 1)")
+                   help="Ray cluster address (e.g. ray://head:10001 or auto; default: start a local Ray, num_cpus=2)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads per shard")

@@ -6,30 +6,41 @@ import math
 import sys
 import time
 
-from .common import CLIError, add_solver_arguments, solve_config_from_args
+from . import defaults
+from .common import (CLIError, add_output_arguments, add_solver_arguments, flag_message, log_compiling, logger,
+                     progress_enabled, solve_config_from_args)
 
 __all__ = ["add_parser", "cmd_solve", "read_problems"]
 
-#: per-problem JSON keys of the output, in order (columns of the results table)
-ROW_KEYS = ("lam", "status", "iterations", "error_norm", "energy", "max_abs_rudder", "thrust",
-            "fraction_outside_bound", "y_T", "T", "backend")
+#: per-problem JSON keys of the output taken from the results table, in order (``omega`` follows them)
+ROW_KEYS = ("x0", "target", "T", "lam0", "lam", "status", "iterations", "error_norm", "energy", "max_abs_rudder",
+            "thrust", "fraction_outside_bound", "y_T", "backend")
+
+#: exit status when some problem did not converge (the results are still printed)
+EXIT_NOT_CONVERGED = 3
 
 
 def add_parser(sub) -> None:
-    from ..ship.problem import PAPER
-
+    PAPER = defaults.PAPER
     p = sub.add_parser("solve", help="solve ship planning problems (defaults: the paper case)",
-                       description="Solve container-ship problems by the task-priority method; "
-                                   "defaults reproduce the paper's experiment.")
+                       description="Solve container-ship problems by the task-priority method as one batch; "
+                                   "defaults reproduce the paper's experiment.  Exit status: 0 when every "
+                                   "problem converged, 3 when some did not (the table or JSON is still printed), "
+                                   "2 on bad input.")
     g = p.add_argument_group("problem")
-    g.add_argument("--x0", type=float, nargs=6, metavar=("n", "e", "phi", "u", "v", "r"), default=list(PAPER["x0"]))
-    g.add_argument("--target", type=float, nargs=3, metavar=("n", "e", "phi"), default=list(PAPER["target"]))
-    g.add_argument("--T", type=float, default=PAPER["T"], help="horizon [s] (default 1500)")
-    g.add_argument("--lam0", type=float, nargs=5, metavar="L", default=list(PAPER["lam0"]))
-    g.add_argument("--problems", metavar="FILE.jsonl", help="one JSON object per line with any of x0, target, T, lam0")
+    g.add_argument("--x0", type=float, nargs=6, metavar=("n", "e", "phi", "u", "v", "r"), default=list(PAPER["x0"]),
+                   help="start state [m, m, rad, m/s, m/s, rad/s]")
+    g.add_argument("--target", type=float, nargs=3, metavar=("n", "e", "phi"), default=list(PAPER["target"]),
+                   help="end point [m, m, rad]")
+    g.add_argument("--T", type=float, default=PAPER["T"], help="horizon [s]")
+    g.add_argument("--lam0", type=float, nargs=5, metavar="L", default=list(PAPER["lam0"]),
+                   help="initial guess (thrust [N], rudder coefficients [rad])")
+    g.add_argument("--problems", metavar="FILE.jsonl",
+                   help="one JSON object per line with any of x0, target, T, lam0 (the flags fill in the rest)")
     add_solver_arguments(p, gains=True, omega=True)
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
-    p.add_argument("--progress", action="store_true", help="show a progress bar")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (results with x0, target and the omega used; config) instead of a table")
+    add_output_arguments(p)
     p.set_defaults(func=cmd_solve)
 
 
@@ -80,27 +91,38 @@ def read_problems(path: str, defaults: dict) -> list[dict]:
 
 
 def cmd_solve(args) -> int:
+    flags = dict(x0=args.x0, target=args.target, T=args.T, lam0=args.lam0)
+    problems = read_problems(args.problems, flags) if args.problems else [flags]
+    config = solve_config_from_args(args)
     from ..ship.batch import ProblemSet, solve_batch
 
-    config = solve_config_from_args(args)
-    defaults = dict(x0=args.x0, target=args.target, T=args.T, lam0=args.lam0)
-    problems = read_problems(args.problems, defaults) if args.problems else [defaults]
     try:
+        problem_set = ProblemSet.from_rows(problems)
+        log_compiling(config)
         t0 = time.perf_counter()
-        table = solve_batch(ProblemSet.from_rows(problems), config, progress=args.progress).table.to_pydict()
+        solution = solve_batch(problem_set, config, progress=progress_enabled(args))
         wall = time.perf_counter() - t0
     except ValueError as exc:
-        raise CLIError(str(exc).splitlines()[0]) from None
-    rows = [dict({k: table[k][i] for k in ROW_KEYS}, wall_time=table["batch_wall_time"][i])
+        raise CLIError(flag_message(exc)) from None
+    table = solution.table.to_pydict()
+    omega_of_T = {g.T: g.problem.basis.omega for g in solution.groups}  # the frequency each batch used
+    rows = [dict({k: table[k][i] for k in ROW_KEYS}, omega=omega_of_T[table["T"][i]], wall_time=table["batch_wall_time"][i])
             for i in range(len(problems))]
-    config = dict(variant=args.variant, mode=args.mode, gains=args.gains, omega=args.omega, tol=args.tol,
+    omegas = list(dict.fromkeys(r["omega"] for r in rows))
+    config = dict(variant=args.variant, mode=args.mode, gains=args.gains,
+                  omega=omegas[0] if len(omegas) == 1 else omegas, tol=args.tol,
                   max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device, compile=args.compile,
                   problems=args.problems, n_problems=len(rows), wall_time=wall,
                   backend="+".join(dict.fromkeys(table["backend"])))
+    failed = [i for i, r in enumerate(rows) if r["status"] != "converged"]
+    code = EXIT_NOT_CONVERGED if failed else 0
+    if failed:
+        logger.warning(f"{len(failed)} of {len(rows)} problem(s) did not converge (#{', #'.join(map(str, failed[:10]))}"
+                       f"{', ...' if len(failed) > 10 else ''}); exit status {code}")
     if args.json:
         json.dump({"results": rows, "config": config}, sys.stdout)
         sys.stdout.write("\n")
-        return 0
+        return code
     print(f"torchplan solve: {len(rows)} problem(s), variant {args.variant}, mode {args.mode}, "
           f"RK4 dt = {args.dt:g} s ({config['backend']}), {wall:.1f} s")
     hdr = f"{'#':>3} {'status':<10} {'iter':>5} {'||e1||':>10} {'thrust [N]':>12} {'max|delta|':>11} {'energy':>9}  lam"
@@ -110,4 +132,4 @@ def cmd_solve(args) -> int:
         lam = " ".join(f"{v:.6g}" for v in r["lam"])
         print(f"{i:>3} {r['status']:<10} {r['iterations']:>5} {r['error_norm']:>10.3e} {r['thrust']:>12.6g} "
               f"{r['max_abs_rudder']:>11.4f} {r['energy']:>9.4f}  [{lam}]")
-    return 0
+    return code

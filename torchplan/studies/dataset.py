@@ -299,8 +299,15 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
 
             bar = tqdm(total=spec.n, initial=n_done, desc=f"{executor} shards", unit="problem",
                        dynamic_ncols=True, file=sys.stderr)
-            bar.set_postfix(converged=conv_done)
-        state = dict(conv=conv_done)
+        # postfix: share of the (problem, mode) solves that converged, so it reads right whatever the bar counts
+        known = [r for r in meta["shards"].values() if r.get("converged") is not None]
+        state = dict(conv=conv_done, solves=sum(r["rows"] for r in known))
+
+        def converged_share():
+            return f"{100 * state['conv'] / state['solves']:.0f}% of solves" if state["solves"] else "-"
+
+        if bar is not None:
+            bar.set_postfix(converged=converged_share())
 
         def deliver(k, data, conv, wall):
             path = out / shard_name(k)
@@ -309,9 +316,10 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
                                           sha256=hashlib.sha256(data).hexdigest(), wall_time=wall, converged=conv)
             atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
             state["conv"] += conv
+            state["solves"] += spec.rows_of_shard(k)
             if bar is not None:
                 bar.update(spec.rows_of_shard(k) // len(spec.solver.modes))
-                bar.set_postfix(converged=f"{state['conv']} samples")
+                bar.set_postfix(converged=converged_share())
 
         try:
             if executor == "local":
