@@ -10,8 +10,8 @@ from torchplan.cli import main
 QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02"]
 
 
-def run_json(capsys, *args):
-    assert main(["solve", *QUICK, *args, "--json"]) == 0
+def run_json(capsys, *args, code=0):
+    assert main(["solve", *QUICK, *args, "--json"]) == code
     return json.loads(capsys.readouterr().out)
 
 
@@ -35,7 +35,7 @@ def test_problems_file_is_one_batch_in_input_order(tmp_path, capsys):
     ]
     f = tmp_path / "p.jsonl"
     f.write_text("\n".join(json.dumps(x) for x in lines) + "\n\n")
-    batch = run_json(capsys, "--max-iter", "4", "--problems", str(f))["results"]
+    batch = run_json(capsys, "--max-iter", "4", "--problems", str(f), code=3)["results"]  # 3: some unconverged
     assert [r["T"] for r in batch] == [300.0, 250.0, 300.0, 300.0]
     assert [r["status"] for r in batch] == ["max_iter", "max_iter", "max_iter", "diverged"]
     singles = []
@@ -43,14 +43,14 @@ def test_problems_file_is_one_batch_in_input_order(tmp_path, capsys):
         args = ["--max-iter", "4"]
         for k, v in x.items():
             args += [f"--{k}", *map(str, v if isinstance(v, list) else [v])]
-        singles.append(run_json(capsys, *args)["results"][0])
+        singles.append(run_json(capsys, *args, code=3)["results"][0])
     for b, s in zip(batch, singles):
         assert b["iterations"] == s["iterations"] and b["status"] == s["status"]
         assert b["lam"] == pytest.approx(s["lam"], rel=1e-9, abs=1e-12, nan_ok=True)
 
 
 def test_table_output(capsys):
-    assert main(["solve", *QUICK, "--max-iter", "2"]) == 0
+    assert main(["solve", *QUICK, "--max-iter", "2"]) == 3  # unconverged: exit 3, table still printed
     out = capsys.readouterr().out
     assert "max_iter" in out and "thrust" in out and out.count("\n") >= 4
 
@@ -62,7 +62,7 @@ def test_table_output(capsys):
     (["--dt", "0"], "dt"),
     (["--gains", "-1", "0.1"], "gains: must be non-negative"),
     (["--tol", "0"], "tol"),
-    (["--max-iter", "-3"], "max_iter"),
+    (["--max-iter", "-3"], "--max-iter"),
     (["--mode", "fast"], "invalid choice"),
     (["--variant", "x"], "invalid choice"),
     (["--lam0", "1", "2"], "expected 5 argument"),
@@ -101,4 +101,4 @@ def test_malformed_problem_lines_are_reported_with_line_numbers(tmp_path, capsys
 def test_console_entry_point_subprocess():
     p = subprocess.run([sys.executable, "-m", "torchplan", "solve", "--T", "0"], capture_output=True, text=True)
     assert p.returncode == 2
-    assert p.stderr.strip() == "torchplan solve: error: T: must be positive and finite, got 0.0"
+    assert p.stderr.strip() == "torchplan solve: error: --T: must be positive and finite, got 0.0"

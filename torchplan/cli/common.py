@@ -73,6 +73,10 @@ class Parser(argparse.ArgumentParser):
         kwargs.setdefault("formatter_class", HelpFormatter)
         super().__init__(*args, **kwargs)
 
+    def parse_known_args(self, args=None, namespace=None):
+        self._argv = list(sys.argv[1:] if args is None else args)  # for suggestions in error()
+        return super().parse_known_args(args, namespace)
+
     def parse_args(self, args=None, namespace=None):
         ns, extras = self.parse_known_args(args, namespace)
         if extras:  # report from the innermost subcommand, which knows the options
@@ -89,15 +93,23 @@ class Parser(argparse.ArgumentParser):
 
     def suggestion(self, message: str) -> str:
         """``"; did you mean X?"`` for a mistyped option or choice in ``message`` ("" if none is close)."""
+        options = [o for o in self._option_string_actions if o.startswith("--")]
         m = re.match(r"unrecognized arguments: (\S+)", message)
-        if m and m.group(1).startswith("-"):
+        if m and m.group(1).startswith("--"):
             word = m.group(1).split("=", 1)[0]
-            options = [o for o in self._option_string_actions if o.startswith("--") or not word.startswith("--")]
-        else:
-            m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
-            if not m:
-                return ""
+        elif m := re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message):
             word, options = m.group(1), re.findall(r"'([^']*)'", m.group(2))
+        else:  # e.g. a required option missing because it was mistyped: look for an unknown one
+            unknown = [w for w in (a.split("=", 1)[0] for a in getattr(self, "_argv", []) if a.startswith("--"))
+                       if not any(o.startswith(w) for o in options)]
+            m = re.match(r"the following arguments are required: (.*)$", message)
+            missing = [o for o in m.group(1).split(", ") if o.startswith("--")] if m else []
+            for word in unknown:
+                close = (difflib.get_close_matches(word, missing, n=1, cutoff=0.6)
+                         or difflib.get_close_matches(word, options, n=1, cutoff=0.6))
+                if close:
+                    return f"; unrecognized {word}: did you mean {close[0]}?"
+            return ""
         close = difflib.get_close_matches(word, options, n=1, cutoff=0.6)
         return f"; did you mean {close[0]}?" if close else ""
 
@@ -177,7 +189,7 @@ def check_output_file(flag: str, path) -> None:
 
 #: library argument names -> the flag that sets them
 _FLAGS = {"T_range": "--T", "T_step": "--T", "T": "--T", "box_n": "--box-n", "box_e": "--box-e",
-          "r_min": "--r-min", "r_max": "--r-max", "heading": "--heading", "lam0_spread": "--lam0-spread",
+          "r_min": "--r-min", "r_max": "--r-max", "r_min, r_max": "--r-min/--r-max", "heading": "--heading", "lam0_spread": "--lam0-spread",
           "lam0": "--lam0", "x0": "--x0", "target": "--target", "max_iter": "--max-iter",
           "extra_iterations": "--extra-iterations", "dt": "--dt", "tol": "--tol", "gains": "--gains",
           "omega": "--omega", "variant": "--variant", "jacobian": "--jacobian", "modes": "--mode",
@@ -229,10 +241,29 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                         "--no-compile: torchdiffeq's rk4, eager")
 
 
+def _compiles(config) -> bool:
+    return bool(config.compile) and getattr(config, "backend", "auto") in ("auto", "compiled")
+
+
 def log_compiling(config) -> None:
     """The "compiling..." line before a first compile (the bar would sit at 0 % meanwhile)."""
-    if config.compile and getattr(config, "backend", "auto") in ("auto", "compiled"):
+    if _compiles(config):
         logger.info("compiling the RK4 kernel on first use (~10-30 s; --no-compile runs eagerly)...")
+
+
+def compile_notice(config):
+    """A planner ``callback`` that logs the "compiling..." line once, just before the first rollout
+    (after the planner has checked its inputs); ``None`` when ``config`` does not compile."""
+    if not _compiles(config):
+        return None
+    said = []
+
+    def notice(state):
+        if not said:
+            said.append(True)
+            log_compiling(config)
+
+    return notice
 
 
 def solve_config_from_args(args, *, modes=None):

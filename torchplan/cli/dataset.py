@@ -5,7 +5,7 @@ import time
 from pathlib import Path
 
 from .common import (CLIError, add_executor_arguments, add_output_arguments, add_problem_arguments, check_output_dir,
-                     configs_from_args, flag_message, logger, progress_enabled)
+                     configs_from_args, flag_message, log_compiling, logger, progress_enabled)
 
 __all__ = ["add_parser", "cmd_dataset"]
 
@@ -77,6 +77,7 @@ def cmd_dataset(args) -> int:
     spec = DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.shard_size)
     check_output_dir("--out", args.out)
     before = read_meta(args.out)
+    log_compiling(solver)
     t0 = time.perf_counter()
     try:
         meta = build(spec, args.out, executor=args.executor, address=args.address, threads=args.threads,

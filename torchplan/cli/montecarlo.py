@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from .common import (CLIError, add_executor_arguments, add_output_arguments, add_problem_arguments, check_output_dir,
-                     configs_from_args, flag_message, logger, progress_enabled)
+                     configs_from_args, flag_message, log_compiling, logger, progress_enabled)
 
 __all__ = ["add_parser", "cmd_montecarlo"]
 
@@ -52,6 +52,7 @@ def cmd_montecarlo(args) -> int:
     check_output_dir("--out", out)
     check_output_dir("--out", out / "shards")
     before = ds.read_meta(out / "shards")
+    log_compiling(solver)
     t0 = time.perf_counter()
     try:
         meta = ds.build(spec, out / "shards", executor=args.executor, address=args.address, threads=args.threads,

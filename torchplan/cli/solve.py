@@ -7,7 +7,7 @@ import sys
 import time
 
 from . import defaults
-from .common import (CLIError, add_output_arguments, add_solver_arguments, flag_message, log_compiling, logger,
+from .common import (CLIError, add_output_arguments, add_solver_arguments, compile_notice, flag_message, logger,
                      progress_enabled, solve_config_from_args)
 
 __all__ = ["add_parser", "cmd_solve", "read_problems"]
@@ -98,13 +98,13 @@ def cmd_solve(args) -> int:
 
     try:
         problem_set = ProblemSet.from_rows(problems)
-        log_compiling(config)
         t0 = time.perf_counter()
-        solution = solve_batch(problem_set, config, progress=progress_enabled(args))
+        solution = solve_batch(problem_set, config, progress=progress_enabled(args), callback=compile_notice(config))
         wall = time.perf_counter() - t0
     except ValueError as exc:
         raise CLIError(flag_message(exc)) from None
     table = solution.table.to_pydict()
+    logger.debug(f"{config}; {len(solution.groups)} planner batch(es), {wall:.2f} s")
     omega_of_T = {g.T: g.problem.basis.omega for g in solution.groups}  # the frequency each batch used
     rows = [dict({k: table[k][i] for k in ROW_KEYS}, omega=omega_of_T[table["T"][i]], wall_time=table["batch_wall_time"][i])
             for i in range(len(problems))]

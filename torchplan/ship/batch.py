@@ -196,13 +196,14 @@ class BatchSolution:
 
 
 def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, progress: bool = False,
-                on_batch=None, history: bool = False, history_lam: bool = False) -> BatchSolution:
+                on_batch=None, history: bool = False, history_lam: bool = False, callback=None) -> BatchSolution:
     """Solve ``problems`` in every mode of ``config`` (see the module docstring).
 
     seed: written to the ``seed`` column (``-1``: not sampled).
     on_batch(n_problems, n_converged_samples): called after each planner batch.
     progress: the planner's per-iteration bar.  history, history_lam: keep
     the planner's per-iteration record in ``groups[k].result.history``.
+    callback: passed to :func:`~torchplan.planner.plan` (every planner batch).
     """
     import pyarrow as pa
 
@@ -223,7 +224,7 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
                            omega=config.omega, settings=settings)
         t0 = time.perf_counter()
         res = plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, settings=settings,
-                   gains=gains, progress=progress)
+                   gains=gains, progress=progress, callback=callback)
         wall = time.perf_counter() - t0
         groups.append(GroupSolution(T=float(T), problem_ids=g.problem_id, modes=modes, problem=prob, result=res,
                                     wall_time=wall))
