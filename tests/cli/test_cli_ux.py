@@ -12,7 +12,6 @@ import sys
 import pytest
 import torchplan
 from torchplan.cli import build_parser, main
-from torchplan.cli.common import progress_enabled
 
 # a short ship problem (T = 300 s, RK4 at 5 s), eager so that a run takes a second
 QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--no-compile"]
@@ -173,6 +172,8 @@ class _Stream(io.StringIO):
     (True, True, False, True), (False, False, True, False),
 ])
 def test_progress_default_follows_the_terminal(progress, quiet, tty, expected):
+    from torchplan.cli.common import progress_enabled
+
     args = argparse.Namespace(progress=progress, quiet=quiet)
     assert progress_enabled(args, _Stream(tty)) is expected
 

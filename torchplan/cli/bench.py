@@ -21,7 +21,7 @@ def add_parser(sub) -> None:
     p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
     p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")
     p.add_argument("--converge-max-b", type=int, default=256, help="largest B of the time-to-convergence runs")
-    add_output_arguments(p)  # no bar: one line per measurement on stdout (-q: none)
+    add_output_arguments(p, bar=False)  # one line per measurement on stdout (-q: none)
     p.set_defaults(func=cmd_bench)
 
 

@@ -118,11 +118,13 @@ class Parser(argparse.ArgumentParser):
 
 
 # ----------------------------------------------------------------------------- output conventions
-def add_output_arguments(p) -> None:
-    """``--progress/--no-progress``, ``-q/--quiet`` and ``-v/--verbose`` (every command)."""
+def add_output_arguments(p, *, bar: bool = True) -> None:
+    """``--progress/--no-progress``, ``-q/--quiet`` and ``-v/--verbose`` (every command; ``bar=False``:
+    the command has no bar and takes ``--progress`` for uniformity only)."""
     g = p.add_argument_group("output")
     g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
-                   help="progress bar on stderr (default: on when stderr is a terminal and not --quiet)")
+                   help="progress bar on stderr (default: on when stderr is a terminal and not --quiet)" if bar else
+                   "accepted by every command; this one shows no bar (it prints a line per step instead)")
     g.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors on stderr, no progress bar")
     g.add_argument("-v", "--verbose", action="store_true", help="debug messages on stderr")
 

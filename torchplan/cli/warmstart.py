@@ -15,7 +15,9 @@ def add_parser(sub) -> None:
                                    "eval: solve held-out problems from the learned and the default lam0.")
     wsub = p.add_subparsers(dest="warmstart_command", metavar="{train,eval}")
     wsub.required = True
-    t = wsub.add_parser("train", help="fit the MLP to a dataset's converged solutions")
+    t = wsub.add_parser("train", help="fit the MLP to a dataset's converged solutions",
+                        description="Fit the warm-start MLP (x0, target, T) -> lam0 to the converged rows of one "
+                                    "or more datasets and save it to --out.")
     t.add_argument("--data", required=True, nargs="+", help="dataset directories (torchplan dataset) or results.parquet files")
     t.add_argument("--out", required=True, help="model file (.pt)")
     t.add_argument("--mode", choices=["single", "priority"], default="priority", help="which solutions to learn")
@@ -25,19 +27,22 @@ def add_parser(sub) -> None:
     t.add_argument("--lr", type=float, default=3e-3, help="Adam learning rate")
     t.add_argument("--val-fraction", type=float, default=0.1, help="share of rows held out for validation")
     t.add_argument("--seed", type=int, default=0, help="seed of the split and the initial weights")
-    add_output_arguments(t)  # no bar: one summary line
+    add_output_arguments(t, bar=False)
     t.set_defaults(func=cmd_train)
-    e = wsub.add_parser("eval", help="solve held-out problems from the learned and the default lam0")
+    e = wsub.add_parser("eval", help="solve held-out problems from the learned and the default lam0",
+                        description="Sample --n held-out problems, solve each from the default and from the "
+                                    "learned lam0 (one mode) and report iterations saved.")
     e.add_argument("--model", required=True, help="model file written by warmstart train")
     e.add_argument("--n", type=int, default=64, help="held-out problems")
     e.add_argument("--seed", type=int, default=12345, help="sampler seed of the held-out problems (not the training seed)")
     e.add_argument("--json", metavar="FILE", help="also write the report as JSON")
     add_problem_arguments(e)
-    add_output_arguments(e)  # no bar: the report at the end
+    add_output_arguments(e, bar=False)
     e.set_defaults(func=cmd_eval, mode="priority")
     for a in e._actions:  # eval solves one mode
         if a.dest == "mode":
             a.choices, a.default = ["single", "priority"], "priority"
+            a.help = "single: end-point task alone; priority: end point > rudder energy"
 
 
 def _read_tables(paths):
