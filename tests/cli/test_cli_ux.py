@@ -140,7 +140,6 @@ def test_cli_defaults_are_the_library_defaults():
     from torchplan.studies.sampling import SamplerConfig
 
     for key, value in defaults.PAPER.items():
-        assert tuple(value) if isinstance(value, tuple) else value == PAPER[key], key
         assert (tuple(value) if isinstance(value, tuple) else value) == PAPER[key], key
     s = SamplerConfig()
     for key, value in defaults.SAMPLER.items():
