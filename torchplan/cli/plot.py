@@ -4,7 +4,7 @@ from __future__ import annotations
 import os
 import sys
 
-from .common import CLIError
+from .common import CLIError, add_output_arguments
 
 __all__ = ["add_parser", "cmd_plot", "write_solution"]
 
@@ -19,7 +19,8 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default=".", help="output folder (default: the current folder)")
     p.add_argument("--samples", type=int, nargs="+", metavar="B", default=None,
                    help="sample indices to overlay (default: the first 8)")
-    p.add_argument("--prefix", default="", help="prefix of the file names (default none)")
+    p.add_argument("--prefix", default="", help="prefix of the file names (default: none)")
+    add_output_arguments(p, bar=False)
     p.set_defaults(func=cmd_plot)
 
 
