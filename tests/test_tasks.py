@@ -211,3 +211,35 @@ def test_obstacle_bad_arguments():
         tp.ObstacleTask([[0.0, 0.0], [1.0, 1.0]], [1.0, -1.0], times=[0.0, 1.0])
     with pytest.raises(ValueError, match="times"):
         tp.ObstacleTask([[0.0, 0.0]], [1.0])
+
+
+def test_reused_energy_task_follows_the_basis_it_is_planned_with():
+    """One ControlEnergyTask planned with omega = 2 pi, then with omega = pi, gives what a fresh
+    task gives at omega = pi: nothing of the first basis (its Gram matrix) survives in the task.
+
+    The first basis is freed before the second is built, so that CPython hands the second one the
+    first one's address: a cache keyed by ``id(basis)`` would then return the old Gram matrix."""
+    uni, T, integ = tp.Unicycle(), 1.0, tp.Integrator(step_size=0.05)
+    x0 = torch.zeros(1, 3, dtype=torch.float64)
+    target = torch.tensor([[1.0, 0.5, 0.3]], dtype=torch.float64)
+    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
+    kw = dict(gains=(0.3, 0.05), max_iter=300, integrator=integ)
+
+    def energy(lam, omega):  # 1/2 lam^T Q lam from a Gram matrix built here
+        Q = tp.FourierBasis(2, 1, omega=omega).gram([1.0, 1.0], T, dtype=torch.float64)
+        return 0.5 * (lam @ Q * lam).sum().item()
+
+    reused = tp.ControlEnergyTask([1.0, 1.0])
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
+    first = tp.plan(uni, basis, [tp.EndpointTask(target), reused], x0, lam0, T, **kw)
+    del basis
+    basis = tp.FourierBasis(2, 1, omega=math.pi)
+    again = tp.plan(uni, basis, [tp.EndpointTask(target), reused], x0, lam0, T, **kw)
+    fresh = tp.plan(uni, basis, [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])], x0, lam0, T, **kw)
+    assert first.converged.all() and fresh.converged.all() and again.converged.all()
+    assert again.iterations.tolist() == fresh.iterations.tolist()
+    # same computation, same rounding: equal to 1e-12 (a stale Gram matrix moves lam by about 0.1)
+    torch.testing.assert_close(again.lam, fresh.lam, rtol=0, atol=1e-12)
+    assert energy(again.lam, math.pi) == pytest.approx(energy(fresh.lam, math.pi), rel=1e-12)
+    # the two bases do lead to different plans (so the comparison above can tell them apart)
+    assert (first.lam - fresh.lam).abs().max().item() > 1e-2
