@@ -8,17 +8,31 @@ import torchplan as tp
 from .helpers import central_fd_jacobian
 
 
+def mismatch(J, ref):
+    """Largest ``|J - ref|`` of ``(r, d)`` Jacobians relative to the scale of its column AND of its row.
+
+    Columns carry the units of the coefficients (the ship's thrust coefficient is ~3e5 N, the rudder
+    ones ~0.1 rad: six orders apart), rows those of the outputs (metres, radians), so an entry is
+    compared with ``min(max |ref[:, j]|, max |ref[i, :]|)``: a column that is wrong (zeroed, say)
+    cannot hide behind the larger columns of its row, nor a row behind the larger rows of its column.
+    """
+    scale = torch.minimum(ref.abs().amax(dim=0, keepdim=True), ref.abs().amax(dim=1, keepdim=True))
+    return ((J - ref).abs() / scale.clamp_min(torch.finfo(ref.dtype).tiny)).max().item()
+
+
 def _check(system, basis, x0, lam, T, integ, rtol):
     var = tp.endpoint_jacobian(system, basis, x0, lam, T, method="variational", integrator=integ)
     ag = tp.endpoint_jacobian(system, basis, x0, lam, T, method="autograd", integrator=integ)
     assert var.J.shape == (x0.shape[0], system.r, basis.d)
     torch.testing.assert_close(var.y, ag.y, rtol=1e-14, atol=1e-12)
+    fds = []
     for k in range(x0.shape[0]):
-        scale = var.J[k].abs().amax(dim=1, keepdim=True)  # row scale: rows are metres and radians
         fd = central_fd_jacobian(
             lambda L: tp.endpoint_map(system, basis, x0[k].expand(L.shape[0], -1), L, T, integrator=integ), lam[k])
-        assert ((var.J[k] - ag.J[k]).abs() / scale).max().item() < 1e-10
-        assert ((var.J[k] - fd).abs() / scale).max().item() < rtol
+        assert mismatch(var.J[k], ag.J[k]) < 1e-10
+        assert mismatch(var.J[k], fd) < rtol
+        fds.append(fd)
+    return var, torch.stack(fds)
 
 
 @pytest.mark.parametrize("variant", ["paper", "son-nomoto"])
@@ -26,7 +40,13 @@ def test_ship_jacobians_agree(variant):
     T = 1500.0
     x0 = torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0, 0.0], [0.0, 0.0, 0.5, 3.0, 0.1, 0.001]], dtype=torch.float64)
     lam = torch.tensor([[3e5, 0.0, 0.1, 0.0, 0.0], [2.5e5, 0.02, -0.05, 0.03, 0.01]], dtype=torch.float64)
-    _check(tp.ContainerShip(variant), tp.ShipBasis.for_horizon(T), x0, lam, T, tp.Integrator(step_size=2.0), 1e-6)
+    var, fd = _check(tp.ContainerShip(variant), tp.ShipBasis.for_horizon(T), x0, lam, T, tp.Integrator(step_size=2.0),
+                     1e-6)
+    # the comparison sees the thrust column: zeroing it (a lost thrust path) is a mismatch of 1
+    broken = var.J.clone()
+    broken[:, :, 0] = 0.0
+    for k in range(2):
+        assert mismatch(broken[k], fd[k]) > 0.5
 
 
 def test_unicycle_jacobians_agree():
