@@ -28,19 +28,33 @@ def solved(request):
     return request.param, prob, res
 
 
-def test_both_modes_converge_under_500_iterations(solved):
+# The paper case pinned: (single, priority) iterations to ||e1|| <= 1e-6 and rudder energies
+# 1/2 int delta^2 dt [rad^2 s] at convergence (dt = 2 s).  The same numbers come out of two
+# implementations written outside this package (CasADi, NumPy); a change of the algorithm, the
+# basis, the model or the quadrature moves them.
+PINNED = {
+    "paper": dict(iterations=[269, 269], energy=[102.6609, 102.6346]),
+    "son-nomoto": dict(iterations=[268, 298], energy=[2.1872, 1.8189]),
+}
+
+
+def test_both_modes_converge_in_the_pinned_number_of_iterations(solved):
     variant, prob, res = solved
     assert res.status_labels() == ["converged", "converged"]
     assert (res.error_norm <= 1e-6).all()
-    assert (res.iterations < 500).all(), res.iterations
+    assert res.iterations.tolist() == PINNED[variant]["iterations"]
 
 
-def test_priority_uses_less_energy_and_keeps_thrust(solved):
+def test_energies_are_pinned_and_thrust_stays_at_300_kN(solved):
     variant, prob, res = solved
     met = prob.metrics(res.lam)
     single, prio = met.energy.tolist()
     assert prio <= single
-    assert torch.allclose(met.thrust, torch.full((2,), 3e5, dtype=torch.float64), rtol=0.01)
+    # to 1e-4 absolute: the pinned values have four decimals
+    for got, want in zip((single, prio), PINNED[variant]["energy"]):
+        assert abs(got - want) <= 1e-4, (variant, got, want)
+    # thrust barely moves (the Euclidean pseudo-inverse hardly touches a 3e5 N coefficient): 1e-3 N
+    assert (met.thrust - 3e5).abs().max().item() < 1e-3, met.thrust
 
 
 def test_independent_scipy_integration_reaches_target(solved):
