@@ -64,7 +64,8 @@ def test_every_file_is_written_with_the_expected_png_size(fast_run):
         assert path.stat().st_size > 10_000, f"{name} is (almost) empty"
         assert png_size(path) == (700, 500), name
     assert (out / "results.md").is_file() and (out / "results.json").is_file()
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".tmp-")]  # no leftovers of atomic writes
+    # no leftovers of atomic writes (torchplan.atomic names its temporary files ".<name>.<random>.tmp")
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     assert "wrote" in stdout
 
 

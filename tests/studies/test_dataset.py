@@ -156,12 +156,23 @@ def test_failed_write_keeps_finished_shards_valid(tmp_path, monkeypatch):
 
     import torchplan.studies.dataset as ds
 
+    from torchplan.atomic import atomic_write
+
     real = ds.atomic_write_bytes
+    seen = []
 
     def failing(path, data):
-        if Path(path).name == shard_name(1):  # the second shard's write fails
-            raise OSError(errno.EROFS, "Read-only file system", str(path))
-        real(path, data)
+        if Path(path).name != shard_name(1):
+            return real(path, data)
+
+        def write_half_then_fail(tmp):  # the second shard's write fails half-way: the disk is full
+            with open(tmp, "wb") as fh:
+                fh.write(data[: len(data) // 2])
+            seen.append(Path(tmp))
+            assert Path(tmp).exists() and Path(tmp).name.endswith(".tmp")
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp))
+
+        atomic_write(path, write_half_then_fail)
 
     s = spec(n=5, shard_size=2, max_iter=5)
     monkeypatch.setattr(ds, "atomic_write_bytes", failing)
@@ -169,7 +180,8 @@ def test_failed_write_keeps_finished_shards_valid(tmp_path, monkeypatch):
         build(s, tmp_path / "d", progress=False)
     problems = verify(tmp_path / "d")
     assert any(shard_name(1) in p for p in problems) and not any(shard_name(0) in p for p in problems)
-    assert not list((tmp_path / "d").glob("*.tmp"))  # no half-written files left behind
+    assert seen and seen[0].parent == tmp_path / "d"  # the fault hit while a temporary file existed ...
+    assert not list((tmp_path / "d").glob("*.tmp"))  # ... and no half-written file was left behind
     first = pq.read_table(tmp_path / "d" / shard_name(0))
     monkeypatch.setattr(ds, "atomic_write_bytes", real)
     build(s, tmp_path / "d", progress=False)
