@@ -8,8 +8,10 @@ from torchplan.ship.batch import SolveConfig, solve_batch
 from torchplan.studies.sampling import SamplerConfig, sample_problems
 from torchplan.studies.warmstart import (
     WarmStartMLP,
+    eval_markdown,
     evaluate,
     features,
+    iteration_savings,
     load_model,
     predict_lam0,
     save_model,
@@ -71,6 +73,43 @@ def test_checkpoint_round_trip_weights_only(tmp_path):
     assert torch.equal(model(z), res.model(z).detach())
     with pytest.raises(ValueError, match="does not exist"):
         load_model(tmp_path / "missing.pt")
+
+
+def test_iterations_saved_by_hand_on_a_small_table():
+    """Five problems, rows shuffled so that the default and learned rows of a problem are not in the
+    same order: only problems converged from BOTH starts count, paired by problem_id.
+
+    problem  default          learned          saving  saving / default
+    0        converged 40     converged 25     15      0.375
+    1        converged 30     max_iter 100     --
+    2        diverged 7       converged 12     --
+    3        converged 20     converged 26     -6      -0.3
+    4        converged 0      converged 0      0       0 / max(0, 1) = 0
+    mean (15 - 6 + 0) / 3 = 3, median 0, mean relative (0.375 - 0.3 + 0) / 3 = 0.025
+    """
+    import pyarrow as pa
+
+    rows = [(3, "learned", "converged", 26), (0, "default", "converged", 40), (1, "learned", "max_iter", 100),
+            (4, "default", "converged", 0), (2, "default", "diverged", 7), (0, "learned", "converged", 25),
+            (3, "default", "converged", 20), (2, "learned", "converged", 12), (1, "default", "converged", 30),
+            (4, "learned", "converged", 0)]
+    table = pa.table({k: list(v) for k, v in zip(("problem_id", "start", "status", "iterations"), zip(*rows))})
+    got = iteration_savings(table)
+    assert got["both_converged"] == 3
+    r = got["iteration_reduction_both_converged"]
+    assert r["mean"] == pytest.approx(3.0, abs=1e-12)
+    assert r["median"] == pytest.approx(0.0, abs=1e-12)
+    assert r["mean_relative"] == pytest.approx(0.025, abs=1e-12)
+    # the report prints these numbers
+    starts = {s: dict(success_rate=0.8, success_rate_wilson95=[0.4, 0.9], iterations_converged={},
+                      status_counts=dict(converged=4, max_iter=0, diverged=0, singular=0)) for s in ("default", "learned")}
+    md = eval_markdown(dict(n=5, mode="priority", starts=starts, **got))
+    assert "Converged from both starts: 3; iterations saved by the learned start: mean 3.0, median 0.0 (2.5 % " in md
+    # nothing converged from both starts: NaN, not a crash
+    none = iteration_savings(table.filter(pa.compute.equal(table["problem_id"], 1)))
+    assert none["both_converged"] == 0 and np.isnan(none["iteration_reduction_both_converged"]["mean"])
+    with pytest.raises(ValueError, match="two rows"):
+        iteration_savings(pa.concat_tables([table, table.slice(0, 1)]))
 
 
 def test_train_and_eval_end_to_end(tmp_path):

@@ -32,7 +32,7 @@ from torch import nn
 from ..atomic import atomic_write
 
 __all__ = ["WarmStartMLP", "features", "TrainResult", "train", "save_model", "load_model", "predict_lam0",
-           "evaluate"]
+           "evaluate", "iteration_savings"]
 
 N_FEATURES = 10
 
@@ -201,19 +201,36 @@ def evaluate(model: WarmStartMLP, problems, solver, *, mode: str = "priority", s
     start = ["learned" if pid % 2 else "default" for pid in d["problem_id"]]
     table = table.add_column(table.schema.get_field_index("mode") + 1, "start", pa.array(start))
     table = table.set_column(0, "problem_id", pa.array([pid // 2 for pid in d["problem_id"]], pa.int64()))
-    stats = summarize(table, by="start")
-    it = {s: np.array([d["iterations"][i] for i in range(len(start)) if start[i] == s]) for s in ("default", "learned")}
-    ok = {s: np.array([d["status"][i] == "converged" for i in range(len(start)) if start[i] == s])
-          for s in ("default", "learned")}
-    both_ok = ok["default"] & ok["learned"]
-    red = (it["default"][both_ok] - it["learned"][both_ok]) if both_ok.any() else np.array([])
-    return dict(mode=mode, n=len(problems), wall_time=wall, starts=stats,
-                both_converged=int(both_ok.sum()),
+    return dict(mode=mode, n=len(problems), wall_time=wall, starts=summarize(table, by="start"),
+                **iteration_savings(table), table=table)
+
+
+def iteration_savings(table) -> dict:
+    """Iterations saved by the learned start on the problems that converged from both starts.
+
+    ``table``: a results table with ``problem_id``, ``start`` (``"default"`` / ``"learned"``, one
+    row of each per problem, in any order), ``status`` and ``iterations``.  For each such problem
+    ``i`` the saving is ``s_i = it_default(i) - it_learned(i)`` (negative: the learned start cost
+    iterations); returns ``both_converged`` (their number) and
+    ``iteration_reduction_both_converged = {mean s_i, median s_i, mean s_i / max(it_default(i), 1)}``
+    (NaN without such problems).
+    """
+    d = table.to_pydict()
+    rows = {}
+    for pid, start, status, it in zip(d["problem_id"], d["start"], d["status"], d["iterations"]):
+        if (pid, start) in rows:
+            raise ValueError(f"table: problem {pid} has two rows of start {start!r}")
+        rows[(pid, start)] = (status == "converged", int(it))
+    pids = sorted({pid for pid, _ in rows})
+    both = [p for p in pids if rows.get((p, "default"), (False,))[0] and rows.get((p, "learned"), (False,))[0]]
+    default = np.array([rows[(p, "default")][1] for p in both], dtype=np.float64)
+    red = default - np.array([rows[(p, "learned")][1] for p in both], dtype=np.float64)
+    nan = float("nan")
+    return dict(both_converged=len(both),
                 iteration_reduction_both_converged=dict(
-                    mean=float(red.mean()) if red.size else float("nan"),
-                    median=float(np.median(red)) if red.size else float("nan"),
-                    mean_relative=float((red / np.maximum(it["default"][both_ok], 1)).mean()) if red.size else float("nan")),
-                table=table)
+                    mean=float(red.mean()) if red.size else nan,
+                    median=float(np.median(red)) if red.size else nan,
+                    mean_relative=float((red / np.maximum(default, 1)).mean()) if red.size else nan))
 
 
 def eval_markdown(report: dict) -> str:
