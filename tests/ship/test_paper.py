@@ -17,7 +17,7 @@ import pytest
 import torch
 from torchplan.ship.paper import ALGORITHMS, EXTRA_FIGURES, FIGURES, run_paper
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests/ship/ -> root
 FAST = ["--dt", "15", "--tol", "200", "--max-iter", "100"]
 KEYS_EXACT = ("iterations", "status")
 KEYS_CLOSE = ("error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound")

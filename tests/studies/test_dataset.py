@@ -7,14 +7,17 @@ import sys
 import time
 from pathlib import Path
 
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
 from torchplan.ship.batch import COLUMNS, SolveConfig
 from torchplan.studies.dataset import (
+    SHARD_METADATA_KEY,
     DatasetLock,
     DatasetSpec,
     build,
+    config_hash,
     read_dataset,
     shard_name,
     solve_shard,
@@ -26,7 +29,7 @@ from ..helpers import table_without_wall_time
 
 torch.set_num_threads(1)
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]  # the repository root (tests/studies/ -> .)
 SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
                       T_range=(300.0, 300.0))
 PROBLEM_ARGS = ["--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30", "70",
@@ -50,7 +53,7 @@ def test_build_writes_shards_meta_and_verifies(tmp_path):
     s = spec(max_iter=5)
     meta = build(s, tmp_path, progress=False)
     assert sorted(p.name for p in tmp_path.glob("shard-*.parquet")) == [shard_name(k) for k in range(3)]
-    on_disk = json.loads((tmp_path / "meta.json").read_text())
+    on_disk = json.loads((tmp_path / "_meta.json").read_text())
     assert on_disk == meta
     assert on_disk["config"] == s.to_dict() and on_disk["dtype"] == "float64" and on_disk["device"] == "cpu"
     assert {"torchplan", "torch"} <= set(on_disk["versions"]) and on_disk["created"]
@@ -146,7 +149,7 @@ def test_ray_executor_equals_local(tmp_path):
     build(s, tmp_path / "ray", executor="ray", progress=False)  # local Ray instance, num_cpus=2
     assert table_without_wall_time(read_dataset(tmp_path / "ray")) == table_without_wall_time(read_dataset(tmp_path / "local"))
     assert verify(tmp_path / "ray") == []
-    m = json.loads((tmp_path / "ray" / "meta.json").read_text())
+    m = json.loads((tmp_path / "ray" / "_meta.json").read_text())
     assert m["config"] == s.to_dict() and len(m["shards"]) == 2
 
 
@@ -188,3 +191,130 @@ def test_failed_write_keeps_finished_shards_valid(tmp_path, monkeypatch):
     assert verify(tmp_path / "d") == []
     assert pq.read_table(tmp_path / "d" / shard_name(0)).equals(first)  # kept, not rewritten
     assert read_dataset(tmp_path / "d").num_rows == 5 * 2
+
+
+def _rewrite_shard(out, k, table):
+    """Replace shard ``k`` of dataset ``out`` by ``table`` and make the index's size and sha256 match
+    it (a tamper that the checksum alone cannot see)."""
+    import hashlib
+
+    path = out / shard_name(k)
+    pq.write_table(table, path)
+    meta = json.loads((out / "_meta.json").read_text())
+    data = path.read_bytes()
+    meta["shards"][str(k)].update(bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    (out / "_meta.json").write_text(json.dumps(meta))
+
+
+def test_shards_carry_their_config_hash_and_an_unindexed_own_shard_is_adopted(tmp_path):
+    s = spec(max_iter=5)
+    build(s, tmp_path, progress=False)
+    for k in range(3):
+        tag = json.loads(pq.read_schema(tmp_path / shard_name(k)).metadata[SHARD_METADATA_KEY])
+        assert tag == dict(config_sha256=config_hash(s), shard=k, format_version=2)
+    # the hash covers seed, n, shard size, sampler and solver
+    others = [spec(max_iter=5, seed=6), spec(max_iter=5, n=6), spec(max_iter=5, shard_size=3), spec(max_iter=6),
+              DatasetSpec(sampler=SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1031.0), box_e=(-30.0, 70.0),
+                                                heading=(-0.2, 0.2), T_range=(300.0, 300.0)),
+                          solver=s.solver, seed=5, n=5, shard_size=2)]
+    assert len({config_hash(x) for x in [s, *others]}) == 6
+    # index lost (killed between rename and index update, or deleted): own shards are adopted, not redone
+    mtimes = [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("shard-*"))]
+    (tmp_path / "_meta.json").unlink()
+    build(s, tmp_path, progress=False)
+    assert [p.stat().st_mtime_ns for p in sorted(tmp_path.glob("shard-*"))] == mtimes
+    assert verify(tmp_path) == []
+
+
+def test_foreign_shards_are_refused_and_verify_catches_tampered_rows(tmp_path):
+    """Build with seed 5, delete the index, rebuild with seed 6: the seed-5 shards are not adopted."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    build(spec(max_iter=5, seed=5), a, progress=False)
+    before = {p.name: p.read_bytes() for p in a.glob("shard-*")}
+    (a / "_meta.json").unlink()
+    with pytest.raises(ValueError, match="shards of another dataset.*shard-00000.parquet: foreign"):
+        build(spec(max_iter=5, seed=6), a, progress=False)
+    assert {p.name: p.read_bytes() for p in a.glob("shard-*")} == before  # nothing overwritten
+    assert not (a / "_meta.json").exists()  # and the folder was not claimed for seed 6
+    r = cli("dataset", "--n", "5", "--shard-size", "2", "--seed", "6", "--max-iter", "5", *PROBLEM_ARGS,
+            "--out", str(a), check=False)
+    assert r.returncode == 2 and "another dataset" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+    s6 = spec(max_iter=5, seed=6)
+    build(s6, b, progress=False)
+    assert verify(b) == []
+    good = {k: pq.read_table(b / shard_name(k)) for k in range(3)}
+    # 1. a shard of the seed-5 dataset slipped in, with the index's checksum made to match
+    _rewrite_shard(b, 1, pq.read_table(a / shard_name(1)))
+    problems = verify(b)
+    assert len(problems) == 1 and problems[0].startswith(shard_name(1)) and "another config" in problems[0]
+    r = cli("dataset", "--verify", str(b), check=False)
+    assert r.returncode == 1 and shard_name(1) in r.stdout and "another config" in r.stdout
+    _rewrite_shard(b, 1, good[1])
+    assert verify(b) == []
+    # 2. this config's tag kept, but the seed column rewritten
+    t = good[2]
+    _rewrite_shard(b, 2, t.set_column(t.schema.get_field_index("seed"), "seed", pa.array([5] * t.num_rows, pa.int64())))
+    assert [p for p in verify(b)] == [f"{shard_name(2)}: foreign rows: seed column holds [5], expected 6"]
+    _rewrite_shard(b, 2, good[2])
+    # 3. this config's tag kept, problem ids shifted out of the shard's range
+    t = good[0]
+    _rewrite_shard(b, 0, t.set_column(0, "problem_id", pa.array([i + 2 for i in t.column("problem_id").to_pylist()])))
+    (p,) = verify(b)
+    assert p.startswith(f"{shard_name(0)}: foreign rows: (problem_id, mode) should be problems 0..1")
+    # 4. two shards of this config swapped
+    _rewrite_shard(b, 0, good[1].slice(0, 4))
+    (p,) = verify(b)
+    assert p == f"{shard_name(0)}: foreign: it is shard 1 of this config, not shard 0"
+    _rewrite_shard(b, 0, good[0])
+    assert verify(b) == []
+
+
+def test_index_is_invisible_to_parquet_readers(tmp_path):
+    """``_meta.json`` is skipped by pyarrow (names starting with ``_``), so readers open the table."""
+    import pyarrow.dataset as pads
+
+    s = spec(max_iter=5)
+    build(s, tmp_path, progress=False)
+    assert (tmp_path / "_meta.json").exists() and not (tmp_path / "meta.json").exists()
+    ref = table_without_wall_time(read_dataset(tmp_path))
+    t = pads.dataset(tmp_path, format="parquet").to_table()
+    assert t.num_rows == 10 and t.column_names == list(COLUMNS)
+    assert sorted(zip(t.column("problem_id").to_pylist(), t.column("mode").to_pylist())) == \
+        sorted(zip(ref["problem_id"], ref["mode"]))
+    assert pq.read_table(tmp_path).num_rows == 10
+    pd = pytest.importorskip("pandas")
+    df = pd.read_parquet(tmp_path)
+    assert len(df) == 10 and list(df.columns) == list(COLUMNS)
+    assert sorted(df["problem_id"].tolist()) == sorted(ref["problem_id"])
+    # read_dataset refuses a dataset with a missing shard (a plain reader would silently read fewer rows)
+    (tmp_path / shard_name(1)).unlink()
+    with pytest.raises(ValueError, match="lacks 1 shard"):
+        read_dataset(tmp_path)
+
+
+def test_folder_of_the_old_layout_is_read_verified_and_migrated(tmp_path):
+    """A folder indexed by ``meta.json`` (format 1: shards without a config hash) still reads and verifies;
+    a rerun moves the index to ``_meta.json``."""
+    import hashlib
+
+    s = spec(max_iter=5)
+    build(s, tmp_path, progress=False)
+    meta = json.loads((tmp_path / "_meta.json").read_text())
+    for k in range(3):  # strip the hash as format 1 wrote them
+        path = tmp_path / shard_name(k)
+        pq.write_table(pq.read_table(path).replace_schema_metadata(None), path)
+        data = path.read_bytes()
+        meta["shards"][str(k)].update(bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    meta["format_version"] = 1
+    (tmp_path / "meta.json").write_text(json.dumps(meta))
+    (tmp_path / "_meta.json").unlink()
+    assert verify(tmp_path) == []
+    assert read_dataset(tmp_path).num_rows == 10
+    # unrecorded and without a hash: not trusted
+    (tmp_path / shard_name(2)).unlink()
+    build(s, tmp_path, progress=False)
+    assert (tmp_path / "_meta.json").exists() and not (tmp_path / "meta.json").exists()
+    assert verify(tmp_path) == []
+    assert SHARD_METADATA_KEY in pq.read_schema(tmp_path / shard_name(2)).metadata  # regenerated: hashed
+    assert SHARD_METADATA_KEY not in (pq.read_schema(tmp_path / shard_name(0)).metadata or {})  # kept

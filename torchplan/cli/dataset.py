@@ -11,7 +11,7 @@ __all__ = ["add_parser", "cmd_dataset"]
 
 def add_parser(sub) -> None:
     p = sub.add_parser("dataset", help="write a sharded warm-start dataset of solved problems (resumable)",
-                       description="Sample and solve N problems, written as Parquet shards plus meta.json; "
+                       description="Sample and solve N problems, written as Parquet shards plus _meta.json; "
                                    "rerun the same command to resume or repair; --verify DIR checks a dataset.")
     p.add_argument("--n", type=int, help="number of problems")
     p.add_argument("--seed", type=int, default=0)

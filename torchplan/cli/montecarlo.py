@@ -46,10 +46,10 @@ def cmd_montecarlo(args) -> int:
     except (ds.LockedError, ValueError) as exc:
         raise CLIError(str(exc)) from None
     wall = time.perf_counter() - t0
-    table = pa.concat_tables([pq.read_table(f) for f in ds.shard_paths(out / "shards", spec.n_shards)])
+    table = ds.read_dataset(out / "shards")
     atomic_write(out / "results.parquet", lambda tmp: pq.write_table(table, tmp))
     summary = summarize(table)
-    meta = json.loads((out / "shards" / "meta.json").read_text())
+    meta = ds.read_meta(out / "shards")
     solve_time = sum(s["wall_time"] for s in meta["shards"].values())
     config = dict(spec.to_dict(), executor=args.executor, wall_time_this_run=wall, solve_time_all_shards=solve_time)
     atomic_write_text(out / "summary.json", json.dumps(dict(config=config, modes=summary), indent=1))

@@ -40,12 +40,12 @@ def _read_tables(paths):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ..studies.dataset import read_dataset
+    from ..studies.dataset import meta_path, read_dataset
 
     tables = []
     for p in paths:
         p = Path(p)
-        if p.is_dir() and (p / "meta.json").exists():
+        if p.is_dir() and meta_path(p) is not None:
             tables.append(read_dataset(p))
         elif p.is_dir() and (p / "results.parquet").exists():
             tables.append(pq.read_table(p / "results.parquet"))

@@ -2,21 +2,38 @@
 
 ``torchplan dataset --n N --seed S --shard-size K --out DIR`` writes
 ``DIR/shard-00000.parquet``, ``shard-00001.parquet``, ... (the columns of the
-results table, :data:`torchplan.ship.batch.COLUMNS`) and ``DIR/meta.json``.
+results table, :data:`torchplan.ship.batch.COLUMNS`) and the index
+``DIR/_meta.json``.  Parquet readers skip names that start with ``_`` or ``.``,
+so ``pandas.read_parquet(DIR)`` and ``pyarrow.dataset.dataset(DIR)`` open the
+whole table; :func:`read_dataset` does too and checks that no shard is missing.
+Folders written before the index was renamed (``DIR/meta.json``) are still read.
 
 - Shard ``k`` holds problems ``k K ... min(N, (k+1) K) - 1`` and is a pure
   function of ``(config, k)`` (``batch_wall_time`` aside), see
   :mod:`torchplan.studies.sampling`.
+- Each shard carries, in its Parquet key-value metadata (key
+  ``torchplan.dataset``), its index ``k`` and the sha256 of its config
+  (:func:`config_hash`: sampler, solver, seed, ``n``, shard size, format
+  version), so a shard of another dataset is recognised even without the index.
 - Each shard is written to a temporary file (``.shard-0000k.parquet.*.tmp``) and renamed atomically;
-  ``meta.json`` (also written by temp + rename) then records its row count,
+  ``_meta.json`` (also written by temp + rename) then records its row count,
   byte size and sha256.  A rerun skips complete shards, so an interrupted run
   (Ctrl-C, ``kill -9``) resumes where it stopped and loses nothing finished.
+  A shard on disk that the index does not record (killed between the rename and
+  the index update, or the index was deleted) is adopted only if its config
+  hash, shard index, ``problem_id``/``mode`` rows and ``seed`` column are those
+  this config writes; a shard written for another config stops the run (it is
+  not overwritten: remove it or use another directory).
 - ``DIR/.lock`` is held with ``flock`` while a process writes: a second process
   refuses with a clear message; the kernel drops the lock when its holder
-  dies, so a killed run never leaves a stale lock.
+  dies, so a killed run never leaves a stale lock.  (``filelock`` is not used:
+  its behaviour differs between releases -- 4.x falls back to a marker-file lock
+  where ``flock`` is missing, whose owner must be judged stale -- and this
+  guarantee is the one resuming rests on.)
 - ``torchplan dataset --verify DIR`` checks every shard (present, readable,
-  row count, schema, checksum) and exits 1 listing missing or corrupt ones;
-  a rerun of the writing command regenerates exactly those.
+  schema, row count, checksum, config hash, shard index, ``problem_id``/``mode``
+  rows, ``seed``) and exits 1 listing missing, corrupt or foreign ones; a rerun
+  of the writing command regenerates the missing and corrupt ones.
 
 Executors: ``local`` (shards one after another in this process) or ``ray``
 (one Ray task per shard, ``num_gpus=1`` when the device is CUDA; the driver
@@ -42,9 +59,13 @@ from ..ship.batch import SolveConfig, solve_batch, table_schema
 from .sampling import SamplerConfig, problem_ids_of_shard, sample_problems
 
 __all__ = ["DatasetSpec", "build", "verify", "shard_paths", "shard_name", "DatasetLock", "LockedError",
-           "read_dataset", "solve_shard"]
+           "read_dataset", "read_meta", "meta_path", "solve_shard", "config_hash", "META_NAME"]
 
-FORMAT_VERSION = 1
+#: 2: index ``_meta.json`` (was ``meta.json``), config hash in each shard's Parquet metadata.
+FORMAT_VERSION = 2
+META_NAME = "_meta.json"
+LEGACY_META_NAME = "meta.json"
+SHARD_METADATA_KEY = b"torchplan.dataset"
 
 
 @dataclass(frozen=True)
@@ -82,6 +103,12 @@ class DatasetSpec:
                    seed=d["seed"], n=d["n"], shard_size=d["shard_size"])
 
 
+def config_hash(spec: DatasetSpec) -> str:
+    """sha256 of the canonical JSON of ``spec`` (sampler, solver, seed, n, shard size) and the format version."""
+    doc = dict(format_version=FORMAT_VERSION, config=spec.to_dict())
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
 def shard_name(k: int) -> str:
     return f"shard-{k:05d}.parquet"
 
@@ -98,10 +125,14 @@ def _sha256(path) -> str:
     return h.hexdigest()
 
 
-def _table_bytes(table) -> bytes:
+def _table_bytes(table, tag: dict | None = None) -> bytes:
+    """Parquet bytes of ``table``; ``tag`` goes into the schema metadata under :data:`SHARD_METADATA_KEY`."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    if tag is not None:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                               SHARD_METADATA_KEY: json.dumps(tag, sort_keys=True).encode()})
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink)
     return sink.getvalue().to_pybytes()
@@ -186,36 +217,88 @@ def _new_meta(spec: DatasetSpec) -> dict:
                 columns=_schema_json(), shards={})
 
 
+def meta_path(out) -> Path | None:
+    """The index file of dataset ``out``: ``_meta.json``, or a legacy ``meta.json``; None if neither exists."""
+    for name in (META_NAME, LEGACY_META_NAME):
+        p = Path(out) / name
+        if p.exists():
+            return p
+    return None
+
+
 def read_meta(out) -> dict | None:
-    p = Path(out) / "meta.json"
-    if not p.exists():
+    """The index of dataset ``out`` (``_meta.json``, or ``meta.json`` of older folders); None if absent."""
+    p = meta_path(out)
+    if p is None:
         return None
     try:
         return json.loads(p.read_text())
     except (OSError, ValueError) as exc:
-        raise ValueError(f"out: {p} is unreadable ({exc}); remove it to start over") from None
+        raise ValueError(f"out: {p} is unreadable ({exc}); remove it (finished shards are kept if they "
+                         "belong to the config you rerun with)") from None
 
 
-def _check_shard(path, expected_rows: int, record: dict | None) -> str | None:
-    """``None`` if the shard file is complete, else what is wrong with it."""
+def _write_meta(out: Path, meta: dict) -> None:
+    atomic_write_text(out / META_NAME, json.dumps(meta, indent=1))
+    legacy = out / LEGACY_META_NAME
+    if legacy.exists():  # an older folder, now indexed by _meta.json: drop the name pyarrow trips over
+        legacy.unlink()
+
+
+class ForeignShardError(ValueError):
+    """A shard in the directory was written for another config."""
+
+
+def _shard_tag(spec: DatasetSpec, k: int) -> dict:
+    return dict(config_sha256=config_hash(spec), shard=k, format_version=FORMAT_VERSION)
+
+
+def _check_shard(path, spec: DatasetSpec, k: int, record: dict | None, *, legacy: bool = False) -> str | None:
+    """``None`` if shard ``k`` of ``spec`` at ``path`` is complete and this config's, else what is wrong.
+
+    ``legacy``: the index is of format 1 (no config hash in its shards); the rows are still checked.
+    A message that starts with ``"foreign"`` means the file is a readable shard of another config.
+    """
     import pyarrow.parquet as pq
-
 
     if not path.exists():
         return "missing"
     if record is not None:
         if path.stat().st_size != record.get("bytes"):
-            return f"size {path.stat().st_size} != {record.get('bytes')} bytes in meta.json"
+            return f"size {path.stat().st_size} != {record.get('bytes')} bytes in the index"
         if _sha256(path) != record.get("sha256"):
-            return "sha256 does not match meta.json"
+            return "sha256 does not match the index"
     try:
         t = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001  (any pyarrow error means unreadable)
         return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
     if not t.schema.equals(table_schema()):
         return "schema differs from the expected columns"
-    if t.num_rows != expected_rows:
-        return f"{t.num_rows} rows, expected {expected_rows}"
+    raw = (t.schema.metadata or {}).get(SHARD_METADATA_KEY)
+    if raw is None:
+        if not (legacy and record is not None):
+            return "no torchplan config hash in its Parquet metadata (not written by this config)"
+    else:
+        try:
+            tag = json.loads(raw)
+        except ValueError:
+            return "unreadable torchplan metadata"
+        if tag.get("config_sha256") != config_hash(spec):
+            return "foreign: written for another config (config hash differs)"
+        if tag.get("shard") != k:
+            return f"foreign: it is shard {tag.get('shard')} of this config, not shard {k}"
+    if t.num_rows != spec.rows_of_shard(k):
+        return f"{t.num_rows} rows, expected {spec.rows_of_shard(k)}"
+    ids = problem_ids_of_shard(k, spec.shard_size, spec.n).tolist()
+    want = sorted((i, m) for i in ids for m in spec.solver.modes)
+    got = sorted(zip(t.column("problem_id").to_pylist(), t.column("mode").to_pylist()))
+    if got != want:
+        bad = sorted(set(got) ^ set(want))[:3]
+        return (f"foreign rows: (problem_id, mode) should be problems {ids[0]}..{ids[-1]} in modes "
+                f"{list(spec.solver.modes)}, differs at {bad}")
+    seeds = set(t.column("seed").to_pylist())
+    if seeds != {spec.seed}:
+        return f"foreign rows: seed column holds {sorted(seeds)[:3]}, expected {spec.seed}"
     return None
 
 
@@ -227,7 +310,7 @@ def _shard_job(spec_dict: dict, k: int, threads: int | None, progress: bool = Fa
     table = solve_shard(spec.sampler, spec.solver, seed=spec.seed, n=spec.n, shard_size=spec.shard_size,
                         shard_index=k, threads=threads, progress=progress)
     conv = sum(1 for s in table.column("status").to_pylist() if s == "converged")
-    return _table_bytes(table), conv, time.perf_counter() - t0
+    return _table_bytes(table, _shard_tag(spec, k)), conv, time.perf_counter() - t0
 
 
 def _run_local(spec, todo, threads, deliver, progress):
@@ -277,11 +360,13 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
                              "use a new directory or the same options")
         if meta is None:
             meta = _new_meta(spec)
-            atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
-        todo, n_done, conv_done = [], 0, 0
+        legacy = meta.get("format_version", 1) < 2
+        todo, n_done, conv_done, foreign = [], 0, 0, []
         for k, path in enumerate(shard_paths(out, spec.n_shards)):
             rec = meta["shards"].get(str(k))
-            problem = _check_shard(path, spec.rows_of_shard(k), rec)
+            problem = _check_shard(path, spec, k, rec, legacy=legacy)
+            if problem is not None and problem.startswith("foreign"):
+                foreign.append(f"{path.name}: {problem}")
             if problem is None and rec is None:  # renamed but killed before meta was updated: adopt it
                 rec = dict(rows=spec.rows_of_shard(k), bytes=path.stat().st_size, sha256=_sha256(path),
                            wall_time=float("nan"), converged=None)
@@ -292,7 +377,11 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
             else:
                 meta["shards"].pop(str(k), None)
                 todo.append(k)
-        atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
+        if foreign:
+            raise ForeignShardError(f"out: {out} holds shards of another dataset ({'; '.join(foreign[:3])}"
+                                    f"{'; ...' if len(foreign) > 3 else ''}); use a new directory, or delete "
+                                    "those shards to have them regenerated")
+        _write_meta(out, meta)
         bar = None
         if progress and todo:
             from tqdm.auto import tqdm
@@ -307,7 +396,7 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
             atomic_write_bytes(path, data)
             meta["shards"][str(k)] = dict(rows=spec.rows_of_shard(k), bytes=len(data),
                                           sha256=hashlib.sha256(data).hexdigest(), wall_time=wall, converged=conv)
-            atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
+            _write_meta(out, meta)
             state["conv"] += conv
             if bar is not None:
                 bar.update(spec.rows_of_shard(k) // len(spec.solver.modes))
@@ -324,7 +413,7 @@ def build(spec: DatasetSpec, out, *, executor: str = "local", address: str | Non
             if bar is not None:
                 bar.close()
         meta["completed"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        atomic_write_text(out / "meta.json", json.dumps(meta, indent=1))
+        _write_meta(out, meta)
         return meta
 
 
@@ -333,27 +422,39 @@ def verify(out) -> list[str]:
     out = Path(out)
     meta = read_meta(out)
     if meta is None:
-        return [f"{out}/meta.json: missing (not a dataset directory)"]
+        return [f"{out}/{META_NAME}: missing (not a dataset directory)"]
     spec = DatasetSpec.from_dict(meta["config"])
+    legacy = meta.get("format_version", 1) < 2
     problems = []
+    name = meta_path(out).name
     if meta.get("columns") != _schema_json():
-        problems.append("meta.json: column schema differs from this torchplan's")
+        problems.append(f"{name}: column schema differs from this torchplan's")
     for k, path in enumerate(shard_paths(out, spec.n_shards)):
         rec = meta["shards"].get(str(k))
-        what = _check_shard(path, spec.rows_of_shard(k), rec)
+        what = _check_shard(path, spec, k, rec, legacy=legacy)
         if what is None and rec is None:
-            what = "not recorded in meta.json (no checksum)"
+            what = f"not recorded in {name} (no checksum)"
         if what is not None:
             problems.append(f"{path.name}: {what}")
     return problems
 
 
 def read_dataset(out):
-    """All shards of dataset ``out`` as one ``pyarrow.Table`` (raises if any shard is missing)."""
+    """All shards of dataset ``out`` as one ``pyarrow.Table``, in shard order.
+
+    Raises ``ValueError`` if ``out`` has no index or a shard is missing (``pandas.read_parquet(out)``
+    reads whatever shards are there; this function makes sure none is missing).  Run :func:`verify`
+    (``torchplan dataset --verify``) to check checksums and that every row is this dataset's.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     meta = read_meta(out)
     if meta is None:
-        raise ValueError(f"data: {out} has no meta.json; build it with `torchplan dataset --out {out} ...`")
-    return pa.concat_tables([pq.read_table(p) for p in shard_paths(out, meta["n_shards"])])
+        raise ValueError(f"data: {out} has no {META_NAME}; build it with `torchplan dataset --out {out} ...`")
+    paths = shard_paths(out, meta["n_shards"])
+    missing = [p.name for p in paths if not p.exists()]
+    if missing:
+        raise ValueError(f"data: {out} lacks {len(missing)} shard(s) ({', '.join(missing[:3])}); rerun the "
+                         "writing command to complete it")
+    return pa.concat_tables([pq.read_table(p).replace_schema_metadata(None) for p in paths])
