@@ -108,6 +108,30 @@ def test_wilson_interval_against_scipy_and_closed_forms():
         assert lo == pytest.approx(ci.low, abs=1e-9) and hi == pytest.approx(ci.high, abs=1e-9)
     z2 = 1.959963984540054 ** 2
     assert wilson_interval(0, 4)[1] == pytest.approx(z2 / (4 + z2), rel=1e-12)
+    assert math.isnan(wilson_interval(0, 0)[0])
+
+
+def test_wilson_fallback_without_scipy_matches_closed_forms(monkeypatch):
+    """Without scipy the closed form is used: n = 1, k = 1 gives [1 / (1 + z^2), 1]; 99 % widens it."""
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_scipy(name, *a, **kw):
+        if name.startswith("scipy"):
+            raise ImportError("no scipy")
+        return real_import(name, *a, **kw)
+
+    with_scipy = wilson_interval(37, 50)
+    monkeypatch.setattr(builtins, "__import__", no_scipy)
+    z2 = 1.959963984540054 ** 2
+    lo, hi = wilson_interval(1, 1)
+    assert lo == pytest.approx(1 / (1 + z2), rel=1e-12) and hi == 1.0
+    assert wilson_interval(37, 50) == pytest.approx(with_scipy, abs=1e-12)
+    lo99, hi99 = wilson_interval(37, 50, confidence=0.99)
+    assert lo99 < with_scipy[0] and hi99 > with_scipy[1]
+    with pytest.raises(ValueError, match="confidence"):
+        wilson_interval(1, 2, confidence=1.0)
 
 
 def test_summarize_counts_statuses_separately():

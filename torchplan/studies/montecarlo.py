@@ -27,10 +27,28 @@ STATUSES = ("converged", "max_iter", "diverged", "singular")
 
 
 # ----------------------------------------------------------------------------- statistics
-def wilson_interval(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """95 % Wilson score interval of a binomial proportion ``k / n`` (``(nan, nan)`` if ``n = 0``)."""
+def wilson_interval(k: int, n: int, *, confidence: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n`` (``(nan, nan)`` if ``n = 0``).
+
+    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")`` where scipy is installed, else
+    the closed form ``(p + z^2/2n -+ z sqrt(p (1 - p)/n + z^2/4n^2)) / (1 + z^2/n)``.
+    """
+    if not (0.0 < confidence < 1.0):
+        raise ValueError(f"confidence: must be in (0, 1), got {confidence}")
     if n == 0:
         return (float("nan"), float("nan"))
+    try:
+        from scipy.stats import binomtest
+    except ImportError:
+        return _wilson_closed_form(k, n, confidence)
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def _wilson_closed_form(k: int, n: int, confidence: float) -> tuple[float, float]:
+    from statistics import NormalDist
+
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
     p = k / n
     den = 1.0 + z * z / n
     mid = (p + z * z / (2 * n)) / den
