@@ -1,59 +1,120 @@
-"""Property-based tests (hypothesis): every input either raises a ValueError naming the
-argument, or gives a result in which every sample has a final status and no sample
-marked converged has a non-finite lam or an error above the tolerance."""
+"""Property-based tests (hypothesis): valid planner inputs give a result in which every sample
+has a final status and no sample marked converged has a non-finite lam or an error above the
+tolerance; an input with one spoilt argument raises a ValueError naming that argument."""
 import math
 
 import pytest
 import torch
 import torchplan as tp
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from torchplan.result import Status
 
 BASIS = tp.FourierBasis(2, 1, omega=2 * math.pi)
 INTEG = tp.Integrator(step_size=0.1)
-ARG_NAMES = ("x0", "lam0", "target", "gains", "T", "tol", "max_iter", "dtype", "batch size", "tasks")
 
+# ----------------------------------------------------------------------------- planner inputs
+# Valid and invalid inputs are generated separately: a strategy that mixes them sends almost every
+# example into the first ValueError, so the planner itself is hardly ever reached.  hypothesis.event
+# labels what each example reached; run ``pytest --hypothesis-show-statistics`` to see the counts.
+finite = st.floats(min_value=-5, max_value=5, allow_nan=False, allow_infinity=False)
+N_TASKS = st.integers(min_value=1, max_value=2)
+
+
+@st.composite
+def valid_problems(draw):
+    """Planner inputs that must pass validation: one batch size B, each per-sample argument ``(k,)``
+    (broadcast) or ``(B, k)``, finite numbers, T > 0, tol > 0, max_iter >= 0, gains >= 0."""
+    B = draw(st.integers(min_value=1, max_value=4))
+    dtype = draw(st.sampled_from([torch.float64, torch.float32, None]))  # None: nested lists
+
+    def arg(width):
+        row = st.lists(finite, min_size=width, max_size=width)
+        v = draw(st.one_of(row, st.lists(row, min_size=B, max_size=B)))
+        return v if dtype is None else torch.tensor(v, dtype=dtype)
+
+    n_tasks = draw(N_TASKS)
+    return dict(x0=arg(3), lam0=arg(6), target=arg(3), n_tasks=n_tasks,
+                gains=tuple(draw(st.lists(st.floats(min_value=0, max_value=1), min_size=n_tasks, max_size=n_tasks))),
+                T=draw(st.sampled_from([1.0, 0.5, 0.25])), tol=draw(st.sampled_from([1e-6, 1e-2, 0.5])),
+                max_iter=draw(st.integers(min_value=0, max_value=4)))
+
+
+def run_plan(p, callback=None):
+    tasks = [tp.EndpointTask(p["target"]), tp.ControlEnergyTask([1.0, 1.0])][: p["n_tasks"]]
+    return tp.plan(tp.Unicycle(), BASIS, tasks, p["x0"], p["lam0"], p["T"], gains=p["gains"], tol=p["tol"],
+                   max_iter=p["max_iter"], integrator=INTEG, callback=callback)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(p=valid_problems())
+def test_valid_inputs_reach_the_planner_and_end_with_a_status(p):
+    """Every valid example is planned (a ValueError here fails the test): every sample ends with a
+    final status, no sample marked converged has a non-finite lam or an error above tol."""
+    seen = []
+    res = run_plan(p, callback=lambda state: seen.append(state.iteration))
+    event("reached the planner loop" if seen else "validated, no iteration")
+    assert seen and seen[0] == 0 and len(seen) <= p["max_iter"] + 1
+    assert (res.status != int(Status.RUNNING)).all()
+    for label in set(res.status_labels()):
+        event(f"status {label}")
+    conv = res.converged
+    assert torch.isfinite(res.lam[conv]).all()
+    assert (res.error_norm[conv] <= p["tol"]).all()
+    assert res.lam.shape[0] == res.status.shape[0] == len(res)
+    assert (res.iterations <= p["max_iter"]).all()
+
+
+def _wrong_width(v):
+    return [row[:-1] for row in v] if isinstance(v[0], list) else v + [0.0]
+
+
+# (mutation, the argument its ValueError must name first)
+MUTATIONS = {
+    "x0 width": (lambda p: dict(p, x0=_wrong_width(p["x0"])), "x0"),
+    "lam0 width": (lambda p: dict(p, lam0=_wrong_width(p["lam0"])), "lam0"),
+    "target width": (lambda p: dict(p, target=_wrong_width(p["target"])), "target"),
+    "x0 nan": (lambda p: dict(p, x0=[float("nan")] + p["x0"][1:] if not isinstance(p["x0"][0], list)
+                               else [[float("nan")] + p["x0"][0][1:]] + p["x0"][1:]), "x0"),
+    "lam0 inf": (lambda p: dict(p, lam0=[float("inf")] + p["lam0"][1:] if not isinstance(p["lam0"][0], list)
+                                 else [[float("inf")] + p["lam0"][0][1:]] + p["lam0"][1:]), "lam0"),
+    "batch size": (lambda p: dict(p, x0=[[0.0, 0.0, 0.0]] * 2, lam0=[[0.1] * 6] * 3), "batch size"),
+    "T zero": (lambda p: dict(p, T=0.0), "T"),
+    "T negative": (lambda p: dict(p, T=-1.0), "T"),
+    "T nan": (lambda p: dict(p, T=float("nan")), "T"),
+    "tol negative": (lambda p: dict(p, tol=-1.0), "tol"),
+    "max_iter negative": (lambda p: dict(p, max_iter=-1), "max_iter"),
+    "gain negative": (lambda p: dict(p, gains=(-0.5,) + p["gains"][1:]), "gains"),
+    "gains count": (lambda p: dict(p, gains=p["gains"] + (0.1,)), "gains"),
+    "dtype mix": (lambda p: dict(p, x0=torch.tensor(p["x0"], dtype=torch.float32),
+                                 lam0=torch.tensor(p["lam0"], dtype=torch.float64)), "dtype"),
+}
+
+
+@st.composite
+def list_problems(draw):
+    p = draw(valid_problems())
+    return {k: (v.tolist() if isinstance(v, torch.Tensor) else v) for k, v in p.items()}
+
+
+@pytest.mark.parametrize("which", sorted(MUTATIONS))
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(p=list_problems())
+def test_one_invalid_argument_raises_a_value_error_naming_it(p, which):
+    """A valid problem with exactly one argument spoilt: a ValueError whose message starts with that
+    argument's name (the project's rule: name the argument, the sample and the fix)."""
+    mutate, name = MUTATIONS[which]
+    event(f"invalid {which}")
+    with pytest.raises(ValueError) as info:
+        run_plan(mutate(p))
+    assert str(info.value).startswith(name), (which, str(info.value))
+
+
+# ----------------------------------------------------------------------------- problem files
 floats = st.one_of(
     st.floats(min_value=-5, max_value=5, allow_nan=False),
     st.sampled_from([0.0, 1e-300, 1e150, -1e150, float("nan"), float("inf"), -float("inf")]),
 )
-
-
-def arrays(width):
-    """(k,) or (B, k) nested lists, with occasional wrong widths."""
-    w = st.one_of(st.just(width), st.integers(min_value=1, max_value=width + 1))
-    return w.flatmap(lambda k: st.one_of(
-        st.lists(floats, min_size=k, max_size=k),
-        st.integers(min_value=1, max_value=4).flatmap(
-            lambda B: st.lists(st.lists(floats, min_size=k, max_size=k), min_size=B, max_size=B)),
-    ))
-
-
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(x0=arrays(3), lam0=arrays(6), target=arrays(3),
-       gains=st.lists(st.floats(min_value=-1, max_value=2, allow_nan=False), min_size=1, max_size=3),
-       T=st.sampled_from([1.0, 0.5, 0.0, -1.0, float("nan")]),
-       tol=st.sampled_from([1e-6, 1e-2, 0.0, -1.0]),
-       max_iter=st.integers(min_value=-1, max_value=4),
-       dtype=st.sampled_from([torch.float64, torch.float32, None]))
-def test_planner_inputs(x0, lam0, target, gains, T, tol, max_iter, dtype):
-    if dtype is not None:  # tensors (possibly mixed dtypes via target as list) instead of lists
-        x0 = torch.tensor(x0, dtype=dtype)
-        lam0 = torch.tensor(lam0, dtype=torch.float64 if dtype == torch.float32 and len(gains) == 2 else dtype)
-    tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])][: max(1, min(2, len(gains)))]
-    try:
-        res = tp.plan(tp.Unicycle(), BASIS, tasks, x0, lam0, T, gains=tuple(gains), tol=tol, max_iter=max_iter,
-                      integrator=INTEG)
-    except ValueError as exc:
-        msg = str(exc)
-        assert any(msg.startswith(name) for name in ARG_NAMES), msg
-        return
-    assert (res.status != int(Status.RUNNING)).all()
-    conv = res.converged
-    assert torch.isfinite(res.lam[conv]).all()
-    assert (res.error_norm[conv] <= tol).all()
-    assert res.lam.shape[0] == res.status.shape[0] == len(res)
 
 
 @settings(max_examples=40, deadline=None)
