@@ -136,11 +136,35 @@ def test_problem_files_either_parse_or_name_the_line(tmp_path_factory, lines):
     try:
         probs = read_problems(str(path), defaults)
     except CLIError as exc:
+        event("rejected, naming the line" if "line " in str(exc) else "rejected: no problems")
         assert "line " in str(exc) or "no problems" in str(exc)
         return
+    event("parsed")
     for p in probs:
         assert len(p["target"]) == 3 and len(p["x0"]) == 6 and p["T"] > 0
         assert all(math.isfinite(v) for v in p["target"] + p["x0"])
+
+
+@settings(max_examples=30, deadline=None)
+@given(lines=st.lists(st.fixed_dictionaries({}, optional={
+    "target": st.lists(finite, min_size=3, max_size=3),
+    "T": st.floats(min_value=1e-3, max_value=1e4),
+    "x0": st.lists(finite, min_size=6, max_size=6)}), min_size=1, max_size=4))
+def test_valid_problem_files_parse_to_what_they_say(tmp_path_factory, lines):
+    """Valid lines (generated apart from the malformed ones above, so every example reaches the
+    parsed branch): one problem per line, given keys as written, the others from the defaults."""
+    import json
+
+    from torchplan.cli.solve import read_problems
+
+    path = tmp_path_factory.mktemp("p") / "p.jsonl"
+    path.write_text("\n".join(json.dumps(x) for x in lines) + "\n")
+    defaults = dict(x0=[0, 0, 0, 2.0, 0, 0], target=[1.0, 2.0, 3.0], T=10.0, lam0=[1.0] * 5)
+    probs = read_problems(str(path), defaults)
+    event(f"{len(probs)} problem(s)")
+    assert len(probs) == len(lines)
+    for p, line in zip(probs, lines):
+        assert p == dict(defaults, **{k: (float(v) if k == "T" else [float(a) for a in v]) for k, v in line.items()})
 
 
 @pytest.mark.parametrize("T", [30.0])
