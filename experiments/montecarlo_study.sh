@@ -9,16 +9,13 @@ mkdir -p "$OUT"
 
 # 1. 1,000-problem Monte Carlo study, both modes in one batch per 500 problems (B = 1000).
 python -m torchplan montecarlo --n 1000 --seed 2026 --batch-size 500 --mode both --variant paper \
-    --dt 5 --max-iter 500 --out "$OUT/mc1000"
+    --dt 5 --max-iter 500 --compile --out "$OUT/mc1000"
+# committed as experiments/results/montecarlo_1000_results.parquet (+ summary and figures in docs/figures/montecarlo/)
+python experiments/montecarlo_report.py "$OUT/mc1000/results.parquet"   # -> experiments/results/montecarlo_1000.json
 
-# 2. Dataset throughput, local vs Ray (short problems: T = 300 s near the free-run end point).
-SHORT="--T 300 --r-min 0 --r-max 2000 --box-n 950 1030 --box-e -30 70 --heading -0.2 0.2 --dt 5 --tol 2 --max-iter 40"
-python -m torchplan dataset --n 32 --seed 7 --shard-size 8 $SHORT --out "$OUT/ds_local"
-python -m torchplan dataset --n 32 --seed 7 --shard-size 8 $SHORT --executor ray --out "$OUT/ds_ray"
-python -m torchplan dataset --verify "$OUT/ds_local"
-python -m torchplan dataset --verify "$OUT/ds_ray"
-python -m torchplan dataset --n 128 --seed 7 --shard-size 16 $SHORT --out "$OUT/ds128_local"
-python -m torchplan dataset --n 128 --seed 7 --shard-size 16 $SHORT --executor ray --out "$OUT/ds128_ray"
+# 2. Dataset throughput, local vs Ray (short problems: T = 300 s near the free-run end point),
+#    both checked with --verify and compared -> experiments/results/dataset_throughput.json
+python experiments/dataset_throughput.py --sizes 32:8 128:16 --out "$OUT/throughput"
 
 # 3. Learned warm start: train on the study's converged task-priority solutions,
 #    evaluate on 64 held-out problems (another seed) against the paper's lam0.
