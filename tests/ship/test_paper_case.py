@@ -1,4 +1,4 @@
-"""The paper's experiment (DESIGN.md §2): convergence, energy, thrust, and an independent scipy check.
+"""The paper's experiment (docs/paper_reproduction.md): convergence, energy, thrust, and an independent scipy check.
 
 Both modes of one variant are solved in one batch (per-sample gains; gamma_2 = 0
 is exactly the single-task algorithm, see test_planner).  The solves use the
