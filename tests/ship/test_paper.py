@@ -17,7 +17,7 @@ import pytest
 import torch
 from torchplan.ship.paper import ALGORITHMS, EXTRA_FIGURES, FIGURES, run_paper
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # tests/ship/ -> root
 FAST = ["--dt", "15", "--tol", "200", "--max-iter", "100"]
 KEYS_EXACT = ("iterations", "status")
 KEYS_CLOSE = ("error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound")
@@ -64,7 +64,8 @@ def test_every_file_is_written_with_the_expected_png_size(fast_run):
         assert path.stat().st_size > 10_000, f"{name} is (almost) empty"
         assert png_size(path) == (700, 500), name
     assert (out / "results.md").is_file() and (out / "results.json").is_file()
-    assert not [p.name for p in out.iterdir() if p.name.startswith(".tmp-")]  # no leftovers of atomic writes
+    # no leftovers of atomic writes (torchplan.atomic names its temporary files ".<name>.<random>.tmp")
+    assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
     assert "wrote" in stdout
 
 

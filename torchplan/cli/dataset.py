@@ -12,7 +12,7 @@ __all__ = ["add_parser", "cmd_dataset"]
 
 def add_parser(sub) -> None:
     p = sub.add_parser("dataset", help="write a sharded warm-start dataset of solved problems (resumable)",
-                       description="Sample and solve N problems, written as Parquet shards plus an index; "
+                       description="Sample and solve N problems, written as Parquet shards plus an index (_meta.json); "
                                    "rerun the same command to resume or repair; --verify DIR checks a dataset "
                                    "(exit 1 if a shard is bad).  Warns about shards in which nothing converged.")
     p.add_argument("--n", type=int, help="number of problems")

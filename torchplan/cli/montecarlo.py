@@ -39,7 +39,6 @@ def cmd_montecarlo(args) -> int:
         raise CLIError(f"--threads: must be >= 1, got {args.threads}")
     sampler, solver = configs_from_args(args)
 
-    import pyarrow as pa
     import pyarrow.parquet as pq
 
     from ..atomic import atomic_write, atomic_write_text
@@ -67,7 +66,7 @@ def cmd_montecarlo(args) -> int:
     if not solved:
         logger.info(f"nothing to solve: all {spec.n_shards} batches in {out / 'shards'} were already complete; "
                     "rewriting the summary")
-    table = pa.concat_tables([pq.read_table(f) for f in ds.shard_paths(out / "shards", spec.n_shards)])
+    table = ds.read_dataset(out / "shards")
     atomic_write(out / "results.parquet", lambda tmp: pq.write_table(table, tmp))
     summary = summarize(table)
     for mode, s in summary.items():

@@ -49,12 +49,12 @@ def _read_tables(paths):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from ..studies.dataset import read_dataset, read_meta
+    from ..studies.dataset import meta_path, read_dataset
 
     tables = []
     for p in paths:
         p = Path(p)
-        if p.is_dir() and read_meta(p) is not None:
+        if p.is_dir() and meta_path(p) is not None:
             tables.append(read_dataset(p))
         elif p.is_dir() and (p / "results.parquet").exists():
             tables.append(pq.read_table(p / "results.parquet"))
