@@ -18,8 +18,9 @@ _EXPORTS = {
     **dict.fromkeys(("EndpointEval", "endpoint_jacobian", "endpoint_map"), "jacobian"),
     **dict.fromkeys(("pinv", "projector"), "linalg"),
     **dict.fromkeys(("ControlMetrics", "control_metrics"), "metrics"),
-    **dict.fromkeys(("PlannerSettings", "plan", "priority_update"), "planner"),
+    **dict.fromkeys(("IterationState", "PlannerSettings", "plan", "priority_update"), "planner"),
     **dict.fromkeys(("PAPER", "ShipProblem", "paper_problem"), "ship.problem"),
+    **dict.fromkeys(("ProblemSet", "SolveConfig", "solve_batch"), "ship.batch"),
     **dict.fromkeys(("PlanHistory", "PlanResult", "Status"), "result"),
     **dict.fromkeys(("Integrator", "Trajectory", "rollout"), "integrate"),
     **dict.fromkeys(("AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft",
@@ -27,6 +28,8 @@ _EXPORTS = {
     **dict.fromkeys(("ControlBoundTask", "ControlEnergyTask", "EndpointTask", "FunctionTask", "ObstacleTask", "Task",
                      "TaskContext", "TaskEval"), "tasks"),
 }
+#: public submodules reachable as attributes
+_MODULES = {"plotting": "ship.plotting"}
 
 __all__ = [
     "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft", "HovercraftParameters",
@@ -36,13 +39,18 @@ __all__ = [
     "pinv", "projector",
     "Task", "TaskContext", "TaskEval", "EndpointTask", "ControlEnergyTask", "FunctionTask",
     "ControlBoundTask", "ObstacleTask",
-    "PlannerSettings", "plan", "priority_update",
+    "IterationState", "PlannerSettings", "plan", "priority_update",
     "PlanResult", "PlanHistory", "Status",
     "ControlMetrics", "control_metrics", "PAPER", "ShipProblem", "paper_problem",
+    "ProblemSet", "SolveConfig", "solve_batch", "plotting",
 ]
 
 
 def __getattr__(name: str):
+    if name in _MODULES:
+        value = importlib.import_module(f"{__name__}.{_MODULES[name]}")
+        globals()[name] = value
+        return value
     module = _EXPORTS.get(name)
     if module is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
