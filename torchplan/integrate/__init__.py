@@ -9,11 +9,14 @@ one module registered in :mod:`torchplan.integrate.registry`:
 * :mod:`~torchplan.integrate.fused` -- ``"fused"``, torchdiffeq's RK4 written
   out eagerly (end points, any system);
 * :mod:`~torchplan.integrate.compiled` -- ``"compiled"``, the fused step
-  through ``torch.compile``.
+  through ``torch.compile``;
+* :mod:`~torchplan.integrate.kernel` -- ``"kernel"``, a C++ (CPU) or Triton
+  (CUDA) kernel generated from the system's symbolic trace that runs the
+  whole fixed-step rollout in one call (the first choice of ``"auto"``).
 
 The right-hand sides they share are in :mod:`torchplan.integrate.rhs`.
 """
-from . import compiled, fused, reference  # noqa: F401  (register the built-in backends)
+from . import compiled, fused, kernel, reference  # noqa: F401  (register the built-in backends)
 from .registry import (Backend, BackendUnavailable, RolloutRequest, auto_order, backend_names, get_backend,
                        register_backend, rollout)
 from .settings import FIXED_STEP_METHODS, Integrator, Trajectory, time_grid

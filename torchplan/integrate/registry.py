@@ -92,12 +92,15 @@ def backend_names() -> tuple[str, ...]:
 def auto_order(integrator: Integrator) -> tuple[str, ...]:
     """Backends ``backend="auto"`` tries, in order.
 
-    torchdiffeq is the reference and the default; with ``compile=True`` the
-    compiled fused RK4 comes first, then the eager fused RK4.
+    The generated kernel first (whenever it can serve the request: fixed-step
+    RK4, a pointwise system, float64, no autograd); then, with
+    ``compile=True``, the compiled fused RK4 and the eager fused RK4; then
+    torchdiffeq, the reference, which serves everything else (adaptive
+    methods, options, autograd through the rollout).
     """
     if integrator.compile:
-        return ("compiled", "fused", "torchdiffeq")
-    return ("torchdiffeq",)
+        return ("kernel", "compiled", "fused", "torchdiffeq")
+    return ("kernel", "torchdiffeq")
 
 
 def _run_with_fallback(backend: Backend, request: RolloutRequest, reasons: list[str]) -> Trajectory:

@@ -1,0 +1,169 @@
+"""Compile generated C++ into a shared library, cached on disk, and load it with ctypes.
+
+The compiler is ``$TORCHPLAN_CXX``, else ``$CXX``, else ``c++`` (then ``g++``,
+``clang++``) on ``PATH``.  Flags: :data:`FLAGS` (``-O3 -march=native``,
+``-ffp-contract=fast`` lets the compiler fuse multiply-adds; the results stay
+within rounding of torchdiffeq's, see ``tests/integrate/test_kernel.py``).
+When the system's ``libmvec`` links, ``sin``/``cos`` are its SIMD versions
+(``-DTP_MVEC -lmvec``), else one scalar call per lane.
+
+Cache: ``$TORCHPLAN_CACHE_DIR``, else ``$XDG_CACHE_HOME/torchplan``, else
+``~/.cache/torchplan``; a library is ``kernel-<key>.so`` with ``key`` the
+hash of the source, the compiler (resolved path, size, modification time),
+the flags and the CPU model (``-march=native``).  It is built under a
+temporary name in the same folder and renamed into place (atomic), so
+concurrent processes never load a half-written file.  A second build of the
+same source loads the cached file without calling the compiler.
+
+A missing compiler or a failing compile raises
+:class:`~torchplan.integrate.registry.BackendUnavailable` naming the tool and
+the first error line.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+
+from ..registry import BackendUnavailable
+
+__all__ = ["FLAGS", "cache_dir", "compiler", "build", "BuiltLibrary", "STATS"]
+
+FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fno-math-errno", "-std=c++17", "-fPIC", "-shared", "-pthread")
+MVEC = ("-DTP_MVEC", "-lmvec")
+
+#: counters for tests and benchmarks: compiler invocations and the seconds they took
+STATS = {"compiles": 0, "compile_seconds": 0.0, "loads": 0}
+_LOADED: dict[str, "BuiltLibrary"] = {}
+_MVEC_OK: dict[str, bool] = {}
+
+
+@dataclass(frozen=True)
+class BuiltLibrary:
+    path: str
+    lib: ctypes.CDLL
+    cached: bool  # loaded from the disk cache (no compiler call)
+    seconds: float  # compile seconds (0 when cached)
+
+
+def cache_dir() -> str:
+    d = os.environ.get("TORCHPLAN_CACHE_DIR")
+    if not d:
+        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        d = os.path.join(xdg, "torchplan")
+    return d
+
+
+def compiler() -> str:
+    """Absolute path of the C++ compiler; :class:`BackendUnavailable` when none is found."""
+    named = os.environ.get("TORCHPLAN_CXX") or os.environ.get("CXX")
+    candidates = [named] if named else ["c++", "g++", "clang++"]
+    for c in candidates:
+        path = shutil.which(c)
+        if path:
+            return os.path.realpath(path)
+    raise BackendUnavailable(f"no C++ compiler: {named!r} not found (set TORCHPLAN_CXX or CXX)" if named else
+                             "no C++ compiler found on PATH (c++, g++, clang++; set TORCHPLAN_CXX or CXX)")
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith(("model name", "flags")):
+                    return line
+    except OSError:
+        pass
+    import platform
+
+    return platform.machine()
+
+
+def _compile(cxx: str, src_path: str, out_path: str, flags) -> None:
+    cmd = [cxx, *[f for f in flags if f != "-lmvec"], src_path, "-o", out_path] + (["-lmvec"] if "-lmvec" in flags else [])
+    try:
+        p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    except OSError as exc:
+        raise BackendUnavailable(f"C++ compiler {cxx!r} could not be run: {exc}") from exc
+    except subprocess.TimeoutExpired as exc:
+        raise BackendUnavailable(f"C++ compiler {cxx!r} timed out") from exc
+    if p.returncode != 0:
+        first = next((ln for ln in (p.stderr or p.stdout).splitlines() if "error" in ln), (p.stderr or "").strip()[:200])
+        raise BackendUnavailable(f"C++ compile with {os.path.basename(cxx)} failed: {first[:300]}")
+
+
+def _mvec_works(cxx: str, folder: str) -> bool:
+    """Whether ``-lmvec`` links (probed once per compiler and process, result cached on disk too)."""
+    if cxx in _MVEC_OK:
+        return _MVEC_OK[cxx]
+    key = hashlib.sha256(f"{cxx}|{os.path.getsize(cxx)}|{os.path.getmtime(cxx)}|mvec".encode()).hexdigest()[:16]
+    marker = os.path.join(folder, f"mvec-{key}")
+    if os.path.exists(marker + ".yes") or os.path.exists(marker + ".no"):
+        ok = os.path.exists(marker + ".yes")
+    else:
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src = os.path.join(tmp, "probe.cpp")
+            with open(src, "w") as fh:
+                fh.write('#include <immintrin.h>\nextern "C" __m256d _ZGVdN4v_sin(__m256d);\n'
+                         'extern "C" double probe(double a){__m256d v=_mm256_set1_pd(a);v=_ZGVdN4v_sin(v);'
+                         'return _mm256_cvtsd_f64(v);}\n')
+            try:
+                _compile(cxx, src, os.path.join(tmp, "probe.so"), FLAGS + MVEC)
+                ok = True
+            except BackendUnavailable:
+                ok = False
+        open(marker + (".yes" if ok else ".no"), "w").close()
+    _MVEC_OK[cxx] = ok
+    return ok
+
+
+def build(source: str) -> BuiltLibrary:
+    """The loaded shared library of ``source`` (built on first use, then from the disk cache)."""
+    cxx = compiler()
+    folder = cache_dir()
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as exc:
+        raise BackendUnavailable(f"cache folder {folder!r} cannot be created ({exc}); set TORCHPLAN_CACHE_DIR") from exc
+    flags = FLAGS + (MVEC if _mvec_works(cxx, folder) else ())
+    ident = "\n".join([source, cxx, str(os.path.getsize(cxx)), str(os.path.getmtime(cxx)), " ".join(flags), _cpu_model()])
+    key = hashlib.sha256(ident.encode()).hexdigest()[:24]
+    if key in _LOADED:
+        return _LOADED[key]
+    path = os.path.join(folder, f"kernel-{key}.so")
+    cached, seconds = True, 0.0
+    if not os.path.exists(path):
+        cached = False
+        fd, tmp_src = tempfile.mkstemp(suffix=".cpp", prefix=f"kernel-{key}-", dir=folder)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(source)
+        tmp_so = tmp_src[:-4] + ".so"
+        t0 = time.perf_counter()
+        try:
+            _compile(cxx, tmp_src, tmp_so, flags)
+            os.replace(tmp_so, path)  # atomic: readers see the old state or the whole library
+        finally:
+            for f in (tmp_src, tmp_so):
+                if os.path.exists(f):
+                    os.remove(f)
+        seconds = time.perf_counter() - t0
+        STATS["compiles"] += 1
+        STATS["compile_seconds"] += seconds
+    try:
+        lib = ctypes.CDLL(path)
+    except OSError as exc:
+        raise BackendUnavailable(f"generated library {path!r} cannot be loaded: {exc}") from exc
+    STATS["loads"] += 1
+    out = _LOADED[key] = BuiltLibrary(path=path, lib=lib, cached=cached, seconds=seconds)
+    return out
+
+
+def forget_loaded() -> None:
+    """Drop the in-process table of loaded libraries (the next :func:`build` goes to the disk cache)."""
+    _LOADED.clear()
+    _MVEC_OK.clear()

@@ -1,0 +1,180 @@
+"""The ``"kernel"`` backend: a generated C++ (CPU) or Triton (CUDA) kernel runs the whole rollout in one call.
+
+Serves fixed-step ``method="rk4"`` (torchdiffeq's 3/8 rule on
+:func:`~torchplan.integrate.settings.time_grid`, last step clamped) for
+pointwise systems (those with ``rhs``), float64, state-only and sensitivity
+rollouts, end points and trajectories on a time grid (torchdiffeq's linear
+interpolation off the step grid), any basis (the features are evaluated in
+torch at the stage times, see :mod:`~torchplan.integrate.kernel.codegen`).
+It is not differentiable by autograd: a request whose ``x0`` or ``lam``
+requires grad is left to another backend (the autograd Jacobian
+cross-check then runs on the reference).
+
+The CPU call goes through the custom op ``torchplan::kernel_rollout``
+(:func:`torch.library.custom_op` with a fake implementation, so it traces
+under ``torch.compile``); it splits the batch over ``torch.get_num_threads()``
+workers.  Without a working compiler :class:`BackendUnavailable` is raised
+and :func:`~torchplan.integrate.rollout` falls back to the reference
+``"torchdiffeq"`` (which serves every request the kernel serves), with one
+warning and the reason in every :class:`~torchplan.integrate.Trajectory`.
+"""
+from __future__ import annotations
+
+import ctypes
+
+import torch
+
+from ..registry import Backend, BackendUnavailable, RolloutRequest, register_backend
+from ..settings import Integrator, Trajectory, time_grid
+from . import build as _build
+from .codegen import cpp_source, output_table
+
+__all__ = ["KernelBackend", "kernel_library", "stage_features"]
+
+_SOURCES: dict = {}
+_FUNCS: dict[str, tuple] = {}  # library key -> (sens fn, state fn)
+
+_ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 6 + [ctypes.c_int64] + [ctypes.c_void_p] * 4 + [
+    ctypes.c_int64]
+
+
+def kernel_library(system, owner) -> str:
+    """Key of the built library for ``system`` and the basis ownership ``owner`` (builds or loads it)."""
+    from ...systems.symbolic import trace
+
+    skey = (system.symbolic_key(), tuple(owner))
+    src = _SOURCES.get(skey)
+    if src is None:
+        src = _SOURCES[skey] = cpp_source(trace(system), owner)
+    built = _build.build(src)
+    if built.path not in _FUNCS:
+        fns = []
+        for name in ("tp_sens", "tp_state"):
+            fn = getattr(built.lib, name)
+            fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
+            fns.append(fn)
+        _FUNCS[built.path] = tuple(fns)
+    return built.path
+
+
+def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
+    """``phi (steps, 4, d)`` at torchdiffeq's RK4 stage times ``t0, t0 + dt/3, t0 + 2 dt/3, t1`` of every step."""
+    t0, t1 = grid[:-1], grid[1:]
+    dt = t1 - t0
+    ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
+    return basis.features(ts).contiguous()
+
+
+def _ptr(t):
+    return ctypes.c_void_p(t.data_ptr()) if t is not None and t.numel() else None
+
+
+@torch.library.custom_op("torchplan::kernel_rollout", mutates_args=())
+def kernel_rollout(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: torch.Tensor, dts: torch.Tensor,
+                   first: torch.Tensor, mode: torch.Tensor, slope: torch.Tensor, sensitivity: bool,
+                   threads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(x_T (B, n), xi_T (B, n, d) or (0,), x (B, K, n) or (0,))`` from the generated library ``lib``.
+
+    ``phi (steps, 4, d)`` stage features, ``dts (steps,)`` step lengths;
+    ``first/mode/slope`` the output table of :func:`~torchplan.integrate.kernel.codegen.output_table`
+    (``mode`` empty: no trajectory).  All float64 CPU tensors, contiguous.
+    """
+    B, n = x0.shape
+    d = lam.shape[1]
+    K = mode.shape[0]
+    xT = torch.empty(B, n, dtype=x0.dtype)
+    xiT = torch.empty(B, n, d, dtype=x0.dtype) if sensitivity else x0.new_empty(0)
+    traj = torch.empty(B, K, n, dtype=x0.dtype) if K else x0.new_empty(0)
+    if K:
+        traj[:, 0] = x0
+    fn = _FUNCS[lib][0 if sensitivity else 1]
+    fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), _ptr(xT), _ptr(xiT), K, _ptr(first), _ptr(mode),
+       _ptr(slope), _ptr(traj), threads)
+    return xT, xiT, traj
+
+
+@kernel_rollout.register_fake
+def _(lib, x0, lam, phi, dts, first, mode, slope, sensitivity, threads):
+    B, n = x0.shape
+    d = lam.shape[1]
+    K = mode.shape[0]
+    return (x0.new_empty(B, n), x0.new_empty(B, n, d) if sensitivity else x0.new_empty(0),
+            x0.new_empty(B, K, n) if K else x0.new_empty(0))
+
+
+class KernelBackend(Backend):
+    name = "kernel"
+    #: serves every request the kernel serves (end points, time grids, state-only)
+    fallback = "torchdiffeq"
+
+    def check_settings(self, integrator: Integrator) -> str | None:
+        if integrator.method != "rk4":
+            return f"implements method='rk4' only, got method={integrator.method!r}"
+        if integrator.options:
+            return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
+        return None
+
+    def unsupported(self, req: RolloutRequest) -> str | None:
+        why = self.check_settings(req.integrator)
+        if why:
+            return why
+        if not getattr(req.system, "pointwise", False):
+            return f"needs a pointwise system (rhs), {type(req.system).__name__} has none"
+        if req.x0.requires_grad or req.lam.requires_grad:
+            return "is not differentiable by autograd (x0 or lam requires grad)"
+        if req.x0.dtype != torch.float64 or req.lam.dtype != torch.float64:
+            return f"runs float64 only, got {req.x0.dtype}"
+        dev = req.x0.device.type
+        if dev == "cuda":
+            from .triton import triton_available
+
+            if not triton_available():
+                return "needs triton on CUDA (pip install triton)"
+        elif dev != "cpu":
+            return f"runs on CPU and CUDA only, got device {req.x0.device}"
+        return None
+
+    def run(self, req: RolloutRequest) -> Trajectory:
+        system, basis, x0, lam = req.system, req.basis, req.x0, req.lam
+        dtype, device = x0.dtype, x0.device
+        grid = time_grid(req.T, float(req.integrator.step_size), dtype=dtype, device=device)
+        phi = stage_features(basis, grid)
+        dts = (grid[1:] - grid[:-1]).contiguous()
+        times = None
+        if req.times is not None:
+            times = _output_grid(req.times, req.T)
+            first, mode, slope = output_table(grid.tolist(), times.tolist())
+        else:
+            first, mode, slope = [], [], []
+        x0c, lamc = x0.contiguous(), lam.contiguous()
+        if device.type == "cuda":
+            from .triton import triton_rollout
+
+            xT, xiT, traj = triton_rollout(system, basis.owner, x0c, lamc, phi, dts, first, mode, slope,
+                                           req.sensitivity)
+        else:
+            try:
+                lib = kernel_library(system, basis.owner)
+            except ValueError as exc:  # an expression the emitter cannot write
+                raise BackendUnavailable(str(exc)) from exc
+            i64 = dict(dtype=torch.int64)
+            xT, xiT, traj = kernel_rollout(lib, x0c, lamc, phi, dts, torch.tensor(first, **i64), torch.tensor(mode, **i64),
+                                           torch.tensor(slope, dtype=dtype), req.sensitivity, torch.get_num_threads())
+        out = Trajectory(x_T=xT, xi_T=xiT if req.sensitivity else None, backend=self.name, compiled=True)
+        if times is not None:
+            out.times, out.x = times, traj
+        return out
+
+
+def _output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
+    """The reference backend's output grid: ``0`` and ``T`` added when missing."""
+    dtype, device = times.dtype, times.device
+    t = times
+    if t.numel() == 0 or t[0] > 0:
+        t = torch.cat([torch.zeros(1, dtype=dtype, device=device), t])
+    if t[-1] < T:
+        t = torch.cat([t, torch.tensor([T], dtype=dtype, device=device)])
+    return t
+
+
+register_backend(KernelBackend())

@@ -1,0 +1,3 @@
+"""Placeholder."""
+def triton_available():
+    return False
