@@ -14,9 +14,11 @@ given step grid, for a block of ``W`` samples at a time held in GCC vector
 types (``W`` lanes of ``double``; the compiler maps them to SIMD registers),
 so every per-sample number (``n + n d`` of them, 36 for the ship) lives in
 local variables for the whole horizon: no memory traffic besides reading the
-shared feature table and writing the results.  A last, partial block is
-padded with copies of the batch's last sample, so a sample's result does not
-depend on its position or on the batch size.  Blocks are split over
+shared feature table and writing the results.  The ``B mod W`` samples
+left after the full blocks run one at a time through the same statements on
+a one-lane type (``sin``/``cos`` through the same SIMD routine), so a
+sample's result is bit-identical whatever the batch size or its position
+(tested), and ``B = 1`` costs one sample, not ``W``.  Blocks are split over
 ``threads`` ``std::thread`` workers (no OpenMP runtime is loaded next to
 torch's).
 
@@ -55,30 +57,41 @@ _PRELUDE = r"""
 #include <immintrin.h>
 #endif
 
+// Two lane types: vw (W samples, the SIMD blocks) and v1 (one sample, the rest of a batch).  Both run the
+// same statements lane by lane (sin and cos of v1 go through the same SIMD routine), so a sample's result
+// does not depend on which of them computed it.
 constexpr int W = %(width)d;
-typedef double vd __attribute__((vector_size(W * sizeof(double))));
+typedef double vw __attribute__((vector_size(W * sizeof(double))));
+typedef double v1 __attribute__((vector_size(sizeof(double))));
 
 #if defined(TP_MVEC) && defined(__x86_64__) && defined(__AVX512F__) && %(width)d == 8
 extern "C" __m512d _ZGVeN8v_sin(__m512d);
 extern "C" __m512d _ZGVeN8v_cos(__m512d);
-static inline vd vsin(vd a) { return (vd)_ZGVeN8v_sin((__m512d)a); }
-static inline vd vcos(vd a) { return (vd)_ZGVeN8v_cos((__m512d)a); }
+static inline vw vsin(vw a) { return (vw)_ZGVeN8v_sin((__m512d)a); }
+static inline vw vcos(vw a) { return (vw)_ZGVeN8v_cos((__m512d)a); }
+#define TP_LANEWISE_SINCOS 0
 #elif defined(TP_MVEC) && defined(__x86_64__) && defined(__AVX2__) && %(width)d %% 4 == 0
 extern "C" __m256d _ZGVdN4v_sin(__m256d);
 extern "C" __m256d _ZGVdN4v_cos(__m256d);
-static inline vd vsin(vd a) { vd r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
+static inline vw vsin(vw a) { vw r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
     p = _ZGVdN4v_sin(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
-static inline vd vcos(vd a) { vd r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
+static inline vw vcos(vw a) { vw r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
     p = _ZGVdN4v_cos(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
+#define TP_LANEWISE_SINCOS 0
 #else
-static inline vd vsin(vd a) { vd r; for (int l = 0; l < W; ++l) r[l] = std::sin(a[l]); return r; }
-static inline vd vcos(vd a) { vd r; for (int l = 0; l < W; ++l) r[l] = std::cos(a[l]); return r; }
+static inline vw vsin(vw a) { vw r; for (int l = 0; l < W; ++l) r[l] = std::sin(a[l]); return r; }
+static inline vw vcos(vw a) { vw r; for (int l = 0; l < W; ++l) r[l] = std::cos(a[l]); return r; }
+#define TP_LANEWISE_SINCOS 1
 #endif
-static inline vd vsqrt(vd a) { vd r; for (int l = 0; l < W; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
-static inline vd vabs(vd a) { vd r; for (int l = 0; l < W; ++l) r[l] = __builtin_fabs(a[l]); return r; }
-static inline vd vsign(vd a) { vd r; for (int l = 0; l < W; ++l) r[l] = a[l] > 0.0 ? 1.0 : (a[l] < 0.0 ? -1.0 : 0.0); return r; }
-static inline vd vpow(vd a, double e) { vd r; for (int l = 0; l < W; ++l) r[l] = std::pow(a[l], e); return r; }
-static inline vd vconst(double c) { vd r; for (int l = 0; l < W; ++l) r[l] = c; return r; }
+static inline vw vconst_w(double c) { vw r; for (int l = 0; l < W; ++l) r[l] = c; return r; }
+static inline v1 vconst_1(double c) { v1 r; r[0] = c; return r; }
+static inline v1 vsin(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::sin(a[0]) : vsin(vconst_w(a[0]))[0]; return r; }
+static inline v1 vcos(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::cos(a[0]) : vcos(vconst_w(a[0]))[0]; return r; }
+template <class V, int L> static inline V vsqrt(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
+template <class V, int L> static inline V vabs(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_fabs(a[l]); return r; }
+template <class V, int L> static inline V vsign(V a) {
+    V r; for (int l = 0; l < L; ++l) r[l] = a[l] > 0.0 ? 1.0 : (a[l] < 0.0 ? -1.0 : 0.0); return r; }
+template <class V, int L> static inline V vpow(V a, double e) { V r; for (int l = 0; l < L; ++l) r[l] = std::pow(a[l], e); return r; }
 static constexpr double ONE_THIRD = 1.0 / 3.0;
 static constexpr double TWO_THIRDS = 2.0 / 3.0;
 
@@ -94,7 +107,7 @@ struct Outputs {
 
 
 def _printer():
-    """A printer of sympy expressions as C++ on the vector type ``vd`` (constants are doubles)."""
+    """A printer of sympy expressions as C++ on the placeholder lane type (constants are doubles)."""
     import sympy
 
     def p(e) -> str:
@@ -102,7 +115,7 @@ def _printer():
             return str(e)
         if e.is_Number:
             v = float(e)
-            return f"vconst({v!r})" if v < 0 else repr(v)
+            return f"VCONST({v!r})" if v < 0 else repr(v)
         if e.is_Add:
             terms = [p(a) for a in e.args]
             out = terms[0]
@@ -122,14 +135,14 @@ def _printer():
             if coeff == -1.0 and num:
                 s = "-" + "*".join(num)
             elif coeff != 1.0 or not num:
-                s = "*".join([repr(coeff) if coeff > 0 or num else f"vconst({coeff!r})"] + num)
+                s = "*".join([repr(coeff) if coeff > 0 or num else f"VCONST({coeff!r})"] + num)
                 if coeff < 0:
                     s = f"({s})"
             else:
                 s = "*".join(num)
             if den:
                 if not num:  # e.g. 2.0/x: make sure the result is a vector
-                    s = f"vconst({coeff!r})" if coeff != 1.0 else "vconst(1.0)"
+                    s = f"VCONST({coeff!r})" if coeff != 1.0 else "VCONST(1.0)"
                 s = f"({s})/(" + "*".join(den) + ")"
             return f"({s})" if s.startswith("-") else s
         if e.is_Pow:
@@ -139,23 +152,23 @@ def _printer():
             if x == 3:
                 return f"({p(b)}*{p(b)}*{p(b)})"
             if x == sympy.Rational(1, 2):
-                return f"vsqrt({p(b)})"
+                return f"VSQRT({p(b)})"
             if x == -1:
-                return f"(vconst(1.0)/{p(b)})"
+                return f"(VCONST(1.0)/{p(b)})"
             if x == sympy.Rational(-1, 2):
-                return f"(vconst(1.0)/vsqrt({p(b)}))"
+                return f"(VCONST(1.0)/VSQRT({p(b)}))"
             if x == sympy.Rational(3, 2):
-                return f"({p(b)}*vsqrt({p(b)}))"
+                return f"({p(b)}*VSQRT({p(b)}))"
             if x.is_Number:
-                return f"vpow({p(b)}, {float(x)!r})"
+                return f"VPOW({p(b)}, {float(x)!r})"
             raise ValueError(f"rhs: power with a symbolic exponent is not supported by the C++ kernel: {e}")
         fn = type(e).__name__
         if fn in ("sin", "cos"):
             return f"v{fn}({p(e.args[0])})"
         if fn == "Abs":
-            return f"vabs({p(e.args[0])})"
+            return f"VABS({p(e.args[0])})"
         if fn == "sign":
-            return f"vsign({p(e.args[0])})"
+            return f"VSIGN({p(e.args[0])})"
         raise ValueError(f"rhs: the C++ kernel cannot emit {fn} (in {e}); use +, -, *, /, powers, sin, cos, sqrt, abs")
 
     return p
@@ -167,16 +180,16 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
 
     n, m, d = model.n, model.m, len(owner)
     p = _printer()
-    lines = [f"const vd x{i} = y[{i}];" for i in range(n)]
+    lines = [f"const VEC_T x{i} = y[{i}];" for i in range(n)]
     for k in range(m):
         terms = [f"lam[{j}]*ph[{j}]" for j in range(d) if owner[j] == k]
-        lines.append(f"const vd u{k} = " + (" + ".join(terms) if terms else "vconst(0.0)") + ";")
+        lines.append(f"const VEC_T u{k} = " + (" + ".join(terms) if terms else "VCONST(0.0)") + ";")
     a_nz = model.nonzeros(model.A) if sensitivity else ()
     g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)] if sensitivity else []
     exprs = list(model.F) + [model.A[i][j] for i, j in a_nz] + [model.G[i][k] for i, k in g_nz]
     subs, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c_"), optimizations="basic")
     for s, e in subs:
-        lines.append(f"const vd {s} = {_vec(p(e))};")
+        lines.append(f"const VEC_T {s} = {_vec(p(e))};")
     for i in range(n):
         lines.append(f"k[{i}] = {_vec(p(reduced[i]))};")
     if not sensitivity:
@@ -186,10 +199,10 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
     G = {ik: reduced[n + na + q] for q, ik in enumerate(g_nz)}
     for (i, j), e in A.items():
         if not e.is_Number:
-            lines.append(f"const vd A_{i}_{j} = {_vec(p(e))};")
+            lines.append(f"const VEC_T A_{i}_{j} = {_vec(p(e))};")
     for (i, k), e in G.items():
         if not e.is_Number:
-            lines.append(f"const vd G_{i}_{k} = {_vec(p(e))};")
+            lines.append(f"const VEC_T G_{i}_{k} = {_vec(p(e))};")
     for i in range(n):
         for j in range(d):
             terms = []
@@ -206,20 +219,21 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
             if (i, k) in G:
                 e = G[(i, k)]
                 terms.append(f"{float(e)!r}*ph[{j}]" if e.is_Number else f"G_{i}_{k}*ph[{j}]")
-            lines.append(f"k[{n + i * d + j}] = " + (_vec(" + ".join(terms)) if terms else "vconst(0.0)") + ";")
+            lines.append(f"k[{n + i * d + j}] = " + (_vec(" + ".join(terms)) if terms else "VCONST(0.0)") + ";")
     return lines
 
 
 def _vec(s: str) -> str:
-    """Make sure a printed expression has the vector type (a bare constant becomes ``vconst``)."""
+    """Make sure a printed expression has the vector type (a bare constant becomes a broadcast)."""
     try:
         float(s)
     except ValueError:
         return s
-    return f"vconst({s})"
+    return f"VCONST({s})"
 
 
-def _rk4_function(name: str, model, owner, *, sensitivity: bool) -> str:
+def _rk4_block(name: str, model, owner, *, sensitivity: bool) -> str:
+    """The block function ``name`` on placeholder types (``VEC_T``, ``LANES``; see :func:`_typed`)."""
     n, d = model.n, len(owner)
     N = n + n * d if sensitivity else n
     rhs = "\n        ".join(_rhs_body(model, owner, sensitivity=sensitivity))
@@ -227,26 +241,22 @@ def _rk4_function(name: str, model, owner, *, sensitivity: bool) -> str:
               if sensitivity else "")
 
     def stage(dst, src):
-        return f"{{ const vd* y = {src}; vd* k = {dst}; const double* ph = ph_;\n        {rhs}\n    }}"
-
-    combos = {
-        "y2": "y0[i] + dt * k1[i] * ONE_THIRD",
-        "y3": "y0[i] + dt * (k2[i] - k1[i] * ONE_THIRD)",
-        "y4": "y0[i] + dt * (k1[i] - k2[i] + k3[i])",
-    }
+        return f"{{ const VEC_T* y = {src}; VEC_T* k = {dst}; const double* ph = ph_;\n        {rhs}\n    }}"
 
     def combo(dst, expr):
-        return "\n    ".join(f"{dst}[{i}] = " + expr.replace("[i]", f"[{i}]") + ";" for i in range(N))
+        return "\n        ".join(f"{dst}[{i}] = " + expr.replace("[i]", f"[{i}]") + ";" for i in range(N))
 
-    final = "\n    ".join(f"y1[{i}] = y0[{i}] + (k1[{i}] + 3.0 * (k2[{i}] + k3[{i}]) + k4[{i}]) * dt * 0.125;"
-                           for i in range(N))
+    # torchdiffeq's rk4_alt_step_func, operation by operation
+    y2 = combo("yy", "y0[i] + dt * k1[i] * ONE_THIRD")
+    y3 = combo("yy", "y0[i] + dt * (k2[i] - k1[i] * ONE_THIRD)")
+    y4 = combo("yy", "y0[i] + dt * (k1[i] - k2[i] + k3[i])")
+    final = combo("y1", "y0[i] + (k1[i] + 3.0 * (k2[i] + k3[i]) + k4[i]) * dt * 0.125")
     return f"""
-static void {name}_block(int64_t blk, int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
-                  const double* lamv, double* xT, double* xiT, const Outputs& out) {{
+static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
+                   const double* lamv, double* xT, double* xiT, const Outputs& out) {{
     constexpr int N_X = {n}, NN = {N}, D = {d};
-    vd y0[NN], y1[NN], k1[NN], k2[NN], k3[NN], k4[NN], yy[NN], lam[D];
-    const int64_t base = blk * W;
-    for (int l = 0; l < W; ++l) {{
+    VEC_T y0[NN], y1[NN], k1[NN], k2[NN], k3[NN], k4[NN], yy[NN], lam[D];
+    for (int l = 0; l < LANES; ++l) {{
         const int64_t s = base + l < B ? base + l : B - 1;  // pad a partial block with the last sample
         for (int i = 0; i < N_X; ++i) y0[i][l] = x0[s * N_X + i];
         for (int i = N_X; i < NN; ++i) y0[i][l] = 0.0;
@@ -256,19 +266,19 @@ static void {name}_block(int64_t blk, int64_t B, int64_t steps, const double* dt
         const double dt = dts[st];
         const double* ph_ = phi + st * 4 * D;
         {stage("k1", "y0")}
-        {combo("yy", combos["y2"])}
+        {y2}
         ph_ += D;
         {stage("k2", "yy")}
-        {combo("yy", combos["y3"])}
+        {y3}
         ph_ += D;
         {stage("k3", "yy")}
-        {combo("yy", combos["y4"])}
+        {y4}
         ph_ += D;
         {stage("k4", "yy")}
         {final}
         if (out.K) {{
             for (int64_t j = out.first[st]; j < out.first[st + 1]; ++j) {{
-                for (int l = 0; l < W && base + l < B; ++l) {{
+                for (int l = 0; l < LANES && base + l < B; ++l) {{
                     double* o = out.traj + ((base + l) * out.K + j) * N_X;
                     for (int i = 0; i < N_X; ++i)
                         o[i] = out.mode[j] == 0 ? y0[i][l] : out.mode[j] == 1 ? y1[i][l]
@@ -278,31 +288,48 @@ static void {name}_block(int64_t blk, int64_t B, int64_t steps, const double* dt
         }}
         for (int i = 0; i < NN; ++i) y0[i] = y1[i];
     }}
-    for (int l = 0; l < W && base + l < B; ++l) {{
+    for (int l = 0; l < LANES && base + l < B; ++l) {{
         const int64_t s = base + l;
         for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
         {out_xi}
     }}
 }}
+"""
 
+
+def _typed(text: str, lanes: str) -> str:
+    """Instantiate the placeholders for ``lanes`` = ``"w"`` (W-wide blocks) or ``"1"`` (one sample)."""
+    L = "W" if lanes == "w" else "1"
+    V = "vw" if lanes == "w" else "v1"
+    for fn in ("VSQRT", "VABS", "VSIGN", "VPOW"):
+        text = text.replace(fn + "(", f"{fn.lower()}<{V}, {L}>(")
+    return text.replace("VEC_T", V).replace("VCONST(", f"vconst_{lanes}(").replace("LANES", L)
+
+
+def _entry(name: str, *, sensitivity: bool, model, owner) -> str:
+    block = _rk4_block("BLOCK", model, owner, sensitivity=sensitivity)
+    wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
+    return wide + one + f"""
+// All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.
 extern "C" int {name}(int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
                       const double* lam, double* xT, double* xiT, int64_t K, const int64_t* first,
                       const int64_t* mode, const double* slope, double* traj, int64_t threads) {{
     const Outputs out{{K, first, mode, slope, traj}};
-    const int64_t blocks = (B + W - 1) / W;
+    const int64_t blocks = B / W;
     if (threads > blocks) threads = blocks;
     if (threads <= 1) {{
-        for (int64_t b = 0; b < blocks; ++b) {name}_block(b, B, steps, dts, phi, x0, lam, xT, xiT, out);
-        return 0;
+        for (int64_t b = 0; b < blocks; ++b) {name}_w(b * W, B, steps, dts, phi, x0, lam, xT, xiT, out);
+    }} else {{
+        std::vector<std::thread> pool;
+        for (int64_t t = 0; t < threads; ++t) {{
+            const int64_t lo = blocks * t / threads, hi = blocks * (t + 1) / threads;
+            pool.emplace_back([=, &out] {{
+                for (int64_t b = lo; b < hi; ++b) {name}_w(b * W, B, steps, dts, phi, x0, lam, xT, xiT, out);
+            }});
+        }}
+        for (auto& th : pool) th.join();
     }}
-    std::vector<std::thread> pool;
-    for (int64_t t = 0; t < threads; ++t) {{
-        const int64_t lo = blocks * t / threads, hi = blocks * (t + 1) / threads;
-        pool.emplace_back([=, &out] {{
-            for (int64_t b = lo; b < hi; ++b) {name}_block(b, B, steps, dts, phi, x0, lam, xT, xiT, out);
-        }});
-    }}
-    for (auto& th : pool) th.join();
+    for (int64_t s = blocks * W; s < B; ++s) {name}_1(s, B, steps, dts, phi, x0, lam, xT, xiT, out);
     return 0;
 }}
 """
@@ -317,8 +344,8 @@ def cpp_source(model, owner, *, width: int = 8) -> str:
     if any(not 0 <= o < model.m for o in owner):
         raise ValueError(f"owner: coefficient owners must be controls 0..{model.m - 1}, got {owner}")
     head = _PRELUDE % dict(width=width)
-    body = _rk4_function("tp_sens", model, owner, sensitivity=True) + _rk4_function("tp_state", model, owner,
-                                                                                     sensitivity=False)
+    body = (_entry("tp_sens", sensitivity=True, model=model, owner=owner)
+            + _entry("tp_state", sensitivity=False, model=model, owner=owner))
     return f"// torchplan kernel ABI {KERNEL_ABI}; n={model.n} m={model.m} d={len(owner)} owner={owner}\n" + head + body
 
 

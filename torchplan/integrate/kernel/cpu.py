@@ -21,6 +21,7 @@ warning and the reason in every :class:`~torchplan.integrate.Trajectory`.
 from __future__ import annotations
 
 import ctypes
+import os
 
 import torch
 
@@ -32,7 +33,9 @@ from .codegen import cpp_source, output_table
 __all__ = ["KernelBackend", "kernel_library", "stage_features"]
 
 _SOURCES: dict = {}
-_FUNCS: dict[str, tuple] = {}  # library key -> (sens fn, state fn)
+_FUNCS: dict[str, tuple] = {}  # library path -> (sens fn, state fn)
+_LIBS: dict = {}  # (symbolic key, owner, compiler and cache settings) -> library path
+_GRIDS: list = []  # a few recent (key, basis, (grid, phi, dts)); the basis is compared by identity
 
 _ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 6 + [ctypes.c_int64] + [ctypes.c_void_p] * 4 + [
     ctypes.c_int64]
@@ -43,6 +46,9 @@ def kernel_library(system, owner) -> str:
     from ...systems.symbolic import trace
 
     skey = (system.symbolic_key(), tuple(owner))
+    memo = skey + (os.environ.get("TORCHPLAN_CXX"), os.environ.get("CXX"), _build.cache_dir())
+    if memo in _LIBS:
+        return _LIBS[memo]
     src = _SOURCES.get(skey)
     if src is None:
         src = _SOURCES[skey] = cpp_source(trace(system), owner)
@@ -54,6 +60,7 @@ def kernel_library(system, owner) -> str:
             fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
             fns.append(fn)
         _FUNCS[built.path] = tuple(fns)
+    _LIBS[memo] = built.path
     return built.path
 
 
@@ -63,6 +70,25 @@ def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
     dt = t1 - t0
     ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
     return basis.features(ts).contiguous()
+
+
+def step_tables(basis, T: float, step_size: float, dtype, device):
+    """``(grid, phi, dts)`` of a request (kept for the last few bases: the planner asks the same every iteration).
+
+    Bases are immutable; a cached entry is used only for the very same basis object.
+    """
+    key = (T, step_size, dtype, str(device))
+    for k, b, val in _GRIDS:
+        if k == key and b is basis:
+            return val
+    grid = time_grid(T, step_size, dtype=dtype, device=device)
+    val = (grid, stage_features(basis, grid), (grid[1:] - grid[:-1]).contiguous())
+    _GRIDS.insert(0, (key, basis, val))
+    del _GRIDS[8:]
+    return val
+
+
+_EMPTY: dict = {}
 
 
 def _ptr(t):
@@ -137,15 +163,19 @@ class KernelBackend(Backend):
     def run(self, req: RolloutRequest) -> Trajectory:
         system, basis, x0, lam = req.system, req.basis, req.x0, req.lam
         dtype, device = x0.dtype, x0.device
-        grid = time_grid(req.T, float(req.integrator.step_size), dtype=dtype, device=device)
-        phi = stage_features(basis, grid)
-        dts = (grid[1:] - grid[:-1]).contiguous()
+        grid, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, device)
         times = None
+        i64 = dict(dtype=torch.int64, device=device)
         if req.times is not None:
             times = _output_grid(req.times, req.T)
             first, mode, slope = output_table(grid.tolist(), times.tolist())
+            first, mode, slope = (torch.tensor(first, **i64), torch.tensor(mode, **i64),
+                                  torch.tensor(slope, dtype=dtype, device=device))
         else:
-            first, mode, slope = [], [], []
+            ekey = (dtype, str(device))
+            if ekey not in _EMPTY:
+                _EMPTY[ekey] = (torch.empty(0, **i64), torch.empty(0, **i64), torch.empty(0, dtype=dtype, device=device))
+            first, mode, slope = _EMPTY[ekey]
         x0c, lamc = x0.contiguous(), lam.contiguous()
         if device.type == "cuda":
             from .triton import triton_rollout
@@ -157,9 +187,8 @@ class KernelBackend(Backend):
                 lib = kernel_library(system, basis.owner)
             except ValueError as exc:  # an expression the emitter cannot write
                 raise BackendUnavailable(str(exc)) from exc
-            i64 = dict(dtype=torch.int64)
-            xT, xiT, traj = kernel_rollout(lib, x0c, lamc, phi, dts, torch.tensor(first, **i64), torch.tensor(mode, **i64),
-                                           torch.tensor(slope, dtype=dtype), req.sensitivity, torch.get_num_threads())
+            xT, xiT, traj = kernel_rollout(lib, x0c, lamc, phi, dts, first, mode, slope, req.sensitivity,
+                                           torch.get_num_threads())
         out = Trajectory(x_T=xT, xi_T=xiT if req.sensitivity else None, backend=self.name, compiled=True)
         if times is not None:
             out.times, out.x = times, traj
