@@ -114,7 +114,8 @@ def test_backend_selection_is_recorded():
         return tp.rollout(uni, basis, x0, lam, 1.0, integrator=integ, **kw)
 
     step = dict(step_size=0.1)
-    assert run(Integrator(**step)).backend == "torchdiffeq"  # the reference integrator by default
+    assert run(Integrator(**step)).backend == "kernel"  # the generated kernel by default (tests/integrate/test_kernel.py)
+    lam = lam.clone().requires_grad_(True)  # below: requests the kernel declines (autograd), to see the rest of the order
     tr = run(Integrator(backend="fused", **step), sensitivity=True)
     assert (tr.backend, tr.compiled, tr.fallback) == ("fused", False, None)
     tr = run(Integrator(compile=True, **step))  # state-only: not compiled, said so
@@ -141,7 +142,7 @@ def test_compile_failure_falls_back_once_and_is_recorded(monkeypatch):
 
     monkeypatch.setattr(backend, "_run", broken)
     uni, basis = tp.Unicycle(), tp.FourierBasis(2, 1, omega=1.0)
-    x0, lam = torch.zeros(1, 3, dtype=f64), torch.ones(1, basis.d, dtype=f64)
+    x0, lam = torch.zeros(1, 3, dtype=f64), torch.ones(1, basis.d, dtype=f64).requires_grad_(True)  # not the kernel
     integ = Integrator(step_size=0.1, compile=True)
     try:
         with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):

@@ -98,9 +98,9 @@ def _compile(cxx: str, src_path: str, out_path: str, flags) -> None:
 
 
 def _mvec_works(cxx: str, folder: str) -> bool:
-    """Whether ``-lmvec`` links (probed once per compiler and process, result cached on disk too)."""
-    if cxx in _MVEC_OK:
-        return _MVEC_OK[cxx]
+    """Whether ``-lmvec`` links (probed once per compiler and cache folder; the answer is kept there)."""
+    if (cxx, folder) in _MVEC_OK:
+        return _MVEC_OK[cxx, folder]
     key = hashlib.sha256(f"{cxx}|{os.path.getsize(cxx)}|{os.path.getmtime(cxx)}|mvec".encode()).hexdigest()[:16]
     marker = os.path.join(folder, f"mvec-{key}")
     if os.path.exists(marker + ".yes") or os.path.exists(marker + ".no"):
@@ -118,7 +118,7 @@ def _mvec_works(cxx: str, folder: str) -> bool:
             except BackendUnavailable:
                 ok = False
         open(marker + (".yes" if ok else ".no"), "w").close()
-    _MVEC_OK[cxx] = ok
+    _MVEC_OK[cxx, folder] = ok
     return ok
 
 

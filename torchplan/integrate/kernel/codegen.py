@@ -216,9 +216,15 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
                 else:
                     terms.append(f"A_{i}_{l}*{xi}")
             k = owner[j]
+            scalar = None
             if (i, k) in G:
                 e = G[(i, k)]
-                terms.append(f"{float(e)!r}*ph[{j}]" if e.is_Number else f"G_{i}_{k}*ph[{j}]")
+                if e.is_Number:  # a double: broadcast below unless a vector term joins it
+                    scalar = f"{float(e)!r}*ph[{j}]"
+                else:
+                    terms.append(f"G_{i}_{k}*ph[{j}]")
+            if scalar is not None:
+                terms.append(scalar if terms else f"VCONST({scalar})")
             lines.append(f"k[{n + i * d + j}] = " + (_vec(" + ".join(terms)) if terms else "VCONST(0.0)") + ";")
     return lines
 

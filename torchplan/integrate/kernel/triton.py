@@ -1,3 +1,5 @@
 """Placeholder."""
 def triton_available():
     return False
+def triton_importable():
+    return False

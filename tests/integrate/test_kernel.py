@@ -1,0 +1,277 @@
+"""The generated-kernel backend (torchplan/integrate/kernel/) against torchdiffeq.odeint(method="rk4").
+
+Tolerances: 1e-12 relative (max abs difference over the max abs reference
+value) for end points, sensitivities and trajectories; measured 1e-16 to
+1e-15 (the scheme and the step grid are torchdiffeq's; only rounding of fused
+multiply-adds and SIMD sin/cos differ).  Batch-size independence is exact
+(bit for bit).
+"""
+import math
+
+import pytest
+import torch
+from torchdiffeq import odeint
+
+import torchplan as tp
+from torchplan import ContainerShip, FourierBasis, Integrator, LegendreBasis, PiecewiseConstantBasis, ShipBasis, Unicycle
+from torchplan.integrate import get_backend, rollout
+from torchplan.integrate.kernel import build, cpu
+from torchplan.integrate.kernel.codegen import output_table
+from torchplan.systems.base import AffineSystem
+from torchplan.systems.hovercraft import Hovercraft
+
+f64 = torch.float64
+KERNEL = Integrator(backend="kernel")
+TOL = 1e-12
+
+
+def rel(a, b):
+    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-300)).item()
+
+
+def ship_batch(B=5, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=f64).repeat(B, 1)
+    x0[:, 2:] += 0.05 * torch.randn(B, 4, generator=g, dtype=f64)
+    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
+        [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
+    return x0, lam
+
+
+def odeint_reference(system, basis, x0, lam, T, dt, times=None):
+    """``(x (K, B, n), xi_T (B, n, d))`` straight from torchdiffeq.odeint(method="rk4") on (x, vec xi)."""
+    B, n = x0.shape
+    d = lam.shape[1]
+    mask = basis.mask(dtype=f64)
+
+    def rhs(t, z):
+        P = basis.features(t) * mask
+        u = (lam.unsqueeze(1) * P).sum(-1)
+        F, A, Gx = system.linearize(z[:, :n], u)
+        return torch.cat([F, (A @ z[:, n:].view(B, n, d) + Gx @ P).flatten(1)], dim=1)
+
+    t = torch.tensor([0.0, T], dtype=f64) if times is None else times
+    Z = odeint(rhs, torch.cat([x0, torch.zeros(B, n * d, dtype=f64)], 1), t, method="rk4", options=dict(step_size=dt))
+    return Z[..., :n], Z[-1, :, n:].view(B, n, d)
+
+
+CASES = {
+    "ship-paper": lambda: (ContainerShip("paper"), ShipBasis.for_horizon(201.0), *ship_batch(5), 201.0, 2.0),
+    "ship-son-nomoto": lambda: (ContainerShip("son-nomoto"), ShipBasis.for_horizon(201.0), *ship_batch(5, 1), 201.0, 2.0),
+    "ship-legendre": lambda: (ContainerShip("son-nomoto"), LegendreBasis(2, (1, 3), T=150.0),
+                              ship_batch(3, 2)[0], torch.tensor([[3e5, 1e4, 0.1, -0.05, 0.02, 0.01]] * 3, dtype=f64)
+                              + 0.01 * torch.randn(3, 6, generator=torch.Generator().manual_seed(3), dtype=f64), 150.0, 2.0),
+    "hovercraft-fourier": lambda: (Hovercraft(), FourierBasis(2, (1, 2), omega=2 * math.pi / 20.0),
+                                   torch.tensor([[0.0, 0.0, 0.1, 0.5, 0.1, 0.05]] * 4, dtype=f64),
+                                   0.3 * torch.randn(4, 8, generator=torch.Generator().manual_seed(4), dtype=f64), 20.0, 0.1),
+    "unicycle-piecewise": lambda: (Unicycle(), PiecewiseConstantBasis(2, 4, T=8.0), torch.zeros(6, 3, dtype=f64),
+                                   torch.randn(6, 8, generator=torch.Generator().manual_seed(5), dtype=f64), 8.0, 0.25),
+    "unicycle-fourier-clamped": lambda: (Unicycle(), FourierBasis(2, 1, omega=1.0), torch.zeros(9, 3, dtype=f64),
+                                         torch.randn(9, 6, generator=torch.Generator().manual_seed(6), dtype=f64), 3.05, 0.1),
+}
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_kernel_matches_odeint_rk4_endpoint_and_sensitivity(case):
+    system, basis, x0, lam, T, dt = CASES[case]()
+    integ = Integrator(step_size=dt, backend="kernel")
+    out = rollout(system, basis, x0, lam, T, integrator=integ, sensitivity=True)
+    X, xi = odeint_reference(system, basis, x0, lam, T, dt)
+    assert out.backend == "kernel" and out.fallback is None
+    assert rel(out.x_T, X[-1]) < TOL
+    assert rel(out.xi_T, xi) < TOL
+    assert xi.abs().max() > 1e-2  # the sensitivity is not trivially small
+    state = rollout(system, basis, x0, lam, T, integrator=integ)  # state only
+    assert state.xi_T is None and rel(state.x_T, X[-1]) < TOL
+
+
+@pytest.mark.parametrize("case", ["ship-paper", "hovercraft-fourier", "unicycle-piecewise"])
+def test_kernel_trajectory_on_a_grid_matches_odeint(case):
+    """Off-grid times (linear interpolation), times on the step grid, and T itself."""
+    system, basis, x0, lam, T, dt = CASES[case]()
+    times = torch.tensor([0.0, 0.3 * dt, dt, 2.5 * dt, T / 3, T - 0.5 * dt, T], dtype=f64)
+    integ = Integrator(step_size=dt, backend="kernel")
+    X, xi = odeint_reference(system, basis, x0, lam, T, dt, times)
+    for sens in (False, True):
+        out = rollout(system, basis, x0, lam, T, integrator=integ, times=times[1:-1], sensitivity=sens)
+        assert torch.equal(out.times, times)
+        assert out.x.shape == (x0.shape[0], times.numel(), system.n)
+        assert rel(out.x, X.transpose(0, 1)) < TOL
+        assert rel(out.x_T, X[-1]) < TOL
+        if sens:
+            assert rel(out.xi_T, xi) < TOL
+
+
+def test_output_table_follows_torchdiffeq():
+    first, mode, slope = output_table([0.0, 2.0, 4.0, 5.0], [0.0, 1.0, 2.0, 2.0, 4.5, 5.0])
+    # output 0 is x0; after step 0 (0 -> 2): t=1 (interpolated), t=2 twice (its end); step 1: none; step 2: 4.5, 5
+    assert first == [1, 4, 4, 6]
+    assert mode == [0, 2, 1, 1, 2, 1] and slope[1] == 0.5 and slope[4] == 0.5
+
+
+def test_kernel_batch_size_independent_bit_for_bit():
+    """A sample gives the same bits alone (B=1, the one-lane path) and at every position in B=37 (SIMD blocks)."""
+    ship, basis = ContainerShip("son-nomoto"), ShipBasis.for_horizon(100.0)
+    x0, lam = ship_batch(37, seed=8)
+    big = rollout(ship, basis, x0, lam, 100.0, integrator=KERNEL, sensitivity=True)
+    for i in (0, 5, 8, 31, 32, 36):  # first block, block interior, rest (32..36)
+        one = rollout(ship, basis, x0[i:i + 1], lam[i:i + 1], 100.0, integrator=KERNEL, sensitivity=True)
+        assert torch.equal(one.x_T[0], big.x_T[i]) and torch.equal(one.xi_T[0], big.xi_T[i]), i
+    # a different neighbourhood (shuffled batch) does not change a sample either
+    perm = torch.randperm(37, generator=torch.Generator().manual_seed(0))
+    shuf = rollout(ship, basis, x0[perm], lam[perm], 100.0, integrator=KERNEL, sensitivity=True)
+    assert torch.equal(shuf.x_T, big.x_T[perm]) and torch.equal(shuf.xi_T, big.xi_T[perm])
+
+
+def test_kernel_threads_give_the_same_bits():
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(60.0)
+    x0, lam = ship_batch(40, seed=9)
+    old = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        a = rollout(ship, basis, x0, lam, 60.0, integrator=KERNEL, sensitivity=True)
+        torch.set_num_threads(2)
+        b = rollout(ship, basis, x0, lam, 60.0, integrator=KERNEL, sensitivity=True)
+    finally:
+        torch.set_num_threads(old)
+    assert torch.equal(a.xi_T, b.xi_T) and torch.equal(a.x_T, b.x_T)
+
+
+def test_auto_picks_the_kernel_and_declines_what_it_cannot_serve():
+    uni, basis = Unicycle(), FourierBasis(2, 1, omega=1.0)
+    x0, lam = torch.zeros(2, 3, dtype=f64), torch.ones(2, basis.d, dtype=f64)
+    step = dict(step_size=0.1)
+    for compile_ in (False, True):
+        tr = rollout(uni, basis, x0, lam, 1.0, integrator=Integrator(compile=compile_, **step), sensitivity=True)
+        assert (tr.backend, tr.fallback) == ("kernel", None)
+    tr = rollout(uni, basis, x0, lam.clone().requires_grad_(True), 1.0, integrator=Integrator(**step))
+    assert tr.backend == "torchdiffeq" and "kernel: is not differentiable" in tr.fallback and tr.x_T.requires_grad
+    tr = rollout(uni, basis, x0, lam, 1.0, integrator=Integrator(method="dopri5"))
+    assert tr.backend == "torchdiffeq" and "kernel: implements method='rk4' only" in tr.fallback
+    tr = rollout(uni, basis, x0.float(), lam.float(), 1.0, integrator=Integrator(**step))
+    assert tr.backend == "torchdiffeq" and "float64 only" in tr.fallback
+
+    class Batched(AffineSystem):  # f and G only: not pointwise
+        n, m, r = 3, 2, 3
+
+        def f(self, x):
+            return torch.zeros_like(x)
+
+        def G(self, x):
+            return Unicycle().G(x)
+
+        def h(self, x):
+            return x
+
+    tr = rollout(Batched(), basis, x0, lam, 1.0, integrator=Integrator(**step))
+    assert tr.backend == "torchdiffeq" and "pointwise" in tr.fallback
+    with pytest.raises(ValueError, match="'kernel' needs a pointwise system"):
+        rollout(Batched(), basis, x0, lam, 1.0, integrator=Integrator(backend="kernel", **step))
+    with pytest.raises(ValueError, match="backend"):
+        Integrator(backend="kernel", method="dopri5")
+
+
+def test_library_cache_hit_does_not_call_the_compiler(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHPLAN_CACHE_DIR", str(tmp_path))
+    src = cpu.cpp_source(tp.systems.symbolic.trace(Unicycle()), (0, 0, 1))
+    calls = []
+    real = build._compile
+    monkeypatch.setattr(build, "_compile", lambda *a, **k: (calls.append(a), real(*a, **k))[1])
+    first = build.build(src)
+    assert not first.cached and first.seconds > 0 and len(calls) >= 1
+    assert first.path.startswith(str(tmp_path)) and len(list(tmp_path.glob("kernel-*.so"))) == 1
+    assert not list(tmp_path.glob("*.cpp"))  # the temporary source was removed
+    build.forget_loaded()  # a new process: only the disk cache is left
+    n = len(calls)
+    second = build.build(src)
+    assert second.cached and second.path == first.path and len(calls) == n
+    other = build.build(src + "\n// another source\n")  # a different source is a different library
+    assert not other.cached and other.path != first.path and len(calls) == n + 1
+
+
+def test_no_compiler_warns_once_and_falls_back(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHPLAN_CACHE_DIR", str(tmp_path))  # nothing cached there
+    monkeypatch.setenv("TORCHPLAN_CXX", str(tmp_path / "no-such-c++"))
+    backend = get_backend("kernel")
+    backend.reset()
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(50.0)
+    x0, lam = ship_batch(3, seed=10)
+    ref = rollout(ship, basis, x0, lam, 50.0, integrator=Integrator(backend="torchdiffeq"), sensitivity=True)
+    try:
+        with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler.*no-such-c\\+\\+"):
+            first = rollout(ship, basis, x0, lam, 50.0, sensitivity=True)
+        second = rollout(ship, basis, x0, lam, 50.0, sensitivity=True)
+    finally:
+        backend.reset()
+    for tr in (first, second):
+        assert tr.backend == "torchdiffeq" and "kernel: no C++ compiler" in tr.fallback
+        assert torch.equal(tr.x_T, ref.x_T) and torch.equal(tr.xi_T, ref.xi_T)
+
+
+def test_compile_error_is_backend_unavailable(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCHPLAN_CACHE_DIR", str(tmp_path))
+    with pytest.raises(tp.integrate.BackendUnavailable, match="compile with .* failed: .*error"):
+        build.build("this is not C++;\n")
+    assert not list(tmp_path.glob("kernel-*"))  # no half-built file left behind
+
+
+def test_custom_op_fake_and_opcheck():
+    """The custom op has a fake implementation (shapes without running) and passes torch.library.opcheck."""
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(10.0)
+    x0, lam = ship_batch(3, seed=11)
+    lib = cpu.kernel_library(ship, basis.owner)
+    grid, phi, dts = cpu.step_tables(basis, 10.0, 2.0, f64, torch.device("cpu"))
+    e = torch.empty(0, dtype=torch.int64)
+    args = (lib, x0, lam, phi, dts, e, e, torch.empty(0, dtype=f64), True, 1)
+    from torch._subclasses.fake_tensor import FakeTensorMode
+
+    with FakeTensorMode() as mode:
+        fx = [mode.from_tensor(a) if isinstance(a, torch.Tensor) else a for a in args]
+        xT, xiT, traj = cpu.kernel_rollout(*fx)
+    assert xT.shape == (3, 6) and xiT.shape == (3, 6, 5) and traj.numel() == 0
+    torch.library.opcheck(cpu.kernel_rollout, args, test_utils=("test_schema", "test_faketensor"))
+
+
+def test_planner_on_kernel_matches_torchdiffeq_lam():
+    """Paper case, both modes in one batch, 4 updates: the planner's lam on the kernel equals the reference's."""
+    from torchplan import plan
+    from torchplan.ship.problem import paper_problem
+
+    pp = paper_problem()
+    gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)
+    kw = dict(gains=gains, max_iter=4)
+    a = plan(pp.system, pp.basis, pp.tasks("priority"), pp.x0, pp.lam0, pp.T, integrator=Integrator(), **kw)
+    b = plan(pp.system, pp.basis, pp.tasks("priority"), pp.x0, pp.lam0, pp.T,
+             integrator=Integrator(backend="torchdiffeq"), **kw)
+    assert int(a.iterations.min()) == 4
+    assert ((a.lam - b.lam).abs() / b.lam.abs().clamp_min(1e-12)).max() < 1e-9
+
+
+def test_triton_interpreter_matches_cpu_kernel():
+    """The Triton kernel under TRITON_INTERPRET=1 (CPU tensors) against the C++ kernel, small batch."""
+    from torchplan.integrate.kernel import triton as tk
+
+    if not tk.triton_importable():
+        pytest.skip("triton is not installed")
+    ship, basis = ContainerShip("son-nomoto"), ShipBasis.for_horizon(20.0)
+    x0, lam = ship_batch(5, seed=12)
+    times = torch.tensor([3.0, 7.5], dtype=f64)
+    ref = rollout(ship, basis, x0, lam, 20.0, integrator=KERNEL, sensitivity=True, times=times)
+    grid, phi, dts = cpu.step_tables(basis, 20.0, 2.0, f64, torch.device("cpu"))
+    first, mode, slope = output_table(grid.tolist(), ref.times.tolist())
+    xT, xiT, traj = tk.triton_rollout(ship, basis.owner, x0, lam, phi, dts, torch.tensor(first), torch.tensor(mode),
+                                      torch.tensor(slope, dtype=f64), True, interpret=True)
+    assert rel(xT, ref.x_T) < TOL and rel(xiT, ref.xi_T) < TOL and rel(traj, ref.x) < TOL
+    xT2, _, _ = tk.triton_rollout(ship, basis.owner, x0, lam, phi, dts, torch.tensor(first), torch.tensor(mode),
+                                  torch.tensor(slope, dtype=f64), False, interpret=True)
+    assert rel(xT2, ref.x_T) < TOL
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_kernel_cuda_matches_cpu():
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(100.0)
+    x0, lam = ship_batch(70, seed=13)
+    ref = rollout(ship, basis, x0, lam, 100.0, integrator=KERNEL, sensitivity=True)
+    out = rollout(ship, basis, x0.cuda(), lam.cuda(), 100.0, integrator=KERNEL, sensitivity=True)
+    assert out.backend == "kernel" and out.x_T.is_cuda
+    assert rel(out.x_T.cpu(), ref.x_T) < TOL and rel(out.xi_T.cpu(), ref.xi_T) < TOL
