@@ -247,24 +247,59 @@ def test_planner_on_kernel_matches_torchdiffeq_lam():
     assert ((a.lam - b.lam).abs() / b.lam.abs().clamp_min(1e-12)).max() < 1e-9
 
 
+_TRITON_CHECK = """
+import json, torch
+from torchplan import ContainerShip, Integrator, ShipBasis, FourierBasis, Unicycle, rollout
+from torchplan.integrate.kernel import cpu, triton as tk
+from torchplan.integrate.kernel.codegen import output_table
+f64 = torch.float64
+g = torch.Generator().manual_seed(12)
+out = {}
+for name, system, basis, T, dt, B in [("ship", ContainerShip("son-nomoto"), ShipBasis.for_horizon(20.0), 20.0, 2.0, 70),
+                                      ("unicycle", Unicycle(), FourierBasis(2, 1, omega=1.0), 3.0, 0.25, 5)]:
+    x0 = torch.zeros(B, system.n, dtype=f64)
+    if name == "ship":
+        x0[:, 3] = 2.0 + 0.1 * torch.rand(B, generator=g, dtype=f64)
+        lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
+            [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
+    else:
+        lam = torch.randn(B, basis.d, generator=g, dtype=f64)
+    times = torch.tensor([0.3 * dt, 2 * dt, T / 2], dtype=f64)
+    ref = rollout(system, basis, x0, lam, T, integrator=Integrator(step_size=dt, backend="kernel"), sensitivity=True,
+                  times=times)
+    grid, phi, dts = cpu.step_tables(basis, T, dt, f64, torch.device("cpu"))
+    first, mode, slope = output_table(grid.tolist(), ref.times.tolist())
+    args = (torch.tensor(first), torch.tensor(mode), torch.tensor(slope, dtype=f64))
+    xT, xiT, traj = tk.triton_rollout(system, basis.owner, x0, lam, phi, dts, *args, True)
+    xT2, _, _ = tk.triton_rollout(system, basis.owner, x0, lam, phi, dts, *[a[:0] for a in args], False)
+    rel = lambda a, b: ((a - b).abs().max() / b.abs().max()).item()
+    out[name] = [rel(xT, ref.x_T), rel(xiT, ref.xi_T), rel(traj, ref.x), rel(xT2, ref.x_T)]
+print(json.dumps(out))
+"""
+
+
 def test_triton_interpreter_matches_cpu_kernel():
-    """The Triton kernel under TRITON_INTERPRET=1 (CPU tensors) against the C++ kernel, small batch."""
+    """The Triton kernel under TRITON_INTERPRET=1 (CPU tensors, a subprocess) against the C++ kernel.
+
+    Ship with B = 70 (two programs of 64, the second partly masked) and the unicycle; end point,
+    sensitivity, trajectory (sensitivity kernel) and the state-only kernel.
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+
     from torchplan.integrate.kernel import triton as tk
 
     if not tk.triton_importable():
         pytest.skip("triton is not installed")
-    ship, basis = ContainerShip("son-nomoto"), ShipBasis.for_horizon(20.0)
-    x0, lam = ship_batch(5, seed=12)
-    times = torch.tensor([3.0, 7.5], dtype=f64)
-    ref = rollout(ship, basis, x0, lam, 20.0, integrator=KERNEL, sensitivity=True, times=times)
-    grid, phi, dts = cpu.step_tables(basis, 20.0, 2.0, f64, torch.device("cpu"))
-    first, mode, slope = output_table(grid.tolist(), ref.times.tolist())
-    xT, xiT, traj = tk.triton_rollout(ship, basis.owner, x0, lam, phi, dts, torch.tensor(first), torch.tensor(mode),
-                                      torch.tensor(slope, dtype=f64), True, interpret=True)
-    assert rel(xT, ref.x_T) < TOL and rel(xiT, ref.xi_T) < TOL and rel(traj, ref.x) < TOL
-    xT2, _, _ = tk.triton_rollout(ship, basis.owner, x0, lam, phi, dts, torch.tensor(first), torch.tensor(mode),
-                                  torch.tensor(slope, dtype=f64), False, interpret=True)
-    assert rel(xT2, ref.x_T) < TOL
+    env = dict(os.environ, TRITON_INTERPRET="1", PYTHONPATH=os.pathsep.join(sys.path))
+    p = subprocess.run([sys.executable, "-c", _TRITON_CHECK], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    errs = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(errs) == {"ship", "unicycle"}
+    for name, e in errs.items():
+        assert max(e) < TOL, (name, e)
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")

@@ -106,16 +106,21 @@ struct Outputs {
 """
 
 
-def _printer():
-    """A printer of sympy expressions as C++ on the placeholder lane type (constants are doubles)."""
+def _printer(num=repr):
+    """A printer of sympy expressions as C++ on the placeholder lane type (constants are doubles).
+
+    ``num(v)`` prints a constant (the Triton emitter replaces them by float64 tensors).
+    """
     import sympy
+
+    num_print = num
 
     def p(e) -> str:
         if e.is_Symbol:
             return str(e)
         if e.is_Number:
             v = float(e)
-            return f"VCONST({v!r})" if v < 0 else repr(v)
+            return f"VCONST({num_print(v)})" if v < 0 else num_print(v)
         if e.is_Add:
             terms = [p(a) for a in e.args]
             out = terms[0]
@@ -124,6 +129,7 @@ def _printer():
             return f"({out})"
         if e.is_Mul:
             num, den = [], []
+            num_ = num_print
             coeff = 1.0
             for a in e.args:
                 if a.is_Number:
@@ -135,14 +141,14 @@ def _printer():
             if coeff == -1.0 and num:
                 s = "-" + "*".join(num)
             elif coeff != 1.0 or not num:
-                s = "*".join([repr(coeff) if coeff > 0 or num else f"VCONST({coeff!r})"] + num)
+                s = "*".join([num_(coeff) if coeff > 0 or num else f"VCONST({num_(coeff)})"] + num)
                 if coeff < 0:
                     s = f"({s})"
             else:
                 s = "*".join(num)
             if den:
                 if not num:  # e.g. 2.0/x: make sure the result is a vector
-                    s = f"VCONST({coeff!r})" if coeff != 1.0 else "VCONST(1.0)"
+                    s = f"VCONST({num_(coeff)})" if coeff != 1.0 else f"VCONST({num_(1.0)})"
                 s = f"({s})/(" + "*".join(den) + ")"
             return f"({s})" if s.startswith("-") else s
         if e.is_Pow:
@@ -174,12 +180,12 @@ def _printer():
     return p
 
 
-def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
+def _rhs_body(model, owner, *, sensitivity: bool, num=repr) -> list[str]:
     """Statements computing ``k[0:n]`` (and ``k[n:n+n*d]``) from ``y``, ``ph`` (d features) and ``lam``."""
     import sympy
 
     n, m, d = model.n, model.m, len(owner)
-    p = _printer()
+    p = _printer(num)
     lines = [f"const VEC_T x{i} = y[{i}];" for i in range(n)]
     for k in range(m):
         terms = [f"lam[{j}]*ph[{j}]" for j in range(d) if owner[j] == k]
@@ -212,7 +218,7 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
                 xi = f"y[{n + l * d + j}]"
                 if e.is_Number:
                     v = float(e)
-                    terms.append(xi if v == 1.0 else f"{v!r}*{xi}")
+                    terms.append(xi if v == 1.0 else f"{num(v)}*{xi}")
                 else:
                     terms.append(f"A_{i}_{l}*{xi}")
             k = owner[j]
@@ -220,7 +226,7 @@ def _rhs_body(model, owner, *, sensitivity: bool) -> list[str]:
             if (i, k) in G:
                 e = G[(i, k)]
                 if e.is_Number:  # a double: broadcast below unless a vector term joins it
-                    scalar = f"{float(e)!r}*ph[{j}]"
+                    scalar = f"{num(float(e))}*ph[{j}]"
                 else:
                     terms.append(f"G_{i}_{k}*ph[{j}]")
             if scalar is not None:

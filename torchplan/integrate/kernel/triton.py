@@ -1,5 +1,203 @@
-"""Placeholder."""
-def triton_available():
-    return False
-def triton_importable():
-    return False
+"""The same rollout as a Triton kernel for CUDA tensors (one program per block of samples).
+
+The statements are those of the C++ kernel (:func:`~torchplan.integrate.kernel.codegen._rhs_body`:
+the system's sympy ``F``, ``A``, ``G`` after ``cse``), written as Triton
+Python: every per-sample number is a ``(BLOCK,)`` float64 value carried
+through the step loop inside the kernel (750 iterations for the paper
+problem, no launch per step), the stage features ``phi`` and step lengths are
+read as scalars shared by the block, and every constant is a float64 tensor
+(``tl.full``) so that no coefficient is rounded to float32.
+
+The generated module is written to the kernel cache folder
+(:func:`~torchplan.integrate.kernel.build.cache_dir`; Triton reads a jitted
+function's source from its file) and imported once per system and basis
+ownership.  Under Triton's interpreter (``TRITON_INTERPRET=1`` in the
+environment before triton is imported) it runs on CPU tensors: the tests
+compare it with the C++ kernel without a GPU, in a subprocess.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import re
+
+import torch
+
+from .build import cache_dir
+from .codegen import _rhs_body
+
+__all__ = ["triton_importable", "triton_available", "triton_source", "triton_rollout"]
+
+BLOCK = 64
+_MODULES: dict = {}
+
+
+def triton_importable() -> bool:
+    try:
+        import triton  # noqa: F401
+        import triton.language  # noqa: F401
+    except Exception:  # ImportError, or a broken install
+        return False
+    return True
+
+
+def triton_available() -> bool:
+    """Triton importable and a CUDA device present."""
+    return torch.cuda.is_available() and triton_importable()
+
+
+def _lines(model, owner, *, sensitivity, dst, src, ph, consts) -> list[str]:
+    def num(v):
+        if v not in consts:
+            consts[v] = f"F64_{len(consts)}"
+        return consts[v]
+
+    out = []
+    for ln in _rhs_body(model, owner, sensitivity=sensitivity, num=num):
+        ln = ln.rstrip(";")
+        ln = re.sub(r"^const VEC_T ", "", ln)
+        ln = re.sub(r"^k\[(\d+)\]", lambda m: f"{dst}_{m.group(1)}", ln)
+        ln = re.sub(r"\by\[(\d+)\]", lambda m: f"{src}_{m.group(1)}", ln)
+        ln = re.sub(r"\blam\[(\d+)\]", lambda m: f"lam_{m.group(1)}", ln)
+        ln = re.sub(r"\bph\[(\d+)\]", lambda m: f"{ph}_{m.group(1)}", ln)
+        if "VPOW(" in ln:
+            raise ValueError("rhs: the Triton kernel supports integer and half powers only")
+        for a, b in (("VCONST(", "("), ("VSQRT(", "tl.sqrt("), ("VABS(", "tl.abs("),
+                     ("vsin(", "tl.sin("), ("vcos(", "tl.cos(")):
+            ln = ln.replace(a, b)
+        out.append(_inline_sign(ln))
+    return out
+
+
+def _inline_sign(ln: str) -> str:
+    """``VSIGN(a)`` -> ``tl.where(a > 0, 1.0, tl.where(a < 0, -1.0, 0.0))`` (balanced parentheses)."""
+    while "VSIGN(" in ln:
+        i = ln.index("VSIGN(")
+        j, depth = i + 6, 1
+        while depth:
+            depth += {"(": 1, ")": -1}.get(ln[j], 0)
+            j += 1
+        a = ln[i + 6:j - 1]
+        ln = ln[:i] + f"tl.where(({a}) > 0, 1.0, tl.where(({a}) < 0, -1.0, 0.0))" + ln[j:]
+    return ln
+
+
+def _kernel(name, model, owner, *, sensitivity, consts) -> str:
+    n, d = model.n, len(owner)
+    N = n + n * d if sensitivity else n
+    I = "        "
+
+    def combo(dst, fmt):
+        return [I + f"{dst}_{i} = " + fmt.format(i=i) for i in range(N)]
+
+    body = []
+    for s, (dst, src) in enumerate((("k1", "y0"), ("k2", "yy"), ("k3", "yy"), ("k4", "yy"))):
+        body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {4 * d} + {s * d + j})" for j in range(d)]
+        body += [I + ln for ln in _lines(model, owner, sensitivity=sensitivity, dst=dst, src=src, ph=f"ph{s}",
+                                         consts=consts)]
+        if s == 0:
+            body += combo("yy", "y0_{i} + dt * k1_{i} * ONE_THIRD")
+        elif s == 1:
+            body += combo("yy", "y0_{i} + dt * (k2_{i} - k1_{i} * ONE_THIRD)")
+        elif s == 2:
+            body += combo("yy", "y0_{i} + dt * (k1_{i} - k2_{i} + k3_{i})")
+    body += combo("y1", "y0_{i} + (k1_{i} + THREE * (k2_{i} + k3_{i}) + k4_{i}) * dt * EIGHTH")
+    body += [I + "jlo = tl.load(first_ptr + st)", I + "jhi = tl.load(first_ptr + st + 1)",
+             I + "for j in range(jlo, jhi):", I + "    md = tl.load(mode_ptr + j)", I + "    sl = tl.load(slope_ptr + j)"]
+    body += [I + f"    tl.store(traj_ptr + (offs * K + j) * {n} + {i}, tl.where(md == 0, y0_{i}, tl.where(md == 1, "
+             f"y1_{i}, y0_{i} + sl * (y1_{i} - y0_{i}))), mask=live)" for i in range(n)]
+    body += [I + f"y0_{i} = y1_{i}" for i in range(N)]
+    head = [
+        "@triton.jit",
+        f"def {name}(x0_ptr, lam_ptr, phi_ptr, dts_ptr, xT_ptr, xiT_ptr, first_ptr, mode_ptr, slope_ptr, traj_ptr,",
+        "        B, steps, K, BLOCK: tl.constexpr):",
+        "    offs = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)",
+        "    live = offs < B",
+        "    src = tl.where(live, offs, B - 1)",
+        "    zero = tl.full([BLOCK], 0.0, tl.float64)",
+        "    ONE_THIRD = tl.full([BLOCK], 1.0 / 3.0, tl.float64)",
+        "    THREE = tl.full([BLOCK], 3.0, tl.float64)",
+        "    EIGHTH = tl.full([BLOCK], 0.125, tl.float64)",
+        "    CONSTS",
+    ]
+    head += [f"    y0_{i} = tl.load(x0_ptr + src * {n} + {i})" for i in range(n)]
+    head += [f"    y0_{i} = zero" for i in range(n, N)]
+    head += [f"    lam_{j} = tl.load(lam_ptr + src * {d} + {j})" for j in range(d)]
+    head += ["    for st in range(steps):", "        dt = tl.load(dts_ptr + st)"]
+    tail = [f"    tl.store(xT_ptr + offs * {n} + {i}, y0_{i}, mask=live)" for i in range(n)]
+    if sensitivity:
+        tail += [f"    tl.store(xiT_ptr + offs * {N - n} + {q}, y0_{n + q}, mask=live)" for q in range(N - n)]
+    return "\n".join(head + body + tail) + "\n"
+
+
+def triton_source(model, owner) -> str:
+    """Python source of a module with ``tp_sens`` and ``tp_state`` Triton kernels."""
+    owner = tuple(int(o) for o in owner)
+    ks = []
+    for name, sens in (("tp_sens", True), ("tp_state", False)):
+        consts: dict = {}
+        k = _kernel(name, model, owner, sensitivity=sens, consts=consts)
+        ks.append(k.replace("    CONSTS", "\n".join(f"    {v} = tl.full([BLOCK], {c!r}, tl.float64)"
+                                                   for c, v in consts.items()) or "    pass"))
+    return ("# Generated by torchplan.integrate.kernel.triton -- do not edit.\n"
+            f"# n={model.n} m={model.m} d={len(owner)} owner={owner}\n"
+            "import triton\nimport triton.language as tl\n\n\n"
+            + "\n\n".join(ks))
+
+
+def _module(system, owner):
+    from ...systems.symbolic import trace
+
+    key = (system.symbolic_key(), tuple(owner))
+    if key in _MODULES:
+        return _MODULES[key]
+    src = triton_source(trace(system), owner)
+    h = hashlib.sha256(src.encode()).hexdigest()[:20]
+    folder = cache_dir()
+    os.makedirs(folder, exist_ok=True)
+    path = os.path.join(folder, f"triton_{h}.py")
+    if not os.path.exists(path):
+        tmp = f"{path}.{os.getpid()}.tmp"
+        with open(tmp, "w") as fh:
+            fh.write(src)
+        os.replace(tmp, path)
+    name = f"torchplan_triton_{h}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    _MODULES[key] = mod
+    return mod
+
+
+def triton_rollout(system, owner, x0, lam, phi, dts, first, mode, slope, sensitivity: bool):
+    """``(x_T, xi_T or (0,), x (B, K, n) or (0,))`` on ``x0``'s device (see :func:`~torchplan.integrate.kernel.cpu.kernel_rollout`).
+
+    CUDA tensors; CPU tensors only under Triton's interpreter (``TRITON_INTERPRET=1`` set before triton
+    is first imported: Triton's own library functions are decorated at import).
+    """
+    mod = _module(system, owner)
+    B, n = x0.shape
+    d = lam.shape[1]
+    dev, dtype = x0.device, x0.dtype
+    steps, K = dts.shape[0], mode.shape[0]
+    xT = torch.empty(B, n, dtype=dtype, device=dev)
+    xiT = torch.empty(B, n, d, dtype=dtype, device=dev) if sensitivity else torch.empty(0, dtype=dtype, device=dev)
+    if K:
+        traj = torch.empty(B, K, n, dtype=dtype, device=dev)
+        traj[:, 0] = x0
+        first = first.to(dev)
+    else:
+        traj = torch.empty(1, dtype=dtype, device=dev)
+        first = torch.zeros(steps + 1, dtype=torch.int64, device=dev)
+    mode = mode.to(dev) if K else torch.zeros(1, dtype=torch.int64, device=dev)
+    slope = slope.to(dev) if K else torch.zeros(1, dtype=dtype, device=dev)
+    fn = mod.tp_sens if sensitivity else mod.tp_state
+    grid = (triton_cdiv(B, BLOCK),)
+    fn[grid](x0, lam, phi.contiguous(), dts.contiguous(), xT, xiT if sensitivity else xT, first, mode, slope, traj,
+             B, steps, K, BLOCK=BLOCK)
+    return xT, xiT, traj if K else torch.empty(0, dtype=dtype, device=dev)
+
+
+def triton_cdiv(a: int, b: int) -> int:
+    return (a + b - 1) // b
