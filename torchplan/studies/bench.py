@@ -18,6 +18,14 @@ Workloads (docs/benchmarks.md):
   subprocess: CPU ``(peak RSS - RSS before) / B`` (``ru_maxrss``; an upper
   bound; the subprocess runs with ``MALLOC_MMAP_THRESHOLD_=65536`` so that
   freed large tensors leave the RSS), CUDA ``torch.cuda.max_memory_allocated / B``.
+* **breakdown** (not quick): the integration alone (one
+  ``rollout(..., sensitivity=True)``, what the variational Jacobian costs)
+  against a whole iteration, per setting, at the smallest and largest ``B``.
+* **compile**: first-call seconds; for the generated kernel also in fresh
+  processes with an empty and with a warm disk cache (codegen + compiler,
+  then cached).
+* **load**: ``uptime`` and the load average at every section (the machine
+  may be shared).
 * **baseline**: :class:`~torchplan.baseline.CasadiShipPlanner` (compiled
   CasADi, per problem, plain loop), measured in the same process run;
   every torchplan figure is also given as a ratio to it.
@@ -37,16 +45,20 @@ import time
 
 from ..atomic import atomic_write_json
 
-__all__ = ["run_bench", "sample_problems", "SETTINGS", "machine_info"]
+__all__ = ["run_bench", "sample_problems", "SETTINGS", "THREADS", "machine_info"]
 
 #: name -> (jacobian, integrator keyword arguments)
 SETTINGS = {
     "torchdiffeq/variational": ("variational", dict(backend="torchdiffeq")),
     "fused/variational": ("variational", dict(backend="fused")),
     "fused+compile/variational": ("variational", dict(backend="fused", compile=True)),
+    "kernel/variational": ("variational", dict(backend="kernel")),
+    "kernel/variational/2threads": ("variational", dict(backend="kernel")),
     "torchdiffeq/autograd": ("autograd", dict(backend="torchdiffeq")),
     "fused/autograd": ("autograd", dict(backend="fused")),
 }
+#: torch threads of a setting (default 1; the kernel splits its batch over them)
+THREADS = {"kernel/variational/2threads": 2}
 #: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory) and
 #: takes seconds per iteration: W2 rows only up to this batch size
 AUTOGRAD_MAX_B = 16
@@ -120,12 +132,19 @@ def _sync(device):
 
 def _timed_plan(problem, mode, *, name, dt, device, **overrides):
     """Run ``problem.solve`` with setting ``name``; returns (result, wall, cpu)."""
+    import torch
+
     jac, integ = _integrator(name, dt)
-    _sync(device)
-    w0, c0 = time.perf_counter(), time.process_time()
-    res = problem.solve(mode, jacobian=jac, integrator=integ, **overrides)
-    _sync(device)
-    return res, time.perf_counter() - w0, time.process_time() - c0
+    old = torch.get_num_threads()
+    torch.set_num_threads(THREADS.get(name, 1))
+    try:
+        _sync(device)
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = problem.solve(mode, jacobian=jac, integrator=integ, **overrides)
+        _sync(device)
+        return res, time.perf_counter() - w0, time.process_time() - c0
+    finally:
+        torch.set_num_threads(old)
 
 
 def _to(problem, device):
@@ -139,9 +158,59 @@ def _to(problem, device):
     return replace(problem, x0=mv(problem.x0), target=mv(problem.target), lam0=mv(problem.lam0))
 
 
-def _warm(name, dt, device, sizes, log):
-    """Compile (first call) for every batch-size class; returns seconds per class."""
+_KERNEL_FIRST_CALL = """
+import json, resource, sys, time
+import torch
+from torchplan import Integrator, rollout
+from torchplan.ship.problem import paper_problem
+from torchplan.integrate.kernel import build
+pp = paper_problem()
+x0 = torch.tensor(pp.x0, dtype=torch.float64).reshape(1, -1).to(sys.argv[2])
+lam = torch.tensor(pp.lam0, dtype=torch.float64).reshape(1, -1).to(sys.argv[2])
+t0, c0 = time.perf_counter(), time.process_time()
+tr = rollout(pp.system, pp.basis, x0, lam, pp.T, integrator=Integrator(step_size=float(sys.argv[1]), backend="kernel"),
+             sensitivity=True)
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+ch = resource.getrusage(resource.RUSAGE_CHILDREN)  # the compiler
+print(json.dumps(dict(wall=wall, cpu=cpu + ch.ru_utime + ch.ru_stime, compiler_cpu=ch.ru_utime + ch.ru_stime, backend=tr.backend, fallback=tr.fallback, compiles=build.STATS["compiles"],
+                      compile_seconds=build.STATS["compile_seconds"])))
+"""
+
+
+def _kernel_first_calls(dt, device, log):
+    """First rollout + Jacobian of the paper problem in a fresh process: empty cache (codegen + compile), then cached."""
+    import tempfile
+
     out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, TORCHPLAN_CACHE_DIR=cache, OMP_NUM_THREADS="1")
+        for label in ("cold", "cached"):
+            try:
+                p = subprocess.run([sys.executable, "-c", _KERNEL_FIRST_CALL, str(dt), device], capture_output=True,
+                                   text=True, env=env, timeout=600)
+                out[label] = json.loads(p.stdout.strip().splitlines()[-1])
+            except Exception as exc:  # report, never abort the bench
+                out[label] = dict(error=str(exc)[:200])
+            log(f"  kernel first call ({label} cache): {out[label].get('wall', float('nan')):.2f} s wall, "
+                f"{out[label].get('cpu', float('nan')):.2f} s cpu (compiler {out[label].get('compile_seconds', float('nan')):.2f} s "
+                f"wall, {out[label].get('compiler_cpu', float('nan')):.2f} s cpu)")
+    return out
+
+
+def _warm(name, dt, device, sizes, log):
+    """Compile (first call) for every batch-size class; returns seconds per class.
+
+    The kernel: first calls in fresh processes (cold and cached disk cache),
+    then the in-process first call.
+    """
+    out = {}
+    if SETTINGS[name][1].get("backend") == "kernel":
+        if name == "kernel/variational":
+            out.update(_kernel_first_calls(dt, device, log))
+        prob = _to(sample_problems(1, seed=123), device)
+        _, wall, cpu = _timed_plan(prob, "priority", name=name, dt=dt, device=device, max_iter=0)
+        out["in-process"] = dict(wall=wall, cpu=cpu)
+        return out
     if not SETTINGS[name][1].get("compile"):
         return out
     classes = sorted({1 if b == 1 else 2 for b in sizes})
@@ -188,6 +257,32 @@ def _baseline_converge(cp, n, max_iter):
                 cpu_per_problem=sum(r.cpu_time for r in runs) / n,
                 iterations_mean=sum(r.iterations for r in runs) / n,
                 converged_fraction=sum(r.converged for r in runs) / n)
+
+
+# ----------------------------------------------------------------------------- breakdown
+def _rollout_time(name, B, dt, device, reps):
+    """Seconds of one ``rollout(..., sensitivity=True)`` (the Jacobian's integration) of setting ``name`` at batch ``B``."""
+    import torch
+
+    from ..integrate import rollout
+    from ..ship.problem import paper_problem
+
+    pp = paper_problem()
+    prob = _to(sample_problems(B, seed=0), device)
+    _, integ = _integrator(name, dt)
+    old = torch.get_num_threads()
+    torch.set_num_threads(THREADS.get(name, 1))
+    try:
+        with torch.no_grad():
+            rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)  # warm
+            _sync(device)
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(reps):
+                rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)
+            _sync(device)
+        return (time.perf_counter() - w0) / reps, (time.process_time() - c0) / reps
+    finally:
+        torch.set_num_threads(old)
 
 
 # ----------------------------------------------------------------------------- memory
@@ -254,21 +349,29 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
         sizes = [1, 16] if quick else ([1, 256, 4096, 65536] if cuda else [1, 16, 256, 4096])
     if settings is None:
         if quick:
-            settings = ["fused/variational", "torchdiffeq/autograd"]
+            settings = ["kernel/variational", "fused/variational", "torchdiffeq/autograd"]
         elif cuda:
-            settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational"]
+            settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational", "kernel/variational"]
         else:
             settings = ["torchdiffeq/variational", "fused/variational", "fused+compile/variational",
-                        "torchdiffeq/autograd"]
+                        "kernel/variational", "kernel/variational/2threads", "torchdiffeq/autograd"]
     for s in settings:
         if s not in SETTINGS:
             raise ValueError(f"settings: unknown {s!r}; expected some of {sorted(SETTINGS)}")
     iters = iters or (1 if quick else 3)
-    fastest = next((s for s in ("fused+compile/variational", "fused/variational") if s in settings), settings[0])
+    fastest = next((s for s in ("kernel/variational", "fused+compile/variational", "fused/variational") if s in settings),
+                   settings[0])
     out = dict(machine=machine_info(device), config=dict(quick=quick, device=device, sizes=list(sizes), settings=settings,
                                                          dt=dt, iters=iters, fastest=fastest), compile={},
-               w1=[], w2=[], converge=[], memory=[], baseline=None)
+               w1=[], w2=[], converge=[], memory=[], breakdown=[], load=[], baseline=None)
     t_all = time.perf_counter()
+
+    def load(section):
+        try:
+            out["load"].append(dict(section=section, time=time.perf_counter() - t_all, uptime=_uptime(),
+                                    load_average=os.getloadavg()))
+        except OSError:
+            pass
 
     def save():
         if json_path:
@@ -276,6 +379,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             atomic_write_json(json_path, out)
 
     cp = None
+    load("start")
     if baseline:
         try:
             out["baseline"], cp = _baseline(dt, n_problems=4 if quick else 16, iters=2 if quick else 20,
@@ -285,6 +389,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
 
     for s in settings:
         out["compile"][s] = _warm(s, dt, device, sizes, log)
+    load("compile")
     save()
 
     # W1: the paper problem, both modes
@@ -319,6 +424,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                 + (" (extrapolated)" if row["extrapolated"] else "")
                 + (f"  x{row['ratio_wall']:.1f} baseline" if "ratio_wall" in row else ""))
 
+    load("w1")
     # W2 throughput
     for B in sizes:
         prob = _to(sample_problems(B, seed=0), device)
@@ -336,6 +442,26 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             save()
             log(f"W2 {s:<27} B={B:<6} {row['rate_wall']:10.1f} sample-it/s wall {row['rate_cpu']:10.1f} cpu"
                 + (f"  x{row['ratio_wall']:.2f} baseline (cpu x{row['ratio_cpu']:.2f})" if "ratio_wall" in row else ""))
+
+    load("w2")
+    # where the time goes: the integration (rollout + sensitivity) alone against a whole iteration
+    if not quick:
+        for B in sorted({min(sizes), max(sizes)}):
+            for s in settings:
+                if SETTINGS[s][0] != "variational":
+                    continue
+                it = next((r for r in out["w2"] if r["setting"] == s and r["B"] == B), None)
+                if it is None:
+                    continue
+                reps = max(1, min(20, int(2.0 / max(it["wall"] / iters, 1e-4))))
+                rw, rc = _rollout_time(s, B, dt, device, reps)
+                per_it_w, per_it_c = it["wall"] / (iters + 1), it["cpu"] / (iters + 1)  # iters updates + 1 evaluation
+                row = dict(setting=s, B=B, rollout_wall=rw, rollout_cpu=rc, iteration_wall=per_it_w,
+                           iteration_cpu=per_it_c, rollout_share_cpu=rc / per_it_c)
+                out["breakdown"].append(row)
+                log(f"breakdown {s:<27} B={B:<6} rollout {rc * 1e3:9.2f} ms cpu of {per_it_c * 1e3:9.2f} ms per iteration "
+                    f"({row['rollout_share_cpu']:.0%})")
+        save()
 
     # W2 time to convergence (fastest setting; the baseline on a subset, scaled to B)
     if converge and not quick:
@@ -357,12 +483,21 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             log(f"W2-converge {fastest} B={B}: {wall:.1f} s wall, {row['converged_fraction']:.0%} converged, "
                 f"mean {row['iterations_mean']:.0f} it" + (f", x{row['speedup_wall']:.1f} faster than the baseline" if base_c else ""))
 
+    load("converge")
     if memory:
         mem_b = max(sizes)
-        for s in (settings[:1] if quick else settings):
+        for s in (settings[:1] if quick else [x for x in settings if x not in THREADS]):
             b = min(mem_b, AUTOGRAD_MAX_B) if SETTINGS[s][0] == "autograd" else mem_b
             out["memory"].append(_memory(s, b, dt, device, log))
             save()
+    load("end")
     save()
     out["total_time"] = time.perf_counter() - t_all
     return out
+
+
+def _uptime() -> str:
+    try:
+        return subprocess.run(["uptime"], capture_output=True, text=True, timeout=10).stdout.strip()
+    except Exception:  # noqa: BLE001 - informative only
+        return ""
