@@ -34,7 +34,7 @@ def plot_throughput(data: dict, *, ax=None, clock: str = "wall"):
     if data.get("baseline"):
         b = data["baseline"]["w2"][f"rate_{clock}"]
         ax.axhline(b, color="k", ls="--", label=f"CasADi per problem ({b:.0f}/s)")
-        ax.axhline(20 * b, color="k", ls=":", label="target: 20x baseline")
+        ax.axhline(30 * b, color="k", ls=":", label="target: 30x baseline")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("batch size B")
@@ -75,6 +75,27 @@ def tables(data: dict) -> str:
             out.append(f"| {r['setting']} | {r['B']} | {r['wall']:.1f} | {r['cpu']:.1f} | {r['converged_fraction']:.0%} | "
                        f"{r['iterations_mean']:.0f} / {r['iterations_max']} | {r.get('baseline_wall_estimate', float('nan')):.1f} | "
                        f"{r.get('speedup_wall', float('nan')):.2f} / {r.get('speedup_cpu', float('nan')):.2f} |")
+    if data.get("breakdown"):
+        out.append("")
+        out.append("| setting | B | rollout + sensitivity [ms CPU] | whole iteration [ms CPU] | integration share |")
+        out.append("|---|---|---|---|---|")
+        for r in data["breakdown"]:
+            out.append(f"| {r['setting']} | {r['B']} | {r['rollout_cpu'] * 1e3:.2f} | {r['iteration_cpu'] * 1e3:.2f} | "
+                       f"{r['rollout_share_cpu']:.0%} |")
+    if data.get("compile"):
+        out.append("")
+        out.append("| setting | first call | wall [s] | CPU [s] |")
+        out.append("|---|---|---|---|")
+        for s, rows in data["compile"].items():
+            for label, r in rows.items():
+                if "wall" in r:
+                    out.append(f"| {s} | {label} | {r['wall']:.2f} | {r.get('cpu', float('nan')):.2f} |")
+    if data.get("load"):
+        out.append("")
+        out.append("| section done | minutes into the run | uptime |")
+        out.append("|---|---|---|")
+        for r in data["load"]:
+            out.append(f"| {r['section']} | {r['time'] / 60:.1f} | `{r['uptime']}` |")
     if data.get("memory"):
         out.append("")
         out.append("| setting | B | peak memory per sample [KiB] | method |")
@@ -97,7 +118,8 @@ def main(argv=None) -> int:
         with open(args.from_json, encoding="utf-8") as fh:
             data = json.load(fh)
     else:
-        from torchplan.studies.bench import _write_json, run_bench
+        from torchplan.atomic import atomic_write_json as _write_json
+        from torchplan.studies.bench import run_bench
 
         data = run_bench(quick=args.quick, device=args.device, log=lambda s: print(s, flush=True))
         os.makedirs(os.path.dirname(args.json) or ".", exist_ok=True)

@@ -57,7 +57,7 @@ SETTINGS = {
     "torchdiffeq/autograd": ("autograd", dict(backend="torchdiffeq")),
     "fused/autograd": ("autograd", dict(backend="fused")),
 }
-#: torch threads of a setting (default 1; the kernel splits its batch over them)
+#: kernel workers of a setting (``TORCHPLAN_KERNEL_THREADS``; torch itself stays on one thread)
 THREADS = {"kernel/variational/2threads": 2}
 #: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory) and
 #: takes seconds per iteration: W2 rows only up to this batch size
@@ -135,16 +135,29 @@ def _timed_plan(problem, mode, *, name, dt, device, **overrides):
     import torch
 
     jac, integ = _integrator(name, dt)
-    old = torch.get_num_threads()
-    torch.set_num_threads(THREADS.get(name, 1))
-    try:
+    with _kernel_threads(name):
         _sync(device)
         w0, c0 = time.perf_counter(), time.process_time()
         res = problem.solve(mode, jacobian=jac, integrator=integ, **overrides)
         _sync(device)
         return res, time.perf_counter() - w0, time.process_time() - c0
-    finally:
-        torch.set_num_threads(old)
+
+
+class _kernel_threads:
+    """Set ``TORCHPLAN_KERNEL_THREADS`` for setting ``name`` (1 unless :data:`THREADS` says otherwise)."""
+
+    def __init__(self, name):
+        self.n = THREADS.get(name, 1)
+
+    def __enter__(self):
+        self.old = os.environ.get("TORCHPLAN_KERNEL_THREADS")
+        os.environ["TORCHPLAN_KERNEL_THREADS"] = str(self.n)
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            os.environ.pop("TORCHPLAN_KERNEL_THREADS", None)
+        else:
+            os.environ["TORCHPLAN_KERNEL_THREADS"] = self.old
 
 
 def _to(problem, device):
@@ -270,19 +283,14 @@ def _rollout_time(name, B, dt, device, reps):
     pp = paper_problem()
     prob = _to(sample_problems(B, seed=0), device)
     _, integ = _integrator(name, dt)
-    old = torch.get_num_threads()
-    torch.set_num_threads(THREADS.get(name, 1))
-    try:
-        with torch.no_grad():
-            rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)  # warm
-            _sync(device)
-            w0, c0 = time.perf_counter(), time.process_time()
-            for _ in range(reps):
-                rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)
-            _sync(device)
+    with _kernel_threads(name), torch.no_grad():
+        rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)  # warm
+        _sync(device)
+        w0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(reps):
+            rollout(pp.system, pp.basis, prob.x0, prob.lam0, pp.T, integrator=integ, sensitivity=True)
+        _sync(device)
         return (time.perf_counter() - w0) / reps, (time.process_time() - c0) / reps
-    finally:
-        torch.set_num_threads(old)
 
 
 # ----------------------------------------------------------------------------- memory

@@ -10,10 +10,10 @@ It is not differentiable by autograd: a request whose ``x0`` or ``lam``
 requires grad is left to another backend (the autograd Jacobian
 cross-check then runs on the reference).
 
-The CPU call goes through the custom op ``torchplan::kernel_rollout``
+The CPU call is the custom op ``torchplan::kernel_rollout``
 (:func:`torch.library.custom_op` with a fake implementation, so it traces
-under ``torch.compile``); it splits the batch over ``torch.get_num_threads()``
-workers.  Without a working compiler :class:`BackendUnavailable` is raised
+under ``torch.compile``; eager calls go to its implementation directly);
+it splits the batch over :func:`kernel_threads` workers.  Without a working compiler :class:`BackendUnavailable` is raised
 and :func:`~torchplan.integrate.rollout` falls back to the reference
 ``"torchdiffeq"`` (which serves every request the kernel serves), with one
 warning and the reason in every :class:`~torchplan.integrate.Trajectory`.
@@ -30,11 +30,12 @@ from ..settings import Integrator, Trajectory, time_grid
 from . import build as _build
 from .codegen import cpp_source, output_table
 
-__all__ = ["KernelBackend", "kernel_library", "stage_features"]
+__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads", "kernel_rollout"]
 
 _SOURCES: dict = {}
 _FUNCS: dict[str, tuple] = {}  # library path -> (sens fn, state fn)
 _LIBS: dict = {}  # (symbolic key, owner, compiler and cache settings) -> library path
+_RECENT: list = []  # a few recent (system, owner, env, path); the system is compared by identity
 _GRIDS: list = []  # a few recent (key, basis, (grid, phi, dts)); the basis is compared by identity
 
 _ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 6 + [ctypes.c_int64] + [ctypes.c_void_p] * 4 + [
@@ -45,10 +46,14 @@ def kernel_library(system, owner) -> str:
     """Key of the built library for ``system`` and the basis ownership ``owner`` (builds or loads it)."""
     from ...systems.symbolic import trace
 
+    env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME"))
+    for sys_, own, e, path in _RECENT:  # the planner asks for the same system every iteration
+        if sys_ is system and own == owner and e == env:
+            return path
     skey = (system.symbolic_key(), tuple(owner))
-    memo = skey + (os.environ.get("TORCHPLAN_CXX"), os.environ.get("CXX"), _build.cache_dir())
+    memo = skey + env
     if memo in _LIBS:
-        return _LIBS[memo]
+        return _remember(system, owner, env, _LIBS[memo])
     src = _SOURCES.get(skey)
     if src is None:
         src = _SOURCES[skey] = cpp_source(trace(system), owner)
@@ -61,7 +66,13 @@ def kernel_library(system, owner) -> str:
             fns.append(fn)
         _FUNCS[built.path] = tuple(fns)
     _LIBS[memo] = built.path
-    return built.path
+    return _remember(system, owner, env, built.path)
+
+
+def _remember(system, owner, env, path):
+    _RECENT.insert(0, (system, owner, env, path))
+    del _RECENT[4:]
+    return path
 
 
 def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
@@ -95,10 +106,9 @@ def _ptr(t):
     return ctypes.c_void_p(t.data_ptr()) if t is not None and t.numel() else None
 
 
-@torch.library.custom_op("torchplan::kernel_rollout", mutates_args=())
-def kernel_rollout(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: torch.Tensor, dts: torch.Tensor,
-                   first: torch.Tensor, mode: torch.Tensor, slope: torch.Tensor, sensitivity: bool,
-                   threads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def _kernel_rollout_impl(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: torch.Tensor, dts: torch.Tensor,
+                         first: torch.Tensor, mode: torch.Tensor, slope: torch.Tensor, sensitivity: bool,
+                         threads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(x_T (B, n), xi_T (B, n, d) or (0,), x (B, K, n) or (0,))`` from the generated library ``lib``.
 
     ``phi (steps, 4, d)`` stage features, ``dts (steps,)`` step lengths;
@@ -117,6 +127,9 @@ def kernel_rollout(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: torch.Ten
     fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), _ptr(xT), _ptr(xiT), K, _ptr(first), _ptr(mode),
        _ptr(slope), _ptr(traj), threads)
     return xT, xiT, traj
+
+
+kernel_rollout = torch.library.custom_op("torchplan::kernel_rollout", _kernel_rollout_impl, mutates_args=())
 
 
 @kernel_rollout.register_fake
@@ -187,12 +200,31 @@ class KernelBackend(Backend):
                 lib = kernel_library(system, basis.owner)
             except ValueError as exc:  # an expression the emitter cannot write
                 raise BackendUnavailable(str(exc)) from exc
-            xT, xiT, traj = kernel_rollout(lib, x0c, lamc, phi, dts, first, mode, slope, req.sensitivity,
-                                           torch.get_num_threads())
+            # eager calls skip the dispatcher (~20 us); under torch.compile the custom op is traced
+            op = kernel_rollout if torch.compiler.is_compiling() else _kernel_rollout_impl
+            xT, xiT, traj = op(lib, x0c, lamc, phi, dts, first, mode, slope, req.sensitivity, kernel_threads())
         out = Trajectory(x_T=xT, xi_T=xiT if req.sensitivity else None, backend=self.name, compiled=True)
         if times is not None:
             out.times, out.x = times, traj
         return out
+
+
+def kernel_threads() -> int:
+    """Workers of the C++ kernel: ``$TORCHPLAN_KERNEL_THREADS`` if set, else ``torch.get_num_threads()``.
+
+    The variable lets the kernel use several cores while torch (the planner's
+    small linear algebra) stays on one thread.
+    """
+    v = os.environ.get("TORCHPLAN_KERNEL_THREADS")
+    if v:
+        try:
+            n = int(v)
+        except ValueError:
+            raise ValueError(f"TORCHPLAN_KERNEL_THREADS: expected a positive integer, got {v!r}") from None
+        if n < 1:
+            raise ValueError(f"TORCHPLAN_KERNEL_THREADS: expected a positive integer, got {v!r}")
+        return n
+    return torch.get_num_threads()
 
 
 def _output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
