@@ -29,7 +29,13 @@ def test_bench_quick_cli_writes_json(tmp_path):
     data = json.loads(out.read_text())
     assert data["machine"]["torch"] == torch.__version__ and data["config"]["quick"]
     rows = {(r["setting"], r["B"]) for r in data["w2"]}
-    assert {("fused/variational", 1), ("fused/variational", 16), ("torchdiffeq/autograd", 1)} <= rows
+    assert {("kernel/variational", 1), ("kernel/variational", 16), ("fused/variational", 1), ("fused/variational", 16),
+            ("torchdiffeq/autograd", 1)} <= rows
+    first = data["compile"]["kernel/variational"]  # fresh processes: empty disk cache, then cached
+    assert first["cold"]["compiles"] == 1 and first["cached"]["compiles"] == 0
+    assert first["cold"]["backend"] == first["cached"]["backend"] == "kernel" and first["cached"]["wall"] > 0
+    assert data["config"]["fastest"] == "kernel/variational"
+    assert [r["section"] for r in data["load"]][0] == "start" and data["load"][-1]["section"] == "end"
     for r in data["w2"]:
         assert r["sample_iterations"] == r["B"] and np.isfinite(r["rate_wall"]) and r["rate_wall"] > 0
     assert {r["mode"] for r in data["w1"]} == {"single", "priority"}
