@@ -124,9 +124,10 @@ def test_non_finite_sample_diverges_without_spoiling_others():
     basis, x0, target, lam0 = uni_setup(3, seed=8)
     target = target.clone()
     target[1] = torch.tensor([50.0, 0.0, 0.0])
-    res = tp.plan(Blowup(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, gains=(0.3,), integrator=UNI_INTEG, max_iter=300)
+    integ = tp.Integrator(step_size=0.05, backend="torchdiffeq")  # one backend for both (the kernel declines Blowup)
+    res = tp.plan(Blowup(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, gains=(0.3,), integrator=integ, max_iter=300)
     ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target[[0, 2]])], x0[[0, 2]], lam0, UNI_T, gains=(0.3,),
-                  integrator=UNI_INTEG, max_iter=300)
+                  integrator=integ, max_iter=300)
     assert res.status_labels()[1] == "diverged"
     torch.testing.assert_close(res.lam[[0, 2]], ref.lam, rtol=0, atol=0)
 

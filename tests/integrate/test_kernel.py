@@ -165,6 +165,14 @@ def test_auto_picks_the_kernel_and_declines_what_it_cannot_serve():
 
     tr = rollout(Batched(), basis, x0, lam, 1.0, integrator=Integrator(**step))
     assert tr.backend == "torchdiffeq" and "pointwise" in tr.fallback
+
+    class Patched(Unicycle):  # rhs plus an overridden linearize: the kernel would ignore the override
+        def linearize(self, x, u):
+            F, A, G = super().linearize(x, u)
+            return 2 * F, A, G
+
+    tr = rollout(Patched(), basis, x0, lam, 1.0, integrator=Integrator(**step), sensitivity=True)
+    assert tr.backend == "torchdiffeq" and "overrides linearize" in tr.fallback
     with pytest.raises(ValueError, match="'kernel' needs a pointwise system"):
         rollout(Batched(), basis, x0, lam, 1.0, integrator=Integrator(backend="kernel", **step))
     with pytest.raises(ValueError, match="backend"):

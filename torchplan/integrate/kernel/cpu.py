@@ -2,7 +2,9 @@
 
 Serves fixed-step ``method="rk4"`` (torchdiffeq's 3/8 rule on
 :func:`~torchplan.integrate.settings.time_grid`, last step clamped) for
-pointwise systems (those with ``rhs``), float64, state-only and sensitivity
+pointwise systems (those with ``rhs`` that do not override ``dynamics``,
+``linearize``, ``variational_pointwise``, ``f`` or ``G``: the kernel
+integrates the traced ``rhs``), float64, state-only and sensitivity
 rollouts, end points and trajectories on a time grid (torchdiffeq's linear
 interpolation off the step grid), any basis (the features are evaluated in
 torch at the stage times, see :mod:`~torchplan.integrate.kernel.codegen`).
@@ -159,6 +161,10 @@ class KernelBackend(Backend):
             return why
         if not getattr(req.system, "pointwise", False):
             return f"needs a pointwise system (rhs), {type(req.system).__name__} has none"
+        over = _overrides(type(req.system))
+        if over:
+            return (f"integrates the traced rhs only, and {type(req.system).__name__} overrides "
+                    f"{', '.join(over)}")
         if req.x0.requires_grad or req.lam.requires_grad:
             return "is not differentiable by autograd (x0 or lam requires grad)"
         if req.x0.dtype != torch.float64 or req.lam.dtype != torch.float64:
@@ -225,6 +231,16 @@ def kernel_threads() -> int:
             raise ValueError(f"TORCHPLAN_KERNEL_THREADS: expected a positive integer, got {v!r}")
         return n
     return torch.get_num_threads()
+
+
+#: methods whose override would make the other backends integrate something else than ``rhs``
+_RHS_DERIVED = ("dynamics", "linearize", "variational_pointwise", "f", "G")
+
+
+def _overrides(cls) -> list[str]:
+    from ...systems.base import AffineSystem
+
+    return [m for m in _RHS_DERIVED if getattr(cls, m, None) is not getattr(AffineSystem, m)]
 
 
 def _output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
