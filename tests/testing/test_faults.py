@@ -21,7 +21,9 @@ def _uni_problem(B, seed):
 @pytest.mark.parametrize("jacobian", ["variational", "autograd"])
 def test_unicycle_faults_isolated(value, jacobian):
     basis, x0, target = _uni_problem(10, seed=0)
-    kw = dict(gains=(0.3, 0.05), integrator=tp.Integrator(step_size=0.05), max_iter=200, jacobian=jacobian)
+    # one backend for both runs (the wrapper is not pointwise, so the generated kernel declines it)
+    kw = dict(gains=(0.3, 0.05), integrator=tp.Integrator(step_size=0.05, backend="torchdiffeq"), max_iter=200,
+              jacobian=jacobian)
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
     lam0 = [0.5, 0, 0, 0.1, 0, 0]
     clean = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, 1.0, **kw)
@@ -43,7 +45,7 @@ def test_ship_fault_isolated():
     prob = paper_problem("son-nomoto", T=300.0, target=[991.5, 20.0, 0.02],
                                      x0=[[0, 0, 0, 2.0, 0, 0]] * 4,
                                      lam0=[[3e5, 0, 0.02 * k, 0, 0] for k in range(4)])
-    kw = dict(gains=(0.5,), max_iter=40, integrator=tp.Integrator(step_size=5.0))
+    kw = dict(gains=(0.5,), max_iter=40, integrator=tp.Integrator(step_size=5.0, backend="torchdiffeq"))  # one backend
     clean = tp.plan(prob.system, prob.basis, prob.tasks("single"), prob.x0, prob.lam0, prob.T, **kw)
     fs = FaultInjection(prob.system, samples=[1], after_iteration=2)
     faulty = tp.plan(fs, prob.basis, prob.tasks("single"), prob.x0, prob.lam0, prob.T, callback=fs.callback, **kw)
