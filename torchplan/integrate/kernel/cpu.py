@@ -1,0 +1,257 @@
+"""The ``"kernel"`` backend: a generated C++ (CPU) or Triton (CUDA) kernel runs the whole rollout in one call.
+
+Serves fixed-step ``method="rk4"`` (torchdiffeq's 3/8 rule on
+:func:`~torchplan.integrate.settings.time_grid`, last step clamped) for
+pointwise systems (those with ``rhs`` that do not override ``dynamics``,
+``linearize``, ``variational_pointwise``, ``f`` or ``G``: the kernel
+integrates the traced ``rhs``), float64, state-only and sensitivity
+rollouts, end points and trajectories on a time grid (torchdiffeq's linear
+interpolation off the step grid), any basis (the features are evaluated in
+torch at the stage times, see :mod:`~torchplan.integrate.kernel.codegen`).
+It is not differentiable by autograd: a request whose ``x0`` or ``lam``
+requires grad is left to another backend (the autograd Jacobian
+cross-check then runs on the reference).
+
+The CPU call is the custom op ``torchplan::kernel_rollout``
+(:func:`torch.library.custom_op` with a fake implementation, so it traces
+under ``torch.compile``; eager calls go to its implementation directly);
+it splits the batch over :func:`kernel_threads` workers.  Without a working compiler :class:`BackendUnavailable` is raised
+and :func:`~torchplan.integrate.rollout` falls back to the reference
+``"torchdiffeq"`` (which serves every request the kernel serves), with one
+warning and the reason in every :class:`~torchplan.integrate.Trajectory`.
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+
+import torch
+
+from ..registry import Backend, BackendUnavailable, RolloutRequest, register_backend
+from ..settings import Integrator, Trajectory, time_grid
+from . import build as _build
+from .codegen import cpp_source, output_table
+
+__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads", "kernel_rollout"]
+
+_SOURCES: dict = {}
+_FUNCS: dict[str, tuple] = {}  # library path -> (sens fn, state fn)
+_LIBS: dict = {}  # (symbolic key, owner, compiler and cache settings) -> library path
+_RECENT: list = []  # a few recent (system, owner, env, path); the system is compared by identity
+_GRIDS: list = []  # a few recent (key, basis, (grid, phi, dts)); the basis is compared by identity
+
+_ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 6 + [ctypes.c_int64] + [ctypes.c_void_p] * 4 + [
+    ctypes.c_int64]
+
+
+def kernel_library(system, owner) -> str:
+    """Key of the built library for ``system`` and the basis ownership ``owner`` (builds or loads it)."""
+    from ...systems.symbolic import trace
+
+    env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME"))
+    for sys_, own, e, path in _RECENT:  # the planner asks for the same system every iteration
+        if sys_ is system and own == owner and e == env:
+            return path
+    skey = (system.symbolic_key(), tuple(owner))
+    memo = skey + env
+    if memo in _LIBS:
+        return _remember(system, owner, env, _LIBS[memo])
+    src = _SOURCES.get(skey)
+    if src is None:
+        src = _SOURCES[skey] = cpp_source(trace(system), owner)
+    built = _build.build(src)
+    if built.path not in _FUNCS:
+        fns = []
+        for name in ("tp_sens", "tp_state"):
+            fn = getattr(built.lib, name)
+            fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
+            fns.append(fn)
+        _FUNCS[built.path] = tuple(fns)
+    _LIBS[memo] = built.path
+    return _remember(system, owner, env, built.path)
+
+
+def _remember(system, owner, env, path):
+    _RECENT.insert(0, (system, owner, env, path))
+    del _RECENT[4:]
+    return path
+
+
+def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
+    """``phi (steps, 4, d)`` at torchdiffeq's RK4 stage times ``t0, t0 + dt/3, t0 + 2 dt/3, t1`` of every step."""
+    t0, t1 = grid[:-1], grid[1:]
+    dt = t1 - t0
+    ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
+    return basis.features(ts).contiguous()
+
+
+def step_tables(basis, T: float, step_size: float, dtype, device):
+    """``(grid, phi, dts)`` of a request (kept for the last few bases: the planner asks the same every iteration).
+
+    Bases are immutable; a cached entry is used only for the very same basis object.
+    """
+    key = (T, step_size, dtype, str(device))
+    for k, b, val in _GRIDS:
+        if k == key and b is basis:
+            return val
+    grid = time_grid(T, step_size, dtype=dtype, device=device)
+    val = (grid, stage_features(basis, grid), (grid[1:] - grid[:-1]).contiguous())
+    _GRIDS.insert(0, (key, basis, val))
+    del _GRIDS[8:]
+    return val
+
+
+_EMPTY: dict = {}
+
+
+def _ptr(t):
+    return ctypes.c_void_p(t.data_ptr()) if t is not None and t.numel() else None
+
+
+def _kernel_rollout_impl(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: torch.Tensor, dts: torch.Tensor,
+                         first: torch.Tensor, mode: torch.Tensor, slope: torch.Tensor, sensitivity: bool,
+                         threads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``(x_T (B, n), xi_T (B, n, d) or (0,), x (B, K, n) or (0,))`` from the generated library ``lib``.
+
+    ``phi (steps, 4, d)`` stage features, ``dts (steps,)`` step lengths;
+    ``first/mode/slope`` the output table of :func:`~torchplan.integrate.kernel.codegen.output_table`
+    (``mode`` empty: no trajectory).  All float64 CPU tensors, contiguous.
+    """
+    B, n = x0.shape
+    d = lam.shape[1]
+    K = mode.shape[0]
+    xT = torch.empty(B, n, dtype=x0.dtype)
+    xiT = torch.empty(B, n, d, dtype=x0.dtype) if sensitivity else x0.new_empty(0)
+    traj = torch.empty(B, K, n, dtype=x0.dtype) if K else x0.new_empty(0)
+    if K:
+        traj[:, 0] = x0
+    fn = _FUNCS[lib][0 if sensitivity else 1]
+    fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), _ptr(xT), _ptr(xiT), K, _ptr(first), _ptr(mode),
+       _ptr(slope), _ptr(traj), threads)
+    return xT, xiT, traj
+
+
+kernel_rollout = torch.library.custom_op("torchplan::kernel_rollout", _kernel_rollout_impl, mutates_args=())
+
+
+@kernel_rollout.register_fake
+def _(lib, x0, lam, phi, dts, first, mode, slope, sensitivity, threads):
+    B, n = x0.shape
+    d = lam.shape[1]
+    K = mode.shape[0]
+    return (x0.new_empty(B, n), x0.new_empty(B, n, d) if sensitivity else x0.new_empty(0),
+            x0.new_empty(B, K, n) if K else x0.new_empty(0))
+
+
+class KernelBackend(Backend):
+    name = "kernel"
+    #: serves every request the kernel serves (end points, time grids, state-only)
+    fallback = "torchdiffeq"
+
+    def check_settings(self, integrator: Integrator) -> str | None:
+        if integrator.method != "rk4":
+            return f"implements method='rk4' only, got method={integrator.method!r}"
+        if integrator.options:
+            return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
+        return None
+
+    def unsupported(self, req: RolloutRequest) -> str | None:
+        why = self.check_settings(req.integrator)
+        if why:
+            return why
+        if not getattr(req.system, "pointwise", False):
+            return f"needs a pointwise system (rhs), {type(req.system).__name__} has none"
+        over = _overrides(type(req.system))
+        if over:
+            return (f"integrates the traced rhs only, and {type(req.system).__name__} overrides "
+                    f"{', '.join(over)}")
+        if req.x0.requires_grad or req.lam.requires_grad:
+            return "is not differentiable by autograd (x0 or lam requires grad)"
+        if req.x0.dtype != torch.float64 or req.lam.dtype != torch.float64:
+            return f"runs float64 only, got {req.x0.dtype}"
+        dev = req.x0.device.type
+        if dev == "cuda":
+            from .triton import triton_available
+
+            if not triton_available():
+                return "needs triton on CUDA (pip install triton)"
+        elif dev != "cpu":
+            return f"runs on CPU and CUDA only, got device {req.x0.device}"
+        return None
+
+    def run(self, req: RolloutRequest) -> Trajectory:
+        system, basis, x0, lam = req.system, req.basis, req.x0, req.lam
+        dtype, device = x0.dtype, x0.device
+        grid, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, device)
+        times = None
+        i64 = dict(dtype=torch.int64, device=device)
+        if req.times is not None:
+            times = _output_grid(req.times, req.T)
+            first, mode, slope = output_table(grid.tolist(), times.tolist())
+            first, mode, slope = (torch.tensor(first, **i64), torch.tensor(mode, **i64),
+                                  torch.tensor(slope, dtype=dtype, device=device))
+        else:
+            ekey = (dtype, str(device))
+            if ekey not in _EMPTY:
+                _EMPTY[ekey] = (torch.empty(0, **i64), torch.empty(0, **i64), torch.empty(0, dtype=dtype, device=device))
+            first, mode, slope = _EMPTY[ekey]
+        x0c, lamc = x0.contiguous(), lam.contiguous()
+        if device.type == "cuda":
+            from .triton import triton_rollout
+
+            xT, xiT, traj = triton_rollout(system, basis.owner, x0c, lamc, phi, dts, first, mode, slope,
+                                           req.sensitivity)
+        else:
+            try:
+                lib = kernel_library(system, basis.owner)
+            except ValueError as exc:  # an expression the emitter cannot write
+                raise BackendUnavailable(str(exc)) from exc
+            # eager calls skip the dispatcher (~20 us); under torch.compile the custom op is traced
+            op = kernel_rollout if torch.compiler.is_compiling() else _kernel_rollout_impl
+            xT, xiT, traj = op(lib, x0c, lamc, phi, dts, first, mode, slope, req.sensitivity, kernel_threads())
+        out = Trajectory(x_T=xT, xi_T=xiT if req.sensitivity else None, backend=self.name, compiled=True)
+        if times is not None:
+            out.times, out.x = times, traj
+        return out
+
+
+def kernel_threads() -> int:
+    """Workers of the C++ kernel: ``$TORCHPLAN_KERNEL_THREADS`` if set, else ``torch.get_num_threads()``.
+
+    The variable lets the kernel use several cores while torch (the planner's
+    small linear algebra) stays on one thread.
+    """
+    v = os.environ.get("TORCHPLAN_KERNEL_THREADS")
+    if v:
+        try:
+            n = int(v)
+        except ValueError:
+            raise ValueError(f"TORCHPLAN_KERNEL_THREADS: expected a positive integer, got {v!r}") from None
+        if n < 1:
+            raise ValueError(f"TORCHPLAN_KERNEL_THREADS: expected a positive integer, got {v!r}")
+        return n
+    return torch.get_num_threads()
+
+
+#: methods whose override would make the other backends integrate something else than ``rhs``
+_RHS_DERIVED = ("dynamics", "linearize", "variational_pointwise", "f", "G")
+
+
+def _overrides(cls) -> list[str]:
+    from ...systems.base import AffineSystem
+
+    return [m for m in _RHS_DERIVED if getattr(cls, m, None) is not getattr(AffineSystem, m)]
+
+
+def _output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
+    """The reference backend's output grid: ``0`` and ``T`` added when missing."""
+    dtype, device = times.dtype, times.device
+    t = times
+    if t.numel() == 0 or t[0] > 0:
+        t = torch.cat([torch.zeros(1, dtype=dtype, device=device), t])
+    if t[-1] < T:
+        t = torch.cat([t, torch.tensor([T], dtype=dtype, device=device)])
+    return t
+
+
+register_backend(KernelBackend())
