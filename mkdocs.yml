@@ -12,6 +12,10 @@ theme:
 nav:
   - Home: index.md
   - Notes:
+      - The method and the ship model: method.md
+      - Architecture: architecture.md
+      - Integration backends: backends.md
+      - Command line: cli.md
       - Reproducing the paper: paper_reproduction.md
       - Benchmarks: benchmarks.md
       - Monte Carlo, datasets, warm start: montecarlo.md

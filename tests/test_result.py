@@ -269,5 +269,5 @@ def test_trajectory_of_a_compiled_backend_plan_uses_a_grid_backend():
                   integrator=tp.Integrator(step_size=0.01, backend="fused"))
     assert res.backend == "fused"
     tr = res.trajectory(torch.linspace(0.0, UNI_T, 5, dtype=torch.float64))
-    assert tr.backend == "torchdiffeq"
+    assert tr.backend in ("kernel", "torchdiffeq")  # the backends that serve a time grid
     torch.testing.assert_close(tr.x[:, -1], res.x_T, rtol=0, atol=1e-12)

@@ -132,7 +132,6 @@ def _sync(device):
 
 def _timed_plan(problem, mode, *, name, dt, device, **overrides):
     """Run ``problem.solve`` with setting ``name``; returns (result, wall, cpu)."""
-    import torch
 
     jac, integ = _integrator(name, dt)
     with _kernel_threads(name):
