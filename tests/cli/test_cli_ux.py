@@ -74,7 +74,7 @@ def test_help_formats_defaults_readably(capsys, monkeypatch):
         assert needle in text, needle
     exit_code(["dataset", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "sampler seed (default: 0)" in text and "(default: --no-compile)" in text and "(default: 300)" in text
+    assert "sampler seed (default: 0)" in text and "(default: --compile)" in text and "(default: 300)" in text
 
 
 @pytest.mark.parametrize("argv,expected", [
@@ -144,6 +144,9 @@ def test_cli_defaults_are_the_library_defaults():
     for key, value in defaults.SAMPLER.items():
         assert value == getattr(s, key), key
     assert defaults.SAMPLER["T_range"][0] == PAPER["T"]
+    from torchplan.integrate import backend_names
+
+    assert set(defaults.BACKENDS) == {"auto", *backend_names()}
 
 
 # ----------------------------------------------------------------------------- progress and logging
@@ -199,7 +202,7 @@ def test_solve_passes_progress_and_says_compiling(flags, progress, compiling, mo
     assert main(["solve", *flags]) == 2
     err = capsys.readouterr().err
     assert seen["progress"] is progress
-    assert ("torchplan solve: compiling the RK4 kernel" in err) is compiling, err
+    assert ("torchplan solve: building the generated C++ kernel" in err) is compiling, err
     assert err.strip().endswith("torchplan solve: error: stop: not solving in this test")
 
 

@@ -238,19 +238,31 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                    help="end-point Jacobian: variational equations or reverse-mode autograd")
     g.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     g.add_argument("--compile", action=argparse.BooleanOptionalAction, default=compile,
-                   help="compile the fused RK4 step (the first call compiles for ~10-30 s, then ~10x faster "
-                        "than eager; falls back to eager with a warning where compiling fails); "
-                        "--no-compile: torchdiffeq's rk4, eager")
+                   help="run compiled code: the C++ kernel generated from the model (built in seconds on first "
+                        "use, cached on disk), else the torch.compile'd fused RK4, with a warning and the reason "
+                        "recorded where neither can run; --no-compile: torchdiffeq's rk4, eager (the reference)")
+    g.add_argument("--backend", choices=list(defaults.BACKENDS), default="auto",
+                   help="integration backend (docs/backends.md); auto: the first that can serve the rollout")
+
+
+def _first_call_note(config) -> str | None:
+    backend = getattr(config, "backend", "auto")
+    if backend == "kernel" or (backend == "auto" and config.compile):
+        return "building the generated C++ kernel on first use (a few seconds; cached on disk)..."
+    if backend == "compiled" or (backend == "fused" and config.compile):
+        return "compiling the fused RK4 step with torch.compile on first use (~10-30 s)..."
+    return None
 
 
 def _compiles(config) -> bool:
-    return bool(config.compile) and getattr(config, "backend", "auto") in ("auto", "compiled")
+    return _first_call_note(config) is not None
 
 
 def log_compiling(config) -> None:
     """The "compiling..." line before a first compile (the bar would sit at 0 % meanwhile)."""
-    if _compiles(config):
-        logger.info("compiling the RK4 kernel on first use (~10-30 s; --no-compile runs eagerly)...")
+    note = _first_call_note(config)
+    if note:
+        logger.info(note)
 
 
 def compile_notice(config):
@@ -268,6 +280,12 @@ def compile_notice(config):
     return notice
 
 
+def backend_of(args) -> str:
+    """``--backend``; ``--no-compile`` with ``--backend auto`` is the eager reference, torchdiffeq."""
+    backend = getattr(args, "backend", "auto")
+    return "torchdiffeq" if backend == "auto" and not args.compile else backend
+
+
 def solve_config_from_args(args, *, modes=None):
     """The :class:`~torchplan.ship.batch.SolveConfig` of parsed solver flags (``CLIError`` on bad input)."""
     from ..ship.batch import SolveConfig
@@ -281,6 +299,7 @@ def solve_config_from_args(args, *, modes=None):
         return SolveConfig(variant=args.variant, modes=tuple(modes), gains=getattr(args, "gains", None),
                            omega=getattr(args, "omega", None), max_iter=args.max_iter, dt=args.dt, tol=args.tol,
                            jacobian=args.jacobian, compile=args.compile, device=args.device,
+                           backend=backend_of(args),
                            extra_iterations=getattr(args, "extra_iterations", 0))
     except ValueError as exc:
         raise CLIError(flag_message(exc)) from None
@@ -302,7 +321,7 @@ def add_problem_arguments(p) -> None:
                    help=f"horizon [s]: one value, or LO HI STEP for a grid (default: {s['T_range'][0]:g})")
     g.add_argument("--lam0-spread", type=float, nargs=5, default=list(s["lam0_spread"]), metavar="W",
                    help="half-widths of the uniform lam0 perturbation around the paper's lam0")
-    add_solver_arguments(p, modes=("single", "priority", "both"), mode_default="both", max_iter=300, compile=False)
+    add_solver_arguments(p, modes=("single", "priority", "both"), mode_default="both", max_iter=300)
 
 
 def _horizons(T):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["PAPER", "SAMPLER"]
+__all__ = ["PAPER", "SAMPLER", "BACKENDS"]
 
 #: :data:`torchplan.ship.problem.PAPER` (the keys the flags use)
 PAPER = dict(
@@ -19,6 +19,9 @@ PAPER = dict(
     lam0=(300000.0, 0.0, 0.1, 0.0, 0.0),
     gains=(0.08, 0.04),
 )
+
+#: ``"auto"`` and the names of the registered backends (:func:`torchplan.integrate.backend_names`)
+BACKENDS = ("auto", "kernel", "compiled", "fused", "torchdiffeq")
 
 #: the defaults of :class:`torchplan.studies.sampling.SamplerConfig` the flags use
 SAMPLER = dict(

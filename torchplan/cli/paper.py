@@ -6,7 +6,7 @@ import os
 
 from . import defaults
 from .common import (CLIError, add_output_arguments, add_solver_arguments, check_output_dir, flag_message,
-                     log_compiling, progress_enabled)
+                     backend_of, log_compiling, progress_enabled)
 
 __all__ = ["add_parser", "cmd_paper"]
 
@@ -53,7 +53,8 @@ def cmd_paper(args) -> int:
     try:
         run = run_paper(args.variant, omega=args.omega, max_iter=args.max_iter,
                         extra_iterations=args.extra_iterations, tol=args.tol, jacobian=args.jacobian, dt=args.dt,
-                        compile=args.compile, device=args.device, progress=progress_enabled(args))
+                        compile=args.compile, backend=backend_of(args), device=args.device,
+                        progress=progress_enabled(args))
     except ValueError as exc:
         raise CLIError(flag_message(exc)) from None
     try:
