@@ -24,11 +24,14 @@ class Integrator:
     fixed steps keep every sample independent.
 
     ``backend``: a registered backend name (:func:`~torchplan.integrate.backend_names`:
-    ``"torchdiffeq"``, the reference; ``"fused"``, the same RK4 written out
-    eagerly; ``"compiled"``, the fused RK4 step through ``torch.compile``) or
-    ``"auto"``: the first backend of :func:`~torchplan.integrate.auto_order`
-    that can serve the request.  ``compile=True`` prefers the compiled
-    backend in ``"auto"`` (and turns ``backend="fused"`` into ``"compiled"``).
+    ``"kernel"``, a C++/Triton kernel generated from the system's pointwise
+    ``rhs`` that runs the whole rollout in one call; ``"torchdiffeq"``, the
+    reference; ``"fused"``, the same RK4 written out eagerly; ``"compiled"``,
+    the fused RK4 step through ``torch.compile``) or ``"auto"``: the first
+    backend of :func:`~torchplan.integrate.auto_order` that can serve the
+    request (the kernel first).  ``compile=True`` puts the compiled fused step
+    before torchdiffeq in ``"auto"`` (and turns ``backend="fused"`` into
+    ``"compiled"``).
     ``unroll``: RK4 steps per compiled call.  Every
     :class:`Trajectory` records the backend that actually ran.
     """
