@@ -3,7 +3,7 @@
 Runs the same timing in two interpreters, one importing the package at a git revision from before
 the restructuring (``--before DIR``: a checkout of that revision), one this checkout, alternating
 ``--rounds`` times so that both see the same machine load.  Each measures one rollout + Jacobian
-(variational, ``Integrator(compile=True)``, paper case, dt = 2 s, 1 thread) at several batch sizes
+(variational, ``Integrator(backend="fused", compile=True)``, paper case, dt = 2 s, 1 thread) at several batch sizes
 after a warm-up call.  Writes ``experiments/results/compiled_vs_before.json``.
 
     python experiments/compiled_vs_before.py --before /tmp/oldtree
@@ -23,7 +23,7 @@ import json, sys, time, torch
 torch.set_num_threads(1)
 import torchplan as tp
 ship, basis = tp.ContainerShip(), tp.ShipBasis.for_horizon(1500.0)
-integ = tp.Integrator(step_size=2.0, compile=True)
+integ = tp.Integrator(step_size=2.0, backend="fused", compile=True)  # the compiled fused step in both trees
 out = {}
 for B in SIZES:
     x0 = torch.tensor([0.0, 0, 0, 2.0, 0, 0], dtype=torch.float64).repeat(B, 1)
