@@ -192,3 +192,97 @@ def test_float32_inputs_give_float32_result():
     res = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target.float())], x0.float(), lam0.float(), UNI_T,
                   gains=(0.3,), integrator=UNI_INTEG, max_iter=5, tol=1e-3)
     assert res.lam.dtype == torch.float32 and res.error_norm.dtype == torch.float32
+
+
+# ------------------------------------------------------------------ adaptive step rule
+def _accepted_errors(res, k):
+    """The ||e1|| sequence of sample k's accepted iterates (adaptive history rows repeat on rejected trials)."""
+    h = res.history.error_norm[:, k]
+    h = h[~torch.isnan(h)].tolist()
+    out = [h[0]]
+    for v in h[1:]:
+        if v != out[-1]:
+            out.append(v)
+    return out
+
+
+def test_adaptive_converges_quadratically_near_the_solution():
+    """Last steps: e_{k+1} <= C e_k^2 (Newton), where the fixed gain only contracts by a constant factor."""
+    basis, x0, target, lam0 = uni_setup(8, seed=12)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.5,), step="adaptive", history=True, tol=1e-10)
+    assert res.converged.all(), res.status_labels()
+    pairs = 0
+    for k in range(8):
+        e = _accepted_errors(res, k)
+        assert len(e) == int(res.iterations[k]) + 1
+        tail = [(a, b) for a, b in zip(e[:-1], e[1:]) if 1e-7 < a < 0.5]  # near, above the rounding floor
+        assert len(tail) >= 1, e
+        pairs += len(tail)
+        for a, b in tail:  # quadratic: b / a^2 bounded; linear (gain 0.5) would give b / a = 0.5
+            assert b <= 10.0 * a * a, (k, e)
+    assert pairs >= 12
+    assert res.iterations.max().item() <= 8  # fixed gain 0.5 needs ~30 at tol 1e-10
+
+
+def test_adaptive_far_from_the_solution_decreases_monotonically():
+    """Targets 20-40 m away (the unit-horizon unicycle moves ~1 m at lam0): no blow-up, ||e1|| never grows."""
+    basis, x0, _, lam0 = uni_setup(6, seed=13)
+    gen = torch.Generator().manual_seed(13)
+    far = torch.cat([20 + 20 * torch.rand(6, 2, generator=gen, dtype=torch.float64),
+                     torch.zeros(6, 1, dtype=torch.float64)], dim=1)
+    fixed = uni_plan(basis, x0, far, lam0, gains=(1.0,), max_iter=60)
+    res = uni_plan(basis, x0, far, lam0, gains=(1.0,), step="adaptive", history=True, max_iter=200)
+    assert not (fixed.converged.all()), "the full fixed step should not be enough here"
+    assert res.converged.all(), res.status_labels()
+    for k in range(6):
+        e = _accepted_errors(res, k)
+        assert all(b < a for a, b in zip(e[:-1], e[1:])), e
+    y = tp.rollout(tp.Unicycle(), basis, x0, res.lam, UNI_T, integrator=UNI_INTEG).x_T
+    assert (y - far).norm(dim=1).max().item() <= 1e-6
+
+
+def test_adaptive_counts_every_evaluation():
+    """evaluations = number of batched evaluations each sample took part in (counted here from the callback)."""
+    basis, x0, target, lam0 = uni_setup(5, seed=14)
+    seen = torch.zeros(5, dtype=torch.long)
+
+    def count(state):
+        seen[state.index] += 1
+
+    far = target.clone()
+    far[:2, :2] += 8.0  # makes some trials fail
+    res = uni_plan(basis, x0, far, lam0, gains=(0.3, 0.05), step="adaptive", callback=count)
+    assert res.converged.all(), res.status_labels()
+    assert res.evaluations.tolist() == seen.tolist()
+    assert (res.evaluations >= res.iterations + 1).all()
+    assert (res.evaluations > res.iterations + 1).any()  # rejected trials are counted too
+    fixed = uni_plan(basis, x0, target, lam0, gains=(0.3,))
+    assert (fixed.evaluations == fixed.iterations + 1).all()
+
+
+@pytest.mark.parametrize("mode_gains", [(0.3,), (0.3, 0.05)], ids=["single", "priority"])
+def test_adaptive_batch_equals_single_solves(mode_gains):
+    basis, x0, target, lam0 = uni_setup(5, seed=15)
+    batch = uni_plan(basis, x0, target, lam0, gains=mode_gains, step="adaptive")
+    for k in range(5):
+        one = uni_plan(basis, x0[k], target[k], lam0, gains=mode_gains, step="adaptive")
+        assert one.status[0] == batch.status[k]
+        assert one.iterations[0] == batch.iterations[k] and one.evaluations[0] == batch.evaluations[k]
+        torch.testing.assert_close(one.lam[0], batch.lam[k], rtol=1e-9, atol=1e-12)
+
+
+def test_adaptive_secondary_task_cannot_stop_the_primary():
+    """A secondary gain far too large for the fixed rule: the adaptive rule shrinks it and still converges."""
+    basis, x0, target, lam0 = uni_setup(8, seed=16)
+    fixed = uni_plan(basis, x0, target, lam0, gains=(0.3, 3.0), max_iter=300)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.3, 3.0), step="adaptive", max_iter=300)
+    assert fixed.converged.sum().item() < 8
+    assert res.converged.all(), res.status_labels()
+    single = uni_plan(basis, x0, target, lam0, gains=(0.3, 0.0), step="adaptive")
+    # the secondary task did act: lower energy than the single-task plan on most samples
+    assert (res.task_values[1] < single.task_values[1]).sum().item() >= 6
+
+
+def test_step_rule_validated():
+    with pytest.raises(ValueError, match="step: expected one of"):
+        tp.PlannerSettings(step="newton")

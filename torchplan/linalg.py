@@ -17,12 +17,35 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["pinv", "projector", "default_rcond"]
+__all__ = ["pinv", "projector", "default_rcond", "equilibrated"]
 
 
 def default_rcond(dtype: torch.dtype) -> float:
-    """Reciprocal condition number below which a Gram matrix counts as singular."""
-    return 1e4 * torch.finfo(dtype).eps
+    """Reciprocal condition number below which a (row-equilibrated) Gram matrix counts as singular.
+
+    ``eps^(3/4)``: a Gram matrix that passes keeps at least a quarter of the
+    working digits in the solve.  float64: ``1.8e-12`` (condition numbers up
+    to ``5.5e11``); float32: ``6.3e-6`` (up to ``1.6e5``; the former
+    ``1e4 eps = 1.2e-3`` rejected well-posed float32 problems with
+    ``cond(J J^T) ~ 2e3``).
+    """
+    return float(torch.finfo(dtype).eps) ** 0.75
+
+
+def equilibrated(gram: torch.Tensor):
+    """``(D G D, ok)`` with ``D = diag(G)^(-1/2)``: the unit-diagonal Gram of the row-normalised ``J``.
+
+    ``gram (B, s, s)`` symmetric positive semi-definite.  Invariant under
+    rescaling the rows of ``J`` (the units of the task's outputs).  ``ok
+    (B,)`` is False where a diagonal entry is not positive (a zero row of
+    ``J``); those samples get the identity.
+    """
+    diag = torch.diagonal(gram, dim1=-2, dim2=-1)
+    ok = (diag > 0).all(dim=-1) & torch.isfinite(diag).all(dim=-1)
+    Dinv = torch.where(ok[:, None], diag, torch.ones_like(diag)).rsqrt()
+    G = Dinv[:, :, None] * gram * Dinv[:, None, :]
+    eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
+    return torch.where(ok[:, None, None], G, eye), ok
 
 
 def pinv(J: torch.Tensor, *, damping: float = 0.0, rcond: float | None = None,
@@ -35,8 +58,11 @@ def pinv(J: torch.Tensor, *, damping: float = 0.0, rcond: float | None = None,
     (J W^{-1} J^T + mu^2 I)^{-1}``; the singularity test applies to that Gram.
 
     Returns ``(J_pinv (B, d, s), singular (B,) bool)``.  ``singular`` marks
-    samples whose Gram matrix ``J J^T`` has ``lambda_min <= rcond *
-    lambda_max`` (or is not finite); their ``J_pinv`` rows are set to zero so
+    samples whose row-equilibrated Gram matrix ``D J J^T D``, ``D =
+    diag(J J^T)^(-1/2)``, has ``lambda_min <= rcond * lambda_max`` (or is
+    not finite, or ``J`` has a zero row): the test does not depend on the
+    units of the rows (metres vs radians), only on how close the rows are
+    to linear dependence.  Their ``J_pinv`` rows are set to zero so
     that downstream arithmetic stays finite.  With ``damping = mu > 0`` the
     damped (singularity-robust) inverse is used and only non-finite Gram
     matrices count as singular.
@@ -57,8 +83,9 @@ def pinv(J: torch.Tensor, *, damping: float = 0.0, rcond: float | None = None,
         singular = ~finite
         safe = safe + (damping**2) * torch.eye(s, dtype=J.dtype, device=J.device)
     else:
-        ev = torch.linalg.eigvalsh(safe)
-        singular = ~finite | (ev[:, 0] <= rcond * ev[:, -1].clamp_min(0)) | (ev[:, -1] <= 0)
+        scaled, ok = equilibrated(safe)
+        ev = torch.linalg.eigvalsh(scaled)
+        singular = ~finite | ~ok | (ev[:, 0] <= rcond * ev[:, -1].clamp_min(0)) | (ev[:, -1] <= 0)
         safe = torch.where(singular[:, None, None], torch.eye(s, dtype=J.dtype, device=J.device), safe)
     Jp = torch.linalg.solve(safe, torch.where(finite[:, None, None], JW, torch.zeros_like(JW))).transpose(-1, -2)
     Jp = torch.where(singular[:, None, None], torch.zeros_like(Jp), Jp)

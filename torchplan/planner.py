@@ -14,6 +14,33 @@ non-finite end ``diverged``; samples whose primary Gram matrix is singular
 end ``singular`` (their ``lam`` is the last finite one); the others end
 ``converged`` or ``max_iter``.  A lower-priority task whose Gram matrix is
 singular at a sample (e.g. zero energy gradient) contributes nothing there.
+
+Step rules (``PlannerSettings.step``):
+
+- ``"fixed"``: the update above with the fixed gains (the paper's rule).
+- ``"adaptive"``: a globalised Gauss-Newton iteration on the primary task,
+  per sample.  With ``d1 = -J1# e1`` (the Newton step of ``e1 = 0``: the
+  linearised error vanishes at ``lam + d1``) and ``d2`` the lower-priority
+  part of the update (``-sum_{i>=2} gamma_i (P_1 ... P_{i-1}) J_i# e_i``,
+  in the null space of ``J1``), the trial point is
+  ``lam + alpha d1 + beta d2``.  On the merit ``phi = ||e1||^2`` the linear
+  model predicts ``phi (1 - alpha)^2``; the trial is accepted when the actual
+  decrease is at least ``eta`` times the predicted one
+  ``phi alpha (2 - alpha)`` (``eta = 1e-4`` for a pure primary step,
+  ``eta = 0.1`` while ``beta > 0``, so that the secondary part can never
+  stall the primary task).  On rejection the secondary part is shrunk first
+  (``beta /= 4``, dropped below ``1/64``), then ``alpha`` by minimising the
+  quadratic interpolant of ``phi`` (clamped to ``[0.1, 0.5] alpha``).  Each
+  accepted trial starts the next search at ``alpha = min(1, 2 alpha)`` and
+  ``beta = min(1, max(2 beta, 1/64))``.  Near a regular solution
+  ``alpha = 1`` is accepted and the iteration converges quadratically; far
+  from it ``||e1||`` decreases monotonically.  The samples still searching
+  are evaluated together in one batch.  A sample whose step falls below
+  ``alpha = 1e-10`` without a decrease ends ``max_iter``.
+
+``PlanResult.iterations`` counts accepted updates; ``evaluations`` counts
+every end-point evaluation (rollout + Jacobian), rejected trials included
+(fixed rule: ``iterations + 1``).
 """
 from __future__ import annotations
 
@@ -33,7 +60,10 @@ from .systems.base import AffineSystem
 from .tasks import Task, TaskContext
 from .validation import as_batched, batch_size_of, check_positive, infer_dtype_device
 
-__all__ = ["PlannerSettings", "IterationState", "plan", "priority_update", "metric_inverse"]
+__all__ = ["PlannerSettings", "IterationState", "plan", "priority_update", "metric_inverse", "STEP_RULES"]
+
+#: the step rules of :class:`PlannerSettings`
+STEP_RULES = ("fixed", "adaptive")
 
 
 @dataclass(frozen=True)
@@ -71,6 +101,10 @@ class PlannerSettings:
     ``J#_W = W^{-1} J^T (J W^{-1} J^T)^{-1}`` and the ``W``-orthogonal
     projectors ``P = I - J#_W J``.  The paper's inner product
     ``<u1, u2> = int u1^T R u2 dt`` gives ``W = basis.gram(R, T)``.
+    step: ``"fixed"`` (the paper's rule, gains ``gains``) or ``"adaptive"``
+    (line-searched Gauss-Newton step on the primary task, see the module
+    docstring; ``gains[0]`` is then unused and the lower-priority gains
+    scale the secondary part).
     """
 
     gains: Sequence[float] | torch.Tensor = (0.08, 0.04)
@@ -84,8 +118,11 @@ class PlannerSettings:
     history_lam: bool = False
     extra_iterations: int = 0
     metric: torch.Tensor | None = None
+    step: str = "fixed"
 
     def __post_init__(self):
+        if self.step not in STEP_RULES:
+            raise ValueError(f"step: expected one of {STEP_RULES}, got {self.step!r}")
         check_positive("tol", self.tol)
         if not isinstance(self.max_iter, int) or self.max_iter < 0:
             raise ValueError(f"max_iter: must be a non-negative integer, got {self.max_iter!r}")
@@ -212,8 +249,13 @@ def plan(
     sizes = [t.size(system, basis) for t in tasks]
     t_start = time.perf_counter()
 
+    if settings.step == "adaptive":
+        return _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dtype, device, B, t_start,
+                              progress=progress, callback=callback)
+
     status = torch.full((B,), int(Status.RUNNING), dtype=torch.long, device=device)
     iters = torch.zeros(B, dtype=torch.long, device=device)
+    n_eval = torch.zeros(B, dtype=torch.long, device=device)
     err = torch.full((B,), float("nan"), dtype=dtype, device=device)
     values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
     y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
@@ -241,6 +283,7 @@ def plan(
             hist_lam.append(hl)
         ep = endpoint_jacobian(system, basis, x0[active], la, T, method=settings.jacobian, integrator=settings.integrator)
         ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+        n_eval[active] += 1
         ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=la,
                           x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
         evals = [t.evaluate(ctx) for t in tasks]
@@ -300,4 +343,190 @@ def plan(
                       wall_time=time.perf_counter() - t_start, history=history,
                       info=dict(T=T, settings=settings), backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
                       compiled=any(c for _, c, _ in ran),
-                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None)
+                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None, evaluations=n_eval)
+
+
+# ------------------------------------------------------------------ adaptive step
+_KAPPA_PRIMARY = 0.5  # accepted ||e1(z) - (1 - alpha) e1|| / (alpha ||e1||), pure primary step
+_KAPPA_COMBINED = 0.25  # ... while a secondary part is in the step
+_BETA_MIN = 1.0 / 64  # secondary scale below which the secondary part is dropped
+_ALPHA_MIN = 1e-10  # line-search failure
+
+
+def _adaptive_directions(evals, gains, settings):
+    """``(J1# e1, sum_{i>=2} gamma_i (P_1 ... P_{i-1}) J_i# e_i, primary_singular)`` of the adaptive rule.
+
+    Without a metric the primary right inverse is computed on the
+    column-scaled Jacobian ``J1 C``, ``C = diag(1 / ||J1[:, j]||)``:
+    ``J1# = C (J1 C)#`` (still ``J1 J1# = I``; ``P_1 = I - J1# J1`` is a
+    projector onto the null space of ``J1``), so neither the step nor the
+    singularity test depend on the units of ``lam`` (ship: newtons vs
+    radians).  With ``settings.metric`` the weighted inverses of
+    :func:`priority_update` are used.
+    """
+    kw = dict(damping=settings.damping, rcond=settings.rcond)
+    if settings.metric is not None:
+        g1 = torch.zeros_like(gains)
+        g1[:, 0] = 1.0
+        step1, singular = priority_update(evals[:1], g1[:, :1], metric=settings.metric, **kw)
+        step2 = None
+        if len(evals) > 1:
+            step2, _ = priority_update(evals, gains, metric=settings.metric, **kw)
+        return step1, step2, singular
+    J1, e1 = evals[0].jacobian, evals[0].error
+    cn = J1.norm(dim=1)  # (B, d) column norms
+    C = torch.where(cn > 0, 1.0 / cn, torch.ones_like(cn))
+    Jp_s, singular = pinv(J1 * C[:, None, :], **kw)
+    Jp1 = C[:, :, None] * Jp_s  # (B, d, s)
+    step1 = (Jp1 @ e1.unsqueeze(-1)).squeeze(-1)
+    if len(evals) == 1:
+        return step1, None, singular
+    P = projector(J1, Jp1)
+    step2 = torch.zeros_like(step1)
+    for i, ev in enumerate(evals[1:], start=1):
+        Jp, _ = pinv(ev.jacobian, **kw)
+        term = (P @ (Jp @ ev.error.unsqueeze(-1))).squeeze(-1)
+        step2 = step2 + gains[:, i : i + 1] * term
+        if i < len(evals) - 1:
+            P = P @ projector(ev.jacobian, Jp)
+    return step1, step2, singular
+
+
+def _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dtype, device, B, t_start, *,
+                   progress, callback):
+    """The ``step = "adaptive"`` loop (module docstring): one batched evaluation per pass."""
+    S = Status
+    status = torch.full((B,), int(S.RUNNING), dtype=torch.long, device=device)
+    iters = torch.zeros(B, dtype=torch.long, device=device)
+    n_eval = torch.zeros(B, dtype=torch.long, device=device)
+    err = torch.full((B,), float("nan"), dtype=dtype, device=device)
+    values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
+    y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
+    x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
+    d = basis.d
+    d1 = torch.zeros(B, d, dtype=dtype, device=device)  # primary (Newton) direction at the accepted lam
+    d2 = torch.zeros(B, d, dtype=dtype, device=device)  # lower-priority part, in the null space of J1
+    alpha = torch.ones(B, dtype=dtype, device=device)
+    beta = torch.ones(B, dtype=dtype, device=device)
+    e_acc = torch.zeros(B, sizes[0], dtype=dtype, device=device)  # e1 at the accepted lam
+    started = torch.zeros(B, dtype=torch.bool, device=device)  # lam0 evaluated
+    first_conv = torch.full((B,), -1, dtype=torch.long, device=device)
+    has_secondary = len(tasks) > 1
+    g_secondary = gains.clone()
+    g_secondary[:, 0] = 0.0
+    hist_err, hist_vals, hist_lam = [], [[] for _ in tasks], []
+    record = settings.history or settings.history_lam
+    ran: dict = {}
+    active = torch.arange(B, device=device)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(desc="plan (adaptive)", unit="pass", leave=False)
+    max_passes = 64 * (settings.max_iter + 1)  # safety net; the line search ends far earlier
+    for it in range(max_passes):
+        if active.numel() == 0:
+            break
+        z = lam[active] + alpha[active, None] * d1[active] + beta[active, None] * d2[active]
+        if callback is not None:
+            callback(IterationState(iteration=it, index=active.clone(), lam=z.clone()))
+        ep = endpoint_jacobian(system, basis, x0[active], z, T, method=settings.jacobian, integrator=settings.integrator)
+        ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+        n_eval[active] += 1
+        ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=z,
+                          x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
+        evals = [t.evaluate(ctx) for t in tasks]
+        e1 = evals[0].error.norm(dim=1)
+        finite = torch.isfinite(e1) & torch.isfinite(z).all(dim=1)
+        for ev in evals:
+            finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
+
+        # ---- acceptance: does the end point follow the linear model, e1(z) ~ (1 - alpha) e1?
+        new = ~started[active]
+        a, b, e0 = alpha[active], beta[active], e_acc[active]
+        n0 = e0.norm(dim=1)
+        dev = (evals[0].error - (1.0 - a)[:, None] * e0).norm(dim=1)
+        rho = torch.where(finite, dev / (a * n0).clamp_min(torch.finfo(dtype).tiny), torch.full_like(a, float("inf")))
+        combined = (b > 0) & (d2[active].norm(dim=1) > 0)
+        kappa = torch.where(combined, torch.full_like(a, _KAPPA_COMBINED), torch.full_like(a, _KAPPA_PRIMARY))
+        accept = new | (finite & (rho <= kappa))
+        status[active[new & ~finite]] = int(S.DIVERGED)
+        accept &= finite
+
+        acc = active[accept]
+        lam[acc] = z[accept]
+        e_acc[acc] = evals[0].error[accept]
+        err[acc] = e1[accept]
+        y_T[acc], x_T[acc] = ep.y[accept], ep.x_T[accept]
+        for v, ev in zip(values, evals):
+            v[acc] = ev.value[accept]
+        iters[acc] += (~new[accept]).long()
+        started[acc] = True
+
+        # ---- accepted samples: convergence, budget, next direction
+        met = e1[accept] <= settings.tol
+        fc = first_conv[acc]
+        first_conv[acc] = torch.where(met & (fc < 0), iters[acc], fc)
+        conv = met & (iters[acc] - first_conv[acc] >= settings.extra_iterations)
+        status[acc[conv]] = int(S.CONVERGED)
+        spent = ~conv & (iters[acc] >= settings.max_iter)
+        status[acc[spent & met]] = int(S.CONVERGED)
+        status[acc[spent & ~met]] = int(S.MAX_ITER)
+        go = ~conv & ~spent
+        if go.any():
+            sel = torch.nonzero(accept).flatten()[go]
+            sub = [type(ev)(value=ev.value[sel], error=ev.error[sel], jacobian=ev.jacobian[sel]) for ev in evals]
+            idx = acc[go]
+            step1, step2, singular = _adaptive_directions(sub, g_secondary[idx], settings)
+            d1[idx] = -step1
+            if has_secondary:
+                d2[idx] = -step2
+            status[idx[singular]] = int(S.SINGULAR)
+            # next trial: grow alpha where the model was good (the deviation grows ~ alpha^2)
+            a_acc, b_acc, r_acc = alpha[idx], beta[idx], rho[accept][go]
+            grow = (0.8 * kappa[accept][go] / r_acc.clamp_min(1e-300)).clamp(min=1.0, max=4.0)
+            alpha[idx] = torch.where(new[accept][go], torch.ones_like(a_acc), (grow * a_acc).clamp(max=1.0))
+            beta[idx] = torch.where(new[accept][go], torch.ones_like(b_acc), (2.0 * b_acc).clamp(min=_BETA_MIN, max=1.0))
+
+        # ---- rejected samples: shrink the secondary part first, then alpha
+        rej = ~accept & ~new
+        if rej.any():
+            ri = active[rej]
+            a, b, r_rej, k_rej = alpha[ri], beta[ri], rho[rej], kappa[rej]
+            shrink_beta = has_secondary & (b > 0) & (d2[ri].norm(dim=1) > 0)
+            b_next = torch.where(b / 4 >= _BETA_MIN, b / 4, torch.zeros_like(b))
+            factor = torch.where(torch.isfinite(r_rej), 0.8 * k_rej / r_rej, torch.zeros_like(a))
+            a_next = a * factor.clamp(min=0.1, max=0.5)
+            beta[ri] = torch.where(shrink_beta, b_next, torch.zeros_like(b))
+            alpha[ri] = torch.where(shrink_beta, a, a_next)
+            fail = ~shrink_beta & (a_next < _ALPHA_MIN)
+            status[ri[fail]] = int(S.MAX_ITER)
+
+        if record:
+            h = torch.full((B,), float("nan"), dtype=dtype, device=device)
+            h[active] = err[active]
+            hist_err.append(h)
+            for hv, v in zip(hist_vals, values):
+                hv.append(torch.where(torch.isin(torch.arange(B, device=device), active)[:, None], v, torch.nan))
+            if settings.history_lam:
+                hl = torch.full_like(lam, float("nan"))
+                hl[active] = lam[active]
+                hist_lam.append(hl)
+        active = active[status[active] == int(S.RUNNING)]
+        if bar is not None:
+            bar.set_postfix(active=int(active.numel()))
+            bar.update(1)
+    status[status == int(S.RUNNING)] = int(S.MAX_ITER)
+    if bar is not None:
+        bar.close()
+
+    history = None
+    if record:
+        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals],
+                              lam=torch.stack(hist_lam) if settings.history_lam else None)
+    return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
+                      task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
+                      wall_time=time.perf_counter() - t_start, history=history,
+                      info=dict(T=T, settings=settings), backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
+                      compiled=any(c for _, c, _ in ran),
+                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None, evaluations=n_eval)

@@ -43,7 +43,9 @@ class PlanResult:
     lam ``(B, d)``: final coefficients; status ``(B,)`` (:class:`Status`
     codes); iterations ``(B,)``: updates applied; error_norm ``(B,)``: final
     ``||e_1||``; task_values: per task ``(B, s_i)`` at the final ``lam``;
-    y_T ``(B, r)``, x_T ``(B, n)``: final end point.  backend: the
+    y_T ``(B, r)``, x_T ``(B, n)``: final end point.  evaluations ``(B,)``:
+    end-point evaluations (rollout + Jacobian) spent on each sample, rejected
+    trial points of the adaptive step included (``None`` if not counted).  backend: the
     integration backend(s) that ran (``"+"``-joined if several); compiled:
     whether compiled code ran; fallback: why a preferred backend did not run
     (``None``: it did).
@@ -63,6 +65,7 @@ class PlanResult:
     backend: str = ""
     compiled: bool = False
     fallback: str | None = None
+    evaluations: torch.Tensor | None = None
 
     def __len__(self) -> int:
         return self.lam.shape[0]

@@ -50,6 +50,9 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
     if omega:
         g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default 2*pi/T)")
     g.add_argument("--max-iter", type=int, default=max_iter, help=f"iteration budget (default {max_iter})")
+    g.add_argument("--step", choices=["fixed", "adaptive"], default="fixed",
+                   help="fixed: the paper's fixed-gain update; adaptive: line-searched Gauss-Newton step on the end "
+                        "point, secondary part shrunk first (default fixed)")
     g.add_argument("--tol", type=float, default=1e-6, help="primary tolerance on ||e1|| (default 1e-6)")
     g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s] (default 2)")
     g.add_argument("--jacobian", choices=["variational", "autograd"], default="variational",
@@ -74,7 +77,7 @@ def solve_config_from_args(args, *, modes=None):
         return SolveConfig(variant=args.variant, modes=tuple(modes), gains=getattr(args, "gains", None),
                            omega=getattr(args, "omega", None), max_iter=args.max_iter, dt=args.dt, tol=args.tol,
                            jacobian=args.jacobian, compile=args.compile, device=args.device,
-                           extra_iterations=getattr(args, "extra_iterations", 0))
+                           extra_iterations=getattr(args, "extra_iterations", 0), step=getattr(args, "step", "fixed"))
     except ValueError as exc:
         raise CLIError(str(exc).splitlines()[0]) from None
 

@@ -24,7 +24,7 @@ import torch
 
 from ..integrate import Integrator
 from ..jacobian import JACOBIAN_METHODS
-from ..planner import PlannerSettings, plan
+from ..planner import STEP_RULES, PlannerSettings, plan
 from ..result import PlanResult
 from ..systems.ship import VARIANTS
 from .problem import MODES, PAPER, ShipProblem, mode_gains
@@ -84,7 +84,8 @@ class SolveConfig:
     "priority")``.  gains: ``(gamma_1, gamma_2)`` (default: the paper's;
     single mode uses ``(gamma_1, 0)``).  omega: basis frequency [rad/s]
     (``None``: ``2 pi / T`` per problem).  max_iter, tol, jacobian,
-    extra_iterations: :class:`~torchplan.planner.PlannerSettings`.  dt: RK4
+    extra_iterations, step: :class:`~torchplan.planner.PlannerSettings`
+    (step: ``"fixed"``, the paper's rule, or ``"adaptive"``).  dt: RK4
     step [s].  backend, compile: :class:`~torchplan.integrate.Integrator`.
     device: torch device; dtype: ``"float64"`` or ``"float32"``.
     """
@@ -102,6 +103,7 @@ class SolveConfig:
     compile: bool = False
     device: str = "cpu"
     dtype: str = "float64"
+    step: str = "fixed"
 
     def __post_init__(self):
         object.__setattr__(self, "modes", tuple(self.modes))
@@ -130,6 +132,8 @@ class SolveConfig:
             raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
+        if self.step not in STEP_RULES:
+            raise ValueError(f"step: expected one of {STEP_RULES}, got {self.step!r}")
         self.integrator()  # validates backend
 
     def mode_gains(self, mode: str) -> tuple[float, float]:
@@ -140,7 +144,7 @@ class SolveConfig:
 
     def settings(self) -> PlannerSettings:
         return PlannerSettings(tol=self.tol, max_iter=self.max_iter, jacobian=self.jacobian,
-                               integrator=self.integrator(), extra_iterations=self.extra_iterations)
+                               integrator=self.integrator(), extra_iterations=self.extra_iterations, step=self.step)
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -159,7 +163,7 @@ class SolveConfig:
 
 #: columns of the results table, in order
 COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "status", "iterations",
-           "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend",
+           "evaluations", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend",
            "batch_wall_time")
 
 
@@ -170,7 +174,7 @@ def table_schema():
     vec = pa.list_(pa.float64())
     types = dict(problem_id=pa.int64(), seed=pa.int64(), variant=pa.string(), mode=pa.string(), x0=vec, target=vec,
                  T=pa.float64(), lam0=vec, lam=vec, status=pa.string(), iterations=pa.int64(),
-                 error_norm=pa.float64(), energy=pa.float64(), max_abs_rudder=pa.float64(), thrust=pa.float64(),
+                 evaluations=pa.int64(), error_norm=pa.float64(), energy=pa.float64(), max_abs_rudder=pa.float64(), thrust=pa.float64(),
                  fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64())
     return pa.schema([(c, types[c]) for c in COLUMNS])
 
@@ -229,7 +233,7 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
                                     wall_time=wall))
         met = prob.metrics(res.lam)
         per_sample = dict(lam=res.lam.tolist(), status=res.status_labels(), iterations=res.iterations.tolist(),
-                          error_norm=res.error_norm.tolist(), energy=met.energy.tolist(),
+                          evaluations=res.evaluations.tolist(), error_norm=res.error_norm.tolist(), energy=met.energy.tolist(),
                           max_abs_rudder=met.max_abs_rudder.tolist(), thrust=met.thrust.tolist(),
                           fraction_outside_bound=met.fraction_outside.tolist(), y_T=res.y_T.tolist())
         for mi, mode in enumerate(modes):
