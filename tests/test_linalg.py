@@ -138,3 +138,77 @@ def test_plan_with_metric_converges_and_changes_the_path():
     re = tp.plan(tp.Unicycle(), b, [tp.EndpointTask(tgt)], [0.0, 0.0, 0.0], lam0, T, **kw)
     assert int(rw.status[0]) == int(tp.Status.CONVERGED) and int(re.status[0]) == int(tp.Status.CONVERGED)
     assert (rw.lam - re.lam).abs().max() > 1e-3
+
+
+# ------------------------------------------------------------------ units do not make a Gram matrix singular
+def test_row_scaling_does_not_change_the_singularity_verdict():
+    """Rows in very different units (mrad vs km, ratio 1e9): well-posed, and J# e is unit-invariant."""
+    g = torch.Generator().manual_seed(21)
+    J = torch.randn(16, 3, 5, dtype=F64, generator=g)
+    e = torch.randn(16, 3, dtype=F64, generator=g)
+    S = torch.tensor([1e-3, 1.0, 1e6], dtype=F64)  # cond(S J J^T S) ~ 1e18 >> 1 / rcond
+    Jp, sing = pinv(J)
+    Jps, sing_s = pinv(S[:, None] * J)
+    assert not sing.any() and not sing_s.any()
+    torch.testing.assert_close((Jps @ (S * e)[..., None])[..., 0], (Jp @ e[..., None])[..., 0], rtol=1e-6, atol=1e-9)
+    # a truly rank-deficient J stays singular whatever the row units
+    J[3, 2] = 2.0 * J[3, 0] - J[3, 1]
+    assert pinv(S[:, None] * J)[1].tolist() == [i == 3 for i in range(16)]
+
+
+def test_default_rcond_per_dtype():
+    from torchplan.linalg import default_rcond
+
+    assert default_rcond(torch.float64) == pytest.approx(torch.finfo(torch.float64).eps ** 0.75)
+    assert default_rcond(torch.float32) == pytest.approx(6.3e-6, rel=0.01)
+
+
+class _MilliradUnicycle(tp.Unicycle):
+    """The unicycle with its heading output in units of 1e-5 rad (a pure change of output units)."""
+
+    SCALE = 1e5
+
+    def h(self, x):
+        return x * torch.tensor([1.0, 1.0, self.SCALE], dtype=x.dtype, device=x.device)
+
+    def output_jacobian(self, x):
+        return torch.diag(torch.tensor([1.0, 1.0, self.SCALE], dtype=x.dtype, device=x.device)).expand(
+            x.shape[0], 3, 3).clone()
+
+
+def test_output_units_leave_status_and_lam_unchanged():
+    """Fixed rule, fixed budget: the iteration is invariant under output units (J# e is); only the test was not."""
+    import math
+
+    integ = tp.Integrator(step_size=0.05)
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
+    gen = torch.Generator().manual_seed(22)
+    x0 = 0.1 * torch.randn(4, 3, generator=gen, dtype=F64)
+    target = tp.rollout(tp.Unicycle(), basis, x0, torch.randn(4, basis.d, generator=gen, dtype=F64), 1.0,
+                        integrator=integ).x_T
+    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
+    kw = dict(gains=(0.5,), integrator=integ, max_iter=8, tol=1e-300)
+    ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
+    scaled_target = target * torch.tensor([1.0, 1.0, _MilliradUnicycle.SCALE], dtype=F64)
+    res = tp.plan(_MilliradUnicycle(), basis, [tp.EndpointTask(scaled_target)], x0, lam0, 1.0, **kw)
+    assert res.status_labels() == ref.status_labels() == ["max_iter"] * 4
+    torch.testing.assert_close(res.lam, ref.lam, rtol=1e-7, atol=1e-9)
+
+
+def test_float32_unicycle_converges_like_float64():
+    """cond(J J^T) ~ 2e3 at lam0: float32 used to end 'singular' at iteration 0."""
+    import math
+
+    integ = tp.Integrator(step_size=0.05)
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
+    gen = torch.Generator().manual_seed(0)
+    x0 = 0.1 * torch.randn(8, 3, generator=gen, dtype=F64)
+    target = tp.rollout(tp.Unicycle(), basis, x0, torch.randn(8, basis.d, generator=gen, dtype=F64), 1.0,
+                        integrator=integ).x_T
+    lam0 = torch.tensor([0.1, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
+    kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4)
+    r64 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
+    r32 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target.float())], x0.float(), lam0.float(), 1.0, **kw)
+    assert r64.converged.all() and r32.converged.all(), r32.status_labels()
+    assert r32.iterations.tolist() == r64.iterations.tolist()
+    torch.testing.assert_close(r32.lam.double(), r64.lam, rtol=0, atol=1e-3)
