@@ -18,11 +18,12 @@ converge in both modes.  Result: ``results/step_rules.json``; figure
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
 
-from _common import pyplot, save_figure, setup, write_json
+from _common import RESULTS, pyplot, save_figure, setup, write_json
 from torchplan.ship.batch import SolveConfig, solve_batch
 from torchplan.studies.montecarlo import wilson_interval
 from torchplan.studies.sampling import SamplerConfig, sample_problems
@@ -69,7 +70,17 @@ def main():
     ap.add_argument("--steps", nargs="+", default=["adaptive", "fixed"])
     ap.add_argument("--chunk", type=int, default=100, help="problems per planner batch")
     ap.add_argument("--name", default="step_rules")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the figure from the results file and exit")
+    ap.add_argument("--table", action="store_true", help="print the markdown table of the results file and exit")
     args = ap.parse_args()
+    if args.plot_only:
+        import json
+
+        plot(json.load(open(os.path.join(RESULTS, args.name + ".json")))["runs"])
+        return
+    if args.table:
+        print(markdown(os.path.join(RESULTS, args.name + ".json")))
+        return
     setup(1)
     problems = sample_problems(SamplerConfig(), SEED, np.arange(args.n))
     runs, tables = [], {}
@@ -116,10 +127,37 @@ def plot(runs):
                 xs = np.sort(ev)
                 ax.step(xs, np.arange(1, len(xs) + 1) / len(r["rows"]["mode"]) * 2, where="post",
                         label=f"{r['variant']}, {r['step']}")
-        ax.set_xscale("log"), ax.set_xlabel("end-point evaluations"), ax.set_ylabel("fraction converged")
+        ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(plt.NullFormatter())
+        ax.set_xlabel("end-point evaluations"), ax.set_ylabel("fraction converged")
         ax.set_title(mode), ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
     save_figure(fig, "step_rules")
+
+
+def markdown(path=None) -> str:
+    """The table of ``docs/step_rules.md`` from ``results/step_rules.json``."""
+    import json
+    import os
+
+    from _common import RESULTS
+
+    d = json.load(open(path or os.path.join(RESULTS, "step_rules.json")))
+    lines = ["| variant | step | mode | converged | 95 % Wilson | evaluations median / p90 | iterations median / p90 "
+             "| other statuses | E_prio / E_single median, share <= 1 |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in d["runs"]:
+        s = r["summary"]
+        er = s["energy_ratio_priority_single"]
+        for m in ("single", "priority"):
+            x = s[m]
+            lo, hi = x["wilson95"]
+            other = ", ".join(f"{k} {v}" for k, v in sorted(x["statuses"].items()) if k != "converged" and v)
+            ratio = (f"{er['median']:.4f}, {100 * er['fraction_le_1']:.1f} % of {er['n_both']}"
+                     if m == "priority" and er["n_both"] else "")
+            lines.append(f"| {r['variant']} | {r['step']} | {m} | {x['converged']}/{x['n']} ({100 * x['success_rate']:.1f} %) "
+                         f"| {100 * lo:.1f}-{100 * hi:.1f} % | {x['evaluations_median']:.0f} / {x['evaluations_p90']:.0f} "
+                         f"| {x['iterations_median']:.0f} / {x['iterations_p90']:.0f} | {other or '-'} | {ratio} |")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

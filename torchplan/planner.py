@@ -18,25 +18,32 @@ singular at a sample (e.g. zero energy gradient) contributes nothing there.
 Step rules (``PlannerSettings.step``):
 
 - ``"fixed"``: the update above with the fixed gains (the paper's rule).
-- ``"adaptive"``: a globalised Gauss-Newton iteration on the primary task,
-  per sample.  With ``d1 = -J1# e1`` (the Newton step of ``e1 = 0``: the
-  linearised error vanishes at ``lam + d1``) and ``d2`` the lower-priority
-  part of the update (``-sum_{i>=2} gamma_i (P_1 ... P_{i-1}) J_i# e_i``,
-  in the null space of ``J1``), the trial point is
-  ``lam + alpha d1 + beta d2``.  On the merit ``phi = ||e1||^2`` the linear
-  model predicts ``phi (1 - alpha)^2``; the trial is accepted when the actual
-  decrease is at least ``eta`` times the predicted one
-  ``phi alpha (2 - alpha)`` (``eta = 1e-4`` for a pure primary step,
-  ``eta = 0.1`` while ``beta > 0``, so that the secondary part can never
-  stall the primary task).  On rejection the secondary part is shrunk first
-  (``beta /= 4``, dropped below ``1/64``), then ``alpha`` by minimising the
-  quadratic interpolant of ``phi`` (clamped to ``[0.1, 0.5] alpha``).  Each
-  accepted trial starts the next search at ``alpha = min(1, 2 alpha)`` and
-  ``beta = min(1, max(2 beta, 1/64))``.  Near a regular solution
-  ``alpha = 1`` is accepted and the iteration converges quadratically; far
-  from it ``||e1||`` decreases monotonically.  The samples still searching
-  are evaluated together in one batch.  A sample whose step falls below
-  ``alpha = 1e-10`` without a decrease ends ``max_iter``.
+- ``"adaptive"``: a globalised (restricted-step) Gauss-Newton iteration on
+  the primary task, per sample.  With ``d1 = -J1# e1`` (the Newton step of
+  ``e1 = 0``: the linearised error vanishes at ``lam + d1``; ``J1#`` is the
+  right inverse of the column-scaled Jacobian, ``C (J1 C)#`` with ``C =
+  diag(1 / ||J1[:, j]||)``, so the step does not depend on the units of
+  ``lam``) and ``d2`` the lower-priority part of the update
+  (``-sum_{i>=2} gamma_i (P_1 ... P_{i-1}) J_i# e_i``, in the null space of
+  ``J1``), the trial point is ``lam + alpha d1 + beta d2``.  The linear
+  model predicts ``e1(trial) = (1 - alpha) e1``; the trial is accepted when
+  ``||e1(trial) - (1 - alpha) e1|| <= kappa alpha ||e1||`` (``kappa = 0.5``
+  for a pure primary step, ``0.25`` while a secondary part is in the step),
+  which implies ``||e1(trial)|| <= (1 - (1 - kappa) alpha) ||e1||``: the
+  primary error decreases at every accepted step, whatever the secondary
+  tasks ask.  On rejection the secondary part is shrunk first (``beta /=
+  4``, dropped below ``1/64``), then ``alpha`` (by ``0.8 kappa / rho``,
+  clamped to ``[0.1, 0.5]``, ``rho`` the observed deviation ratio).  After
+  an accepted trial the next search starts at ``alpha * min(4, 0.8 kappa /
+  rho)`` (at most 1) and ``beta = min(1, max(2 beta, 1/64))``.  Near a
+  regular solution ``alpha = 1`` passes the test and the iteration
+  converges quadratically; far from it the iterates track a Newton flow
+  ``e1(t) = e^{-t} e1(0)`` (the paper's small fixed gain tracks the
+  Euclidean one) in as few, as long steps as the model allows.  The samples still
+  searching are evaluated together in one batch.  A sample whose ``alpha``
+  falls below ``1e-10`` ends ``max_iter``; ``max_iter`` bounds the
+  accepted updates.  History rows (adaptive): one per batched evaluation,
+  holding the values at each sample's accepted iterate.
 
 ``PlanResult.iterations`` counts accepted updates; ``evaluations`` counts
 every end-point evaluation (rollout + Jacobian), rejected trials included

@@ -51,7 +51,7 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
         g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default 2*pi/T)")
     g.add_argument("--max-iter", type=int, default=max_iter, help=f"iteration budget (default {max_iter})")
     g.add_argument("--step", choices=["fixed", "adaptive"], default="fixed",
-                   help="fixed: the paper's fixed-gain update; adaptive: line-searched Gauss-Newton step on the end "
+                   help="fixed: the paper's fixed-gain update; adaptive: restricted-step Gauss-Newton step on the end "
                         "point, secondary part shrunk first (default fixed)")
     g.add_argument("--tol", type=float, default=1e-6, help="primary tolerance on ||e1|| (default 1e-6)")
     g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s] (default 2)")
