@@ -209,7 +209,7 @@ def _accepted_errors(res, k):
 def test_adaptive_converges_quadratically_near_the_solution():
     """Last steps: e_{k+1} <= C e_k^2 (Newton), where the fixed gain only contracts by a constant factor."""
     basis, x0, target, lam0 = uni_setup(8, seed=12)
-    res = uni_plan(basis, x0, target, lam0, gains=(0.5,), step="adaptive", history=True, tol=1e-10)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.5,), step="adaptive", column_scaling=False, history=True, tol=1e-10)
     assert res.converged.all(), res.status_labels()
     pairs = 0
     for k in range(8):
@@ -231,7 +231,7 @@ def test_adaptive_far_from_the_solution_decreases_monotonically():
     far = torch.cat([20 + 20 * torch.rand(6, 2, generator=gen, dtype=torch.float64),
                      torch.zeros(6, 1, dtype=torch.float64)], dim=1)
     fixed = uni_plan(basis, x0, far, lam0, gains=(1.0,), max_iter=60)
-    res = uni_plan(basis, x0, far, lam0, gains=(1.0,), step="adaptive", history=True, max_iter=200)
+    res = uni_plan(basis, x0, far, lam0, gains=(1.0,), step="adaptive", column_scaling=False, history=True, max_iter=200)
     assert not (fixed.converged.all()), "the full fixed step should not be enough here"
     assert res.converged.all(), res.status_labels()
     for k in range(6):
@@ -251,7 +251,7 @@ def test_adaptive_counts_every_evaluation():
 
     far = target.clone()
     far[:2, :2] += 8.0  # makes some trials fail
-    res = uni_plan(basis, x0, far, lam0, gains=(0.3, 0.05), step="adaptive", callback=count)
+    res = uni_plan(basis, x0, far, lam0, gains=(0.3, 0.05), step="adaptive", column_scaling=False, callback=count)
     assert res.converged.all(), res.status_labels()
     assert res.evaluations.tolist() == seen.tolist()
     assert (res.evaluations >= res.iterations + 1).all()
@@ -263,9 +263,9 @@ def test_adaptive_counts_every_evaluation():
 @pytest.mark.parametrize("mode_gains", [(0.3,), (0.3, 0.05)], ids=["single", "priority"])
 def test_adaptive_batch_equals_single_solves(mode_gains):
     basis, x0, target, lam0 = uni_setup(5, seed=15)
-    batch = uni_plan(basis, x0, target, lam0, gains=mode_gains, step="adaptive")
+    batch = uni_plan(basis, x0, target, lam0, gains=mode_gains, step="adaptive", column_scaling=False)
     for k in range(5):
-        one = uni_plan(basis, x0[k], target[k], lam0, gains=mode_gains, step="adaptive")
+        one = uni_plan(basis, x0[k], target[k], lam0, gains=mode_gains, step="adaptive", column_scaling=False)
         assert one.status[0] == batch.status[k]
         assert one.iterations[0] == batch.iterations[k] and one.evaluations[0] == batch.evaluations[k]
         torch.testing.assert_close(one.lam[0], batch.lam[k], rtol=1e-9, atol=1e-12)
@@ -275,10 +275,10 @@ def test_adaptive_secondary_task_cannot_stop_the_primary():
     """A secondary gain far too large for the fixed rule: the adaptive rule shrinks it and still converges."""
     basis, x0, target, lam0 = uni_setup(8, seed=16)
     fixed = uni_plan(basis, x0, target, lam0, gains=(0.3, 3.0), max_iter=300)
-    res = uni_plan(basis, x0, target, lam0, gains=(0.3, 3.0), step="adaptive", max_iter=300)
+    res = uni_plan(basis, x0, target, lam0, gains=(0.3, 3.0), step="adaptive", column_scaling=False, max_iter=300)
     assert fixed.converged.sum().item() < 8
     assert res.converged.all(), res.status_labels()
-    single = uni_plan(basis, x0, target, lam0, gains=(0.3, 0.0), step="adaptive")
+    single = uni_plan(basis, x0, target, lam0, gains=(0.3, 0.0), step="adaptive", column_scaling=False)
     # the secondary task did act: lower energy than the single-task plan on most samples
     assert (res.task_values[1] < single.task_values[1]).sum().item() >= 6
 
@@ -286,3 +286,23 @@ def test_adaptive_secondary_task_cannot_stop_the_primary():
 def test_step_rule_validated():
     with pytest.raises(ValueError, match="step: expected one of"):
         tp.PlannerSettings(step="newton")
+
+
+@pytest.mark.slow
+def test_adaptive_column_scaling_moves_the_thrust_on_the_ship():
+    """Monte Carlo problems 0 and 5 (seed 2026, son-nomoto): the Euclidean Newton step leaves thrust (~3e5 N) near
+    its start and stalls; the column-scaled one converges in a few evaluations (dt = 5 s to keep the test short)."""
+    import numpy as np
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    P = sample_problems(SamplerConfig(), 2026, np.array([0, 5]))
+    pr = ShipProblem(variant="son-nomoto", T=1500.0, x0=torch.tensor(P.x0), target=torch.tensor(P.target),
+                     lam0=torch.tensor(P.lam0))
+    kw = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, backend="fused"), max_iter=150)
+    scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **kw)
+    plain = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, column_scaling=False, **kw)
+    assert scaled.status_labels() == ["converged"] * 2 and scaled.evaluations.max().item() <= 40
+    assert (scaled.lam[:, 0] - pr.lam0[:, 0]).abs().min().item() > 1e4  # thrust moved
+    assert not plain.converged.any() and plain.error_norm.min().item() > 0.1, plain.status_labels()

@@ -111,7 +111,12 @@ class PlannerSettings:
     step: ``"fixed"`` (the paper's rule, gains ``gains``) or ``"adaptive"``
     (line-searched Gauss-Newton step on the primary task, see the module
     docstring; ``gains[0]`` is then unused and the lower-priority gains
-    scale the secondary part).
+    scale the secondary part).  column_scaling (adaptive only): compute
+    the primary Newton step on the column-scaled Jacobian (``True``, unit
+    invariant in ``lam``; what ``docs/step_rules.md`` measured on the ship)
+    or on ``J1`` itself (``False``: the Euclidean minimum-norm step, better
+    where weak columns are coefficients that should stay small, e.g. the
+    unicycle's Fourier basis).
     """
 
     gains: Sequence[float] | torch.Tensor = (0.08, 0.04)
@@ -126,6 +131,7 @@ class PlannerSettings:
     extra_iterations: int = 0
     metric: torch.Tensor | None = None
     step: str = "fixed"
+    column_scaling: bool = True
 
     def __post_init__(self):
         if self.step not in STEP_RULES:
@@ -382,7 +388,7 @@ def _adaptive_directions(evals, gains, settings):
         return step1, step2, singular
     J1, e1 = evals[0].jacobian, evals[0].error
     cn = J1.norm(dim=1)  # (B, d) column norms
-    C = torch.where(cn > 0, 1.0 / cn, torch.ones_like(cn))
+    C = torch.where(cn > 0, 1.0 / cn, torch.ones_like(cn)) if settings.column_scaling else torch.ones_like(cn)
     Jp_s, singular = pinv(J1 * C[:, None, :], **kw)
     Jp1 = C[:, :, None] * Jp_s  # (B, d, s)
     step1 = (Jp1 @ e1.unsqueeze(-1)).squeeze(-1)
