@@ -160,7 +160,7 @@ def test_default_rcond_per_dtype():
     from torchplan.linalg import default_rcond
 
     assert default_rcond(torch.float64) == pytest.approx(torch.finfo(torch.float64).eps ** 0.75)
-    assert default_rcond(torch.float32) == pytest.approx(6.3e-6, rel=0.01)
+    assert default_rcond(torch.float32) == pytest.approx(6.4e-6, rel=0.01)
 
 
 class _MilliradUnicycle(tp.Unicycle):

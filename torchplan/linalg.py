@@ -25,7 +25,7 @@ def default_rcond(dtype: torch.dtype) -> float:
 
     ``eps^(3/4)``: a Gram matrix that passes keeps at least a quarter of the
     working digits in the solve.  float64: ``1.8e-12`` (condition numbers up
-    to ``5.5e11``); float32: ``6.3e-6`` (up to ``1.6e5``; the former
+    to ``5.5e11``); float32: ``6.4e-6`` (up to ``1.6e5``; the former
     ``1e4 eps = 1.2e-3`` rejected well-posed float32 problems with
     ``cond(J J^T) ~ 2e3``).
     """
