@@ -19,6 +19,7 @@ nav:
       - Reproducing the paper: paper_reproduction.md
       - Benchmarks: benchmarks.md
       - Monte Carlo, datasets, warm start: montecarlo.md
+      - Step rules (fixed vs adaptive): step_rules.md
       - Beyond the paper: beyond_the_paper.md
       - Reliability: reliability.md
   - API reference:

@@ -238,7 +238,8 @@ def test_foreign_shards_are_refused_and_verify_catches_tampered_rows(tmp_path):
     assert not (a / "_meta.json").exists()  # and the folder was not claimed for seed 6
     r = cli("dataset", "--n", "5", "--shard-size", "2", "--seed", "6", "--max-iter", "5", *PROBLEM_ARGS,
             "--out", str(a), check=False)
-    assert r.returncode == 2 and "another dataset" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    errors = [ln for ln in r.stderr.strip().splitlines() if "error:" in ln]  # (info lines may precede it)
+    assert r.returncode == 2 and len(errors) == 1 and "another dataset" in errors[0] and "Traceback" not in r.stderr
 
     s6 = spec(max_iter=5, seed=6)
     build(s6, b, progress=False)

@@ -14,7 +14,7 @@ __all__ = ["add_parser", "cmd_solve", "read_problems"]
 
 #: per-problem JSON keys of the output taken from the results table, in order (``omega`` follows them)
 ROW_KEYS = ("x0", "target", "T", "lam0", "lam", "status", "iterations", "error_norm", "energy", "max_abs_rudder",
-            "thrust", "fraction_outside_bound", "y_T", "backend")
+            "thrust", "fraction_outside_bound", "y_T", "backend", "evaluations")
 
 #: exit status when some problem did not converge (the results are still printed)
 EXIT_NOT_CONVERGED = 3
