@@ -216,6 +216,52 @@ def _check_inputs(system, basis, tasks, x0, lam0, T, gains):
     return x0, lam0, T, g, dtype, device, B
 
 
+def _evaluate(system, basis, tasks, settings, T, x0, active, lam, ran: dict):
+    """End point, Jacobian and task evaluations of the active samples at ``lam (B_a, d)``.
+
+    Returns ``(ep, evals, e1 (B_a,), finite (B_a,))``; ``finite`` is false where a value, a
+    Jacobian or ``lam`` is not finite.  Records the backend that ran in ``ran``.
+    """
+    ep = endpoint_jacobian(system, basis, x0[active], lam, T, method=settings.jacobian, integrator=settings.integrator)
+    ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+    ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=lam,
+                      x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
+    evals = [t.evaluate(ctx) for t in tasks]
+    e1 = evals[0].error.norm(dim=1)
+    finite = torch.isfinite(e1) & torch.isfinite(lam).all(dim=1)
+    for ev in evals:
+        finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
+    return ep, evals, e1, finite
+
+
+def _outputs(system, sizes, B: int, dtype, device):
+    """Per-sample outputs of a loop before its first iteration: ``(status, iterations, evaluations,
+    ||e1||, task values, y_T, x_T)`` (status ``RUNNING``, counters 0, values NaN)."""
+    def nan(*shape):
+        return torch.full(shape, float("nan"), dtype=dtype, device=device)
+
+    zeros = torch.zeros(B, dtype=torch.long, device=device)
+    return (torch.full((B,), int(Status.RUNNING), dtype=torch.long, device=device), zeros, zeros.clone(), nan(B),
+            [nan(B, s) for s in sizes], nan(B, system.r), nan(B, system.n))
+
+
+def _result(system, basis, tasks, settings, T, x0, lam, status, iters, n_eval, err, values, y_T, x_T, ran: dict,
+            t_start: float, history) -> PlanResult:
+    """The :class:`PlanResult` of a finished loop; ``history``: ``(errors, task values, lam)`` lists or ``None``."""
+    if history is not None:
+        hist_err, hist_vals, hist_lam = history
+        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals],
+                              lam=torch.stack(hist_lam) if settings.history_lam else None)
+    return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
+                      task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
+                      wall_time=time.perf_counter() - t_start, history=history,
+                      info=dict(T=T, settings=settings, system=system, basis=basis, x0=x0,  # for PlanResult.trajectory/save
+                                target=getattr(tasks[0], "target", None)),
+                      backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
+                      compiled=any(c for _, c, _ in ran),
+                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None, evaluations=n_eval)
+
+
 def plan(
     system: AffineSystem,
     basis: ControlBasis,
@@ -268,13 +314,7 @@ def plan(
         return _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dtype, device, B, t_start,
                               progress=progress, callback=callback)
 
-    status = torch.full((B,), int(Status.RUNNING), dtype=torch.long, device=device)
-    iters = torch.zeros(B, dtype=torch.long, device=device)
-    n_eval = torch.zeros(B, dtype=torch.long, device=device)
-    err = torch.full((B,), float("nan"), dtype=dtype, device=device)
-    values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
-    y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
-    x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
+    status, iters, n_eval, err, values, y_T, x_T = _outputs(system, sizes, B, dtype, device)
     hist_err, hist_vals, hist_lam = [], [[] for _ in tasks], []
     record = settings.history or settings.history_lam
     ran: dict = {}  # (backend, compiled, fallback) of every rollout, in order
@@ -296,16 +336,8 @@ def plan(
             hl = torch.full_like(lam, float("nan"))
             hl[active] = la
             hist_lam.append(hl)
-        ep = endpoint_jacobian(system, basis, x0[active], la, T, method=settings.jacobian, integrator=settings.integrator)
-        ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+        ep, evals, e1, finite = _evaluate(system, basis, tasks, settings, T, x0, active, la, ran)
         n_eval[active] += 1
-        ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=la,
-                          x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
-        evals = [t.evaluate(ctx) for t in tasks]
-        e1 = evals[0].error.norm(dim=1)
-        finite = torch.isfinite(e1) & torch.isfinite(la).all(dim=1)
-        for ev in evals:
-            finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
         err[active] = e1
         y_T[active], x_T[active] = ep.y, ep.x_T
         for v, ev in zip(values, evals):
@@ -349,18 +381,8 @@ def plan(
     if bar is not None:
         bar.close()
 
-    history = None
-    if record:
-        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals],
-                              lam=torch.stack(hist_lam) if settings.history_lam else None)
-    return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
-                      task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
-                      wall_time=time.perf_counter() - t_start, history=history,
-                      info=dict(T=T, settings=settings, system=system, basis=basis, x0=x0,  # for PlanResult.trajectory/save
-                                target=getattr(tasks[0], "target", None)),
-                      backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
-                      compiled=any(c for _, c, _ in ran),
-                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None, evaluations=n_eval)
+    return _result(system, basis, tasks, settings, T, x0, lam, status, iters, n_eval, err, values, y_T, x_T, ran, t_start,
+                   (hist_err, hist_vals, hist_lam) if record else None)
 
 
 # ------------------------------------------------------------------ adaptive step
@@ -413,13 +435,7 @@ def _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dty
                    progress, callback):
     """The ``step = "adaptive"`` loop (module docstring): one batched evaluation per pass."""
     S = Status
-    status = torch.full((B,), int(S.RUNNING), dtype=torch.long, device=device)
-    iters = torch.zeros(B, dtype=torch.long, device=device)
-    n_eval = torch.zeros(B, dtype=torch.long, device=device)
-    err = torch.full((B,), float("nan"), dtype=dtype, device=device)
-    values = [torch.full((B, s), float("nan"), dtype=dtype, device=device) for s in sizes]
-    y_T = torch.full((B, system.r), float("nan"), dtype=dtype, device=device)
-    x_T = torch.full((B, system.n), float("nan"), dtype=dtype, device=device)
+    status, iters, n_eval, err, values, y_T, x_T = _outputs(system, sizes, B, dtype, device)
     d = basis.d
     d1 = torch.zeros(B, d, dtype=dtype, device=device)  # primary (Newton) direction at the accepted lam
     d2 = torch.zeros(B, d, dtype=dtype, device=device)  # lower-priority part, in the null space of J1
@@ -447,16 +463,8 @@ def _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dty
         z = lam[active] + alpha[active, None] * d1[active] + beta[active, None] * d2[active]
         if callback is not None:
             callback(IterationState(iteration=it, index=active.clone(), lam=z.clone()))
-        ep = endpoint_jacobian(system, basis, x0[active], z, T, method=settings.jacobian, integrator=settings.integrator)
-        ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+        ep, evals, e1, finite = _evaluate(system, basis, tasks, settings, T, x0, active, z, ran)
         n_eval[active] += 1
-        ctx = TaskContext(system=system, basis=basis, T=T, integrator=settings.integrator, index=active, lam=z,
-                          x0=x0[active], y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
-        evals = [t.evaluate(ctx) for t in tasks]
-        e1 = evals[0].error.norm(dim=1)
-        finite = torch.isfinite(e1) & torch.isfinite(z).all(dim=1)
-        for ev in evals:
-            finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
 
         # ---- acceptance: does the end point follow the linear model, e1(z) ~ (1 - alpha) e1?
         new = ~started[active]
@@ -537,13 +545,5 @@ def _plan_adaptive(system, basis, tasks, sizes, x0, lam, T, gains, settings, dty
     if bar is not None:
         bar.close()
 
-    history = None
-    if record:
-        history = PlanHistory(error_norm=torch.stack(hist_err), task_values=[torch.stack(h) for h in hist_vals],
-                              lam=torch.stack(hist_lam) if settings.history_lam else None)
-    return PlanResult(lam=lam, status=status, iterations=iters, error_norm=err, task_values=values,
-                      task_names=[t.name for t in tasks], y_T=y_T, x_T=x_T,
-                      wall_time=time.perf_counter() - t_start, history=history,
-                      info=dict(T=T, settings=settings), backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
-                      compiled=any(c for _, c, _ in ran),
-                      fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None, evaluations=n_eval)
+    return _result(system, basis, tasks, settings, T, x0, lam, status, iters, n_eval, err, values, y_T, x_T, ran, t_start,
+                   (hist_err, hist_vals, hist_lam) if record else None)

@@ -1,24 +1,21 @@
 """The library defaults the flags show, as plain numbers (no torch or numpy import).
 
 ``--help`` and argument errors must answer without importing torch, so the
-command line cannot read :data:`torchplan.ship.problem.PAPER` or
-:class:`torchplan.studies.sampling.SamplerConfig` while it builds its parser.
-These copies are checked against them by ``tests/cli/test_cli_ux.py``.
+command line cannot read :class:`torchplan.studies.sampling.SamplerConfig`
+(numpy) while it builds its parser; the copies below are checked against it by
+``tests/cli/test_cli_ux.py``.  The paper's constants come from the torch-free
+:mod:`torchplan.ship.constants`.
 """
 from __future__ import annotations
 
 import math
 
+from ..ship.constants import PAPER as _PAPER
+
 __all__ = ["PAPER", "SAMPLER", "BACKENDS"]
 
-#: :data:`torchplan.ship.problem.PAPER` (the keys the flags use)
-PAPER = dict(
-    T=1500.0,
-    x0=(0.0, 0.0, 0.0, 2.0, 0.0, 0.0),
-    target=(2000.0, 3500.0, -2.0 * math.pi / 3.0),
-    lam0=(300000.0, 0.0, 0.1, 0.0, 0.0),
-    gains=(0.08, 0.04),
-)
+#: :data:`torchplan.ship.constants.PAPER` (a torch-free leaf module)
+PAPER = _PAPER
 
 #: ``"auto"`` and the names of the registered backends (:func:`torchplan.integrate.backend_names`)
 BACKENDS = ("auto", "kernel", "compiled", "fused", "torchdiffeq")

@@ -16,7 +16,17 @@ from dataclasses import dataclass
 
 import torch
 
-__all__ = ["Backend", "BackendUnavailable", "RolloutRequest", "register_backend", "get_backend", "backend_names"]
+__all__ = ["Backend", "BackendUnavailable", "RolloutRequest", "register_backend", "get_backend", "backend_names",
+           "rk4_only"]
+
+
+def rk4_only(integrator) -> str | None:
+    """Why a backend that implements fixed-step RK4 alone cannot serve ``integrator`` settings, or ``None``."""
+    if integrator.method != "rk4":
+        return f"implements method='rk4' only, got method={integrator.method!r}"
+    if integrator.options:
+        return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
+    return None
 
 
 class BackendUnavailable(RuntimeError):

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from .backend import Backend, RolloutRequest, register_backend
+from .backend import Backend, RolloutRequest, register_backend, rk4_only
 from .rhs import rk38_step, state_rhs, variational_rhs
 from .settings import Integrator, Trajectory, time_grid
 
@@ -29,11 +29,7 @@ class FusedBackend(Backend):
     name = "fused"
 
     def check_settings(self, integrator: Integrator) -> str | None:
-        if integrator.method != "rk4":
-            return f"implements method='rk4' only, got method={integrator.method!r}"
-        if integrator.options:
-            return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
-        return None
+        return rk4_only(integrator)
 
     def unsupported(self, req: RolloutRequest) -> str | None:
         if req.times is not None:

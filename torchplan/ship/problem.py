@@ -21,21 +21,11 @@ from ..result import PlanResult
 from ..validation import check_positive
 from ..systems.ship import ContainerShip
 from ..tasks import ControlEnergyTask, EndpointTask
+from .constants import MODES, PAPER
 
 __all__ = ["ShipProblem", "paper_problem", "PAPER", "MODES", "MODE_GAINS", "mode_gains"]
 
-MODES = ("single", "priority")
 
-#: The paper's experiment.
-PAPER = dict(
-    T=1500.0,
-    x0=(0.0, 0.0, 0.0, 2.0, 0.0, 0.0),
-    target=(2000.0, 3500.0, -2.0 * math.pi / 3.0),
-    lam0=(300000.0, 0.0, 0.1, 0.0, 0.0),
-    gains=(0.08, 0.04),
-    sigma=(0.0, 1.0),
-    rudder_bound=0.175,
-)
 
 
 

@@ -222,12 +222,19 @@ class AffineSystem(ABC):
         unless the system is passed to ``PlanResult.load``)."""
         return None
 
+    #: dataclass of the ``params`` argument, rebuilt from its dict by :meth:`from_spec`
+    params_class: type | None = None
+
     @classmethod
     def from_spec(cls, spec: dict) -> "AffineSystem":
-        """The system of :meth:`spec` (default: the spec's other keys as keyword arguments)."""
+        """The system of :meth:`spec` (default: the spec's other keys as keyword arguments,
+        ``params`` given as a dict rebuilt as :attr:`params_class`)."""
         if spec.get("type") != cls.__name__:
             raise ValueError(f"spec: expected type {cls.__name__!r}, got {spec.get('type')!r}")
-        return cls(**{k: v for k, v in spec.items() if k != "type"})
+        kwargs = {k: v for k, v in spec.items() if k != "type"}
+        if cls.params_class is not None and isinstance(kwargs.get("params"), dict):
+            kwargs["params"] = cls.params_class(**kwargs["params"])
+        return cls(**kwargs)
 
     def __repr__(self) -> str:  # pragma: no cover - cosmetic
         return f"{type(self).__name__}(n={self.n}, m={self.m}, r={self.r})"

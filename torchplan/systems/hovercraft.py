@@ -61,6 +61,7 @@ class Hovercraft(AffineSystem):
     """
 
     n, m = 6, 2
+    params_class = HovercraftParameters
     state_names = ("x", "y", "psi", "u", "v", "r")
     control_names = ("tau_u", "tau_r")
     OUTPUTS = {"pose": (0, 1, 2), "position": (0, 1)}
@@ -83,12 +84,6 @@ class Hovercraft(AffineSystem):
     def spec(self) -> dict:
         return {"type": "Hovercraft", "params": dataclasses.asdict(self.params), "output": self.output}
 
-    @classmethod
-    def from_spec(cls, spec: dict) -> "Hovercraft":
-        spec = dict(spec)
-        if spec.get("params") is not None:
-            spec["params"] = HovercraftParameters(**spec["params"])
-        return super().from_spec(spec)
 
     def rhs(self, x, u, ops):
         p = self.params

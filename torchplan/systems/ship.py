@@ -102,6 +102,7 @@ class ContainerShip(AffineSystem):
     """
 
     n, m, r = 6, 2, 3
+    params_class = ShipParameters
     state_names = ("n", "e", "phi", "u", "v", "r")
     control_names = ("Gamma", "delta")
     output_names = ("n", "e", "phi")
@@ -124,12 +125,6 @@ class ContainerShip(AffineSystem):
         return {"type": "ContainerShip", "variant": self.variant, "params": dataclasses.asdict(self.params),
                 "min_speed": self.min_speed}
 
-    @classmethod
-    def from_spec(cls, spec: dict) -> "ContainerShip":
-        spec = dict(spec)
-        if spec.get("params") is not None:
-            spec["params"] = ShipParameters(**spec["params"])
-        return super().from_spec(spec)
 
     def rhs(self, x, u, ops):
         """``F = f(x) + G(x) u`` component by component (the equations of the module docstring)."""

@@ -27,7 +27,7 @@ import os
 
 import torch
 
-from ..registry import Backend, BackendUnavailable, RolloutRequest, register_backend
+from ..backend import Backend, BackendUnavailable, RolloutRequest, register_backend, rk4_only
 from ..settings import Integrator, Trajectory, time_grid
 from . import build as _build
 from .codegen import cpp_source, output_table
@@ -149,11 +149,7 @@ class KernelBackend(Backend):
     fallback = "torchdiffeq"
 
     def check_settings(self, integrator: Integrator) -> str | None:
-        if integrator.method != "rk4":
-            return f"implements method='rk4' only, got method={integrator.method!r}"
-        if integrator.options:
-            return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
-        return None
+        return rk4_only(integrator)
 
     def unsupported(self, req: RolloutRequest) -> str | None:
         why = self.check_settings(req.integrator)
