@@ -36,6 +36,10 @@ def test_bench_quick_cli_writes_json(tmp_path):
     assert first["cold"]["backend"] == first["cached"]["backend"] == "kernel" and first["cached"]["wall"] > 0
     assert data["config"]["fastest"] == "kernel/variational"
     assert [r["section"] for r in data["load"]][0] == "start" and data["load"][-1]["section"] == "end"
+    for r in data["w2"] + data["w1"]:  # every timed row says what integrated it
+        name = r["setting"].split("/")[0]
+        assert r["backend"] == {"fused+compile": "compiled"}.get(name, name), r
+        assert r["compiled"] == (name in ("kernel", "fused+compile")) and r["fallback"] is None, r
     for r in data["w2"]:
         assert r["sample_iterations"] == r["B"] and np.isfinite(r["rate_wall"]) and r["rate_wall"] > 0
     assert {r["mode"] for r in data["w1"]} == {"single", "priority"}

@@ -10,7 +10,7 @@ def add_parser(sub) -> None:
     p = sub.add_parser("bench", help="benchmark torchplan against a compiled CasADi baseline",
                        description="W1 (paper problem), W2 (random ship problems), memory per sample, and a "
                                    "per-problem CasADi baseline measured in the same run (docs/benchmarks.md).")
-    p.add_argument("--quick", action="store_true", help="small smoke run (< 2 min): B in {1, 16}, eager settings")
+    p.add_argument("--quick", action="store_true", help="small smoke run (a few minutes on a busy 2-core CPU): B in {1, 16}")
     p.add_argument("--device", default="cpu", help="cpu or cuda")
     p.add_argument("--json", metavar="FILE", help="write all figures to FILE (JSON)")
     p.add_argument("--sizes", type=int, nargs="+", metavar="B", help="batch sizes for W2")

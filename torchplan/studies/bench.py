@@ -130,6 +130,11 @@ def _sync(device):
         torch.cuda.synchronize()
 
 
+def ran(res) -> dict:
+    """What integrated a timed plan: ``backend``, ``compiled`` and ``fallback`` of the :class:`PlanResult`."""
+    return dict(backend=res.backend, compiled=res.compiled, fallback=res.fallback)
+
+
 def _timed_plan(problem, mode, *, name, dt, device, **overrides):
     """Run ``problem.solve`` with setting ``name``; returns (result, wall, cpu)."""
 
@@ -409,7 +414,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             kw = dict(max_iter=1000) if full else dict(max_iter=1, tol=1e-300)
             res, wall, cpu = _timed_plan(pp, mode, name=s, dt=dt, device=device, **kw)
             it = int(res.iterations[0])
-            row = dict(setting=s, mode=mode, measured_iterations=it, wall=wall, cpu=cpu,
+            row = dict(setting=s, mode=mode, measured_iterations=it, wall=wall, cpu=cpu, **ran(res),
                        error_norm=float(res.error_norm[0]), status=res.status_labels()[0])
             if full:
                 w1_iters[mode] = it
@@ -441,7 +446,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             k = 1 if SETTINGS[s][0] == "autograd" else iters  # autograd: seconds per iteration
             res, wall, cpu = _timed_plan(prob, "priority", name=s, dt=dt, device=device, max_iter=k, tol=1e-300)
             si = int(res.iterations.sum())
-            row = dict(setting=s, B=B, sample_iterations=si, wall=wall, cpu=cpu, rate_wall=si / wall, rate_cpu=si / cpu)
+            row = dict(setting=s, B=B, sample_iterations=si, wall=wall, cpu=cpu, rate_wall=si / wall, rate_cpu=si / cpu,
+                       **ran(res))
             if out["baseline"]:
                 row["ratio_wall"] = row["rate_wall"] / out["baseline"]["w2"]["rate_wall"]
                 row["ratio_cpu"] = row["rate_cpu"] / out["baseline"]["w2"]["rate_cpu"]
@@ -478,7 +484,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             prob = _to(sample_problems(B, seed=0), device)
             res, wall, cpu = _timed_plan(prob, "priority", name=fastest, dt=dt, device=device, max_iter=converge_iter)
             labels = res.status_labels()
-            row = dict(setting=fastest, B=B, wall=wall, cpu=cpu, converged_fraction=labels.count("converged") / B,
+            row = dict(setting=fastest, B=B, wall=wall, cpu=cpu, converged_fraction=labels.count("converged") / B, **ran(res),
                        iterations_mean=float(res.iterations.double().mean()), iterations_max=int(res.iterations.max()))
             if base_c:
                 row["baseline_wall_estimate"] = base_c["wall_per_problem"] * B

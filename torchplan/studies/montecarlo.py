@@ -150,7 +150,7 @@ def plot_study(table, out_dir, *, bound: float = RUDDER_BOUND) -> list[str]:
     bins = np.linspace(0, hi, 40)
     for m in modes:
         ax.hist(its[(mode == m) & conv], bins=bins, alpha=0.6, label=f"{m} (converged)")
-    ax.set_xlabel("iterations"), ax.set_ylabel("problems"), ax.legend(), ax.set_title("Iterations to convergence")
+    ax.set_xlabel("iterations [-]"), ax.set_ylabel("problems [-]"), ax.legend(), ax.set_title("Iterations to convergence")
     save(fig, "iterations_hist.png")
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
@@ -162,7 +162,7 @@ def plot_study(table, out_dir, *, bound: float = RUDDER_BOUND) -> list[str]:
             rate = [conv[sel & (x >= a) & (x < b)].mean() if (sel & (x >= a) & (x < b)).any() else np.nan
                     for a, b in zip(edges[:-1], edges[1:])]
             ax.plot(centres, rate, "o-", label=m)
-        ax.set_xlabel(label), ax.set_ylabel("success rate"), ax.set_ylim(-0.05, 1.05), ax.legend()
+        ax.set_xlabel(label), ax.set_ylabel("success rate [-]"), ax.set_ylim(-0.05, 1.05), ax.legend()
     fig.suptitle("Success rate")
     save(fig, "success_vs_distance_heading.png")
 
@@ -183,6 +183,6 @@ def plot_study(table, out_dir, *, bound: float = RUDDER_BOUND) -> list[str]:
     for m in modes:
         ax.hist(rud[(mode == m) & conv], bins=bins, alpha=0.6, label=m)
     ax.axvline(bound, color="k", ls="--", label=f"bound {bound} rad")
-    ax.set_xlabel("max |delta| [rad] (converged)"), ax.set_ylabel("problems"), ax.legend()
+    ax.set_xlabel("max |delta| [rad] (converged)"), ax.set_ylabel("problems [-]"), ax.legend()
     save(fig, "max_rudder_hist.png")
     return paths
