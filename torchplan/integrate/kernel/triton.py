@@ -1,6 +1,6 @@
 """The same rollout as a Triton kernel for CUDA tensors (one program per block of samples).
 
-The statements are those of the C++ kernel (:func:`~torchplan.integrate.kernel.codegen._rhs_body`:
+The statements are those of the C++ kernel (``torchplan.integrate.kernel.codegen._rhs_body``:
 the system's sympy ``F``, ``A``, ``G`` after ``cse``), written as Triton
 Python: every per-sample number is a ``(BLOCK,)`` float64 value carried
 through the step loop inside the kernel (750 iterations for the paper
