@@ -41,3 +41,31 @@ def bind(task, ctx, batch_size=None):
     """``task`` bound to the system, basis, horizon, dtype and device of a :class:`~torchplan.tasks.TaskContext`."""
     return task.bind(ctx.system, ctx.basis, ctx.T, batch_size=batch_size or ctx.lam.shape[0], dtype=ctx.lam.dtype,
                      device=ctx.lam.device)
+
+
+def rel(a, b) -> float:
+    """``max |a - b| / max |b|`` (relative difference of two tensors)."""
+    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-300)).item()
+
+
+def perturbed_ship_batch(B=3, seed=0, dtype=torch.float64):
+    """``(x0 (B, 6), lam (B, 5))``: the paper's start and guess with seeded perturbations of heading, speeds and lam."""
+    g = torch.Generator().manual_seed(seed)
+    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=dtype).repeat(B, 1)
+    x0[:, 2:] += 0.05 * torch.randn(B, 4, generator=g, dtype=dtype)
+    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=dtype) + torch.randn(B, 5, generator=g, dtype=dtype) * torch.tensor(
+        [2e4, 0.05, 0.05, 0.05, 0.05], dtype=dtype)
+    return x0, lam
+
+
+def reachable_unicycle_problem(B, seed, *, T, integrator):
+    """``(basis, x0, target, lam0)``: unicycle problems whose targets are end points of random controls."""
+    import torchplan as tp
+
+    gen = torch.Generator().manual_seed(seed)
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / T)
+    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
+    lam_true = torch.randn(B, basis.d, generator=gen, dtype=torch.float64)
+    target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, T, integrator=integrator).x_T
+    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
+    return basis, x0, target, lam0

@@ -1,23 +1,17 @@
 """Planner: batch semantics, frozen samples, statuses, validation."""
-import math
 
 import pytest
 import torch
 import torchplan as tp
+
+from .helpers import reachable_unicycle_problem
 
 UNI_T = 1.0
 UNI_INTEG = tp.Integrator(step_size=0.05)
 
 
 def uni_setup(B, seed=0):
-    gen = torch.Generator().manual_seed(seed)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / UNI_T)
-    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
-    # reachable targets: end points of random controls
-    lam_true = torch.randn(B, basis.d, generator=gen, dtype=torch.float64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, UNI_T, integrator=UNI_INTEG).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
-    return basis, x0, target, lam0
+    return reachable_unicycle_problem(B, seed, T=UNI_T, integrator=UNI_INTEG)
 
 
 def uni_plan(basis, x0, target, lam0, **kw):

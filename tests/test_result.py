@@ -11,17 +11,14 @@ import torch
 import torchplan as tp
 from torchplan.result import FORMAT, PlanHistory, PlanResult, Status
 
+from .helpers import reachable_unicycle_problem
+
 UNI_T = 1.0
 UNI_INTEG = tp.Integrator(step_size=0.01)
 
 
 def uni_problem(B=4, seed=0, dtype=torch.float64):
-    gen = torch.Generator().manual_seed(seed)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / UNI_T)
-    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
-    lam_true = torch.randn(B, basis.d, generator=gen, dtype=torch.float64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, UNI_T, integrator=UNI_INTEG).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
+    basis, x0, target, lam0 = reachable_unicycle_problem(B, seed, T=UNI_T, integrator=UNI_INTEG)
     return basis, x0.to(dtype), target.to(dtype), lam0.to(dtype)
 
 

@@ -24,22 +24,13 @@ from torchplan.integrate import time_grid
 from torchplan.ship.problem import paper_problem
 from torchplan.systems.base import linearize_autograd
 
+from ..helpers import perturbed_ship_batch as ship_batch, rel
+
 f64 = torch.float64
 TDQ = Integrator(backend="torchdiffeq")
 FUSED = Integrator(backend="fused")
 
 
-def rel(a, b):
-    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-300)).item()
-
-
-def ship_batch(B=3, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=f64).repeat(B, 1)
-    x0[:, 2:] += 0.05 * torch.randn(B, 4, generator=g, dtype=f64)
-    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
-        [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
-    return x0, lam
 
 
 @pytest.mark.parametrize("variant", ["paper", "son-nomoto"])

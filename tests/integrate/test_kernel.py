@@ -20,22 +20,11 @@ from torchplan.integrate.kernel.codegen import output_table
 from torchplan.systems.base import AffineSystem
 from torchplan.systems.hovercraft import Hovercraft
 
+from ..helpers import perturbed_ship_batch, rel
+
 f64 = torch.float64
 KERNEL = Integrator(backend="kernel")
 TOL = 1e-12
-
-
-def rel(a, b):
-    return ((a - b).abs().max() / b.abs().max().clamp_min(1e-300)).item()
-
-
-def ship_batch(B=5, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=f64).repeat(B, 1)
-    x0[:, 2:] += 0.05 * torch.randn(B, 4, generator=g, dtype=f64)
-    lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
-        [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
-    return x0, lam
 
 
 def odeint_reference(system, basis, x0, lam, T, dt, times=None):
@@ -56,10 +45,10 @@ def odeint_reference(system, basis, x0, lam, T, dt, times=None):
 
 
 CASES = {
-    "ship-paper": lambda: (ContainerShip("paper"), ShipBasis.for_horizon(201.0), *ship_batch(5), 201.0, 2.0),
-    "ship-son-nomoto": lambda: (ContainerShip("son-nomoto"), ShipBasis.for_horizon(201.0), *ship_batch(5, 1), 201.0, 2.0),
+    "ship-paper": lambda: (ContainerShip("paper"), ShipBasis.for_horizon(201.0), *perturbed_ship_batch(5), 201.0, 2.0),
+    "ship-son-nomoto": lambda: (ContainerShip("son-nomoto"), ShipBasis.for_horizon(201.0), *perturbed_ship_batch(5, 1), 201.0, 2.0),
     "ship-legendre": lambda: (ContainerShip("son-nomoto"), LegendreBasis(2, (1, 3), T=150.0),
-                              ship_batch(3, 2)[0], torch.tensor([[3e5, 1e4, 0.1, -0.05, 0.02, 0.01]] * 3, dtype=f64)
+                              perturbed_ship_batch(3, 2)[0], torch.tensor([[3e5, 1e4, 0.1, -0.05, 0.02, 0.01]] * 3, dtype=f64)
                               + 0.01 * torch.randn(3, 6, generator=torch.Generator().manual_seed(3), dtype=f64), 150.0, 2.0),
     "hovercraft-fourier": lambda: (Hovercraft(), FourierBasis(2, (1, 2), omega=2 * math.pi / 20.0),
                                    torch.tensor([[0.0, 0.0, 0.1, 0.5, 0.1, 0.05]] * 4, dtype=f64),
@@ -112,7 +101,7 @@ def test_output_table_follows_torchdiffeq():
 def test_kernel_batch_size_independent_bit_for_bit():
     """A sample gives the same bits alone (B=1, the one-lane path) and at every position in B=37 (SIMD blocks)."""
     ship, basis = ContainerShip("son-nomoto"), ShipBasis.for_horizon(100.0)
-    x0, lam = ship_batch(37, seed=8)
+    x0, lam = perturbed_ship_batch(37, seed=8)
     big = rollout(ship, basis, x0, lam, 100.0, integrator=KERNEL, sensitivity=True)
     for i in (0, 5, 8, 31, 32, 36):  # first block, block interior, rest (32..36)
         one = rollout(ship, basis, x0[i:i + 1], lam[i:i + 1], 100.0, integrator=KERNEL, sensitivity=True)
@@ -125,7 +114,7 @@ def test_kernel_batch_size_independent_bit_for_bit():
 
 def test_kernel_threads_give_the_same_bits():
     ship, basis = ContainerShip(), ShipBasis.for_horizon(60.0)
-    x0, lam = ship_batch(40, seed=9)
+    x0, lam = perturbed_ship_batch(40, seed=9)
     old = torch.get_num_threads()
     try:
         torch.set_num_threads(1)
@@ -203,7 +192,7 @@ def test_no_compiler_warns_once_and_falls_back(tmp_path, monkeypatch):
     backend = get_backend("kernel")
     backend.reset()
     ship, basis = ContainerShip(), ShipBasis.for_horizon(50.0)
-    x0, lam = ship_batch(3, seed=10)
+    x0, lam = perturbed_ship_batch(3, seed=10)
     ref = rollout(ship, basis, x0, lam, 50.0, integrator=Integrator(backend="torchdiffeq"), sensitivity=True)
     try:
         with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler.*no-such-c\\+\\+"):
@@ -226,7 +215,7 @@ def test_compile_error_is_backend_unavailable(tmp_path, monkeypatch):
 def test_custom_op_fake_and_opcheck():
     """The custom op has a fake implementation (shapes without running) and passes torch.library.opcheck."""
     ship, basis = ContainerShip(), ShipBasis.for_horizon(10.0)
-    x0, lam = ship_batch(3, seed=11)
+    x0, lam = perturbed_ship_batch(3, seed=11)
     lib = cpu.kernel_library(ship, basis.owner)
     grid, phi, dts = cpu.step_tables(basis, 10.0, 2.0, f64, torch.device("cpu"))
     e = torch.empty(0, dtype=torch.int64)
@@ -313,7 +302,7 @@ def test_triton_interpreter_matches_cpu_kernel():
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_kernel_cuda_matches_cpu():
     ship, basis = ContainerShip(), ShipBasis.for_horizon(100.0)
-    x0, lam = ship_batch(70, seed=13)
+    x0, lam = perturbed_ship_batch(70, seed=13)
     ref = rollout(ship, basis, x0, lam, 100.0, integrator=KERNEL, sensitivity=True)
     out = rollout(ship, basis, x0.cuda(), lam.cuda(), 100.0, integrator=KERNEL, sensitivity=True)
     assert out.backend == "kernel" and out.x_T.is_cuda
