@@ -69,3 +69,11 @@ def reachable_unicycle_problem(B, seed, *, T, integrator):
     target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, T, integrator=integrator).x_T
     lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
     return basis, x0, target, lam0
+
+
+def small_sampler():
+    """Short, nearby ship problems: T = 300 s (60 RK4 steps of 5 s); the ship's free run ends near (991, 19)."""
+    from torchplan.studies.sampling import SamplerConfig
+
+    return SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
+                         T_range=(300.0, 300.0))

@@ -6,6 +6,8 @@ from torchplan.linalg import pinv, projector
 from torchplan.planner import PlannerSettings, metric_inverse, priority_update
 from torchplan.tasks import TaskEval
 
+from .helpers import reachable_unicycle_problem
+
 
 @pytest.mark.parametrize("s,d", [(1, 5), (3, 5), (3, 8), (2, 2)])
 def test_projector_identities(s, d):
@@ -178,15 +180,8 @@ class _MilliradUnicycle(tp.Unicycle):
 
 def test_output_units_leave_status_and_lam_unchanged():
     """Fixed rule, fixed budget: the iteration is invariant under output units (J# e is); only the test was not."""
-    import math
-
     integ = tp.Integrator(step_size=0.05)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
-    gen = torch.Generator().manual_seed(22)
-    x0 = 0.1 * torch.randn(4, 3, generator=gen, dtype=F64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, torch.randn(4, basis.d, generator=gen, dtype=F64), 1.0,
-                        integrator=integ).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
+    basis, x0, target, lam0 = reachable_unicycle_problem(4, 22, T=1.0, integrator=integ)
     kw = dict(gains=(0.5,), integrator=integ, max_iter=8, tol=1e-300)
     ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
     scaled_target = target * torch.tensor([1.0, 1.0, _MilliradUnicycle.SCALE], dtype=F64)
@@ -197,14 +192,8 @@ def test_output_units_leave_status_and_lam_unchanged():
 
 def test_float32_unicycle_converges_like_float64():
     """cond(J J^T) ~ 2e3 at lam0: float32 used to end 'singular' at iteration 0."""
-    import math
-
     integ = tp.Integrator(step_size=0.05)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi)
-    gen = torch.Generator().manual_seed(0)
-    x0 = 0.1 * torch.randn(8, 3, generator=gen, dtype=F64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, torch.randn(8, basis.d, generator=gen, dtype=F64), 1.0,
-                        integrator=integ).x_T
+    basis, x0, target, _ = reachable_unicycle_problem(8, 0, T=1.0, integrator=integ)
     lam0 = torch.tensor([0.1, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
     kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4)
     r64 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)

@@ -25,13 +25,12 @@ from torchplan.studies.dataset import (
 )
 from torchplan.studies.sampling import SamplerConfig
 
-from ..helpers import table_without_wall_time
+from ..helpers import small_sampler, table_without_wall_time
 
 torch.set_num_threads(1)
 
 ROOT = Path(__file__).resolve().parents[2]  # the repository root (tests/studies/ -> .)
-SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
-                      T_range=(300.0, 300.0))
+SMALL = small_sampler()
 PROBLEM_ARGS = ["--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30", "70",
                 "--heading", "-0.2", "0.2", "--dt", "5", "--tol", "2"]
 

@@ -16,13 +16,12 @@ from torchplan.studies.sampling import (
     sample_problems,
 )
 
-from ..helpers import table_without_wall_time
+from ..helpers import small_sampler, table_without_wall_time
 
 torch.set_num_threads(1)
 
 # Short, nearby problems: T = 300 s (60 RK4 steps of 5 s); the ship's free run ends near (991, 19).
-SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
-                      T_range=(300.0, 300.0))
+SMALL = small_sampler()
 FAST = SolveConfig(max_iter=40, dt=5.0, tol=2.0)
 
 

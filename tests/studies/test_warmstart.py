@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 from torchplan.ship.batch import SolveConfig, solve_batch
-from torchplan.studies.sampling import SamplerConfig, sample_problems
+from torchplan.studies.sampling import sample_problems
 from torchplan.studies.warmstart import (
     WarmStartMLP,
     eval_markdown,
@@ -19,10 +19,11 @@ from torchplan.studies.warmstart import (
     training_data,
 )
 
+from ..helpers import small_sampler
+
 torch.set_num_threads(1)
 
-SMALL = SamplerConfig(r_min=0.0, r_max=2000.0, box_n=(950.0, 1030.0), box_e=(-30.0, 70.0), heading=(-0.2, 0.2),
-                      T_range=(300.0, 300.0))
+SMALL = small_sampler()
 
 
 def synthetic(n=200, seed=0):
