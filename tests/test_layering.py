@@ -12,7 +12,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "torchplan"
 
 LAYERS = [
-    ("torchplan._version", "torchplan.validation", "torchplan.atomic"),
+    ("torchplan._version", "torchplan.validation", "torchplan.atomic", "torchplan.defaults"),
     ("torchplan.systems",),
     ("torchplan.basis",),
     ("torchplan.integrate",),

@@ -182,7 +182,7 @@ def test_output_units_leave_status_and_lam_unchanged():
     """Fixed rule, fixed budget: the iteration is invariant under output units (J# e is); only the test was not."""
     integ = tp.Integrator(step_size=0.05)
     basis, x0, target, lam0 = reachable_unicycle_problem(4, 22, T=1.0, integrator=integ)
-    kw = dict(gains=(0.5,), integrator=integ, max_iter=8, tol=1e-300)
+    kw = dict(gains=(0.5,), integrator=integ, max_iter=8, tol=1e-300, step="fixed")
     ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
     scaled_target = target * torch.tensor([1.0, 1.0, _MilliradUnicycle.SCALE], dtype=F64)
     res = tp.plan(_MilliradUnicycle(), basis, [tp.EndpointTask(scaled_target)], x0, lam0, 1.0, **kw)
@@ -195,7 +195,7 @@ def test_float32_unicycle_converges_like_float64():
     integ = tp.Integrator(step_size=0.05)
     basis, x0, target, _ = reachable_unicycle_problem(8, 0, T=1.0, integrator=integ)
     lam0 = torch.tensor([0.1, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
-    kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4)
+    kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4, step="fixed")
     r64 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
     r32 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target.float())], x0.float(), lam0.float(), 1.0, **kw)
     assert r64.converged.all() and r32.converged.all(), r32.status_labels()

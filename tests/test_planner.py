@@ -17,6 +17,7 @@ def uni_setup(B, seed=0):
 def uni_plan(basis, x0, target, lam0, **kw):
     kw.setdefault("gains", (0.3, 0.05))
     kw.setdefault("max_iter", 300)
+    kw.setdefault("step", "fixed")  # the paper's rule unless a test asks for another
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
     return tp.plan(tp.Unicycle(), basis, tasks[: len(kw["gains"])], x0, lam0, UNI_T, integrator=UNI_INTEG, **kw)
 
@@ -119,9 +120,10 @@ def test_non_finite_sample_diverges_without_spoiling_others():
     target = target.clone()
     target[1] = torch.tensor([50.0, 0.0, 0.0])
     integ = tp.Integrator(step_size=0.05, backend="torchdiffeq")  # one backend for both (the kernel declines Blowup)
-    res = tp.plan(Blowup(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, gains=(0.3,), integrator=integ, max_iter=300)
+    res = tp.plan(Blowup(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, gains=(0.3,), integrator=integ, max_iter=300,
+                  step="fixed")
     ref = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target[[0, 2]])], x0[[0, 2]], lam0, UNI_T, gains=(0.3,),
-                  integrator=integ, max_iter=300)
+                  integrator=integ, max_iter=300, step="fixed")
     assert res.status_labels()[1] == "diverged"
     torch.testing.assert_close(res.lam[[0, 2]], ref.lam, rtol=0, atol=0)
 
@@ -319,28 +321,27 @@ _SHIP_KW = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_si
 
 
 @pytest.mark.slow
-def test_adaptive_row_equilibrated_test_where_the_unweighted_one_crawls(monkeypatch):
+def test_adaptive_row_equilibrated_test_where_the_unweighted_one_crawls():
     """Monte Carlo problems 19 and 82 (seed 2026, variant paper).  With the model test in the raw output norm
     (1 rad of heading weighs as 1 m) and the step length as the only control (the first version of the rule), the
     iterate crawls for 500 accepted steps at ||e1|| > 100 m; with the rows of the scaled Jacobian equilibrated at
     lam0 (heading deviations count) the same iteration converges in a few dozen evaluations, without the fallback."""
-    import torchplan.planner as planner
+    from torchplan.planner import AdaptiveStep
 
     pr = _paper_variant_problems([19, 82])
-    monkeypatch.setattr(planner, "_FALLBACK_EVALS", 0)
-    res = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **_SHIP_KW)
+    kw = dict(_SHIP_KW, step=AdaptiveStep(fallback_evals=0))
+    res = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **kw)
     assert res.status_labels() == ["converged"] * 2 and res.evaluations.max().item() <= 40, res.evaluations
-    monkeypatch.setattr(planner, "_ROW_WEIGHTS", False)
-    monkeypatch.setattr(planner, "_ALPHA_SWITCH", 0.0)
-    raw = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **_SHIP_KW)
+    kw = dict(_SHIP_KW, step=AdaptiveStep(fallback_evals=0, row_weights=False, alpha_switch=0.0))
+    raw = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **kw)
     assert not raw.converged.any() and raw.error_norm.min().item() > 100.0, raw.status_labels()
 
 
 @pytest.mark.slow
-def test_adaptive_falls_back_to_the_euclidean_step(monkeypatch):
+def test_adaptive_falls_back_to_the_euclidean_step():
     """Problem 113 (variant paper): the column-scaled search alone does not converge within 500 updates; after 150
     evaluations the sample restarts from lam0 with the Euclidean step (thrust kept near 3e5 N) and converges."""
-    import torchplan.planner as planner
+    from torchplan.planner import AdaptiveStep
 
     pr = _paper_variant_problems([113])
     res = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **_SHIP_KW)
@@ -348,8 +349,8 @@ def test_adaptive_falls_back_to_the_euclidean_step(monkeypatch):
     assert abs(res.lam[0, 0].item() - 3e5) < 3e4  # the Euclidean run's thrust
     y = tp.endpoint_map(pr.system, pr.basis, pr.x0, res.lam, pr.T, integrator=_SHIP_KW["integrator"])
     assert (y - pr.target).norm().item() <= 1e-6
-    monkeypatch.setattr(planner, "_FALLBACK_EVALS", 0)
-    scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **_SHIP_KW)
+    scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T,
+                     **dict(_SHIP_KW, step=AdaptiveStep(fallback_evals=0)))
     assert not scaled.converged.any(), scaled.status_labels()
 
 

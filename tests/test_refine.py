@@ -96,6 +96,6 @@ def test_refinement_keeps_coefficients_the_energy_does_not_weigh():
 
 def test_refine_validated():
     with pytest.raises(ValueError, match="refine: the manifold refinement runs after the adaptive rule"):
-        tp.PlannerSettings(refine=5)
+        tp.PlannerSettings(step="fixed", refine=5)
     with pytest.raises(ValueError, match="refine: must be a non-negative integer"):
         tp.PlannerSettings(step="adaptive", refine=-1)

@@ -27,6 +27,7 @@ def uni_plan(B=4, *, dtype=torch.float64, **kw):
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
     kw.setdefault("gains", (0.3, 0.05))
     kw.setdefault("max_iter", 200)
+    kw.setdefault("step", "fixed")
     kw.setdefault("tol", 1e-6 if dtype == torch.float64 else 1e-3)
     return tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, UNI_T, integrator=UNI_INTEG, **kw)
 

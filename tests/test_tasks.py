@@ -157,7 +157,7 @@ def test_bound_stack_plans_inside_the_bound():
     integ = tp.Integrator(step_size=0.1)
     tgt = [1.2, 0.8, 1.0]
     lam0 = [0.5, 0.0, 0.0, 0.0, 0.0, 0.0]
-    kw = dict(integrator=integ, max_iter=300, extra_iterations=100)
+    kw = dict(integrator=integ, max_iter=300, extra_iterations=100, step="fixed")
     free = tp.plan(tp.Unicycle(), b, [tp.EndpointTask(tgt), tp.ControlEnergyTask([1.0, 1.0])], [0.0] * 3, lam0, T,
                    gains=(0.5, 0.02), **kw)
     bound = tp.ControlBoundTask(1, -0.4, 0.4)

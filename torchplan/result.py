@@ -35,7 +35,6 @@ SPEC_TYPES = {cls.__name__: cls for cls in (ContainerShip, Hovercraft, Unicycle,
 class Status(IntEnum):
     """Outcome of one sample."""
 
-    RUNNING = -1  #: internal: still iterating
     CONVERGED = 0  #: ||e_1|| <= tol
     MAX_ITER = 1  #: iteration budget spent
     DIVERGED = 2  #: a value, a Jacobian or lam became non-finite
@@ -175,6 +174,47 @@ class PlanResult:
                if v > 0]
         return f" ({', '.join(bad)})" if bad else ""
 
+    #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
+    MERGED_INFO = {"stationarity": "replace", "refine_steps": "add"}
+
+    def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
+        """Continue the samples ``sel (B_s,)`` of this result by ``other`` (a solve of those samples that
+        started from this result's ``lam``), in place: per-sample outputs, status and constraint
+        verdicts are replaced, ``iterations`` and ``evaluations`` add up, the per-sample ``info`` of
+        :data:`MERGED_INFO` is replaced or added, the history is this one's rows followed by
+        ``other``'s (NaN for the samples not in ``sel``), the backends are joined.  Returns ``self``.
+        """
+        if len(other) != sel.numel():
+            raise ValueError(f"merge: other has {len(other)} samples, sel selects {sel.numel()}")
+        self.lam[sel], self.status[sel] = other.lam, other.status
+        self.iterations[sel] += other.iterations
+        if self.evaluations is not None and other.evaluations is not None:
+            self.evaluations[sel] += other.evaluations
+        self.error_norm[sel], self.y_T[sel], self.x_T[sel] = other.error_norm, other.y_T, other.x_T
+        for v, v2 in zip(self.task_values, other.task_values):
+            v[sel] = v2
+        if self.constraint_violation is not None and other.constraint_violation is not None:
+            self.constraint_violation[sel] = other.constraint_violation
+        for key, how in self.MERGED_INFO.items():
+            v2 = other.info.get(key)
+            if not isinstance(v2, torch.Tensor):
+                continue
+            v = self.info.get(key)
+            if not isinstance(v, torch.Tensor):
+                fill = 0 if how == "add" else float("nan")
+                v = torch.full((len(self),) + tuple(v2.shape[1:]), fill, dtype=v2.dtype, device=v2.device)
+                self.info[key] = v
+            if how == "add":
+                v[sel] += v2
+            else:
+                v[sel] = v2
+        if self.history is not None and other.history is not None:
+            self.history = _concat_history(self.history, other.history, sel, len(self))
+        self.backend = "+".join(dict.fromkeys(b for b in (self.backend + "+" + other.backend).split("+") if b))
+        self.compiled = self.compiled or other.compiled
+        self.fallback = "; ".join(f for f in dict.fromkeys((self.fallback, other.fallback)) if f) or None
+        return self
+
     def status_labels(self) -> list[str]:
         """Per sample the :class:`Status` label (``"converged"``, ``"max_iter"``, ...)."""
         return [Status(int(s)).label for s in self.status.tolist()]
@@ -182,7 +222,7 @@ class PlanResult:
     def counts(self) -> dict[str, int]:
         """Number of samples per status label."""
         labels = self.status_labels()
-        return {s.label: labels.count(s.label) for s in Status if s is not Status.RUNNING}
+        return {s.label: labels.count(s.label) for s in Status}
 
     def task_value(self, name: str) -> torch.Tensor:
         """The final value ``(B, s_i)`` of the task called ``name``."""
@@ -372,6 +412,18 @@ def _dec(d: dict, device=None) -> torch.Tensor:
     return t.reshape(d["shape"])
 
 
+def _concat_history(h1: PlanHistory, h2: PlanHistory, sel, B: int) -> PlanHistory:
+    """``h1``'s rows, then ``h2``'s scattered into the full batch ``B`` (NaN elsewhere)."""
+    def full(t):
+        out = torch.full((t.shape[0], B) + tuple(t.shape[2:]), float("nan"), dtype=t.dtype, device=t.device)
+        out[:, sel] = t
+        return out
+
+    return PlanHistory(error_norm=torch.cat([h1.error_norm, full(h2.error_norm)]),
+                       task_values=[torch.cat([a, full(b)]) for a, b in zip(h1.task_values, h2.task_values)],
+                       lam=None if h1.lam is None or h2.lam is None else torch.cat([h1.lam, full(h2.lam)]))
+
+
 def _is_tensor_dict(v) -> bool:
     return isinstance(v, dict) and "__tensor__" in v
 
@@ -383,6 +435,10 @@ def _enc_settings(s) -> dict:
         if isinstance(v, torch.Tensor):
             v = _enc(v)
         elif isinstance(v, Integrator):
+            v = dataclasses.asdict(v)
+        elif hasattr(v, "spec") and dataclasses.is_dataclass(v):  # a step-rule object: {"rule": name, **fields}
+            v = v.spec()
+        elif dataclasses.is_dataclass(v):  # e.g. the refinement's tuning
             v = dataclasses.asdict(v)
         elif isinstance(v, tuple):
             v = list(v)

@@ -91,6 +91,22 @@ class Task(ABC):
     def _bind(self, system, basis, T: float, *, batch_size: int, dtype, device) -> None:
         """Set the bound copy's data (called on the copy).  Default: nothing to bind."""
 
+    def quadratic_model(self, ev: TaskEval):
+        """The task as an objective for the refinement on the solution manifold: ``(phi (B,), g (B, d),
+        H (B, d, d))``, value, gradient and Hessian in ``lam`` at the evaluation ``ev``.
+
+        Default: ``phi = 1/2 ||e||^2`` with the Gauss-Newton Hessian ``H = J^T J``, ``g = J^T e``.
+        A task that knows its exact quadratic form (:class:`ControlEnergyTask`) overrides it.
+        """
+        J = ev.jacobian
+        return (0.5 * ev.error.pow(2).sum(dim=1), (J.transpose(-1, -2) @ ev.error.unsqueeze(-1)).squeeze(-1),
+                J.transpose(-1, -2) @ J)
+
+    def weighted_coefficients(self, d: int, device=None) -> torch.Tensor:
+        """``(d,)`` bool: the coefficients of ``lam`` this task weighs (default: all).  The refinement moves
+        only these (a coefficient the task does not see has no say in it)."""
+        return torch.ones(d, dtype=torch.bool, device=device)
+
     @staticmethod
     def rows(data: torch.Tensor, ctx: TaskContext) -> torch.Tensor:
         """Rows of per-sample ``data`` for the active samples (shared data: broadcast)."""
@@ -156,6 +172,15 @@ class ControlEnergyTask(Task):
         Ql = ctx.lam @ self._Q  # Q symmetric
         K = 0.5 * (Ql * ctx.lam).sum(dim=1, keepdim=True)
         return TaskEval(value=K, error=K, jacobian=Ql.unsqueeze(1))
+
+    def quadratic_model(self, ev: TaskEval):
+        """Exact: ``phi = K = 1/2 lam^T Q lam``, ``g = Q lam``, ``H = Q``."""
+        g = ev.jacobian[:, 0, :]
+        return ev.value[:, 0], g, self._Q.expand(g.shape[0], -1, -1)
+
+    def weighted_coefficients(self, d: int, device=None) -> torch.Tensor:
+        """The coefficients with a non-zero row of ``Q`` (``sigma = diag(0, 1)``: not the ship's thrust)."""
+        return self._Q.abs().sum(dim=1).to(device) > 0
 
 
 class FunctionTask(Task):

@@ -74,7 +74,7 @@ def test_help_formats_defaults_readably(capsys, monkeypatch):
         assert needle in text, needle
     exit_code(["dataset", "--help"])
     text = " ".join(capsys.readouterr().out.split())
-    assert "sampler seed (default: 0)" in text and "(default: --compile)" in text and "(default: 300)" in text
+    assert "sampler seed (default: 0)" in text and "(default: --compile)" in text and "(default: 1000)" in text  # max-iter: one default everywhere
 
 
 @pytest.mark.parametrize("argv,expected", [

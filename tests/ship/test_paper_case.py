@@ -24,7 +24,7 @@ def solved(request):
     prob = paper_problem(request.param)
     gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64)
     res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=gains,
-                  integrator=tp.Integrator(compile=True))
+                  integrator=tp.Integrator(compile=True), step="fixed")
     return request.param, prob, res
 
 

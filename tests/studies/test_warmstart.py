@@ -114,7 +114,7 @@ def test_iterations_saved_by_hand_on_a_small_table():
 
 
 def test_train_and_eval_end_to_end(tmp_path):
-    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, modes=("priority",))
+    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, step="fixed", modes=("priority",))
     table = solve_batch(sample_problems(SMALL, 21, range(12)), solver, seed=21).table
     z, lam = training_data(table, mode="priority")
     assert 4 <= len(z) <= 12
@@ -254,7 +254,7 @@ def test_first_order_guess_is_second_order_accurate_on_the_ship():
 
 
 def test_compare_starts_pairs_each_start_with_the_reference():
-    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, modes=("single",))
+    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, step="fixed", modes=("single",))
     problems = sample_problems(SMALL, 21, range(6))
     table = solve_batch(problems, solver, seed=21).table
     nn = NearestNeighbourWarmStart.from_table(table, mode="single", k=1)
@@ -281,7 +281,7 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
     import pyarrow.parquet as pq
     from torchplan.cli import main
 
-    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, modes=("single", "priority"))
+    solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, step="fixed", modes=("single", "priority"))
     pq.write_table(solve_batch(sample_problems(SMALL, 21, range(12)), solver, seed=21).table, tmp_path / "r.parquet")
     common = ["--n", "3", "--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30",
               "70", "--heading", "-0.2", "0.2", "--dt", "5", "--tol", "2", "--max-iter", "10"]

@@ -23,6 +23,7 @@ import re
 import sys
 import tempfile
 
+from .. import defaults as planner_defaults
 from . import defaults
 
 __all__ = ["CLIError", "Parser", "HelpFormatter", "check_device", "add_output_arguments", "progress_enabled",
@@ -219,9 +220,12 @@ def check_device(device: str) -> None:
         raise CLIError(f"--device: {device!r} is not available ({str(exc).splitlines()[0]}); use --device cpu") from None
 
 
-def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="priority", max_iter: int = 1000,
-                         compile: bool = True, gains: bool = False, omega: bool = False) -> None:
-    """The solver flag group (names and checks of :class:`~torchplan.ship.batch.SolveConfig`)."""
+def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="priority", compile: bool = True,
+                         gains: bool = False, omega: bool = False, step: bool = True) -> None:
+    """The solver flag group (names and checks of :class:`~torchplan.ship.batch.SolveConfig`; defaults from
+    the one table :data:`torchplan.defaults.PLANNER`).  ``step=False``: no ``--step``/``--refine`` (the
+    paper's experiment runs the paper's fixed rule)."""
+    D = planner_defaults.PLANNER
     g = p.add_argument_group("solver")
     g.add_argument("--variant", choices=["paper", "son-nomoto"], default="paper",
                    help="ship model: the paper's printed sign (s = +1) or Fossen's (s = -1)")
@@ -234,18 +238,20 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                        help="task gains (gamma_1, gamma_2); single mode uses (gamma_1, 0)")
     if omega:
         g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default: 2*pi/T)")
-    g.add_argument("--max-iter", type=int, default=max_iter, help="iteration budget")
-    g.add_argument("--step", choices=["fixed", "adaptive"], default=None,
-                   help="fixed: the paper's fixed-gain update; adaptive: restricted-step Gauss-Newton step on the end "
-                        "point, secondary part shrunk first (docs/step_rules.md).  Default: adaptive, which converged "
-                        "on more of the 1,000 Monte Carlo problems in every variant and mode (docs/montecarlo.md); "
-                        "`torchplan paper` always runs the paper's fixed rule")
-    g.add_argument("--refine", type=int, default=0, metavar="N",
-                   help="with --step adaptive: up to N steps lowering the energy on the solution manifold after the "
-                        "end point is met (priority mode; docs/step_rules.md)")
-    g.add_argument("--tol", type=float, default=1e-6, help="primary tolerance on ||e1|| [m]")
+    g.add_argument("--max-iter", type=int, default=D["max_iter"], help="iteration budget")
+    if step:
+        g.add_argument("--step", choices=list(planner_defaults.STEP_RULES), default=D["step"],
+                       help="fixed: the paper's fixed-gain update; adaptive: restricted-step Gauss-Newton step on the "
+                            "end point, secondary part shrunk first (docs/step_rules.md).  The library's choice, "
+                            "shown below and the same in Python (PlannerSettings), converged on more of the 1,000 Monte Carlo "
+                            "problems in every variant and mode (docs/montecarlo.md); `torchplan paper` always runs "
+                            "the paper's fixed rule")
+        g.add_argument("--refine", type=int, default=D["refine"], metavar="N",
+                       help="with --step adaptive: up to N steps lowering the energy on the solution manifold after "
+                            "the end point is met (priority mode; docs/step_rules.md)")
+    g.add_argument("--tol", type=float, default=D["tol"], help="primary tolerance on ||e1|| [m]")
     g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
-    g.add_argument("--jacobian", choices=["variational", "autograd"], default="variational",
+    g.add_argument("--jacobian", choices=["variational", "autograd"], default=D["jacobian"],
                    help="end-point Jacobian: variational equations or reverse-mode autograd")
     g.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
     g.add_argument("--compile", action=argparse.BooleanOptionalAction, default=compile,
@@ -312,7 +318,7 @@ def solve_config_from_args(args, *, modes=None):
         thrust = defaults.THRUST_RANGE
         logger.info(f"--rudder-bound: the thrust may move in {thrust[0]:g} .. {thrust[1]:g} N "
                     "(--thrust-range LO HI to change it)")
-    step = getattr(args, "step", None) or "adaptive"  # the better rule on every cell of docs/montecarlo.md
+    step = getattr(args, "step", None) or planner_defaults.PLANNER["step"]
     try:
         return SolveConfig(variant=args.variant, modes=tuple(modes), gains=getattr(args, "gains", None),
                            omega=getattr(args, "omega", None), max_iter=args.max_iter, dt=args.dt, tol=args.tol,
@@ -361,7 +367,7 @@ def add_problem_arguments(p) -> None:
                    help=f"horizon [s]: one value, or LO HI STEP for a grid (default: {s['T_range'][0]:g})")
     g.add_argument("--lam0-spread", type=float, nargs=5, default=list(s["lam0_spread"]), metavar="W",
                    help="half-widths of the uniform lam0 perturbation around the paper's lam0")
-    add_solver_arguments(p, modes=("single", "priority", "both"), mode_default="both", max_iter=300)
+    add_solver_arguments(p, modes=("single", "priority", "both"), mode_default="both")
 
 
 def _horizons(T):

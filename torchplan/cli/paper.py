@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default=os.path.join("results", "paper"), help="output folder (created if missing)")
     p.add_argument("--extra-iterations", type=int, default=0,
                    help="keep iterating up to N more times after primary convergence (0: the paper's rule)")
-    add_solver_arguments(p, modes=None, omega=True)
+    add_solver_arguments(p, modes=None, omega=True, step=False)
     add_output_arguments(p)
     p.set_defaults(func=cmd_paper)
 

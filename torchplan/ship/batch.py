@@ -24,7 +24,8 @@ import torch
 
 from ..integrate import Integrator
 from ..jacobian import JACOBIAN_METHODS
-from ..planner import STEP_RULES, PlannerSettings, plan
+from ..defaults import PLANNER, STEP_RULES
+from ..planner import PlannerSettings, make_rule, plan
 from ..result import PlanResult
 from ..systems.ship import VARIANTS
 from .problem import MODES, PAPER, ShipProblem, mode_gains
@@ -84,9 +85,11 @@ class SolveConfig:
     "priority")``.  gains: ``(gamma_1, gamma_2)`` (default: the paper's;
     single mode uses ``(gamma_1, 0)``).  omega: basis frequency [rad/s]
     (``None``: ``2 pi / T`` per problem).  max_iter, tol, jacobian,
-    extra_iterations, step: :class:`~torchplan.planner.PlannerSettings`
-    (step: ``"fixed"``, the paper's rule, or ``"adaptive"``; refine: manifold
-    refinement steps, adaptive only).  dt: RK4
+    extra_iterations, step, refine: :class:`~torchplan.planner.PlannerSettings`,
+    with its defaults (:data:`torchplan.defaults.PLANNER`; step: a name of
+    :data:`torchplan.defaults.STEP_RULES`, ``"fixed"`` the paper's rule,
+    ``"adaptive"`` the default; refine: manifold refinement steps, adaptive
+    only).  dt: RK4
     step [s].  backend, compile: :class:`~torchplan.integrate.Integrator`.
     device: torch device; dtype: ``"float64"`` or ``"float32"``.
     harmonics, rudder_bound, thrust_range, bound_method, obstacles,
@@ -98,23 +101,23 @@ class SolveConfig:
     modes: tuple = ("single", "priority")
     gains: tuple | None = None
     omega: float | None = None
-    max_iter: int = 300
+    max_iter: int = PLANNER["max_iter"]
     dt: float = 2.0
-    tol: float = 1e-6
-    jacobian: str = "variational"
-    extra_iterations: int = 0
+    tol: float = PLANNER["tol"]
+    jacobian: str = PLANNER["jacobian"]
+    extra_iterations: int = PLANNER["extra_iterations"]
     backend: str = "auto"
     compile: bool = False
     device: str = "cpu"
     dtype: str = "float64"
-    step: str = "fixed"
+    step: str = PLANNER["step"]
     harmonics: int | None = None
     rudder_bound: float | None = None
     thrust_range: tuple | None = None
     bound_method: str = "saturation"
     obstacles: tuple = ()
     clearance: float = 5.0
-    refine: int = 0
+    refine: int = PLANNER["refine"]
 
     def __post_init__(self):
         object.__setattr__(self, "modes", tuple(self.modes))
@@ -148,9 +151,9 @@ class SolveConfig:
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
         if self.step not in STEP_RULES:
-            raise ValueError(f"step: expected one of {STEP_RULES}, got {self.step!r}")
+            raise ValueError(f"step: expected one of {tuple(STEP_RULES)}, got {self.step!r}")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or self.refine < 0 or (
-                self.refine and self.step != "adaptive"):
+                self.refine and not make_rule(self.step).refinable):
             raise ValueError(f"refine: expected a non-negative integer used with step='adaptive', got {self.refine!r} "
                              f"with step={self.step!r}")
         self.integrator()  # validates backend
@@ -238,7 +241,8 @@ class BatchSolution:
 
 
 def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, progress: bool = False,
-                on_batch=None, history: bool = False, history_lam: bool = False, callback=None) -> BatchSolution:
+                on_batch=None, history: bool = False, history_lam: bool = False, callback=None,
+                settings: PlannerSettings | None = None) -> BatchSolution:
     """Solve ``problems`` in every mode of ``config`` (see the module docstring).
 
     seed: written to the ``seed`` column (``-1``: not sampled).
@@ -246,12 +250,14 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
     progress: the planner's per-iteration bar.  history, history_lam: keep
     the planner's per-iteration record in ``groups[k].result.history``.
     callback: passed to :func:`~torchplan.planner.plan` (every planner batch).
+    settings: planner settings to use instead of ``config.settings()`` (e.g. a
+    step rule with its own tuning, ``step=AdaptiveStep(kappa_primary=0.3)``).
     """
     import pyarrow as pa
 
     modes, M = config.modes, len(config.modes)
     dtype, device = config.torch_dtype, config.device
-    settings = dataclasses.replace(config.settings(), history=history, history_lam=history_lam)
+    settings = dataclasses.replace(settings or config.settings(), history=history, history_lam=history_lam)
     cols: dict[str, list] = {c: [] for c in COLUMNS}
     order, groups = [], []
     for T in sorted(set(problems.T.tolist())):

@@ -151,7 +151,8 @@ def run_paper(variant: str = "paper", *, omega: float | None = None, max_iter: i
     :class:`~torchplan.ship.batch.SolveConfig` fields.
     """
     solve = SolveConfig(variant=variant, modes=ALGORITHMS, omega=omega, max_iter=max_iter, tol=tol, jacobian=jacobian,
-                        dt=dt, extra_iterations=extra_iterations, backend=backend, compile=compile, device=device)
+                        dt=dt, extra_iterations=extra_iterations, backend=backend, compile=compile, device=device,
+                        step="fixed")  # the paper's rule, whatever the library default
     group = solve_batch(paper_problem_set(), solve, progress=progress, history_lam=True).groups[0]
     problem = ShipProblem(variant=variant, omega=omega)
     res = group.result

@@ -1,0 +1,36 @@
+"""The one table of solver defaults and step-rule names (torch-free: the command line reads it for ``--help``).
+
+:class:`torchplan.planner.PlannerSettings`, :class:`torchplan.ship.batch.SolveConfig` and the
+``torchplan`` command line all take their defaults from :data:`PLANNER`, so a user who moves from
+the command line to Python gets the same solver.  ``torchplan paper`` (the paper's experiment)
+asks for the paper's fixed rule explicitly.
+
+:data:`STEP_RULES` is the registry of step rules: name -> ``"module:Class"`` of a
+:class:`torchplan.planner.rules.StepRule` subclass (imported on first use, so this module stays
+torch-free).  A new rule is one module in ``torchplan/planner/rules/`` and one line here
+(``docs/architecture.md``).
+"""
+from __future__ import annotations
+
+__all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP"]
+
+#: step rule name -> "module:Class" (the registry; :func:`torchplan.planner.rules.rule_class` resolves it)
+STEP_RULES = {
+    "fixed": "torchplan.planner.rules.fixed:FixedStep",
+    "adaptive": "torchplan.planner.rules.adaptive:AdaptiveStep",
+}
+
+#: the rule every layer uses unless told otherwise (``docs/step_rules.md`` measures the choice)
+RECOMMENDED_STEP = "adaptive"
+
+#: defaults of :class:`torchplan.planner.PlannerSettings` (and of the same-named fields and flags
+#: of :class:`torchplan.ship.batch.SolveConfig` and the command line)
+PLANNER = dict(
+    gains=(0.08, 0.04),
+    tol=1e-6,
+    max_iter=1000,
+    jacobian="variational",
+    step=RECOMMENDED_STEP,
+    extra_iterations=0,
+    refine=0,
+)

@@ -1,0 +1,200 @@
+"""The public :func:`plan`: checks, the single-batch solve, and the constraint phases."""
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Callable, Sequence
+
+import torch
+
+from ..basis import ControlBasis
+from ..constraints import Constraint, StackedPrimary
+from ..result import PlanResult, Status
+from ..systems.base import AffineSystem
+from ..tasks import Task
+from .loop import RUNNING, LoopState, run
+from .outcome import build_result, constraint_names
+from .problem import Problem, check_inputs
+from .refine import RefinementStage
+from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
+
+__all__ = ["plan", "solve"]
+
+
+def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanResult:
+    """One batch with one step rule, then (``settings.refine > 0``, a refinable rule, a second task)
+    the manifold refinement of the converged samples."""
+    t_start = time.perf_counter()
+    loop = LoopState.create(problem)
+    rule = problem.settings.rule
+    run(rule, problem, loop, progress=progress, callback=callback)
+    info = {}
+    if problem.settings.refine > 0 and len(problem.tasks) > 1 and rule.refinable:
+        loop.status[loop.status == RUNNING] = int(Status.MAX_ITER)
+        stage = RefinementStage(problem.gains[:, 1] > 0)
+        run(stage, problem, loop, progress=progress, callback=callback)
+        info = dict(stationarity=stage.stationarity, refine_steps=stage.steps)
+    return build_result(problem, loop, t_start, info)
+
+
+class _Rows(Task):
+    """A bound task seen through a subset ``sel (B_s,)`` of its batch (phase 2 of the constraint phases)."""
+
+    def __init__(self, task, sel):
+        self.task, self.sel, self.name = task, sel, task.name
+
+    def bind(self, system, basis, T, *, batch_size, dtype, device):
+        return self
+
+    def size(self, system, basis):
+        return self.task.size(system, basis)
+
+    def evaluate(self, ctx):
+        return self.task.evaluate(dataclasses.replace(ctx, index=self.sel[ctx.index]))
+
+    def quadratic_model(self, ev):
+        return self.task.quadratic_model(ev)
+
+    def weighted_coefficients(self, d, device=None):
+        return self.task.weighted_coefficients(d, device)
+
+
+class _ConstraintRows(Constraint):
+    """A bound constraint seen through a subset ``sel`` of its batch."""
+
+    def __init__(self, constraint, sel):
+        self.constraint, self.sel = constraint, sel
+        self.name, self.tolerance = constraint.name, constraint.tolerance
+
+    def bind(self, system, basis, T, *, batch_size, dtype, device):
+        return self
+
+    def size(self, system, basis):
+        return self.constraint.size(system, basis)
+
+    def residual(self, ctx):
+        return self.constraint.residual(dataclasses.replace(ctx, index=self.sel[ctx.index]))
+
+    def violation(self, system, basis, x0, lam, T, integrator, index):
+        return self.constraint.violation(system, basis, x0, lam, T, integrator, self.sel[index])
+
+
+def _with_constraints(problem: Problem, constraints) -> Problem:
+    if not constraints:
+        return problem
+    return dataclasses.replace(problem, tasks=[StackedPrimary(problem.tasks[0], constraints)] + problem.tasks[1:])
+
+
+def _shifted(callback, sel):
+    """A phase-2 callback that reports global sample indices."""
+    def inner(state: IterationState):
+        callback(IterationState(iteration=state.iteration, index=sel[state.index], lam=state.lam))
+    return inner
+
+
+def solve_in_phases(problem: Problem, constraints, later, *, progress=False, callback=None) -> PlanResult:
+    """Phase ``"after"``: the tasks with the ``"always"`` constraints, then the converged samples with all rows
+    (from the plan of phase 1); the two merged by :meth:`PlanResult.merge`."""
+    t_start = time.perf_counter()
+    system, basis = problem.system, problem.basis
+    early = [c for c, lt in zip(constraints, later) if not lt]
+    first = solve(_with_constraints(problem, early), progress=progress, callback=callback)
+    names = constraint_names(constraints, system, basis)
+    early_cols, k = [], 0
+    for c, lt in zip(constraints, later):
+        n = c.size(system, basis)
+        if not lt:
+            early_cols += list(range(k, k + n))
+        k += n
+    violation = torch.full((len(first), len(names)), float("nan"), dtype=first.lam.dtype, device=first.lam.device)
+    if early_cols:
+        violation[:, early_cols] = first.constraint_violation
+    first.constraint_names, first.constraint_violation = names, violation
+    sel = torch.nonzero(first.status == int(Status.CONVERGED)).flatten()
+    if sel.numel() > 0:
+        phase2 = Problem(system=system, basis=basis, tasks=[_Rows(t, sel) for t in problem.tasks],
+                         x0=problem.x0[sel], lam0=first.lam[sel], T=problem.T, gains=problem.gains[sel],
+                         settings=problem.settings)
+        second = solve(_with_constraints(phase2, [_ConstraintRows(c, sel) for c in constraints]), progress=progress,
+                       callback=None if callback is None else _shifted(callback, sel))
+        first.merge(sel, second)
+    first.wall_time = time.perf_counter() - t_start
+    return first
+
+
+def plan(
+    system: AffineSystem,
+    basis: ControlBasis,
+    tasks: Sequence[Task],
+    x0,
+    lam0,
+    T: float,
+    *,
+    settings: PlannerSettings | None = None,
+    progress: bool = False,
+    callback: Callable[[IterationState], None] | None = None,
+    constraints: Sequence[Constraint] = (),
+    constraint_phase: str | None = None,
+    **overrides,
+) -> PlanResult:
+    """Solve a batch of motion-planning problems by the task-priority method.
+
+    Parameters
+    ----------
+    system, basis: the control system and the parametrisation ``Psi(t)``.
+    tasks: ``[primary, secondary, ...]``; the first must be the end-point
+        task (its error defines convergence).
+    x0: ``(B, n)`` or ``(n,)``.  lam0: ``(B, d)`` or ``(d,)``.  T: horizon.
+    settings: :class:`PlannerSettings`; keyword ``overrides`` replace fields
+        (``plan(..., gains=(0.08,), tol=1e-8, step="fixed")``).  ``gains`` may
+        also be ``(B, l)`` for per-sample gains.
+    progress: show a tqdm bar over the passes.
+    callback: called once per batched evaluation, before the active samples
+        are evaluated, with an :class:`IterationState` (read-only copies).
+    constraints: hard constraints (:mod:`torchplan.constraints`): their
+        set-based residual rows are stacked with the primary task's error
+        (convergence then needs ``||[e_1; rho]|| <= tol``), and every sample
+        that meets ``tol`` is checked on the constraints' fine grids:
+        ``converged`` only if all hold, else ``constraint_violated``.
+    constraint_phase: when the rows of each constraint are stacked:
+        ``"always"``: from the first iteration; ``"after"``: the samples
+        first converge without them, then every converged sample continues
+        from there with them (a sample whose plan already keeps the
+        constraints stops after one evaluation; ``iterations`` and
+        ``evaluations`` add up both phases, ``history`` holds phase 1 then
+        phase 2).  ``None`` (default): each constraint's own ``phase``:
+        ``"always"`` for :class:`~torchplan.constraints.ControlBound`,
+        ``"after"`` for :class:`~torchplan.constraints.ObstacleAvoidance`
+        (``docs/constraints.md`` measures both choices for both).
+
+    Returns
+    -------
+    PlanResult
+        dtype and device follow the tensor inputs (float64 when given lists).
+    """
+    settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
+    tasks = list(tasks)
+    if not tasks or not all(isinstance(t, Task) for t in tasks):
+        raise ValueError("tasks: expected a non-empty list of Task objects, the primary (end-point) task first")
+    gains = settings.gains
+    if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
+        raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
+    x0, lam, T, gains, dtype, device, B = check_inputs(system, basis, tasks, x0, lam0, T, gains)
+    if settings.metric is not None and tuple(torch.as_tensor(settings.metric).shape) != (basis.d, basis.d):
+        raise ValueError(f"metric: expected shape ({basis.d}, {basis.d}) for a basis with d = {basis.d}, "
+                         f"got {tuple(torch.as_tensor(settings.metric).shape)}")
+    tasks = [t.bind(system, basis, T, batch_size=B, dtype=dtype, device=device) for t in tasks]
+    problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings)
+    constraints = list(constraints)
+    if not constraints:
+        return solve(problem, progress=progress, callback=callback)
+    if not all(isinstance(c, Constraint) for c in constraints):
+        raise ValueError("constraints: expected a list of torchplan.constraints.Constraint objects "
+                         "(ControlBound, ObstacleAvoidance)")
+    if constraint_phase is not None and constraint_phase not in CONSTRAINT_PHASES:
+        raise ValueError(f"constraint_phase: expected one of {CONSTRAINT_PHASES} or None, got {constraint_phase!r}")
+    bound = [c.bind(system, basis, T, batch_size=B, dtype=dtype, device=device) for c in constraints]
+    later = [(constraint_phase or c.phase) == "after" for c in constraints]
+    if any(later):
+        return solve_in_phases(problem, bound, later, progress=progress, callback=callback)
+    return solve(_with_constraints(problem, bound), progress=progress, callback=callback)
