@@ -37,8 +37,8 @@ import torch
 
 from .basis import ControlBasis
 from .integrate import Integrator, rollout, time_grid
-from .systems.base import AffineSystem
-from .tasks import TaskContext, TaskEval, trapezoid_weights
+from .systems.base import AffineSystem, batch_jacobian
+from .tasks import TaskContext, TaskEval, _ControlBand, _Discs, penalty_integral, trapezoid_weights
 
 __all__ = ["Constraint", "ControlBound", "ObstacleAvoidance", "stack_constraints"]
 
@@ -94,16 +94,7 @@ class Constraint(ABC):
         return TaskEval(value=rho, error=rho, jacobian=J, active=active)
 
 
-def _gradients(out: torch.Tensor, lam: torch.Tensor) -> torch.Tensor:
-    """``d out / d lam`` ``(B, s, d)`` of a per-sample ``out (B, s)`` (``s`` backward passes)."""
-    rows = []
-    for j in range(out.shape[1]):
-        (g,) = torch.autograd.grad(out[:, j].sum(), lam, retain_graph=j < out.shape[1] - 1, allow_unused=True)
-        rows.append(torch.zeros_like(lam) if g is None else g)
-    return torch.stack(rows, dim=1)
-
-
-class ControlBound(Constraint):
+class ControlBound(_ControlBand, Constraint):
     """``lower <= u_k(t) <= upper`` for all ``t`` in ``[0, T]`` (``u`` the applied control).
 
     ``control``: index or name (``"delta"``).  Planned on ``samples``
@@ -114,16 +105,12 @@ class ControlBound(Constraint):
 
     def __init__(self, control, lower: float = -float("inf"), upper: float = float("inf"), *, margin: float = 1e-4,
                  samples: int = 3001, check_spacing: float = 0.1, tolerance: float = 1e-9, name: str | None = None):
-        if not (lower < upper):
-            raise ValueError(f"lower/upper: need lower < upper, got lower={lower}, upper={upper}")
+        self._set_band(lower, upper, samples)
         if not margin >= 0 or not (upper - lower) > 2 * margin:
             raise ValueError(f"margin: need 0 <= margin < (upper - lower) / 2, got {margin}")
-        if not (isinstance(samples, int) and samples >= 2):
-            raise ValueError(f"samples: need an integer >= 2, got {samples!r}")
         if not check_spacing > 0:
             raise ValueError(f"check_spacing: must be > 0, got {check_spacing}")
-        self.control, self.lower, self.upper = control, float(lower), float(upper)
-        self.margin, self.samples = float(margin), samples
+        self.control, self.margin = control, float(margin)
         self.check_spacing, self.tolerance = float(check_spacing), float(tolerance)
         self.name = name or f"bound[{control}]"
 
@@ -143,21 +130,15 @@ class ControlBound(Constraint):
 
     def _bind(self, system, basis, T, *, batch_size, dtype, device):
         self._k = self._index(system)
-        t = torch.linspace(0.0, T, self.samples, dtype=dtype, device=device)
-        self._psi = basis.psi(t)  # (K, m, d)
-        self._w = trapezoid_weights(t)
-
-    def excess(self, u: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
-        """``g + margin = max(u - upper + margin, lower + margin - u)`` elementwise."""
-        return torch.maximum(u - (self.upper - margin), (self.lower + margin) - u)
+        self._psi, self._w = self.planning_grid(basis, T, dtype=dtype, device=device)  # (K, m, d), (K,)
 
     def residual(self, ctx):
         with torch.enable_grad():
             lg = ctx.lam.detach().requires_grad_(True)
             v = torch.einsum("kmd,bd->bkm", self._psi, lg)
             u = ctx.system.applied_controls(v)[..., self._k]  # (B, K)
-            K = ((torch.clamp(self.excess(u, self.margin), min=0.0) ** 2) * self._w).sum(dim=1, keepdim=True)
-            dK = _gradients(K, lg)
+            K = penalty_integral(self.excess(u, self.margin), self._w).unsqueeze(1)
+            dK = batch_jacobian(K, lg)
         return self._rows(K.detach(), dK)
 
     def violation(self, system, basis, x0, lam, T, integrator, index=None):
@@ -166,10 +147,7 @@ class ControlBound(Constraint):
         return self.excess(u).amax(dim=1, keepdim=True)
 
 
-class ObstacleAvoidance(Constraint):
-    # the routes of the first iterations cross discs that the final route misses: stack after (docs/constraints.md)
-    phase = "after"
-
+class ObstacleAvoidance(_Discs, Constraint):
     """Keep positions ``p(t) = x(t)[position]`` outside discs: ``|p(t) - c_j| >= r_j``.
 
     ``centers (J, 2)``, ``radii (J,)`` shared by the batch, or per sample
@@ -188,33 +166,22 @@ class ObstacleAvoidance(Constraint):
     on the torchdiffeq backend and is ~100x slower).
     """
 
+    # the routes of the first iterations cross discs that the final route misses: stack after (docs/constraints.md)
+    phase = "after"
+
     def __init__(self, centers, radii, *, clearance: float = 5.0, position: tuple[int, int] = (0, 1),
                  check_spacing: float = 1.0, tolerance: float = 1e-9, jacobian: str = "differences",
                  name: str = "obstacle"):
         if jacobian not in ("differences", "autograd"):
             raise ValueError(f"jacobian: expected 'differences' or 'autograd', got {jacobian!r}")
         self.jacobian = jacobian
-        c = torch.as_tensor(centers, dtype=torch.float64)
-        c = c.unsqueeze(0) if c.dim() == 1 else c
-        if c.dim() not in (2, 3) or c.shape[-1] != 2:
-            raise ValueError(f"centers: expected shape (J, 2) or (B, J, 2), got {tuple(c.shape)}")
-        r = torch.as_tensor(radii, dtype=torch.float64)
-        r = r.reshape(-1) if c.dim() == 2 else r.reshape(c.shape[0], -1)
-        if r.shape[-1] == 1 and c.shape[-2] > 1:
-            r = r.expand(*c.shape[:-1]).clone()
-        if r.shape != c.shape[:-1] or not bool((r > 0).all()):
-            raise ValueError(f"radii: expected {c.shape[-2]} positive radii per sample, got {r.tolist()}")
-        if not clearance >= 0:
-            raise ValueError(f"clearance: must be >= 0, got {clearance}")
+        self._set_discs(centers, radii, clearance, position, per_sample=True, zero_radii=False)
         if not check_spacing > 0:
             raise ValueError(f"check_spacing: must be > 0, got {check_spacing}")
-        self.centers, self.radii, self.clearance = c, r, float(clearance)
-        self.position = tuple(int(i) for i in position)
         self.check_spacing, self.tolerance, self.name = float(check_spacing), float(tolerance), name
 
     def size(self, system, basis):
-        if not all(0 <= i < system.n for i in self.position):
-            raise ValueError(f"position: state indices {self.position} out of range for n = {system.n}")
+        self._check_position(system)
         return self.centers.shape[-2]
 
     def _bind(self, system, basis, T, *, batch_size, dtype, device):
@@ -222,24 +189,6 @@ class ObstacleAvoidance(Constraint):
         if self.centers.dim() == 3 and self.centers.shape[0] != batch_size:
             raise ValueError(f"centers: per-sample obstacles for {self.centers.shape[0]} samples, the batch has "
                              f"{batch_size}; give (J, 2) shared discs or one row per sample")
-
-    def gaps(self, x: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
-        """``g_j = r_j - |p - c_j|`` for states ``x (B_a, K, n)`` of the samples ``index``: ``(B_a, K, J)``.
-
-        ``index`` selects the rows of per-sample discs (``None``: all, or shared discs).
-        """
-        p = x[..., list(self.position)]
-        c = self.centers.to(dtype=x.dtype, device=x.device)
-        r = self.radii.to(dtype=x.dtype, device=x.device)
-        if c.dim() == 3:  # per sample: (B, J, 2) -> (B_a, 1, J, 2)
-            c, r = (c, r) if index is None else (c[index], r[index])
-            c, r = c[:, None], r[:, None]
-        return r - torch.sqrt(((p.unsqueeze(-2) - c) ** 2).sum(-1) + 1e-300)
-
-    def penalty(self, x: torch.Tensor, w: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
-        """``K_j = int max(g_j + clearance, 0)^2 dt`` ``(B_a, J)`` of states ``x (B_a, K, n)``, weights ``w (K,)``."""
-        pen = torch.clamp(self.gaps(x, index) + self.clearance, min=0.0)  # (B_a, K, J)
-        return (pen**2 * w[None, :, None]).sum(dim=1)
 
     def residual(self, ctx):
         dt = ctx.integrator.step_size if ctx.integrator.fixed_step else ctx.T / 500
@@ -252,7 +201,7 @@ class ObstacleAvoidance(Constraint):
             tr = rollout(ctx.system, ctx.basis, ctx.x0, lg, ctx.T, integrator=ctx.integrator, times=t)
             K = self.penalty(tr.x, w, ctx.index)  # (B, J)
             if bool((K > 0).any()):
-                dK = _gradients(K, lg)
+                dK = batch_jacobian(K, lg)
             else:
                 dK = torch.zeros(*K.shape, lg.shape[1], dtype=lg.dtype, device=lg.device)
         return self._rows(K.detach(), dK.detach())

@@ -4,9 +4,8 @@ Two methods:
 
 * ``"variational"`` (default): integrate ``xi' = A xi + B Psi`` alongside the
   state and take ``J = C(T) xi(T)`` with ``C = dh/dx`` (memory ``O(B n d)``).
-* ``"autograd"``: reverse mode through the torchdiffeq rollout.  Samples are
-  independent, so the gradient of ``y[:, i].sum()`` is row ``i`` of every
-  sample's Jacobian: ``r`` backward passes, never ``B``.
+* ``"autograd"``: reverse mode through the torchdiffeq rollout, ``r``
+  backward passes on the batch sum (:func:`~torchplan.systems.base.batch_jacobian`).
 """
 from __future__ import annotations
 
@@ -16,7 +15,7 @@ import torch
 
 from .basis import ControlBasis
 from .integrate import Integrator, Trajectory, rollout
-from .systems.base import AffineSystem
+from .systems.base import AffineSystem, batch_jacobian
 
 __all__ = ["EndpointEval", "endpoint_jacobian", "endpoint_map", "JACOBIAN_METHODS"]
 
@@ -62,7 +61,7 @@ def endpoint_jacobian(
             lg = lam.detach().requires_grad_(True)
             tr = rollout(system, basis, x0.detach(), lg, T, integrator=integrator)
             y = system.h(tr.x_T)
-            rows = [torch.autograd.grad(y[:, i].sum(), lg, retain_graph=i < y.shape[1] - 1)[0] for i in range(y.shape[1])]
+            J = batch_jacobian(y, lg)
         tr.x_T = tr.x_T.detach()
-        return EndpointEval(y=y.detach(), J=torch.stack(rows, dim=1), x_T=tr.x_T, trajectory=tr)
+        return EndpointEval(y=y.detach(), J=J, x_T=tr.x_T, trajectory=tr)
     raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {method!r}")

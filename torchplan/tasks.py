@@ -24,11 +24,11 @@ import torch
 
 from .basis import ControlBasis
 from .integrate import Integrator, Trajectory, rollout
-from .systems.base import AffineSystem
+from .systems.base import AffineSystem, batch_jacobian
 from .validation import as_batched
 
 __all__ = ["TaskContext", "TaskEval", "Task", "EndpointTask", "ControlEnergyTask", "FunctionTask",
-           "ControlBoundTask", "ObstacleTask", "trapezoid_weights"]
+           "ControlBoundTask", "ObstacleTask", "trapezoid_weights", "penalty_integral"]
 
 
 @dataclass
@@ -161,11 +161,12 @@ class ControlEnergyTask(Task):
 class FunctionTask(Task):
     """A task from any differentiable ``fn(lam, trajectory) -> (B, s)``.
 
-    ``trajectory`` is a :class:`~torchplan.rollout.Trajectory` on the grid
+    ``trajectory`` is a :class:`~torchplan.integrate.Trajectory` on the grid
     ``times`` (``x`` of shape ``(B, K, n)``), integrated differentiably; the
     Jacobian comes from reverse-mode autograd with the batch-sum trick
-    (``s`` backward passes).  The error is ``value - target`` (``target``
-    defaults to zero).  With ``times=None`` only ``trajectory.x_T`` is given.
+    (``s`` backward passes, :func:`~torchplan.systems.base.batch_jacobian`).
+    The error is ``value - target`` (``target`` defaults to zero).  With
+    ``times=None`` only ``trajectory.x_T`` is given.
     """
 
     def __init__(self, fn: Callable[[torch.Tensor, Trajectory], torch.Tensor], size: int, *,
@@ -190,15 +191,17 @@ class FunctionTask(Task):
             val = self.fn(lg, tr)
             if val.dim() == 1:
                 val = val.unsqueeze(1)
-            rows = []
-            for i in range(val.shape[1]):
-                (g,) = torch.autograd.grad(val[:, i].sum(), lg, retain_graph=i < val.shape[1] - 1, allow_unused=True)
-                rows.append(torch.zeros_like(lg) if g is None else g)
+            J = batch_jacobian(val, lg)
         val = val.detach()
-        return TaskEval(value=val, error=val - self.rows(self._target, ctx), jacobian=torch.stack(rows, dim=1))
+        return TaskEval(value=val, error=val - self.rows(self._target, ctx), jacobian=J)
 
 
 # --- inequality tasks as smooth zero-iff-satisfied penalties -----------------
+#
+# A control band and a set of discs are each written once below: the violation ``g`` (``<= 0``:
+# satisfied) and the penalty integral ``int max(g + margin, 0)^2 dt``.  The tasks use the integral
+# itself (no margin); the hard constraints of :mod:`torchplan.constraints` build on the same
+# classes and take the square root of the margin-tightened integral as a set-based row.
 
 
 def trapezoid_weights(t: torch.Tensor) -> torch.Tensor:
@@ -210,8 +213,89 @@ def trapezoid_weights(t: torch.Tensor) -> torch.Tensor:
     return w
 
 
-class ControlBoundTask(Task):
-    """Keep control ``index`` inside ``[lower, upper]`` over ``[0, T]``.
+def penalty_integral(g: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``int max(g, 0)^2 dt`` with quadrature weights ``w (K,)`` along axis 1 of ``g (B, K, ...)``: ``(B, ...)``.
+
+    Zero iff ``g <= 0`` at every grid time, ``C^1`` in ``g``.
+    """
+    return (torch.clamp(g, min=0.0) ** 2 * w.reshape(-1, *([1] * (g.dim() - 2)))).sum(dim=1)
+
+
+class _ControlBand:
+    """``lower <= u <= upper`` on one control, planned on ``samples`` equally spaced times: the
+    argument checks, the violation :meth:`excess` and the planning grid shared by
+    :class:`ControlBoundTask` and :class:`~torchplan.constraints.ControlBound`."""
+
+    def _set_band(self, lower: float, upper: float, samples: int) -> None:
+        if not (lower < upper):
+            raise ValueError(f"lower/upper: need lower < upper, got lower={lower}, upper={upper}")
+        if not (isinstance(samples, int) and samples >= 2):
+            raise ValueError(f"samples: need an integer >= 2, got {samples!r}")
+        self.lower, self.upper, self.samples = float(lower), float(upper), samples
+
+    def excess(self, u: torch.Tensor, margin: float = 0.0) -> torch.Tensor:
+        """``g + margin = max(u - upper + margin, lower + margin - u)`` elementwise (``g <= 0``: inside the band)."""
+        return torch.maximum(u - (self.upper - margin), (self.lower + margin) - u)
+
+    def planning_grid(self, basis: ControlBasis, T: float, *, dtype, device):
+        """``(Psi (K, m, d), w (K,))``: the basis on the ``samples`` planning times and their trapezoid weights."""
+        t = torch.linspace(0.0, float(T), self.samples, dtype=dtype, device=device)
+        return basis.psi(t), trapezoid_weights(t)
+
+
+class _Discs:
+    """Discs that the positions ``p = x[..., position]`` keep out of, grown by ``clearance`` while
+    planning: the argument checks, ``g_j = r_j - |p - c_j|`` (:meth:`gaps`) and its penalty
+    integral shared by :class:`ObstacleTask` and :class:`~torchplan.constraints.ObstacleAvoidance`."""
+
+    def _set_discs(self, centers, radii, clearance: float, position, *, per_sample: bool, zero_radii: bool) -> None:
+        c = torch.as_tensor(centers, dtype=torch.float64)
+        c = c.unsqueeze(0) if c.dim() == 1 else c
+        if c.dim() not in ((2, 3) if per_sample else (2,)) or c.shape[-1] != 2:
+            shapes = "(J, 2) or (B, J, 2)" if per_sample else "(J, 2)"
+            raise ValueError(f"centers: expected shape {shapes}, got {tuple(c.shape)}")
+        r = torch.as_tensor(radii, dtype=torch.float64)
+        r = r.reshape(-1) if c.dim() == 2 else r.reshape(c.shape[0], -1)
+        if r.shape[-1] == 1 and c.shape[-2] > 1:
+            r = r.expand(*c.shape[:-1]).clone()
+        if r.shape != c.shape[:-1] or not bool(((r >= 0) if zero_radii else (r > 0)).all()):
+            kind = "non-negative" if zero_radii else "positive"
+            raise ValueError(f"radii: expected {c.shape[-2]} {kind} radii per sample, got {r.tolist()}")
+        if not clearance >= 0:
+            raise ValueError(f"clearance: must be >= 0, got {clearance}")
+        self.centers, self.radii, self.clearance = c, r, float(clearance)
+        self.position = tuple(int(i) for i in position)
+
+    def _check_position(self, system: AffineSystem) -> None:
+        if not all(0 <= i < system.n for i in self.position):
+            raise ValueError(f"position: state indices {self.position} out of range for n = {system.n}")
+
+    def distances(self, x: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``|p - c_j|`` for states ``x (B_a, K, n)`` of the samples ``index``: ``(B_a, K, J)``.
+
+        ``index`` selects the rows of per-sample discs ``(B, J, 2)`` (``None``: all); shared discs
+        take states of any leading shape ``(..., n)``.
+        """
+        c = self.centers.to(dtype=x.dtype, device=x.device)
+        if c.dim() == 3:  # per sample: (B, J, 2) -> (B_a, 1, J, 2)
+            c = (c if index is None else c[index])[:, None]
+        p = x[..., list(self.position)]
+        return torch.sqrt(((p.unsqueeze(-2) - c) ** 2).sum(-1) + 1e-24)
+
+    def gaps(self, x: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``g_j = r_j - |p - c_j|`` (``<= 0``: outside disc ``j``), shapes as :meth:`distances`."""
+        r = self.radii.to(dtype=x.dtype, device=x.device)
+        if r.dim() == 2:  # per sample: (B, J) -> (B_a, 1, J)
+            r = (r if index is None else r[index])[:, None]
+        return r - self.distances(x, index)
+
+    def penalty(self, x: torch.Tensor, w: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``K_j = int max(g_j + clearance, 0)^2 dt`` ``(B_a, J)`` of states ``x (B_a, K, n)``, weights ``w (K,)``."""
+        return penalty_integral(self.gaps(x, index) + self.clearance, w)
+
+
+class ControlBoundTask(_ControlBand, Task):
+    """Keep control ``index`` of the basis (``u = Psi lam``) inside ``[lower, upper]`` over ``[0, T]``.
 
     Value (``s = 1``), target 0::
 
@@ -222,6 +306,8 @@ class ControlBoundTask(Task):
     ``C^1``, zero iff ``lower <= u_i(t_k) <= upper`` on every grid time, and
     positive otherwise.  ``J = dK/dlam (B, 1, d)`` comes by autograd through
     ``u = Psi lam`` only (no rollout), so the task costs microseconds.
+    :class:`~torchplan.constraints.ControlBound` is the same band as a hard
+    constraint (on the controls the system receives).
 
     Inside the bounds ``K = 0`` *and* ``J = 0``: the Gram matrix ``J J^T`` is
     singular, :func:`~torchplan.linalg.pinv` returns ``J# = 0`` and the
@@ -234,14 +320,8 @@ class ControlBoundTask(Task):
 
     def __init__(self, index: int, lower: float = -float("inf"), upper: float = float("inf"), *,
                  samples: int = 3001, name: str | None = None):
-        if not (lower < upper):
-            raise ValueError(f"lower/upper: need lower < upper, got lower={lower}, upper={upper}")
-        if not (isinstance(samples, int) and samples >= 2):
-            raise ValueError(f"samples: need an integer >= 2, got {samples!r}")
+        self._set_band(lower, upper, samples)
         self.index = int(index)
-        self.lower = float(lower)
-        self.upper = float(upper)
-        self.samples = samples
         if name is not None:
             self.name = name
 
@@ -252,35 +332,30 @@ class ControlBoundTask(Task):
 
     def _grid(self, basis: ControlBasis, T: float, *, dtype, device):
         """``(Phi (K, d), w (K,))``: the bounded control's basis rows on the grid and trapezoid weights."""
-        t = torch.linspace(0.0, float(T), self.samples, dtype=dtype, device=device)
-        return basis.psi(t)[:, self.index, :], trapezoid_weights(t)
+        psi, w = self.planning_grid(basis, T, dtype=dtype, device=device)
+        return psi[:, self.index, :], w
 
     def _bind(self, system, basis, T, *, batch_size, dtype, device):
         self.size(system, basis)
         self._Phi, self._w = self._grid(basis, T, dtype=dtype, device=device)
-
-    def excess(self, u: torch.Tensor) -> torch.Tensor:
-        """``max(u - upper, 0) - max(lower - u, 0)``, the signed violation (same shape)."""
-        return torch.clamp(u - self.upper, min=0.0) - torch.clamp(self.lower - u, min=0.0)
 
     def value(self, basis: ControlBasis, lam: torch.Tensor, T: float) -> torch.Tensor:
         """``K(lam)`` of shape ``(B,)`` (differentiable)."""
         return self._value(lam, *self._grid(basis, T, dtype=lam.dtype, device=lam.device))
 
     def _value(self, lam, Phi, w):
-        u = lam @ Phi.T  # (B, K)
-        return (self.excess(u) ** 2 * w).sum(dim=1)
+        return penalty_integral(self.excess(lam @ Phi.T), w)  # u = lam @ Phi^T: (B, K)
 
     def evaluate(self, ctx):
         with torch.enable_grad():
             lg = ctx.lam.detach().requires_grad_(True)
-            K = self._value(lg, self._Phi, self._w)
-            (g,) = torch.autograd.grad(K.sum(), lg)
-        K = K.detach().unsqueeze(1)
-        return TaskEval(value=K, error=K, jacobian=g.unsqueeze(1))
+            K = self._value(lg, self._Phi, self._w).unsqueeze(1)
+            J = batch_jacobian(K, lg)
+        K = K.detach()
+        return TaskEval(value=K, error=K, jacobian=J)
 
 
-class ObstacleTask(FunctionTask):
+class ObstacleTask(_Discs, FunctionTask):
     """Keep the route a ``clearance`` away from circular obstacles.
 
     ``centers (J, 2)``, ``radii (J,)`` in the units of the position
@@ -296,37 +371,20 @@ class ObstacleTask(FunctionTask):
     finer than ``clearance / speed``.  The Jacobian comes by reverse-mode
     autograd through the rollout (:class:`FunctionTask`); as for
     :class:`ControlBoundTask`, ``K = 0`` gives ``J = 0`` and the planner skips
-    the task at that sample.
+    the task at that sample.  :class:`~torchplan.constraints.ObstacleAvoidance`
+    is the same discs as a hard constraint.
     """
 
     def __init__(self, centers, radii, clearance: float = 0.0, times=None, *,
                  position: tuple[int, int] = (0, 1), name: str = "obstacle"):
-        c = torch.as_tensor(centers, dtype=torch.float64)
-        c = c.unsqueeze(0) if c.dim() == 1 else c
-        r = torch.as_tensor(radii, dtype=torch.float64).flatten()
-        if c.dim() != 2 or c.shape[1] != 2:
-            raise ValueError(f"centers: expected shape (J, 2), got {tuple(c.shape)}")
-        if r.numel() == 1 and c.shape[0] > 1:
-            r = r.expand(c.shape[0]).clone()
-        if r.shape[0] != c.shape[0] or (r < 0).any():
-            raise ValueError(f"radii: expected {c.shape[0]} non-negative radii, got {r.tolist()}")
-        if not clearance >= 0:
-            raise ValueError(f"clearance: must be >= 0, got {clearance}")
+        self._set_discs(centers, radii, clearance, position, per_sample=False, zero_radii=True)
         if times is None:
             raise ValueError("times: the obstacle task needs a sampling grid, e.g. torch.linspace(0, T, 301)")
-        self.centers, self.radii, self.clearance = c, r, float(clearance)
-        self.position = tuple(int(i) for i in position)
         super().__init__(self._penetration, 1, times=times, name=name)
 
-    def distances(self, x: torch.Tensor) -> torch.Tensor:
-        """``|p - c_j|`` for states ``x (..., n)``: shape ``(..., J)``."""
-        p = x[..., list(self.position)]
-        c = self.centers.to(dtype=x.dtype, device=x.device)
-        d2 = ((p.unsqueeze(-2) - c) ** 2).sum(-1)
-        return torch.sqrt(d2 + 1e-24)
+    def _bind(self, system, basis, T, *, batch_size, dtype, device):
+        self._check_position(system)
+        super()._bind(system, basis, T, batch_size=batch_size, dtype=dtype, device=device)
 
     def _penetration(self, lam, tr: Trajectory) -> torch.Tensor:
-        r = self.radii.to(dtype=tr.x.dtype, device=tr.x.device)
-        pen = torch.clamp(r + self.clearance - self.distances(tr.x), min=0.0)  # (B, K, J)
-        w = trapezoid_weights(tr.times)
-        return ((pen**2).sum(-1) * w).sum(-1)
+        return self.penalty(tr.x, trapezoid_weights(tr.times)).sum(-1)

@@ -28,19 +28,25 @@ import torch
 
 from . import symbolic
 
-__all__ = ["AffineSystem", "linearize_autograd"]
+__all__ = ["AffineSystem", "batch_jacobian", "linearize_autograd"]
 
 
-def _rows_by_autograd(out: torch.Tensor, inp: torch.Tensor) -> torch.Tensor:
-    """Per-sample Jacobian ``d out / d inp`` of shape ``(B, k, n)``.
+def batch_jacobian(out: torch.Tensor, inp: torch.Tensor, *, retain_graph: bool = False) -> torch.Tensor:
+    """Per-sample Jacobian ``d out / d inp`` of shape ``(B, k, n)`` (the batch-sum trick).
 
-    ``out`` is ``(B, k)`` and depends on ``inp`` ``(B, n)`` sample-wise, so the
-    gradient of ``out[:, i].sum()`` holds row ``i`` of every sample.
+    ``out (B, k)`` depends on ``inp (B, n)`` sample by sample (sample ``b``'s
+    outputs on sample ``b``'s inputs only), so the gradient of
+    ``out[:, i].sum()`` holds row ``i`` of every sample's Jacobian: ``k``
+    backward passes, never ``B``.  Rows that do not depend on ``inp`` are
+    zero.  The graph is freed after the last pass unless ``retain_graph``.
     """
+    k = out.shape[1]
     rows = []
-    for i in range(out.shape[1]):
-        (g,) = torch.autograd.grad(out[:, i].sum(), inp, retain_graph=True, allow_unused=True)
+    for i in range(k):
+        (g,) = torch.autograd.grad(out[:, i].sum(), inp, retain_graph=retain_graph or i < k - 1, allow_unused=True)
         rows.append(torch.zeros_like(inp) if g is None else g)
+    if not rows:
+        return inp.new_zeros(inp.shape[0], 0, *inp.shape[1:])
     return torch.stack(rows, dim=1)
 
 
@@ -55,8 +61,8 @@ def linearize_autograd(system: "AffineSystem", x: torch.Tensor, u: torch.Tensor)
         xg = x.detach().requires_grad_(True)
         ug = u.detach().requires_grad_(True)
         F = system.dynamics(xg, ug)
-        A = _rows_by_autograd(F, xg)
-        Gx = _rows_by_autograd(F, ug)
+        A = batch_jacobian(F, xg, retain_graph=True)
+        Gx = batch_jacobian(F, ug)
     return F.detach(), A.detach(), Gx.detach()
 
 
@@ -206,7 +212,7 @@ class AffineSystem(ABC):
         """``C = dh/dx`` of shape ``(B, r, n)`` (default: autograd)."""
         with torch.enable_grad():
             xg = x.detach().requires_grad_(True)
-            C = _rows_by_autograd(self.h(xg), xg)
+            C = batch_jacobian(self.h(xg), xg)
         return C.detach()
 
     def check_state(self, x: torch.Tensor, name: str = "x0") -> None:
