@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 import torchplan as tp
+from torchplan.ship.baseline import rk4_38_step
 
 
 def casadi_ship_rhs(ship: tp.ContainerShip):
@@ -45,18 +46,16 @@ def stage_psi(basis: tp.ControlBasis, T: float, dt: float) -> np.ndarray:
 
 
 def _rk4_step(rhs, n: int, m: int):
-    """One 3/8-rule RK4 step ``(x, [u at the 4 stages; h]) -> (x_next, k1)`` as an SX function."""
+    """One 3/8-rule RK4 step (:func:`torchplan.ship.baseline.rk4_38_step`) ``(x, [u at the 4 stages; h]) -> (x_next, k1)``
+    as an SX function."""
     import casadi as ca
 
     xk = ca.SX.sym("x", n)
     uk = ca.SX.sym("u", 4 * m)
     hk = ca.SX.sym("h")
     U = [uk[m * j: m * (j + 1)] for j in range(4)]
-    k1 = rhs(xk, U[0])
-    k2 = rhs(xk + hk * k1 / 3.0, U[1])
-    k3 = rhs(xk + hk * (k2 - k1 / 3.0), U[2])
-    k4 = rhs(xk + hk * (k1 - k2 + k3), U[3])
-    return ca.Function("step", [xk, ca.vertcat(uk, hk)], [xk + (k1 + 3.0 * (k2 + k3) + k4) * hk * 0.125, k1])
+    x_next, k1 = rk4_38_step(lambda j, x: rhs(x, U[j]), xk, hk)
+    return ca.Function("step", [xk, ca.vertcat(uk, hk)], [x_next, k1])
 
 
 def casadi_route(ship, basis, x0, T, dt):

@@ -22,7 +22,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["CasadiShipPlanner", "BaselineRun"]
+__all__ = ["CasadiShipPlanner", "BaselineRun", "rk4_38_step"]
+
+
+def rk4_38_step(rhs, x, h):
+    """One step of torchdiffeq's 3/8-rule RK4 on CasADi expressions: ``(x_next, k1)``.
+
+    ``rhs(stage, x)`` is ``x'`` at ``stage`` 0, 1, 2, 3, the stage times
+    ``t0, t0 + h/3, t0 + 2h/3, t0 + h`` (the caller supplies the controls
+    there); ``h`` the step.  Only ``+ - * /`` on ``x`` and ``h``, so the step
+    also runs on floats and arrays.
+    """
+    k1 = rhs(0, x)
+    k2 = rhs(1, x + h * k1 / 3)
+    k3 = rhs(2, x + h * (k2 - k1 / 3))
+    k4 = rhs(3, x + h * (k1 - k2 + k3))
+    return x + (k1 + 3 * (k2 + k3) + k4) * h / 8, k1
 
 
 @dataclass
@@ -72,11 +87,8 @@ class CasadiShipPlanner:
             return ca.vertcat(*system.rhs([x[i] for i in range(n)], u, ops))
 
         t0, dt = tdt[0], tdt[1]
-        k1 = rhs(t0, x)
-        k2 = rhs(t0 + dt / 3, x + dt * k1 / 3)
-        k3 = rhs(t0 + 2 * dt / 3, x + dt * (k2 - k1 / 3))
-        k4 = rhs(t0 + dt, x + dt * (k1 - k2 + k3))
-        x_next = x + (k1 + 3 * (k2 + k3) + k4) * dt / 8
+        stage_t = (t0, t0 + dt / 3, t0 + 2 * dt / 3, t0 + dt)
+        x_next, _ = rk4_38_step(lambda j, xs: rhs(stage_t[j], xs), x, dt)
         step = ca.Function("rk4_38", [x, tdt, lam], [x_next])
         acc = step.mapaccum("rollout", self.steps)
 
