@@ -12,7 +12,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "torchplan"
 
 LAYERS = [
-    ("torchplan._version", "torchplan.validation", "torchplan.atomic"),
+    ("torchplan._version", "torchplan._backend_names", "torchplan.validation", "torchplan.atomic"),
     ("torchplan.systems",),
     ("torchplan.basis",),
     ("torchplan.integrate",),

@@ -4,12 +4,14 @@
 command line cannot read :class:`torchplan.studies.sampling.SamplerConfig`
 (numpy) while it builds its parser; the copies below are checked against it by
 ``tests/cli/test_cli_ux.py``.  The paper's constants come from the torch-free
-:mod:`torchplan.ship.constants`.
+:mod:`torchplan.ship.constants`, the backend names from the torch-free
+:mod:`torchplan._backend_names`.
 """
 from __future__ import annotations
 
 import math
 
+from .._backend_names import BUILTIN_BACKENDS
 from ..ship.constants import PAPER as _PAPER
 from ..ship.constants import THRUST_RANGE
 
@@ -19,7 +21,7 @@ __all__ = ["PAPER", "SAMPLER", "BACKENDS", "THRUST_RANGE"]
 PAPER = _PAPER
 
 #: ``"auto"`` and the names of the registered backends (:func:`torchplan.integrate.backend_names`)
-BACKENDS = ("auto", "kernel", "compiled", "fused", "torchdiffeq")
+BACKENDS = ("auto",) + BUILTIN_BACKENDS
 
 #: the defaults of :class:`torchplan.studies.sampling.SamplerConfig` the flags use
 SAMPLER = dict(

@@ -2,7 +2,8 @@
 
 :func:`rollout` integrates with the backend named by :class:`Integrator`
 (``backend="auto"`` picks one, see :func:`auto_order`); every backend is
-one module registered in :mod:`torchplan.integrate.registry`:
+one module registered in the table of :mod:`torchplan.integrate.backend`
+(:mod:`torchplan.integrate.dispatch` picks one and falls back):
 
 * :mod:`~torchplan.integrate.reference` -- ``"torchdiffeq"``, the reference
   integrator (every method, time grids);
@@ -17,8 +18,8 @@ one module registered in :mod:`torchplan.integrate.registry`:
 The right-hand sides they share are in :mod:`torchplan.integrate.rhs`.
 """
 from . import compiled, fused, kernel, reference  # noqa: F401  (register the built-in backends)
-from .registry import (Backend, BackendUnavailable, RolloutRequest, auto_order, backend_names, get_backend,
-                       register_backend, rollout)
+from .backend import Backend, BackendUnavailable, RolloutRequest, backend_names, get_backend, register_backend
+from .dispatch import auto_order, rollout
 from .settings import FIXED_STEP_METHODS, Integrator, Trajectory, time_grid
 
 __all__ = ["Integrator", "Trajectory", "rollout", "time_grid", "FIXED_STEP_METHODS", "Backend", "BackendUnavailable",

@@ -7,11 +7,11 @@ import warnings
 
 import torch
 
-from .backend import Backend, BackendUnavailable, RolloutRequest, backend_names, get_backend, register_backend
+from .._backend_names import AUTO_ORDER, AUTO_ORDER_COMPILE
+from .backend import Backend, BackendUnavailable, RolloutRequest, get_backend
 from .settings import Integrator, Trajectory
 
-__all__ = ["Backend", "BackendUnavailable", "RolloutRequest", "register_backend", "get_backend", "backend_names",
-           "auto_order", "rollout"]
+__all__ = ["auto_order", "rollout"]
 
 
 def auto_order(integrator: Integrator) -> tuple[str, ...]:
@@ -23,9 +23,7 @@ def auto_order(integrator: Integrator) -> tuple[str, ...]:
     torchdiffeq, the reference, which serves everything else (adaptive
     methods, options, autograd through the rollout).
     """
-    if integrator.compile:
-        return ("kernel", "compiled", "fused", "torchdiffeq")
-    return ("kernel", "torchdiffeq")
+    return AUTO_ORDER_COMPILE if integrator.compile else AUTO_ORDER
 
 
 def _run_with_fallback(backend: Backend, request: RolloutRequest, reasons: list[str]) -> Trajectory:
