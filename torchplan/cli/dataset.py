@@ -7,7 +7,7 @@ from pathlib import Path
 from .common import (CLIError, add_executor_arguments, add_output_arguments, add_problem_arguments, check_output_dir,
                      configs_from_args, flag_message, log_compiling, logger, progress_enabled)
 
-__all__ = ["add_parser", "cmd_dataset"]
+__all__ = ["add_parser", "cmd_dataset", "check_seed_and_threads", "build_shards"]
 
 
 def add_parser(sub) -> None:
@@ -60,6 +60,46 @@ def warn_unconverged(meta: dict, shards) -> None:
                            "distribution, --max-iter and --tol")
 
 
+def check_seed_and_threads(args) -> None:
+    """``--seed >= 0`` and ``--threads >= 1`` (the commands that sample and solve shards)."""
+    if args.seed < 0:
+        raise CLIError(f"--seed: must be >= 0, got {args.seed}")
+    if args.threads < 1:
+        raise CLIError(f"--threads: must be >= 1, got {args.threads}")
+
+
+def build_shards(spec, folder, args, write_failed):
+    """Write (or resume) the shards of ``spec`` into ``folder`` with the executor flags of ``args``.
+
+    Returns ``(meta, solved, wall)``: the index, the shards this run solved (:func:`solved_this_run`)
+    and the seconds it took.  A locked folder or a bad setting raises ``CLIError`` naming the flag;
+    an ``OSError`` raises ``CLIError(write_failed(exc))``.
+    """
+    from ..studies.dataset import LockedError, build, read_meta
+
+    check_output_dir("--out", folder)
+    before = read_meta(folder)
+    log_compiling(spec.solver)
+    t0 = time.perf_counter()
+    try:
+        meta = build(spec, folder, executor=args.executor, address=args.address, threads=args.threads,
+                     progress=progress_enabled(args))
+    except (LockedError, ValueError) as exc:
+        raise CLIError(flag_message(exc)) from None
+    except OSError as exc:
+        raise CLIError(write_failed(exc)) from None
+    return meta, solved_this_run(before, meta), time.perf_counter() - t0
+
+
+def _kept_shards(folder) -> int:
+    from ..studies.dataset import read_meta
+
+    try:
+        return len(read_meta(folder)["shards"])
+    except Exception:  # noqa: BLE001 - the index itself may be what failed
+        return 0
+
+
 def cmd_dataset(args) -> int:
     if args.verify:
         return _verify(args.verify)
@@ -67,33 +107,16 @@ def cmd_dataset(args) -> int:
         raise CLIError("--n and --out: required (or use --verify DIR)")
     if args.n <= 0 or args.shard_size <= 0:
         raise CLIError(f"--n/--shard-size: must be positive integers, got {args.n}, {args.shard_size}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: must be >= 0, got {args.seed}")
-    if args.threads < 1:
-        raise CLIError(f"--threads: must be >= 1, got {args.threads}")
+    check_seed_and_threads(args)
     sampler, solver = configs_from_args(args)
-    from ..studies.dataset import DatasetSpec, LockedError, build, read_meta
+    from ..studies.dataset import DatasetSpec
 
     spec = DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.shard_size)
-    check_output_dir("--out", args.out)
-    before = read_meta(args.out)
-    log_compiling(solver)
-    t0 = time.perf_counter()
-    try:
-        meta = build(spec, args.out, executor=args.executor, address=args.address, threads=args.threads,
-                     progress=progress_enabled(args))
-    except (LockedError, ValueError) as exc:
-        raise CLIError(flag_message(exc)) from None
-    except OSError as exc:
-        try:
-            kept = len(read_meta(args.out)["shards"])
-        except Exception:  # noqa: BLE001 - the index itself may be what failed
-            kept = 0
-        raise CLIError(f"--out: writing {args.out} failed ({exc.strerror or exc}); {kept} finished shard(s) "
-                       "are intact (check with --verify) and rerunning the same command resumes") from None
-    wall = time.perf_counter() - t0
+    meta, solved, wall = build_shards(
+        spec, args.out, args,
+        lambda exc: f"--out: writing {args.out} failed ({exc.strerror or exc}); {_kept_shards(args.out)} finished "
+                    "shard(s) are intact (check with --verify) and rerunning the same command resumes")
     rows = sum(s["rows"] for s in meta["shards"].values())
-    solved = solved_this_run(before, meta)
     warn_unconverged(meta, solved)
     if solved and all(meta["shards"][str(k)].get("converged") == 0 for k in solved) and len(solved) > 1:
         logger.warning(f"no solve converged in any of the {len(solved)} shards written")

@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 from .common import (CLIError, add_executor_arguments, add_output_arguments, add_problem_arguments, check_output_dir,
-                     configs_from_args, flag_message, log_compiling, logger, progress_enabled)
+                     configs_from_args, logger)
+from .dataset import build_shards, check_seed_and_threads
 
 __all__ = ["add_parser", "cmd_montecarlo"]
 
@@ -33,10 +33,7 @@ def cmd_montecarlo(args) -> int:
         raise CLIError(f"--n: must be a positive integer, got {args.n}")
     if args.batch_size <= 0:
         raise CLIError(f"--batch-size: must be a positive integer, got {args.batch_size}")
-    if args.seed < 0:
-        raise CLIError(f"--seed: must be >= 0, got {args.seed}")
-    if args.threads < 1:
-        raise CLIError(f"--threads: must be >= 1, got {args.threads}")
+    check_seed_and_threads(args)
     sampler, solver = configs_from_args(args)
 
     import pyarrow.parquet as pq
@@ -44,25 +41,14 @@ def cmd_montecarlo(args) -> int:
     from ..atomic import atomic_write, atomic_write_text
     from ..studies import dataset as ds
     from ..studies.montecarlo import plot_study, summarize, summary_markdown
-    from .dataset import solved_this_run
 
     out = Path(args.out)
     spec = ds.DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.batch_size)
     check_output_dir("--out", out)
-    check_output_dir("--out", out / "shards")
-    before = ds.read_meta(out / "shards")
-    log_compiling(solver)
-    t0 = time.perf_counter()
-    try:
-        meta = ds.build(spec, out / "shards", executor=args.executor, address=args.address, threads=args.threads,
-                        progress=progress_enabled(args))
-    except (ds.LockedError, ValueError) as exc:
-        raise CLIError(flag_message(exc)) from None
-    except OSError as exc:
-        raise CLIError(f"--out: writing {out} failed ({exc.strerror or exc}); rerunning the same command "
-                       "resumes from the finished batches") from None
-    wall = time.perf_counter() - t0
-    solved = solved_this_run(before, meta)
+    meta, solved, wall = build_shards(
+        spec, out / "shards", args,
+        lambda exc: f"--out: writing {out} failed ({exc.strerror or exc}); rerunning the same command "
+                    "resumes from the finished batches")
     if not solved:
         logger.info(f"nothing to solve: all {spec.n_shards} batches in {out / 'shards'} were already complete; "
                     "rewriting the summary")
