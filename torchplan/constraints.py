@@ -30,7 +30,6 @@ grid points too.
 """
 from __future__ import annotations
 
-import copy
 from abc import ABC, abstractmethod
 
 import torch
@@ -38,7 +37,7 @@ import torch
 from .basis import ControlBasis
 from .integrate import Integrator, rollout, time_grid
 from .systems.base import AffineSystem, batch_jacobian
-from .tasks import TaskContext, TaskEval, _ControlBand, _Discs, penalty_integral, trapezoid_weights
+from .tasks import Task, TaskContext, TaskEval, _ControlBand, _Discs, penalty_integral, trapezoid_weights
 
 __all__ = ["Constraint", "ControlBound", "ObstacleAvoidance", "stack_constraints"]
 
@@ -72,11 +71,8 @@ class Constraint(ABC):
         """``max_t g_j(t; lam)`` on the check grid, ``(B_a, s)`` (``<= tolerance``: satisfied), for the
         samples ``index (B_a,)`` of the batch whose ``x0``, ``lam`` are given."""
 
-    def bind(self, system, basis, T: float, *, batch_size: int, dtype, device) -> "Constraint":
-        """A bound copy (``self`` unchanged), as :meth:`~torchplan.tasks.Task.bind`."""
-        bound = copy.copy(self)
-        bound._bind(system, basis, float(T), batch_size=batch_size, dtype=dtype, device=device)
-        return bound
+    #: a bound copy (``self`` unchanged): :meth:`~torchplan.tasks.Task.bind`, which calls :meth:`_bind` on the copy
+    bind = Task.bind
 
     def _bind(self, system, basis, T: float, *, batch_size: int, dtype, device) -> None:
         self.size(system, basis)

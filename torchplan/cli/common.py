@@ -162,17 +162,23 @@ def _first_line(exc: OSError) -> str:
     return exc.strerror or str(exc).splitlines()[0]
 
 
+def _check_writable(flag: str, folder: str, what: str, *, create: bool = False) -> None:
+    """``CLIError`` ("give a writable ``what``") unless a file can be created in ``folder`` (made first if ``create``)."""
+    try:
+        if create:
+            os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise CLIError(f"{flag}: cannot write into {folder!r} ({_first_line(exc)}); give a writable {what}") from None
+
+
 def check_output_dir(flag: str, path) -> None:
     """``CLIError`` unless ``path`` is (or can be made) a folder we can write into; creates it."""
     path = os.fspath(path)
     if os.path.exists(path) and not os.path.isdir(path):
         raise CLIError(f"{flag}: {path!r} exists and is not a folder; give a folder (new or existing)")
-    try:
-        os.makedirs(path, exist_ok=True)
-        with tempfile.TemporaryFile(dir=path):
-            pass
-    except OSError as exc:
-        raise CLIError(f"{flag}: cannot write into {path!r} ({_first_line(exc)}); give a writable folder") from None
+    _check_writable(flag, path, "folder", create=True)
 
 
 def check_output_file(flag: str, path) -> None:
@@ -183,11 +189,7 @@ def check_output_file(flag: str, path) -> None:
     parent = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(parent):
         raise CLIError(f"{flag}: folder {parent!r} does not exist; create it first")
-    try:
-        with tempfile.TemporaryFile(dir=parent):
-            pass
-    except OSError as exc:
-        raise CLIError(f"{flag}: cannot write into {parent!r} ({_first_line(exc)}); give a writable path") from None
+    _check_writable(flag, parent, "path")
 
 
 #: library argument names -> the flag that sets them

@@ -10,7 +10,7 @@ from torchdiffeq import odeint
 
 from .backend import Backend, RolloutRequest, register_backend
 from .rhs import state_rhs, variational_rhs
-from .settings import Trajectory
+from .settings import Trajectory, output_grid
 
 __all__ = ["TorchdiffeqBackend"]
 
@@ -26,11 +26,7 @@ class TorchdiffeqBackend(Backend):
         if req.times is None:
             t = torch.tensor([0.0, T], dtype=dtype, device=device)
         else:
-            t = req.times
-            if t.numel() == 0 or t[0] > 0:
-                t = torch.cat([torch.zeros(1, dtype=dtype, device=device), t])
-            if t[-1] < T:
-                t = torch.cat([t, torch.tensor([T], dtype=dtype, device=device)])
+            t = output_grid(req.times, T)
         mask = basis.mask(dtype=dtype, device=device)
         if req.sensitivity:
             pair = variational_rhs(system, basis, mask, lam)

@@ -7,7 +7,7 @@ import torch
 
 from .backend import backend_names, get_backend
 
-__all__ = ["Integrator", "Trajectory", "time_grid", "FIXED_STEP_METHODS"]
+__all__ = ["Integrator", "Trajectory", "time_grid", "output_grid", "FIXED_STEP_METHODS"]
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "rk4", "explicit_adams", "implicit_adams", "heun2", "heun3")
 
@@ -98,6 +98,17 @@ class Trajectory:
     backend: str = ""
     compiled: bool = False
     fallback: str | None = None
+
+
+def output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
+    """The grid a rollout returns its trajectory on: ``times (K,)`` with ``0`` and ``T`` added when missing."""
+    dtype, device = times.dtype, times.device
+    t = times
+    if t.numel() == 0 or t[0] > 0:
+        t = torch.cat([torch.zeros(1, dtype=dtype, device=device), t])
+    if t[-1] < T:
+        t = torch.cat([t, torch.tensor([T], dtype=dtype, device=device)])
+    return t
 
 
 def time_grid(T: float, step_size: float, *, dtype=torch.float64, device=None) -> torch.Tensor:

@@ -73,6 +73,17 @@ def _new_axes(ax, count: int, *, figsize, sharex: bool = True):
     return axes[0].figure, axes
 
 
+def _finish(fig, ax, xlabel: str, ylabel: str, title: str | None):
+    """Axis labels, a light grid, the title (if any) and a legend on a single-axes figure; returns ``fig``."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.3)
+    if title:
+        ax.set_title(title)
+    ax.legend(loc="best", fontsize=8)
+    return fig
+
+
 def ship_outline(n: float, e: float, phi: float, *, length: float = SHIP_LENGTH, beam: float = SHIP_BEAM,
                  bow: float = 0.2) -> np.ndarray:
     """Corners ``(5, 2)`` of a pointed-bow hull as ``(east, north)`` points.
@@ -124,14 +135,8 @@ def plot_route(times, x, *, ax=None, label: str | None = None, color=None, outli
         ax.plot(tg[1], tg[0], "*", color="tab:red", ms=12, label="target" if not _has_label(ax, "target") else None)
         ax.add_patch(Polygon(ship_outline(tg[0], tg[1], tg[2], length=length, beam=beam), closed=True,
                              fill=False, edgecolor="tab:red", ls="--", lw=1.0))
-    ax.set_xlabel("east e [m]")
-    ax.set_ylabel("north n [m]")
     ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    if title:
-        ax.set_title(title)
-    ax.legend(loc="best", fontsize=8)
-    return fig
+    return _finish(fig, ax, "east e [m]", "north n [m]", title)
 
 
 def _has_label(ax, label: str) -> bool:
@@ -188,13 +193,7 @@ def plot_rudder(times, delta, *, ax=None, bound: float | None = 0.175, label: st
         for sgn in (1.0, -1.0):
             ax.axhline(sgn * bound, color="k", ls=":", lw=1.0, gid=_BOUND_GID,
                        label=f"bound +-{bound:g} rad" if sgn > 0 else None)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("rudder delta [rad]")
-    ax.grid(True, alpha=0.3)
-    if title:
-        ax.set_title(title)
-    ax.legend(loc="best", fontsize=8)
-    return fig
+    return _finish(fig, ax, "t [s]", "rudder delta [rad]", title)
 
 
 def plot_convergence(error_norm, energy=None, *, ax=None, label: str | None = None, color=None, tol: float | None = None,

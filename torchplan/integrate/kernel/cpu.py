@@ -28,7 +28,7 @@ import os
 import torch
 
 from ..backend import Backend, BackendUnavailable, RolloutRequest, register_backend, rk4_only
-from ..settings import Integrator, Trajectory, time_grid
+from ..settings import Integrator, Trajectory, output_grid, time_grid
 from . import build as _build
 from .codegen import cpp_source, output_table
 
@@ -182,7 +182,7 @@ class KernelBackend(Backend):
         times = None
         i64 = dict(dtype=torch.int64, device=device)
         if req.times is not None:
-            times = _output_grid(req.times, req.T)
+            times = output_grid(req.times, req.T)
             first, mode, slope = output_table(grid.tolist(), times.tolist())
             first, mode, slope = (torch.tensor(first, **i64), torch.tensor(mode, **i64),
                                   torch.tensor(slope, dtype=dtype, device=device))
@@ -242,17 +242,6 @@ def _overrides(cls) -> list[str]:
 
         _OVERRIDES[cls] = [m for m in _RHS_DERIVED if getattr(cls, m, None) is not getattr(AffineSystem, m)]
     return _OVERRIDES[cls]
-
-
-def _output_grid(times: torch.Tensor, T: float) -> torch.Tensor:
-    """The reference backend's output grid: ``0`` and ``T`` added when missing."""
-    dtype, device = times.dtype, times.device
-    t = times
-    if t.numel() == 0 or t[0] > 0:
-        t = torch.cat([torch.zeros(1, dtype=dtype, device=device), t])
-    if t[-1] < T:
-        t = torch.cat([t, torch.tensor([T], dtype=dtype, device=device)])
-    return t
 
 
 register_backend(KernelBackend())
