@@ -108,12 +108,13 @@ class SolveConfig:
     device: str = "cpu"
     dtype: str = "float64"
     step: str = "fixed"
-    harmonics: int | None = None
-    rudder_bound: float | None = None
-    thrust_range: tuple | None = None
-    bound_method: str = "saturation"
-    obstacles: tuple = ()
-    clearance: float = 5.0
+    # the basis and the constraints: ShipProblem's defaults
+    harmonics: int | None = ShipProblem.harmonics
+    rudder_bound: float | None = ShipProblem.rudder_bound
+    thrust_range: tuple | None = ShipProblem.thrust_range
+    bound_method: str = ShipProblem.bound_method
+    obstacles: tuple = ShipProblem.obstacles
+    clearance: float = ShipProblem.clearance
     refine: int = 0
 
     def __post_init__(self):
@@ -185,9 +186,9 @@ class SolveConfig:
         d["obstacles"] = [list(o) for o in self.obstacles]
         # fields at their defaults are left out, so that configurations (and dataset hashes) written
         # before these fields existed read back unchanged
-        for name, default in _CONSTRAINT_DEFAULTS.items():
-            if d[name] == default:
-                del d[name]
+        for f in dataclasses.fields(self):
+            if f.name in _OMITTED_AT_DEFAULT and d[f.name] == (list(f.default) if f.name == "obstacles" else f.default):
+                del d[f.name]
         return d
 
     @classmethod
@@ -196,8 +197,8 @@ class SolveConfig:
                       for k, v in d.items()})
 
 
-_CONSTRAINT_DEFAULTS = dict(harmonics=None, rudder_bound=None, thrust_range=None, bound_method="saturation",
-                            obstacles=[], clearance=5.0, refine=0)
+#: the fields added after the first format: :meth:`SolveConfig.to_dict` leaves them out at their defaults
+_OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_method", "obstacles", "clearance", "refine")
 
 #: columns of the results table, in order
 COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "status", "iterations",
