@@ -9,10 +9,14 @@ asks for the paper's fixed rule explicitly.
 :class:`torchplan.planner.rules.StepRule` subclass (imported on first use, so this module stays
 torch-free).  A new rule is one module in ``torchplan/planner/rules/`` and one line here
 (``docs/architecture.md``).
+
+The built-in integration backends' names, in the order ``backend="auto"`` tries them, are here
+too, read by :func:`torchplan.integrate.auto_order` and the command line's ``--backend`` choices;
+each is the ``name`` of one backend module in ``torchplan/integrate/``.
 """
 from __future__ import annotations
 
-__all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP"]
+__all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP", "BUILTIN_BACKENDS", "AUTO_ORDER", "AUTO_ORDER_COMPILE"]
 
 #: step rule name -> "module:Class" (the registry; :func:`torchplan.planner.rules.rule_class` resolves it)
 STEP_RULES = {
@@ -34,3 +38,12 @@ PLANNER = dict(
     extra_iterations=0,
     refine=0,
 )
+
+#: ``backend="auto"`` with ``compile=True``: the generated kernel, the compiled and the eager fused RK4, torchdiffeq
+AUTO_ORDER_COMPILE = ("kernel", "compiled", "fused", "torchdiffeq")
+
+#: ``backend="auto"`` otherwise: the generated kernel, then torchdiffeq (the reference, which serves every request)
+AUTO_ORDER = ("kernel", "torchdiffeq")
+
+#: every built-in backend (each is tried by ``"auto"`` with ``compile=True``)
+BUILTIN_BACKENDS = AUTO_ORDER_COMPILE
