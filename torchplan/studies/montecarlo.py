@@ -3,7 +3,7 @@
 A study samples problems (:mod:`torchplan.studies.sampling`), solves them in
 shards (:mod:`torchplan.studies.dataset`, through the one batch solve
 :func:`torchplan.ship.batch.solve_batch`) and summarises the results table
-here: success rates with Wilson intervals, iteration and rudder statistics,
+here: success rates with Wilson intervals (the statistics themselves: :mod:`torchplan.studies.summary`), iteration and rudder statistics,
 a Markdown report and figures.
 
 CLI: ``torchplan montecarlo --n N --seed S --batch-size B --out DIR`` writes
@@ -13,94 +13,18 @@ CLI: ``torchplan montecarlo --n N --seed S --batch-size B --out DIR`` writes
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
 from ..ship.problem import PAPER
+from .summary import describe, paired_difference_interval, wilson_interval
 
-__all__ = ["summarize", "wilson_interval", "paired_difference_interval", "summary_markdown", "plot_study", "STATUSES"]
+# wilson_interval and paired_difference_interval live in .summary; imported here for the callers that use them from here
+__all__ = ["summarize", "summary_markdown", "plot_study", "STATUSES"]
 
 RUDDER_BOUND = PAPER["rudder_bound"]
 STATUSES = ("converged", "max_iter", "diverged", "singular")
-
-
-# ----------------------------------------------------------------------------- statistics
-def wilson_interval(k: int, n: int, *, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n`` (``(nan, nan)`` if ``n = 0``).
-
-    ``scipy.stats.binomtest(k, n).proportion_ci(method="wilson")`` where scipy is installed, else
-    the closed form ``(p + z^2/2n -+ z sqrt(p (1 - p)/n + z^2/4n^2)) / (1 + z^2/n)``.
-    """
-    if not (0.0 < confidence < 1.0):
-        raise ValueError(f"confidence: must be in (0, 1), got {confidence}")
-    if n == 0:
-        return (float("nan"), float("nan"))
-    try:
-        from scipy.stats import binomtest
-    except ImportError:
-        return _wilson_closed_form(k, n, confidence)
-    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
-    return (float(ci.low), float(ci.high))
-
-
-def _wilson_closed_form(k: int, n: int, confidence: float) -> tuple[float, float]:
-    from statistics import NormalDist
-
-    z = NormalDist().inv_cdf(0.5 + confidence / 2)
-    p = k / n
-    den = 1.0 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, mid - half), min(1.0, mid + half))
-
-
-def paired_difference_interval(both: int, only_first: int, only_second: int, neither: int, *,
-                               confidence: float = 0.95) -> tuple[float, float, float]:
-    """``(difference, low, high)``: the difference ``p1 - p2`` of two success rates measured on the SAME
-    ``n`` samples and Newcombe's hybrid score interval for it (Newcombe 1998, paired data, method 10).
-
-    The paired 2 x 2 table: ``both`` samples succeed under both treatments, ``only_first`` under the
-    first only, ``only_second`` under the second only, ``neither`` under none; ``p1 = (both +
-    only_first) / n``, ``p2 = (both + only_second) / n``.  With the Wilson intervals ``[l1, u1]``,
-    ``[l2, u2]`` of ``p1`` and ``p2`` (:func:`wilson_interval`) and the correlation estimate ``phi``
-    of the two outcomes::
-
-        low  = (p1 - p2) - sqrt((p1 - l1)^2 - 2 phi (p1 - l1) (u2 - p2) + (u2 - p2)^2)
-        high = (p1 - p2) + sqrt((p2 - l2)^2 - 2 phi (p2 - l2) (u1 - p1) + (u1 - p1)^2)
-
-    ``phi = C / sqrt((a+b)(c+d)(a+c)(b+d))`` with ``A = a d - b c`` (a = both, b = only_first,
-    c = only_second, d = neither) and ``C = A - n/2`` if ``A > n/2``, ``0`` if ``0 <= A <= n/2``,
-    ``A`` if ``A < 0``; ``phi = 0`` when a margin is empty.  An interval that excludes 0 means the
-    two success rates differ at that confidence (``nan`` everywhere when ``n = 0``).
-    """
-    a, b, c, d = (int(v) for v in (both, only_first, only_second, neither))
-    if min(a, b, c, d) < 0:
-        raise ValueError(f"both, only_first, only_second, neither: counts must be >= 0, got {(a, b, c, d)}")
-    n = a + b + c + d
-    if n == 0:
-        return (float("nan"), float("nan"), float("nan"))
-    p1, p2 = (a + b) / n, (a + c) / n
-    l1, u1 = wilson_interval(a + b, n, confidence=confidence)
-    l2, u2 = wilson_interval(a + c, n, confidence=confidence)
-    margins = (a + b) * (c + d) * (a + c) * (b + d)
-    A = a * d - b * c
-    C = A - n / 2 if A > n / 2 else (0.0 if A >= 0 else A)
-    phi = C / math.sqrt(margins) if margins > 0 else 0.0
-    low = (p1 - p2) - math.sqrt(max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2))
-    high = (p1 - p2) + math.sqrt(max(0.0, (p2 - l2) ** 2 - 2 * phi * (p2 - l2) * (u1 - p1) + (u1 - p1) ** 2))
-    return (p1 - p2, low, high)
-
-
-def _stats(x) -> dict:
-    x = np.asarray(x, dtype=np.float64)
-    bad = int((~np.isfinite(x)).sum())
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return dict(count=0, nonfinite=bad)
-    return dict(count=int(x.size), nonfinite=bad, mean=float(x.mean()), median=float(np.median(x)),
-                p90=float(np.percentile(x, 90)), min=float(x.min()), max=float(x.max()))
 
 
 def summarize(table, *, bound: float = RUDDER_BOUND, by: str = "mode") -> dict:
@@ -121,14 +45,14 @@ def summarize(table, *, bound: float = RUDDER_BOUND, by: str = "mode") -> dict:
         out[mode] = dict(
             n=n, converged=k, success_rate=k / n if n else float("nan"), success_rate_wilson95=[lo, hi],
             status_counts={s: status.count(s) for s in STATUSES},
-            iterations_converged=_stats([d["iterations"][i] for i in conv]),
-            **({"evaluations_converged": _stats([d["evaluations"][i] for i in conv])} if "evaluations" in d else {}),
-            error_norm_all=_stats([d["error_norm"][i] for i in idx]),
-            error_norm_converged=_stats([d["error_norm"][i] for i in conv]),
+            iterations_converged=describe([d["iterations"][i] for i in conv]),
+            **({"evaluations_converged": describe([d["evaluations"][i] for i in conv])} if "evaluations" in d else {}),
+            error_norm_all=describe([d["error_norm"][i] for i in idx]),
+            error_norm_converged=describe([d["error_norm"][i] for i in conv]),
             fraction_error_below={f"{t:g}": sum(d["error_norm"][i] <= t for i in idx) / n if n else float("nan")
                                   for t in (1e-6, 1e-3, 1.0)},
-            max_abs_rudder_converged=_stats([d["max_abs_rudder"][i] for i in conv]),
-            energy_converged=_stats([d["energy"][i] for i in conv]),
+            max_abs_rudder_converged=describe([d["max_abs_rudder"][i] for i in conv]),
+            energy_converged=describe([d["energy"][i] for i in conv]),
             within_rudder_bound_converged=(sum(d["max_abs_rudder"][i] <= bound for i in conv) / k) if k else float("nan"),
         )
     return out

@@ -468,13 +468,13 @@ def evaluation_savings(table, *, start: str = "learned", reference: str = "defau
 
     Returns ``n`` (problems with both rows), ``success_difference`` ``{difference, low, high}``: the
     success rate of ``start`` minus that of ``reference`` with Newcombe's paired score interval
-    (:func:`~torchplan.studies.montecarlo.paired_difference_interval`), the paired counts
+    (:func:`~torchplan.studies.summary.paired_difference_interval`), the paired counts
     ``both / only_start / only_reference / neither``, and over the ``both_converged`` problems the
     end-point evaluations saved, ``r_i = 1 - ev_start(i) / ev_reference(i)``:
     ``evaluations_saved = {median r_i, mean r_i, mean ev_reference - ev_start, ratio of the medians
     1 - median ev_start / median ev_reference}`` (NaN without such problems).
     """
-    from .montecarlo import paired_difference_interval
+    from .summary import paired_difference_interval
 
     rows, pids = _paired_rows(table, start, reference, "evaluations")
     paired = [p for p in pids if (p, start) in rows and (p, reference) in rows]
