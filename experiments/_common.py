@@ -79,7 +79,7 @@ def fill_doc(path: str, sections: dict) -> None:
         buf = io.StringIO()
         with contextlib.redirect_stdout(buf):
             fn()
-        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?(<!-- END {name} -->)", re.S)
+        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?([ \t]*<!-- END {name} -->)", re.S)  # END keeps its indent
         doc = pat.sub(lambda m: m.group(1) + buf.getvalue().strip("\n") + "\n" + m.group(2), doc)
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:

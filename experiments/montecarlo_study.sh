@@ -29,7 +29,7 @@ done
 
 # 4. The same 1,000 problems with both step rules and both ship variants (one batch per variant and
 #    rule) -> experiments/results/montecarlo_steps.json (+ _results.parquet), docs/figures/montecarlo_steps_*.png
-python experiments/montecarlo_steps.py
+python experiments/step_rules.py montecarlo
 
 # 5. Warm starts compared on 1,000 held-out problems (seed 12345): lam0, MLP, knn, nearest, nearest
 #    + first-order correction; training datasets of 4,000 problems per variant and step rule in
