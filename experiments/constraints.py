@@ -37,7 +37,10 @@ Commands (``PYTHONPATH=$PWD OMP_NUM_THREADS=1 nice python experiments/constraint
     check       the CasADi model against torchplan's rollouts -> results/constraints_oracle_checks.json
     minimax     add the smallest reachable max |delta| per case to results/constraints_oracle.json (run by table)
     torchplan   fill the ``torchplan`` sub-dicts of the result files with :func:`torchplan_case`
-    figures     docs/figures/constraints_rudder.png, constraints_obstacles.png
+    choices     the planner's ways of imposing the constraints on the mc and obstacle cases
+                (saturation vs ControlBound rows, rows stacked from the start or after convergence)
+                -> results/constraints_choices.json
+    figures     docs/figures/constraints_rudder.png, constraints_obstacles.png, constraints_torchplan.png
     doc PATH    replace the <!-- BEGIN name --> ... <!-- END name --> blocks of PATH by tables
 """
 from __future__ import annotations
@@ -58,6 +61,7 @@ import _common
 from _common import RESULTS, pyplot, save_figure, setup, write_json
 import torchplan as tp
 from torchplan.ship.problem import PAPER, paper_problem
+from torchplan.studies.summary import percentile, wilson_interval
 
 VARIANTS = ("paper", "son-nomoto")
 BOUNDS = (0.175, 0.1, 0.06)
@@ -352,10 +356,10 @@ def torchplan_case(case) -> dict:
 
 
 def torchplan_rows(cases, runs=TORCHPLAN_RUNS[:1]) -> list[dict]:
-    """The planner on ``cases`` (batched per system and basis, ``experiments/constraints_planner.py``):
+    """The planner on ``cases`` (batched per system and basis, ``experiments/_constraints_planner.py``):
     from the paper's ``lam0`` embedded in the case's basis, adaptive step; one dict per case with the
     first run's fields at the top level and every run under ``runs["method/mode"]``."""
-    from constraints_planner import torchplan_cases
+    from _constraints_planner import torchplan_cases
 
     per_run = {}
     for method, mode, refine in runs:
@@ -835,7 +839,84 @@ def fig_obstacles(name="constraints_oracle_obstacles_fixed", k=6):
     return save_figure(fig, "constraints_obstacles")
 
 
-SECTIONS = dict(oracle_table=section_table, oracle_mc=section_mc, oracle_obstacles=section_obstacles)
+# --------------------------------------------------------------------------- planner choices
+def choices_summary(cases, rows, wall):
+    import _constraints_planner as cp
+
+    ok = [cp.respects(c, r) for c, r in zip(cases, rows)]
+    st: dict = {}
+    for r in rows:
+        st[r["status"]] = st.get(r["status"], 0) + 1
+    lo, hi = wilson_interval(sum(ok), len(ok))
+    return dict(n=len(ok), success=int(sum(ok)), wilson95=[lo, hi], statuses=st,
+                evaluations_median=percentile([r["evaluations"] for r in rows], 50),
+                evaluations_p90=percentile([r["evaluations"] for r in rows], 90), wall_time=wall)
+
+
+def choices_run(cases, **kw):
+    import _constraints_planner as cp
+
+    t0 = time.perf_counter()
+    rows = cp.torchplan_cases(cases, mode="single", **kw)
+    return choices_summary(cases, rows, time.perf_counter() - t0)
+
+
+def choices_table(data) -> str:
+    """The markdown table of ``results/constraints_choices.json``."""
+    rows = [("random targets, bound 0.1 rad, thrust free", "saturation (BoundedInputs)", data["mc"]["saturation"]),
+            ("random targets, bound 0.1 rad, thrust free", "ControlBound rows from the start", data["mc"]["constraint/always"]),
+            ("random targets, bound 0.1 rad, thrust free", "ControlBound rows after convergence", data["mc"]["constraint/after"]),
+            ("200 discs on the straight route, 300 kN", "obstacle rows after convergence", data["obstacles"]["after"]),
+            ("200 discs on the straight route, 300 kN", "obstacle rows from the start", data["obstacles"]["always"])]
+    out = ["| cases | constraint imposed by | reached and respected | Wilson 95 % | statuses | evaluations median / p90 | wall [s] |",
+           "|---|---|---|---|---|---|---|"]
+    for case, how, r in rows:
+        st = ", ".join(f"{k} {v}" for k, v in sorted(r["statuses"].items()))
+        out.append(f"| {case} | {how} | {r['success']}/{r['n']} | {r['wilson95'][0]:.3f}-{r['wilson95'][1]:.3f} | {st} | "
+                   f"{r['evaluations_median']:.0f} / {r['evaluations_p90']:.0f} | {r['wall_time']:.0f} |")
+    out.append("")
+    out.append("Adaptive step, single task, from the paper's lam0, dt = 5 s, max_iter 500; a case counts when the plan "
+               "converged and the independent checks hold (`experiments/results/constraints_choices.json`).")
+    return "\n".join(out)
+
+
+def cmd_choices(args):
+    """Why torchplan saturates bounded inputs and stacks obstacle rows late: the planner (adaptive step,
+    single task, from the paper's ``lam0``) on the 200 random targets (son-nomoto, bound 0.1 rad, thrust
+    free) with the bound by saturation (``BoundedInputs``) or by a ``ControlBound`` row stacked from the
+    first iteration ("always") or after a first convergence ("after"), and on the 200 obstacle
+    placements (thrust fixed at 300 kN) with the obstacle rows "always" or "after".  A case counts when
+    the independent checks of ``_constraints_planner.respects`` pass."""
+    import _constraints_planner as cp
+
+    out = dict(mc=dict(), obstacles=dict())
+    mc = mc_cases(200)
+    out["mc"]["saturation"] = choices_run(mc, method="saturation")
+    print("mc saturation", out["mc"]["saturation"], flush=True)
+    for phase in ("always", "after"):
+        cp.CONSTRAINT_PHASE = phase
+        out["mc"][f"constraint/{phase}"] = choices_run(mc, method="constraint")
+        print("mc constraint", phase, out["mc"][f"constraint/{phase}"], flush=True)
+    obs = obstacle_cases(200, thrust="fixed")
+    for phase in ("after", "always"):
+        cp.CONSTRAINT_PHASE = phase
+        out["obstacles"][phase] = choices_run(obs)
+        print("obstacles", phase, out["obstacles"][phase], flush=True)
+    cp.CONSTRAINT_PHASE = None
+    out["setup"] = dict(step="adaptive", mode="single", dt=5.0, max_iter=500, clearance=cp.CLEARANCE,
+                        mc="son-nomoto, SamplerConfig() seed 0, ids 0-199, bound 0.1 rad, thrust free",
+                        obstacles="son-nomoto, paper case, seed 13, 200 discs (fraction 0.3-0.7, radius 50-150 m), "
+                                  "thrust fixed at 300 kN +- 1 N")
+    write_json("constraints_choices", out)
+
+
+
+def section_choices():
+    print(choices_table(_common.load_result("constraints_choices")))
+
+
+SECTIONS = dict(oracle_table=section_table, oracle_mc=section_mc, oracle_obstacles=section_obstacles,
+                planner_choices=section_choices)
 
 
 def fill_doc(path):
@@ -880,13 +961,15 @@ def main(argv=None):
     p.add_argument("--dt", type=float, default=5.0)
     p = sub.add_parser("torchplan")
     p.add_argument("files", nargs="*", help="result names (default: every results/constraints_oracle*.json)")
+    sub.add_parser("choices", help="saturation vs constraint rows, early vs late (results/constraints_choices.json)")
     sub.add_parser("figures")
     p = sub.add_parser("doc")
     p.add_argument("path")
     args = ap.parse_args(argv)
     setup()
     commands = dict(table=cmd_table, mc=cmd_mc, check=cmd_check, minimax=add_minimax, obstacles=cmd_obstacles,
-                    torchplan=cmd_torchplan, figures=lambda a: print(fig_rudder(), fig_obstacles()),
+                    torchplan=cmd_torchplan, choices=cmd_choices,
+                    figures=lambda a: print(fig_rudder(), fig_obstacles(), __import__("_constraints_planner").figure()),
                     doc=lambda a: fill_doc(a.path))
     commands[args.cmd](args)
 

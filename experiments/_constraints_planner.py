@@ -1,4 +1,5 @@
-"""torchplan's side of the constraints study: the planner on the oracle's cases, batched.
+"""torchplan's side of the constraints study: the planner on the oracle's cases, batched (a helper
+module of ``experiments/constraints.py``, not a script).
 
 :func:`torchplan_cases` takes the JSON-safe cases of ``experiments/constraints.py``
 (``kind`` "bound" / "mc" / "obstacle"; ``variant``, ``basis``, ``thrust``,
@@ -221,17 +222,3 @@ def figure():
     fig.tight_layout()
     return save_figure(fig, "constraints_torchplan")
 
-
-if __name__ == "__main__":  # --figure: the figure; else a smoke run on the paper case
-    import sys
-
-    if sys.argv[1:] == ["--figure"]:
-        print(figure())
-        raise SystemExit(0)
-    case = dict(kind="bound", variant="son-nomoto", basis="paper", thrust="free", thrust_value=None,
-                thrust_range=[1e5, 1.5e6], bound=0.06, obstacle=None, target=list(PAPER["target"]),
-                x0=list(PAPER["x0"]), T=PAPER["T"], dt=5.0)
-    for m in METHODS:
-        (row,) = torchplan_cases([case], method=m)
-        print(m, {k: row[k] for k in ("status", "iterations", "evaluations", "max_abs_delta", "thrust", "energy")},
-              respects(case, row))
