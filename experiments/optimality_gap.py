@@ -41,6 +41,7 @@ from _casadi import casadi_endpoint, check_discretisation
 from _common import RESULTS, pyplot, save_figure, setup, write_json
 import torchplan as tp
 from torchplan.ship.problem import PAPER, paper_problem
+from torchplan.studies.summary import quantiles
 
 
 def ipopt_min_energy(ship, basis, x0, T, dt, target, Q, starts, scale, *, max_iter=500, fix_thrust=None):
@@ -248,8 +249,7 @@ def summarize_planner_gaps(rows) -> dict:
         gaps = np.array([x["gap_fixed"] for x in conv if x["gap_fixed"] is not None])
         out[label] = dict(n=len(p), converged=len(conv), with_gap=int(gaps.size),
                           evaluations_median=float(np.median([x["evaluations"] for x in conv])) if conv else None,
-                          gap_quantiles={q: float(np.quantile(gaps, q)) for q in (0.0, 0.1, 0.5, 0.9, 0.95, 1.0)}
-                          if gaps.size else None,
+                          gap_quantiles=quantiles(gaps, (0.0, 0.1, 0.5, 0.9, 0.95, 1.0)),
                           share_gap_le_1pct=float((gaps <= 0.01).mean()) if gaps.size else None)
     return out
 

@@ -47,6 +47,7 @@ from _common import RESULTS, pyplot, save_figure, setup, write_json
 from torchplan.ship.batch import SolveConfig
 from torchplan.studies import dataset as ds
 from torchplan.studies.sampling import SamplerConfig, sample_problems
+from torchplan.studies.summary import percentile
 from torchplan.studies.warmstart import NearestNeighbourWarmStart, compare_starts, train, training_data
 
 TRAIN_SEED, TEST_SEED = 1, 12345
@@ -72,10 +73,6 @@ def initial_errors(starts: dict, problems, solver) -> dict:
     return out
 
 
-def _q(x, p):
-    x = np.asarray(x, dtype=np.float64)
-    x = x[np.isfinite(x)]
-    return float(np.percentile(x, p)) if x.size else None
 
 
 def main():
@@ -164,7 +161,7 @@ def main():
                         n=s["n"], converged=s["converged"], success_rate=s["success_rate"],
                         wilson95=s["success_rate_wilson95"], status_counts=s["status_counts"],
                         evaluations=s["evaluations_converged"], iterations=s["iterations_converged"],
-                        initial_error=dict(median=_q(e0[name], 50), p10=_q(e0[name], 10), p90=_q(e0[name], 90)))
+                        initial_error=dict(median=percentile(e0[name], 50), p10=percentile(e0[name], 10), p90=percentile(e0[name], 90)))
                 cells.append(cell)
                 rows.append(pa.table(dict(variant=[variant] * t.num_rows, step=[step] * t.num_rows,
                                           mode=d["mode"], start=d["start"], problem_id=d["problem_id"],
