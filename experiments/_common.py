@@ -66,22 +66,95 @@ def pyplot():
     return plt
 
 
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# Every generated block of README.md and docs/*.md: doc -> block name -> "script.function".  The function
+# (of experiments/<script>.py) prints the block's text from experiments/results/ only (no solving);
+# ``python experiments/<script>.py --doc`` (constraints.py: ``doc``) rewrites the blocks of that script,
+# and tests/test_docs.py checks that every block in the files is what its function prints now.
+DOC_BLOCKS = {
+    "README.md": {
+        "readme_speed": "bench.doc_readme_speed",
+        "readme_step_defaults": "step_rules.doc_readme_step_defaults",
+    },
+    "docs/benchmarks.md": {
+        "bench_w1": "bench.doc_w1",
+        "bench_w2": "bench.doc_w2",
+        "bench_converge": "bench.doc_converge",
+        "bench_breakdown": "bench.doc_breakdown",
+        "bench_memory": "bench.doc_memory",
+        "bench_load": "bench.doc_load",
+    },
+    "docs/step_rules.md": {
+        "step_rules_table": "step_rules.doc_step_rules_table",
+        "adaptive_tuning_table": "step_rules.doc_adaptive_tuning_table",
+    },
+    "docs/montecarlo.md": {
+        "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",
+        "montecarlo_steps_paired": "step_rules.doc_montecarlo_steps_paired",
+    },
+    "docs/constraints.md": {
+        "oracle_table": "constraints.section_table",
+        "oracle_mc": "constraints.section_mc",
+        "oracle_obstacles": "constraints.section_obstacles",
+        "planner_choices": "constraints.section_choices",
+    },
+    "docs/beyond_the_paper.md": {
+        "rudder": "beyond_report.rudder",
+        "obstacle": "beyond_report.obstacle",
+        "obstacle_hovercraft": "beyond_report.obstacle_hovercraft",
+        "metric": "beyond_report.metric",
+        "hovercraft": "beyond_report.hover",
+        "bases": "beyond_report.bases",
+        "bases_hard": "beyond_report.bases_hard",
+        "gap": "beyond_report.gap",
+    },
+}
+
+
+def render(fn) -> str:
+    """What ``fn()`` prints, without leading and trailing newlines: the text of a generated block."""
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        fn()
+    return buf.getvalue().strip("\n")
+
+
+def replace_blocks(doc: str, texts: dict) -> str:
+    """``doc`` with the text of each block ``<!-- BEGIN name -->\n...<!-- END name -->`` replaced by
+    ``texts[name]`` (an END marker keeps its indentation)."""
+    import re
+
+    for name, text in texts.items():
+        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?([ \t]*<!-- END {name} -->)", re.S)
+        doc = pat.sub(lambda m: m.group(1) + text + "\n" + m.group(2), doc)
+    return doc
+
+
 def fill_doc(path: str, sections: dict) -> None:
     """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` by what
     ``sections[name]()`` prints (atomically: temp file + rename)."""
-    import contextlib
-    import io
-    import re
-
     with open(path) as fh:
         doc = fh.read()
-    for name, fn in sections.items():
-        buf = io.StringIO()
-        with contextlib.redirect_stdout(buf):
-            fn()
-        pat = re.compile(rf"(<!-- BEGIN {name} -->\n).*?([ \t]*<!-- END {name} -->)", re.S)  # END keeps its indent
-        doc = pat.sub(lambda m: m.group(1) + buf.getvalue().strip("\n") + "\n" + m.group(2), doc)
+    doc = replace_blocks(doc, {name: render(fn) for name, fn in sections.items()})
     tmp = path + ".tmp"
     with open(tmp, "w") as fh:
         fh.write(doc)
     os.replace(tmp, path)
+
+
+def fill_docs(script: str, namespace: dict, only: str | None = None) -> list[str]:
+    """Rewrite every block of :data:`DOC_BLOCKS` that ``script`` fills, with the functions of
+    ``namespace`` (the script's ``globals()``); ``only``: just that doc.  Returns the docs written."""
+    done = []
+    for doc, blocks in DOC_BLOCKS.items():
+        if only is not None and os.path.abspath(only) != os.path.join(ROOT, doc):
+            continue
+        mine = {b: namespace[ref.split(".", 1)[1]] for b, ref in blocks.items() if ref.split(".", 1)[0] == script}
+        if mine:
+            fill_doc(os.path.join(ROOT, doc), mine)
+            done.append(doc)
+    return done

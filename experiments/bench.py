@@ -147,20 +147,38 @@ def readme_speed(data: dict) -> str:
 MAIN_RUN = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "bench_cpu_kernel.json")
 
 
-def _main_run_printer(fn):
-    def show():
-        with open(MAIN_RUN, encoding="utf-8") as fh:
-            print(fn(json.load(fh)))
-    return show
+def main_run() -> dict:
+    """The main benchmark run that README.md and docs/benchmarks.md quote."""
+    with open(MAIN_RUN, encoding="utf-8") as fh:
+        return json.load(fh)
 
 
-SECTIONS = {
-    "README.md": {"readme_speed": _main_run_printer(readme_speed)},
-    "docs/benchmarks.md": {"bench_w1": _main_run_printer(table_w1), "bench_w2": _main_run_printer(table_w2),
-                           "bench_converge": _main_run_printer(table_converge),
-                           "bench_breakdown": _main_run_printer(table_breakdown),
-                           "bench_memory": _main_run_printer(table_memory), "bench_load": _main_run_printer(table_load)},
-}
+def doc_readme_speed():
+    print(readme_speed(main_run()))
+
+
+def doc_w1():
+    print(table_w1(main_run()))
+
+
+def doc_w2():
+    print(table_w2(main_run()))
+
+
+def doc_converge():
+    print(table_converge(main_run()))
+
+
+def doc_breakdown():
+    print(table_breakdown(main_run()))
+
+
+def doc_memory():
+    print(table_memory(main_run()))
+
+
+def doc_load():
+    print(table_load(main_run()))
 
 
 def main(argv=None) -> int:
@@ -174,11 +192,9 @@ def main(argv=None) -> int:
                                                        "from experiments/results/bench_cpu_kernel.json and exit")
     args = ap.parse_args(argv)
     if args.doc:
-        from _common import fill_doc
+        from _common import fill_docs
 
-        root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        for path, sections in SECTIONS.items():
-            fill_doc(os.path.join(root, path), sections)
+        print(", ".join(fill_docs("bench", globals())))
         return 0
     if args.from_json:
         with open(args.from_json, encoding="utf-8") as fh:

@@ -193,20 +193,20 @@ def obstacle_hovercraft():
         print(f"| end point > obstacle > energy | {o.get('energy_gain', 0.02)} | {o.get('extra', 100)} | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
 
 
-SECTIONS = dict(rudder=rudder, metric=metric, obstacle=obstacle, obstacle_hovercraft=obstacle_hovercraft, hovercraft=hover, bases=bases,
-                bases_hard=lambda: bases("bases_hard"), gap=gap)
+def bases_hard():
+    bases("bases_hard")
 
 
-def fill_doc(path):
-    """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` with fresh tables."""
-    _common.fill_doc(path, SECTIONS)
+def fill_doc(path=None):
+    """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
+    _common.fill_docs("beyond_report", globals(), only=path)
 
 
 if __name__ == "__main__":
     import sys
 
-    if len(sys.argv) > 2 and sys.argv[1] == "--doc":
-        fill_doc(sys.argv[2])
+    if len(sys.argv) >= 2 and sys.argv[1] == "--doc":
+        fill_doc(sys.argv[2] if len(sys.argv) > 2 else None)
     else:
-        for fn in SECTIONS.values():
-            fn()
+        for ref in _common.DOC_BLOCKS["docs/beyond_the_paper.md"].values():
+            globals()[ref.split(".", 1)[1]]()

@@ -691,8 +691,9 @@ def section_mc():
         return
     print("| basis | thrust | problems | IPOPT feasible | bound active at the optimum | max abs delta median / max [rad] | thrust at 1.5 MN "
           "| energy median | energy 90 % | IPOPT wall per problem median / max [s] "
-          "| torchplan converged within the bound (where IPOPT feasible) | energy ratio torchplan / IPOPT median |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| torchplan converged within the bound (where IPOPT feasible) | energy ratio torchplan / IPOPT median / max (problem) "
+          "| torchplan plans > 10 % above IPOPT |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in names:
         data = load(name)
         R, m = data["rows"], data["meta"]
@@ -700,20 +701,23 @@ def section_mc():
         E = np.array([r["ipopt"]["energy"] for r in feas])
         at_max = sum(abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) < 1.0 for r in feas)
         wt = np.array([r["ipopt"]["wall_time"] for r in R])
-        tp_ok, ratio = "–", "–"
+        tp_ok, ratio, above = "–", "–", "–"
         with_tp = [r for r in feas if r.get("torchplan")]
         if with_tp:
             good = [r for r in with_tp if r["torchplan"].get("status") == "converged"
                     and r["torchplan"]["max_abs_delta"] <= r["case"]["bound"] + 1e-9]
             tp_ok = f"{len(good)}/{len(with_tp)}"
             if good:
-                ratio = f"{np.median([r['torchplan']['energy'] / r['ipopt']['energy'] for r in good]):.3f}"
+                rat = np.array([r["torchplan"]["energy"] / r["ipopt"]["energy"] for r in good])
+                worst = good[int(rat.argmax())]["case"]["index"]
+                ratio = f"{np.median(rat):.3f} / {rat.max():.1f} (problem {worst})"
+                above = f"{int((rat > 1.1).sum())} of {len(good)}"
         dmax = np.array([r["ipopt"]["max_abs_delta"] for r in feas])
         active = sum(r["ipopt"]["max_abs_delta"] >= r["case"]["bound"] - 1e-6 for r in feas)
         dcell = f"{np.median(dmax):.4f} / {dmax.max():.4f}" if dmax.size else "–"
         print(f"| {basis_tag(m['basis'])} | {m.get('thrust', 'free')} | {len(R)} | {len(feas)}/{len(R)} | {active} | {dcell} | {at_max} | "
               f"{fmt(float(np.median(E)) if E.size else None)} | {fmt(float(np.quantile(E, 0.9)) if E.size else None)} | "
-              f"{np.median(wt):.1f} / {wt.max():.1f} | {tp_ok} | {ratio} |")
+              f"{np.median(wt):.1f} / {wt.max():.1f} | {tp_ok} | {ratio} | {above} |")
     print(f"\nson-nomoto, bound {data['meta']['bound']} rad on the 1 s grid, thrust free in [0.1, 1.5] MN or fixed at 300 kN, targets of "
           f"`SamplerConfig()` (seed {data['meta']['sampler_seed']}, T = 1500 s), starts: lam0 + {data['meta']['random_starts']} random "
           f"(`experiments/results/{names[0]}.json`" + "".join(f", `{n}.json`" for n in names[1:]) + ").")
@@ -915,13 +919,9 @@ def section_choices():
     print(choices_table(_common.load_result("constraints_choices")))
 
 
-SECTIONS = dict(oracle_table=section_table, oracle_mc=section_mc, oracle_obstacles=section_obstacles,
-                planner_choices=section_choices)
-
-
-def fill_doc(path):
-    """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` with fresh tables."""
-    _common.fill_doc(path, SECTIONS)
+def fill_doc(path=None):
+    """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
+    _common.fill_docs("constraints", globals(), only=path)
 
 
 def main(argv=None):
@@ -963,8 +963,8 @@ def main(argv=None):
     p.add_argument("files", nargs="*", help="result names (default: every results/constraints_oracle*.json)")
     sub.add_parser("choices", help="saturation vs constraint rows, early vs late (results/constraints_choices.json)")
     sub.add_parser("figures")
-    p = sub.add_parser("doc")
-    p.add_argument("path")
+    p = sub.add_parser("doc", help="rewrite the generated blocks of docs/constraints.md from the result files")
+    p.add_argument("path", nargs="?")
     args = ap.parse_args(argv)
     setup()
     commands = dict(table=cmd_table, mc=cmd_mc, check=cmd_check, minimax=add_minimax, obstacles=cmd_obstacles,

@@ -46,7 +46,7 @@ import time
 
 import numpy as np
 
-from _common import RESULTS, fill_doc, load_result, pyplot, save_figure, setup, write_json
+from _common import RESULTS, fill_docs, load_result, pyplot, save_figure, setup, write_json
 from torchplan.studies.summary import paired_difference_interval, paired_ratio, percentile, ratio_summary, wilson_interval
 
 SEED = 2026
@@ -55,7 +55,6 @@ MC_NAME = "montecarlo_steps"
 MC_KEEP = ("problem_id", "mode", "target", "status", "iterations", "evaluations", "error_norm", "energy",
            "max_abs_rudder", "thrust", "backend")
 ROW_COLUMNS = ("problem_id", "mode", "status", "iterations", "evaluations", "energy", "error_norm")
-DOCS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs")
 
 
 # ----------------------------------------------------------------------------- shared
@@ -492,17 +491,24 @@ def plot_montecarlo(name=MC_NAME):
 
 
 # ----------------------------------------------------------------------------- docs
-def _printer(fn, name):
-    return lambda: print(fn(load_result(name)))
+def doc_step_rules_table():
+    print(compare_table(load_result("step_rules")))
 
 
-SECTIONS = {
-    "docs/step_rules.md": {"step_rules_table": _printer(compare_table, "step_rules"),
-                           "adaptive_tuning_table": _printer(tune_table, "adaptive_tuning")},
-    "docs/montecarlo.md": {"montecarlo_steps_table": _printer(mc_table, MC_NAME),
-                           "montecarlo_steps_paired": _printer(mc_paired_table, MC_NAME)},
-    "README.md": {"readme_step_defaults": _printer(readme_defaults, MC_NAME)},
-}
+def doc_adaptive_tuning_table():
+    print(tune_table(load_result("adaptive_tuning")))
+
+
+def doc_montecarlo_steps_table():
+    print(mc_table(load_result(MC_NAME)))
+
+
+def doc_montecarlo_steps_paired():
+    print(mc_paired_table(load_result(MC_NAME)))
+
+
+def doc_readme_step_defaults():
+    print(readme_defaults(load_result(MC_NAME)))
 
 
 def main(argv=None):
@@ -543,9 +549,7 @@ def main(argv=None):
     p.add_argument("--plot-only", action="store_true", help="redraw the figures from the result files and exit")
     args = ap.parse_args(argv)
     if args.doc:
-        root = os.path.dirname(DOCS)
-        for path, sections in SECTIONS.items():
-            fill_doc(os.path.join(root, path), sections)
+        print(", ".join(fill_docs("step_rules", globals())))
         return
     if args.cmd is None:
         ap.error("a subcommand (compare, tune, montecarlo) or --doc")

@@ -1,0 +1,108 @@
+"""Every generated number of README.md and docs/*.md is what the committed result files give now.
+
+The blocks ``<!-- BEGIN name -->...<!-- END name -->`` are listed in ``experiments/_common.py``
+(``DOC_BLOCKS``: doc -> block -> ``script.function``).  Each block is regenerated in memory by its
+function from ``experiments/results/`` (no solving) and compared with the file; every result file
+that the text cites (``experiments/results/<name>.json|parquet|log``) must exist.  To refresh a
+block after a new run: ``python experiments/<script>.py --doc`` (``constraints.py doc``).
+"""
+import importlib.util
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ROOT / "experiments"
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+CITED = re.compile(r"experiments/results/([A-Za-z0-9_.\-]+\.(?:json|parquet|log))")
+BEGIN = re.compile(r"<!-- BEGIN (\S+) -->")
+
+
+def _common():
+    if str(EXPERIMENTS) not in sys.path:
+        sys.path.insert(0, str(EXPERIMENTS))
+    import _common
+
+    return _common
+
+
+def script(name: str):
+    """``experiments/<name>.py`` as a module (imported once, its ``main`` not run)."""
+    key = f"_torchplan_experiment_{name}"
+    if key not in sys.modules:
+        _common()
+        spec = importlib.util.spec_from_file_location(key, EXPERIMENTS / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return sys.modules[key]
+
+
+def blocks_of(text: str) -> dict:
+    """block name -> text between its markers (the END marker's indentation not included)."""
+    out = {}
+    for name in BEGIN.findall(text):
+        m = re.search(rf"<!-- BEGIN {re.escape(name)} -->\n(.*?)\n?[ \t]*<!-- END {re.escape(name)} -->", text, re.S)
+        assert m, f"block {name}: no END marker"
+        out[name] = m.group(1)
+    return out
+
+
+REGISTRY = [(doc, block, ref) for doc, blocks in _common().DOC_BLOCKS.items() for block, ref in blocks.items()]
+
+
+def test_every_block_in_the_docs_is_registered_and_every_registered_block_is_there():
+    registry = _common().DOC_BLOCKS
+    for path in DOCS:
+        rel = path.relative_to(ROOT).as_posix()
+        names = BEGIN.findall(path.read_text(encoding="utf-8"))
+        assert len(names) == len(set(names)), f"{rel}: a block name twice"
+        assert set(names) == set(registry.get(rel, {})), (
+            f"{rel}: blocks in the file {sorted(set(names))} vs experiments/_common.py DOC_BLOCKS "
+            f"{sorted(registry.get(rel, {}))}")
+    assert set(registry) <= {p.relative_to(ROOT).as_posix() for p in DOCS}
+
+
+@pytest.mark.parametrize("doc,block,ref", REGISTRY, ids=[f"{d}:{b}" for d, b, _ in REGISTRY])
+def test_generated_block_matches_the_committed_results(doc, block, ref):
+    name, fn = ref.split(".", 1)
+    text = (ROOT / doc).read_text(encoding="utf-8")
+    expected = _common().render(getattr(script(name), fn))
+    assert blocks_of(text)[block] == expected, (
+        f"{doc}, block {block}: the text differs from what {ref} prints from experiments/results/; "
+        f"rerun `python experiments/{name}.py --doc` (constraints.py: `doc`) or fix the generator")
+
+
+def test_the_doc_writer_reproduces_every_file_unchanged():
+    """``replace_blocks`` with the regenerated texts is the identity on the committed files (no
+    whitespace drift around the markers)."""
+    c = _common()
+    for doc, blocks in c.DOC_BLOCKS.items():
+        text = (ROOT / doc).read_text(encoding="utf-8")
+        texts = {b: blocks_of(text)[b] for b in blocks}
+        assert c.replace_blocks(text, texts) == text, doc
+
+
+def test_every_cited_result_file_exists():
+    missing = []
+    for path in DOCS:
+        for name in sorted(set(CITED.findall(path.read_text(encoding="utf-8")))):
+            if not (EXPERIMENTS / "results" / name).is_file():
+                missing.append(f"{path.relative_to(ROOT)}: experiments/results/{name}")
+    assert not missing, "cited but not in the repository:\n" + "\n".join(missing)
+
+
+def test_the_generators_import_without_side_effects():
+    """Importing the scripts (in a fresh interpreter) runs no study and loads no plotting backend."""
+    import subprocess
+
+    names = sorted({ref.split(".", 1)[0] for _, _, ref in REGISTRY})
+    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(EXPERIMENTS)!r}]\n"
+            + "".join(f"import {n}\n" for n in names)
+            + "assert 'matplotlib.pyplot' not in sys.modules, 'matplotlib.pyplot imported'\n"
+            + "import _common, os; assert not [f for f in os.listdir(_common.RESULTS) if f.endswith('.tmp')]\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout == "", f"importing the scripts printed: {out.stdout[:500]}"
