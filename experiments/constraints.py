@@ -37,7 +37,10 @@ Commands (``PYTHONPATH=$PWD OMP_NUM_THREADS=1 nice python experiments/constraint
     check       the CasADi model against torchplan's rollouts -> results/constraints_oracle_checks.json
     minimax     add the smallest reachable max |delta| per case to results/constraints_oracle.json (run by table)
     torchplan   fill the ``torchplan`` sub-dicts of the result files with :func:`torchplan_case`
-    figures     docs/figures/constraints_rudder.png, constraints_obstacles.png
+    choices     the planner's ways of imposing the constraints on the mc and obstacle cases
+                (saturation vs ControlBound rows, rows stacked from the start or after convergence)
+                -> results/constraints_choices.json
+    figures     docs/figures/constraints_rudder.png, constraints_obstacles.png, constraints_torchplan.png
     doc PATH    replace the <!-- BEGIN name --> ... <!-- END name --> blocks of PATH by tables
 """
 from __future__ import annotations
@@ -58,6 +61,7 @@ import _common
 from _common import RESULTS, pyplot, save_figure, setup, write_json
 import torchplan as tp
 from torchplan.ship.problem import PAPER, paper_problem
+from torchplan.studies.summary import percentile, wilson_interval
 
 VARIANTS = ("paper", "son-nomoto")
 BOUNDS = (0.175, 0.1, 0.06)
@@ -352,10 +356,10 @@ def torchplan_case(case) -> dict:
 
 
 def torchplan_rows(cases, runs=TORCHPLAN_RUNS[:1]) -> list[dict]:
-    """The planner on ``cases`` (batched per system and basis, ``experiments/constraints_planner.py``):
+    """The planner on ``cases`` (batched per system and basis, ``experiments/_constraints_planner.py``):
     from the paper's ``lam0`` embedded in the case's basis, adaptive step; one dict per case with the
     first run's fields at the top level and every run under ``runs["method/mode"]``."""
-    from constraints_planner import torchplan_cases
+    from _constraints_planner import torchplan_cases
 
     per_run = {}
     for method, mode, refine in runs:
@@ -687,8 +691,9 @@ def section_mc():
         return
     print("| basis | thrust | problems | IPOPT feasible | bound active at the optimum | max abs delta median / max [rad] | thrust at 1.5 MN "
           "| energy median | energy 90 % | IPOPT wall per problem median / max [s] "
-          "| torchplan converged within the bound (where IPOPT feasible) | energy ratio torchplan / IPOPT median |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| torchplan converged within the bound (where IPOPT feasible) | energy ratio torchplan / IPOPT median / max (problem) "
+          "| torchplan plans > 10 % above IPOPT |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name in names:
         data = load(name)
         R, m = data["rows"], data["meta"]
@@ -696,20 +701,23 @@ def section_mc():
         E = np.array([r["ipopt"]["energy"] for r in feas])
         at_max = sum(abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) < 1.0 for r in feas)
         wt = np.array([r["ipopt"]["wall_time"] for r in R])
-        tp_ok, ratio = "–", "–"
+        tp_ok, ratio, above = "–", "–", "–"
         with_tp = [r for r in feas if r.get("torchplan")]
         if with_tp:
             good = [r for r in with_tp if r["torchplan"].get("status") == "converged"
                     and r["torchplan"]["max_abs_delta"] <= r["case"]["bound"] + 1e-9]
             tp_ok = f"{len(good)}/{len(with_tp)}"
             if good:
-                ratio = f"{np.median([r['torchplan']['energy'] / r['ipopt']['energy'] for r in good]):.3f}"
+                rat = np.array([r["torchplan"]["energy"] / r["ipopt"]["energy"] for r in good])
+                worst = good[int(rat.argmax())]["case"]["index"]
+                ratio = f"{np.median(rat):.3f} / {rat.max():.1f} (problem {worst})"
+                above = f"{int((rat > 1.1).sum())} of {len(good)}"
         dmax = np.array([r["ipopt"]["max_abs_delta"] for r in feas])
         active = sum(r["ipopt"]["max_abs_delta"] >= r["case"]["bound"] - 1e-6 for r in feas)
         dcell = f"{np.median(dmax):.4f} / {dmax.max():.4f}" if dmax.size else "–"
         print(f"| {basis_tag(m['basis'])} | {m.get('thrust', 'free')} | {len(R)} | {len(feas)}/{len(R)} | {active} | {dcell} | {at_max} | "
               f"{fmt(float(np.median(E)) if E.size else None)} | {fmt(float(np.quantile(E, 0.9)) if E.size else None)} | "
-              f"{np.median(wt):.1f} / {wt.max():.1f} | {tp_ok} | {ratio} |")
+              f"{np.median(wt):.1f} / {wt.max():.1f} | {tp_ok} | {ratio} | {above} |")
     print(f"\nson-nomoto, bound {data['meta']['bound']} rad on the 1 s grid, thrust free in [0.1, 1.5] MN or fixed at 300 kN, targets of "
           f"`SamplerConfig()` (seed {data['meta']['sampler_seed']}, T = 1500 s), starts: lam0 + {data['meta']['random_starts']} random "
           f"(`experiments/results/{names[0]}.json`" + "".join(f", `{n}.json`" for n in names[1:]) + ").")
@@ -835,12 +843,85 @@ def fig_obstacles(name="constraints_oracle_obstacles_fixed", k=6):
     return save_figure(fig, "constraints_obstacles")
 
 
-SECTIONS = dict(oracle_table=section_table, oracle_mc=section_mc, oracle_obstacles=section_obstacles)
+# --------------------------------------------------------------------------- planner choices
+def choices_summary(cases, rows, wall):
+    import _constraints_planner as cp
+
+    ok = [cp.respects(c, r) for c, r in zip(cases, rows)]
+    st: dict = {}
+    for r in rows:
+        st[r["status"]] = st.get(r["status"], 0) + 1
+    lo, hi = wilson_interval(sum(ok), len(ok))
+    return dict(n=len(ok), success=int(sum(ok)), wilson95=[lo, hi], statuses=st,
+                evaluations_median=percentile([r["evaluations"] for r in rows], 50),
+                evaluations_p90=percentile([r["evaluations"] for r in rows], 90), wall_time=wall)
 
 
-def fill_doc(path):
-    """Replace the blocks ``<!-- BEGIN name -->...<!-- END name -->`` of ``path`` with fresh tables."""
-    _common.fill_doc(path, SECTIONS)
+def choices_run(cases, **kw):
+    import _constraints_planner as cp
+
+    t0 = time.perf_counter()
+    rows = cp.torchplan_cases(cases, mode="single", **kw)
+    return choices_summary(cases, rows, time.perf_counter() - t0)
+
+
+def choices_table(data) -> str:
+    """The markdown table of ``results/constraints_choices.json``."""
+    rows = [("random targets, bound 0.1 rad, thrust free", "saturation (BoundedInputs)", data["mc"]["saturation"]),
+            ("random targets, bound 0.1 rad, thrust free", "ControlBound rows from the start", data["mc"]["constraint/always"]),
+            ("random targets, bound 0.1 rad, thrust free", "ControlBound rows after convergence", data["mc"]["constraint/after"]),
+            ("200 discs on the straight route, 300 kN", "obstacle rows after convergence", data["obstacles"]["after"]),
+            ("200 discs on the straight route, 300 kN", "obstacle rows from the start", data["obstacles"]["always"])]
+    out = ["| cases | constraint imposed by | reached and respected | Wilson 95 % | statuses | evaluations median / p90 | wall [s] |",
+           "|---|---|---|---|---|---|---|"]
+    for case, how, r in rows:
+        st = ", ".join(f"{k} {v}" for k, v in sorted(r["statuses"].items()))
+        out.append(f"| {case} | {how} | {r['success']}/{r['n']} | {r['wilson95'][0]:.3f}-{r['wilson95'][1]:.3f} | {st} | "
+                   f"{r['evaluations_median']:.0f} / {r['evaluations_p90']:.0f} | {r['wall_time']:.0f} |")
+    out.append("")
+    out.append("Adaptive step, single task, from the paper's lam0, dt = 5 s, max_iter 500; a case counts when the plan "
+               "converged and the independent checks hold (`experiments/results/constraints_choices.json`).")
+    return "\n".join(out)
+
+
+def cmd_choices(args):
+    """Why torchplan saturates bounded inputs and stacks obstacle rows late: the planner (adaptive step,
+    single task, from the paper's ``lam0``) on the 200 random targets (son-nomoto, bound 0.1 rad, thrust
+    free) with the bound by saturation (``BoundedInputs``) or by a ``ControlBound`` row stacked from the
+    first iteration ("always") or after a first convergence ("after"), and on the 200 obstacle
+    placements (thrust fixed at 300 kN) with the obstacle rows "always" or "after".  A case counts when
+    the independent checks of ``_constraints_planner.respects`` pass."""
+    import _constraints_planner as cp
+
+    out = dict(mc=dict(), obstacles=dict())
+    mc = mc_cases(200)
+    out["mc"]["saturation"] = choices_run(mc, method="saturation")
+    print("mc saturation", out["mc"]["saturation"], flush=True)
+    for phase in ("always", "after"):
+        cp.CONSTRAINT_PHASE = phase
+        out["mc"][f"constraint/{phase}"] = choices_run(mc, method="constraint")
+        print("mc constraint", phase, out["mc"][f"constraint/{phase}"], flush=True)
+    obs = obstacle_cases(200, thrust="fixed")
+    for phase in ("after", "always"):
+        cp.CONSTRAINT_PHASE = phase
+        out["obstacles"][phase] = choices_run(obs)
+        print("obstacles", phase, out["obstacles"][phase], flush=True)
+    cp.CONSTRAINT_PHASE = None
+    out["setup"] = dict(step="adaptive", mode="single", dt=5.0, max_iter=500, clearance=cp.CLEARANCE,
+                        mc="son-nomoto, SamplerConfig() seed 0, ids 0-199, bound 0.1 rad, thrust free",
+                        obstacles="son-nomoto, paper case, seed 13, 200 discs (fraction 0.3-0.7, radius 50-150 m), "
+                                  "thrust fixed at 300 kN +- 1 N")
+    write_json("constraints_choices", out)
+
+
+
+def section_choices():
+    print(choices_table(_common.load_result("constraints_choices")))
+
+
+def fill_doc(path=None):
+    """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
+    _common.fill_docs("constraints", globals(), only=path)
 
 
 def main(argv=None):
@@ -880,13 +961,15 @@ def main(argv=None):
     p.add_argument("--dt", type=float, default=5.0)
     p = sub.add_parser("torchplan")
     p.add_argument("files", nargs="*", help="result names (default: every results/constraints_oracle*.json)")
+    sub.add_parser("choices", help="saturation vs constraint rows, early vs late (results/constraints_choices.json)")
     sub.add_parser("figures")
-    p = sub.add_parser("doc")
-    p.add_argument("path")
+    p = sub.add_parser("doc", help="rewrite the generated blocks of docs/constraints.md from the result files")
+    p.add_argument("path", nargs="?")
     args = ap.parse_args(argv)
     setup()
     commands = dict(table=cmd_table, mc=cmd_mc, check=cmd_check, minimax=add_minimax, obstacles=cmd_obstacles,
-                    torchplan=cmd_torchplan, figures=lambda a: print(fig_rudder(), fig_obstacles()),
+                    torchplan=cmd_torchplan, choices=cmd_choices,
+                    figures=lambda a: print(fig_rudder(), fig_obstacles(), __import__("_constraints_planner").figure()),
                     doc=lambda a: fill_doc(a.path))
     commands[args.cmd](args)
 
