@@ -195,7 +195,7 @@ def test_float32_unicycle_converges_like_float64():
     integ = tp.Integrator(step_size=0.05)
     basis, x0, target, _ = reachable_unicycle_problem(8, 0, T=1.0, integrator=integ)
     lam0 = torch.tensor([0.1, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64)
-    kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4, step="fixed")
+    kw = dict(gains=(0.5,), integrator=integ, max_iter=100, tol=1e-4, step="fixed", discretisation_tol=float("inf"))
     r64 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, 1.0, **kw)
     r32 = tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target.float())], x0.float(), lam0.float(), 1.0, **kw)
     assert r64.converged.all() and r32.converged.all(), r32.status_labels()

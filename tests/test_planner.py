@@ -18,6 +18,7 @@ def uni_plan(basis, x0, target, lam0, **kw):
     kw.setdefault("gains", (0.3, 0.05))
     kw.setdefault("max_iter", 300)
     kw.setdefault("step", "fixed")  # the paper's rule unless a test asks for another
+    kw.setdefault("discretisation_tol", float("inf"))  # the discrete algorithm on a coarse grid (check: planner/test_check.py)
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
     return tp.plan(tp.Unicycle(), basis, tasks[: len(kw["gains"])], x0, lam0, UNI_T, integrator=UNI_INTEG, **kw)
 
@@ -298,7 +299,8 @@ def test_adaptive_column_scaling_moves_the_thrust_on_the_ship():
     P = sample_problems(SamplerConfig(), 2026, np.array([0, 5]))
     pr = ShipProblem(variant="son-nomoto", T=1500.0, x0=torch.tensor(P.x0), target=torch.tensor(P.target),
                      lam0=torch.tensor(P.lam0))
-    kw = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, backend="fused"), max_iter=150)
+    kw = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, backend="fused"), max_iter=150,
+              discretisation_tol=float("inf"))
     scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **kw)
     plain = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, column_scaling=False, **kw)
     assert scaled.status_labels() == ["converged"] * 2 and scaled.evaluations.max().item() <= 40
@@ -317,7 +319,8 @@ def _paper_variant_problems(ids):
                        lam0=torch.tensor(P.lam0))
 
 
-_SHIP_KW = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, compile=True), max_iter=500)
+_SHIP_KW = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, compile=True), max_iter=500,
+                discretisation_tol=float("inf"))  # the discrete algorithm at the Monte Carlo study's dt
 
 
 @pytest.mark.slow

@@ -19,7 +19,7 @@ def test_refinement_reaches_the_constrained_minimum_of_scipy():
     from scipy.optimize import minimize
 
     basis, x0, target, lam0 = uni_setup(4, seed=21)
-    kw = dict(gains=(0.3, 0.05), step="adaptive", column_scaling=False)
+    kw = dict(gains=(0.3, 0.05), step="adaptive", column_scaling=False)  # uni_plan: the discrete map, no half-step check
     plain = uni_plan(basis, x0, target, lam0, **kw)
     ref = uni_plan(basis, x0, target, lam0, refine=40, **kw)
     assert plain.converged.all() and ref.converged.all(), (plain.status_labels(), ref.status_labels())
@@ -85,7 +85,8 @@ def test_refinement_keeps_coefficients_the_energy_does_not_weigh():
     """sigma = diag(0, 1): the first control's coefficients have no energy; the refinement leaves them."""
     basis, x0, target, lam0 = uni_setup(3, seed=24)
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([0.0, 1.0])]
-    kw = dict(gains=(0.3, 0.05), step="adaptive", column_scaling=False, integrator=UNI_INTEG, max_iter=300)
+    kw = dict(gains=(0.3, 0.05), step="adaptive", column_scaling=False, integrator=UNI_INTEG, max_iter=300,
+              discretisation_tol=float("inf"))
     plain = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, UNI_T, **kw)
     ref = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, UNI_T, refine=40, **kw)
     assert plain.converged.all() and ref.converged.all()

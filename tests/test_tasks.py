@@ -223,7 +223,7 @@ def test_reused_energy_task_follows_the_basis_it_is_planned_with():
     x0 = torch.zeros(1, 3, dtype=torch.float64)
     target = torch.tensor([[1.0, 0.5, 0.3]], dtype=torch.float64)
     lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
-    kw = dict(gains=(0.3, 0.05), max_iter=300, integrator=integ)
+    kw = dict(gains=(0.3, 0.05), max_iter=300, integrator=integ, discretisation_tol=float("inf"))
 
     def energy(lam, omega):  # 1/2 lam^T Q lam from a Gram matrix built here
         Q = tp.FourierBasis(2, 1, omega=omega).gram([1.0, 1.0], T, dtype=torch.float64)

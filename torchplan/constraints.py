@@ -187,7 +187,7 @@ class ObstacleAvoidance(_Discs, Constraint):
                              f"{batch_size}; give (J, 2) shared discs or one row per sample")
 
     def residual(self, ctx):
-        dt = ctx.integrator.step_size if ctx.integrator.fixed_step else ctx.T / 500
+        dt = ctx.integrator.step_for(ctx.T) if ctx.integrator.fixed_step else ctx.T / 500
         t = time_grid(ctx.T, float(dt), dtype=ctx.lam.dtype, device=ctx.lam.device)
         w = trapezoid_weights(t)
         if self.jacobian == "differences":

@@ -37,6 +37,7 @@ PLANNER = dict(
     step=RECOMMENDED_STEP,
     extra_iterations=0,
     refine=0,
+    discretisation_tol=None,  # None: tol (the half-step check of torchplan.planner.check)
 )
 
 #: ``backend="auto"`` with ``compile=True``: the generated kernel, the compiled and the eager fused RK4, torchdiffeq

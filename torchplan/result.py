@@ -40,6 +40,7 @@ class Status(IntEnum):
     DIVERGED = 2  #: a value, a Jacobian or lam became non-finite
     SINGULAR = 3  #: the primary Gram matrix J J^T is numerically singular
     CONSTRAINT_VIOLATED = 4  #: ||e_1|| <= tol, but a hard constraint fails on its check grid
+    DISCRETISATION = 5  #: ||e_1|| <= tol on the integration grid, but the continuous system misses (half-step check)
 
     @property
     def label(self) -> str:
@@ -139,6 +140,11 @@ class PlanResult:
             elif s == Status.CONSTRAINT_VIOLATED:
                 out.append(f"constraint_violated: {e} met tol, but a hard constraint fails on its check grid {after}"
                            + self._violated_names(len(out)))
+            elif s == Status.DISCRETISATION:
+                out.append(f"discretisation: {e} met tol on the integration grid {after}, but the end point moves by "
+                           f"{self._discretisation_error(len(out))} when re-integrated at half the step (more than "
+                           f"discretisation_tol): the continuous system misses the target; use a smaller "
+                           f"Integrator(step_size=...)")
             else:
                 out.append(f"running: not finished {after}, {e}")
         return out
@@ -167,6 +173,10 @@ class PlanResult:
                 out[i] = f"; {', '.join(parts)}: the target may be out of reach within the bounds"
         return out
 
+    def _discretisation_error(self, i: int) -> str:
+        est = self.info.get("discretisation_error")
+        return f"~{float(est[i]):.2g}" if isinstance(est, torch.Tensor) else "more than the tolerance"
+
     def _violated_names(self, i: int) -> str:
         if self.constraint_violation is None or not self.constraint_names:
             return ""
@@ -175,7 +185,7 @@ class PlanResult:
         return f" ({', '.join(bad)})" if bad else ""
 
     #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
-    MERGED_INFO = {"stationarity": "replace", "refine_steps": "add"}
+    MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace"}
 
     def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
         """Continue the samples ``sel (B_s,)`` of this result by ``other`` (a solve of those samples that
@@ -275,7 +285,7 @@ class PlanResult:
             integrator = dataclasses.replace(integrator, backend="auto")
         if times is None:
             if integrator.fixed_step:
-                times = time_grid(T, float(integrator.step_size), dtype=self.lam.dtype, device=self.lam.device)
+                times = time_grid(T, integrator.step_for(T), dtype=self.lam.dtype, device=self.lam.device)
             else:
                 times = torch.linspace(0.0, T, 501, dtype=self.lam.dtype, device=self.lam.device)
         x0 = x0.to(dtype=self.lam.dtype, device=self.lam.device)
@@ -442,7 +452,7 @@ def _enc_settings(s) -> dict:
             v = dataclasses.asdict(v)
         elif isinstance(v, tuple):
             v = list(v)
-        out[k] = v
+        out[k] = _enc_value(v)  # e.g. discretisation_tol = inf
     return out
 
 
@@ -457,7 +467,7 @@ def _dec_settings(d: dict) -> dict:
             v = _dec(v)
         elif k == "gains" and isinstance(v, list):
             v = tuple(v)
-        out[k] = v
+        out[k] = _dec_value(v)
     return out
 
 

@@ -7,7 +7,7 @@ import pytest
 from torchplan.cli import main
 
 # a short ship problem: T = 300 s, RK4 at 5 s, a target reachable with moderate rudder
-QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02"]
+QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--discretisation-tol", "1e-2"]
 
 
 def run_json(capsys, *args, code=0):

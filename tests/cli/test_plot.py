@@ -14,7 +14,7 @@ from torchplan.cli import main  # noqa: E402
 from torchplan.result import PlanResult  # noqa: E402
 
 # a short ship problem (as in test_cli.py): T = 300 s, RK4 at 5 s; eager, so nothing compiles
-QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--no-compile"]
+QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--discretisation-tol", "1e-2", "--no-compile"]
 FIGURES = ["route.png", "states.png", "rudder.png", "convergence.png"]
 
 

@@ -4,7 +4,7 @@ import json
 
 from torchplan.cli import main
 
-QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--no-compile"]
+QUICK = ["--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--discretisation-tol", "1e-2", "--no-compile"]
 
 
 def test_refine_needs_the_adaptive_step(capsys):

@@ -38,7 +38,7 @@ def registered(monkeypatch):
 
 def _plan(basis, x0, target, lam0, **kw):
     return tp.plan(tp.Unicycle(), basis, [tp.EndpointTask(target)], x0, lam0, UNI_T, integrator=UNI_INTEG,
-                   max_iter=200, **kw)
+                   max_iter=200, discretisation_tol=float("inf"), **kw)
 
 
 def test_a_registered_rule_runs_in_the_planner_loop(registered):
@@ -63,7 +63,7 @@ def test_a_registered_rule_reaches_solve_config_and_the_command_line(registered,
 
     assert SolveConfig(step="half-newton").settings().rule == HalfNewton()
     argv = ["solve", "--T", "300", "--dt", "5", "--target", "991.5", "20", "0.02", "--no-compile", "--mode", "single",
-            "--step", "half-newton", "--json"]
+            "--step", "half-newton", "--discretisation-tol", "1e-2", "--json"]
     assert main(argv) == 0
     import json
 

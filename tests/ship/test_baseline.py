@@ -23,7 +23,7 @@ def test_endpoint_and_jacobian_match_torchdiffeq(short):
     lam = np.array([2.5e5, 0.02, 0.1, -0.05, 0.03])
     y, J = cp.endpoint_jacobian(pp.x0, lam)
     ep = endpoint_jacobian(pp.system, pp.basis, torch.tensor([pp.x0], dtype=f64), torch.tensor(lam[None], dtype=f64), pp.T,
-                           integrator=Integrator(backend="torchdiffeq"))
+                           integrator=Integrator(step_size=2.0, backend="torchdiffeq"))
     assert cp.steps == 51
     assert np.abs(y - ep.y[0].numpy()).max() / np.abs(y).max() < 1e-12
     assert np.abs(J - ep.J[0].numpy()).max() / np.abs(J).max() < 1e-10

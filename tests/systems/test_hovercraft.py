@@ -58,7 +58,8 @@ def test_converges_on_random_reachable_targets(output):
     integ = tp.Integrator(step_size=0.1)
     hc, x0, y = _reachable(4, T, basis, integ, seed=11, output=output)
     res = tp.plan(hc, basis, [tp.EndpointTask(y), tp.ControlEnergyTask([1.0, 1.0])], x0,
-                  torch.zeros(4, basis.d, dtype=F64), T, gains=(0.5, 0.02), integrator=integ, max_iter=100)
+                  torch.zeros(4, basis.d, dtype=F64), T, gains=(0.5, 0.02), integrator=integ, max_iter=100,
+                  discretisation_tol=float("inf"))
     assert (res.status == int(tp.Status.CONVERGED)).all(), res.status
     y_T = tp.endpoint_map(hc, basis, x0, res.lam, T, integrator=integ)
     assert (y_T - y).norm(dim=1).max() <= 1e-6

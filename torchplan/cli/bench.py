@@ -1,6 +1,7 @@
 """``torchplan bench``: throughput against the CasADi baseline (``docs/benchmarks.md``)."""
 from __future__ import annotations
 
+from . import defaults
 from .common import CLIError, add_output_arguments, check_output_file
 
 __all__ = ["add_parser", "cmd_bench"]
@@ -16,7 +17,7 @@ def add_parser(sub) -> None:
     p.add_argument("--sizes", type=int, nargs="+", metavar="B", help="batch sizes for W2")
     p.add_argument("--settings", nargs="+", metavar="NAME", help="subset of the benchmark settings (see docs/benchmarks.md)")
     p.add_argument("--iters", type=int, help="iterations per throughput measurement (default 3; quick 2)")
-    p.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
+    p.add_argument("--dt", type=float, default=defaults.PAPER["dt"], help="RK4 step [s]")
     p.add_argument("--no-baseline", action="store_true", help="skip the CasADi baseline")
     p.add_argument("--no-memory", action="store_true", help="skip the memory probes")
     p.add_argument("--no-converge", action="store_true", help="skip the W2 time-to-convergence runs")

@@ -201,7 +201,7 @@ _FLAGS = {"obstacles": "--obstacle", "harmonics": "--harmonics", "rudder_bound":
           "extra_iterations": "--extra-iterations", "dt": "--dt", "tol": "--tol", "gains": "--gains",
           "omega": "--omega", "variant": "--variant", "jacobian": "--jacobian", "modes": "--mode",
           "device": "--device", "out": "--out", "executor": "--executor", "n": "--n", "seed": "--seed",
-          "refine": "--refine"}
+          "refine": "--refine", "discretisation_tol": "--discretisation-tol"}
 
 
 def flag_message(exc: Exception) -> str:
@@ -252,7 +252,11 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                        help="with --step adaptive: up to N steps lowering the energy on the solution manifold after "
                             "the end point is met (priority mode; docs/step_rules.md)")
     g.add_argument("--tol", type=float, default=D["tol"], help="primary tolerance on ||e1|| [m]")
-    g.add_argument("--dt", type=float, default=2.0, help="RK4 step [s]")
+    g.add_argument("--discretisation-tol", type=float, default=None, metavar="TOL",
+                   help="every converged plan is re-integrated at half the RK4 step; a plan whose end point moves by "
+                        "more than this [m] ends 'discretisation' (the continuous ship would miss the target).  "
+                        "Default: --tol; inf: no check")
+    g.add_argument("--dt", type=float, default=defaults.PAPER["dt"], help="RK4 step [s] (the ship's time scale)")
     g.add_argument("--jacobian", choices=["variational", "autograd"], default=D["jacobian"],
                    help="end-point Jacobian: variational equations or reverse-mode autograd")
     g.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
@@ -329,7 +333,8 @@ def solve_config_from_args(args, *, modes=None):
                            extra_iterations=getattr(args, "extra_iterations", 0),
                            harmonics=getattr(args, "harmonics", None), rudder_bound=bound, thrust_range=thrust,
                            bound_method=getattr(args, "bound_method", "saturation"), obstacles=obstacles,
-                           clearance=getattr(args, "clearance", 5.0), refine=getattr(args, "refine", 0))
+                           clearance=getattr(args, "clearance", 5.0), refine=getattr(args, "refine", 0),
+                           discretisation_tol=getattr(args, "discretisation_tol", None))
     except ValueError as exc:
         raise CLIError(flag_message(exc)) from None
 

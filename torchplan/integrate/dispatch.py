@@ -73,6 +73,7 @@ def rollout(system, basis, x0: torch.Tensor, lam: torch.Tensor, T: float, *, int
     """
     if times is not None:
         times = torch.as_tensor(times, dtype=x0.dtype, device=x0.device).flatten()
+    integrator = integrator.resolved(T)  # a step that follows from the horizon made explicit for the backends
     request = RolloutRequest(system=system, basis=basis, x0=x0, lam=lam, T=float(T), integrator=integrator,
                              times=times, sensitivity=sensitivity)
     name = integrator.requested_backend

@@ -1,15 +1,18 @@
 """Integrator settings, the :class:`Trajectory` a rollout returns, and the fixed-step grid."""
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import torch
 
 from .backend import backend_names, get_backend
 
-__all__ = ["Integrator", "Trajectory", "time_grid", "output_grid", "FIXED_STEP_METHODS"]
+__all__ = ["Integrator", "Trajectory", "time_grid", "output_grid", "FIXED_STEP_METHODS", "DEFAULT_STEPS"]
 
 FIXED_STEP_METHODS = ("euler", "midpoint", "rk4", "explicit_adams", "implicit_adams", "heun2", "heun3")
+#: fixed steps on the horizon when ``Integrator.step_size`` is ``None``
+DEFAULT_STEPS = 1000
 
 
 @dataclass(frozen=True)
@@ -34,10 +37,16 @@ class Integrator:
     ``"compiled"``).
     ``unroll``: RK4 steps per compiled call.  Every
     :class:`Trajectory` records the backend that actually ran.
+
+    ``step_size=None`` (the default): the step follows from the horizon,
+    ``T / DEFAULT_STEPS`` (:meth:`step_for`; no system's time constant is a
+    generic default).  A problem that knows its time scale sets it (the ship:
+    2 s, :class:`~torchplan.ship.problem.ShipProblem`); the planner checks every
+    converged plan at half the step (``docs/reliability.md``).
     """
 
     method: str = "rk4"
-    step_size: float | None = 2.0
+    step_size: float | None = None
     rtol: float = 1e-9
     atol: float = 1e-9
     options: dict = field(default_factory=dict)
@@ -52,7 +61,7 @@ class Integrator:
         if not isinstance(self.unroll, int) or self.unroll < 1:
             raise ValueError(f"unroll: must be a positive integer, got {self.unroll!r}")
         if self.method in FIXED_STEP_METHODS:
-            if self.step_size is None or not (self.step_size > 0):
+            if self.step_size is not None and not (self.step_size > 0):
                 raise ValueError(f"step_size: must be positive for the fixed-step method {self.method!r}, got {self.step_size}")
         if not (self.rtol > 0 and self.atol > 0):
             raise ValueError(f"rtol/atol: must be positive, got rtol={self.rtol}, atol={self.atol}")
@@ -64,6 +73,20 @@ class Integrator:
     @property
     def fixed_step(self) -> bool:
         return self.method in FIXED_STEP_METHODS
+
+    def step_for(self, T: float) -> float:
+        """The fixed step on a horizon ``T``: ``step_size``, or ``T / DEFAULT_STEPS`` when it is ``None``."""
+        return float(self.step_size) if self.step_size is not None else float(T) / DEFAULT_STEPS
+
+    def resolved(self, T: float) -> "Integrator":
+        """These settings with the step on the horizon ``T`` made explicit (itself when nothing to resolve)."""
+        if not self.fixed_step or self.step_size is not None:
+            return self
+        return dataclasses.replace(self, step_size=self.step_for(T))
+
+    def halved(self) -> "Integrator":
+        """The same settings at half the (resolved) step: the planner's a-posteriori check."""
+        return dataclasses.replace(self, step_size=0.5 * float(self.step_size))
 
     @property
     def requested_backend(self) -> str:

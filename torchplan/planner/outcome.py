@@ -7,6 +7,7 @@ import torch
 
 from ..constraints import StackedPrimary
 from ..result import PlanHistory, PlanResult, Status
+from .check import discretisation_check
 from .loop import RUNNING, LoopState
 from .problem import Problem
 
@@ -60,6 +61,7 @@ def build_result(problem: Problem, loop: LoopState, t_start: float, info: dict |
             hist_values = [[v[:, :r] for v in hist_values[0]]] + list(hist_values[1:])
         tasks = [stacked.primary] + list(tasks[1:])
         status, violation, names = verify(problem, stacked.constraints, loop.lam, status)
+    status, estimate = discretisation_check(problem, loop.lam, loop.y_T, status)
     if history is not None:
         history = PlanHistory(error_norm=torch.stack(history["error"]),
                               task_values=[torch.stack(h) for h in hist_values],
@@ -69,7 +71,8 @@ def build_result(problem: Problem, loop: LoopState, t_start: float, info: dict |
                       task_values=values, task_names=[t.name for t in tasks], y_T=loop.y_T, x_T=loop.x_T,
                       wall_time=time.perf_counter() - t_start, history=history,
                       info=dict(T=problem.T, settings=settings, system=system, basis=basis,  # for trajectory/save
-                                x0=problem.x0, target=getattr(tasks[0], "target", None), **(info or {})),
+                                x0=problem.x0, target=getattr(tasks[0], "target", None),
+                                discretisation_error=estimate, **(info or {})),
                       backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
                       compiled=any(c for _, c, _ in ran),
                       fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None,

@@ -76,6 +76,11 @@ class PlannerSettings:
     hand over to it: the adaptive one).  The first-order stationarity
     measure of every sample is in ``result.info["stationarity"]``.
     refinement: the refinement's tuning (:class:`~torchplan.planner.refine.Refinement`).
+    discretisation_tol: every converged plan is re-integrated at half the
+    step (:mod:`~torchplan.planner.check`); the estimated end-point error of
+    the continuous system is ``result.info["discretisation_error"]``, and a
+    plan whose estimate exceeds this ends ``discretisation`` (``None``: the
+    same as ``tol``; ``inf``: no check).
     """
 
     gains: Sequence[float] | torch.Tensor = PLANNER["gains"]
@@ -93,6 +98,7 @@ class PlannerSettings:
     column_scaling: bool = True
     refine: int = PLANNER["refine"]
     refinement: Refinement = field(default_factory=Refinement)
+    discretisation_tol: float | None = PLANNER["discretisation_tol"]
 
     def __post_init__(self):
         if isinstance(self.step, dict):  # a rule object as saved by PlanResult.save
@@ -115,6 +121,8 @@ class PlannerSettings:
         if self.jacobian not in JACOBIAN_METHODS:
             raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
         check_positive("damping", self.damping, allow_zero=True)
+        if self.discretisation_tol is not None and self.discretisation_tol != float("inf"):
+            check_positive("discretisation_tol", self.discretisation_tol)
         if self.metric is not None:
             metric_inverse(self.metric)  # validates
 

@@ -180,6 +180,7 @@ def plan(
     if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
         raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
     x0, lam, T, gains, dtype, device, B = check_inputs(system, basis, tasks, x0, lam0, T, gains)
+    settings = dataclasses.replace(settings, integrator=settings.integrator.resolved(T))  # the step made explicit
     if settings.metric is not None and tuple(torch.as_tensor(settings.metric).shape) != (basis.d, basis.d):
         raise ValueError(f"metric: expected shape ({basis.d}, {basis.d}) for a basis with d = {basis.d}, "
                          f"got {tuple(torch.as_tensor(settings.metric).shape)}")

@@ -85,7 +85,7 @@ class SolveConfig:
     "priority")``.  gains: ``(gamma_1, gamma_2)`` (default: the paper's;
     single mode uses ``(gamma_1, 0)``).  omega: basis frequency [rad/s]
     (``None``: ``2 pi / T`` per problem).  max_iter, tol, jacobian,
-    extra_iterations, step, refine: :class:`~torchplan.planner.PlannerSettings`,
+    extra_iterations, step, refine, discretisation_tol: :class:`~torchplan.planner.PlannerSettings`,
     with its defaults (:data:`torchplan.defaults.PLANNER`; step: a name of
     :data:`torchplan.defaults.STEP_RULES`, ``"fixed"`` the paper's rule,
     ``"adaptive"`` the default; refine: manifold refinement steps, adaptive
@@ -102,7 +102,7 @@ class SolveConfig:
     gains: tuple | None = None
     omega: float | None = None
     max_iter: int = PLANNER["max_iter"]
-    dt: float = 2.0
+    dt: float = PAPER["dt"]
     tol: float = PLANNER["tol"]
     jacobian: str = PLANNER["jacobian"]
     extra_iterations: int = PLANNER["extra_iterations"]
@@ -119,6 +119,7 @@ class SolveConfig:
     obstacles: tuple = ShipProblem.obstacles
     clearance: float = ShipProblem.clearance
     refine: int = PLANNER["refine"]
+    discretisation_tol: float | None = PLANNER["discretisation_tol"]
 
     def __post_init__(self):
         object.__setattr__(self, "modes", tuple(self.modes))
@@ -158,6 +159,7 @@ class SolveConfig:
             raise ValueError(f"refine: expected a non-negative integer used with step='adaptive', got {self.refine!r} "
                              f"with step={self.step!r}")
         self.integrator()  # validates backend
+        self.settings()  # the planner's own checks (discretisation_tol, ...)
 
     def problem(self, **fields) -> ShipProblem:
         """A :class:`ShipProblem` with this configuration's variant, basis and constraints (``fields``: the rest)."""
@@ -175,7 +177,7 @@ class SolveConfig:
     def settings(self) -> PlannerSettings:
         return PlannerSettings(tol=self.tol, max_iter=self.max_iter, jacobian=self.jacobian,
                                integrator=self.integrator(), extra_iterations=self.extra_iterations, step=self.step,
-                               refine=self.refine)
+                               refine=self.refine, discretisation_tol=self.discretisation_tol)
 
     @property
     def torch_dtype(self) -> torch.dtype:
@@ -201,7 +203,8 @@ class SolveConfig:
 
 
 #: the fields added after the first format: :meth:`SolveConfig.to_dict` leaves them out at their defaults
-_OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_method", "obstacles", "clearance", "refine")
+_OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_method", "obstacles", "clearance", "refine",
+                       "discretisation_tol")
 
 #: columns of the results table, in order
 COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "status", "iterations",

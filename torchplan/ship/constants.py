@@ -19,6 +19,7 @@ PAPER = dict(
     gains=(0.08, 0.04),
     sigma=(0.0, 1.0),
     rudder_bound=0.175,
+    dt=2.0,  # the RK4 step [s] the paper case is solved on (yaw time constant ~12 s: docs/method.md)
 )
 
 #: the thrust range [N] of the constraint study (``docs/constraints.md``): ``torchplan solve --rudder-bound``

@@ -171,17 +171,18 @@ EXTRA_FIGURES = {"route_both": "route_both.png", "rudder_both": "rudder_both.png
 COLORS = {"single": "tab:blue", "priority": "tab:orange"}
 
 
-def trajectories(problem: ShipProblem, lam: torch.Tensor, *, integrator: Integrator = Integrator(),
+def trajectories(problem: ShipProblem, lam: torch.Tensor, *, integrator: Integrator | None = None,
                  points: int | None = None):
     """States and rudder of ``lam (B, d)`` for ``problem``.
 
     Returns ``(t (K,), x (B, K, n), t_u (K_u,), u (B, K_u, m))``; the state
     grid is the RK4 step grid (at most 1501 points), the control grid has
-    3001 points.
+    3001 points.  ``integrator``: default the problem's (the ship's 2 s RK4 step).
     """
     T = problem.T
+    integrator = integrator or problem.settings.integrator
     if points is None:
-        steps = round(T / integrator.step_size) if integrator.fixed_step else 750
+        steps = round(T / integrator.step_for(T)) if integrator.fixed_step else 750
         points = min(steps, 1500) + 1
     t = torch.linspace(0.0, T, points, dtype=lam.dtype)
     x0 = torch.tensor([problem.x0] * lam.shape[0], dtype=lam.dtype)
@@ -198,7 +199,7 @@ def _close(fig):
 
 
 def write_figures(out: str, *, problem: ShipProblem, lam: torch.Tensor, history: dict | None = None,
-                  integrator: Integrator = Integrator(), tol: float = 1e-6, names: dict | None = None,
+                  integrator: Integrator | None = None, tol: float = 1e-6, names: dict | None = None,
                   tag: str | None = None) -> list[str]:
     """Write the paper's Figs 1-6, the two comparison figures and (with
     ``history``, as :meth:`PaperRun.history_dict`) the convergence figure to

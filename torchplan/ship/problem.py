@@ -16,6 +16,7 @@ import torch
 
 from ..basis import ShipBasis
 from ..constraints import ControlBound, ObstacleAvoidance
+from ..integrate import Integrator
 from ..systems.bounded import BoundedInputs
 from ..metrics import ControlMetrics, control_metrics
 from ..planner import PlannerSettings, plan
@@ -79,7 +80,8 @@ class ShipProblem:
     sigma: tuple = PAPER["sigma"]
     omega: float | None = None
     harmonics: int | None = None
-    settings: PlannerSettings = field(default_factory=PlannerSettings)
+    settings: PlannerSettings = field(default_factory=lambda: PlannerSettings(
+        integrator=Integrator(step_size=PAPER["dt"])))  # the ship's time scale sets the step
     rudder_bound: float | None = None
     thrust_range: tuple | None = None
     bound_method: str = "saturation"
