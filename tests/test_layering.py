@@ -17,7 +17,7 @@ LAYERS = [
     ("torchplan.basis",),
     ("torchplan.integrate",),
     ("torchplan.jacobian",),
-    ("torchplan.linalg", "torchplan.result"),
+    ("torchplan.linalg", "torchplan.result", "torchplan.result_io"),
     ("torchplan.tasks",),
     ("torchplan.constraints",),
     ("torchplan.planner",),
