@@ -29,9 +29,14 @@ def solved(request):
 
 
 # The paper case pinned: (single, priority) iterations to ||e1|| <= 1e-6 and rudder energies
-# 1/2 int delta^2 dt [rad^2 s] at convergence (dt = 2 s).  The same numbers come out of two
-# implementations written outside this package (CasADi, NumPy); a change of the algorithm, the
-# basis, the model or the quadrature moves them.
+# 1/2 int delta^2 dt [rad^2 s] at convergence (dt = 2 s).  These are regression pins of this
+# package's own run, not numbers confirmed by an outside implementation: the CasADi baseline
+# (torchplan/ship/baseline.py) reports the same 269/269 for variant ``paper`` (docs/benchmarks.md),
+# but it lives in this package and is built on the same ``ContainerShip.rhs`` and basis, and no
+# second implementation has run ``son-nomoto``.  The model itself is checked independently below
+# (test_independent_scipy_integration_matches_the_rk4_end_point: tests/ship_reference.py codes the
+# equations of docs/method.md again in NumPy).  A change of the algorithm, the basis, the model or
+# the quadrature moves the pins.
 PINNED = {
     "paper": dict(iterations=[269, 269], energy=[102.6609, 102.6346]),
     "son-nomoto": dict(iterations=[268, 298], energy=[2.1872, 1.8189]),
@@ -57,9 +62,21 @@ def test_energies_are_pinned_and_thrust_stays_at_300_kN(solved):
     assert (met.thrust - 3e5).abs().max().item() < 1e-3, met.thrust
 
 
-def test_independent_scipy_integration_reaches_target(solved):
+def test_independent_scipy_integration_matches_the_rk4_end_point(solved):
+    """The converged plans rolled out by an independent model: NumPy right-hand side written from
+    docs/method.md (tests/ship_reference.py, shares no code with torchplan) and scipy's DOP853 at
+    rtol 1e-11.  torchplan's RK4 end point (dt = 2 s) must agree to its discretisation error: the
+    observed gap is 1.5e-7 .. 7e-7 m in position; 2e-6 m is allowed (1e-8 rad in heading, 1e-8 m/s and
+    rad/s in the velocities).  Seen failing: one part in 1e6 on the reference's N_delta moves the end
+    point by 4e-3 .. 8e-3 m, and RK4 at dt = 10 s is off by 3.5e-5 .. 3e-4 m."""
     variant, prob, res = solved
     target = np.array(PAPER["target"])
+    rk4 = tp.rollout(prob.system, prob.basis, torch.tensor([prob.x0] * 2, dtype=torch.float64), res.lam, prob.T,
+                     integrator=tp.Integrator(compile=True)).x_T.numpy()
     for k in range(2):
         end = integrate(PAPER["x0"], res.lam[k].numpy(), prob.T, 2 * math.pi / prob.T, variant)
-        assert np.linalg.norm(end[:3] - target) < 1e-4
+        gap = np.abs(rk4[k] - end)
+        assert gap[:2].max() < 2e-6, (variant, k, gap)
+        assert gap[2] < 1e-8 and gap[3:].max() < 1e-8, (variant, k, gap)
+        # and the independent end point is on the target (||e1|| <= 1e-6 plus the RK4 gap)
+        assert np.linalg.norm(end[:3] - target) < 3e-6
