@@ -353,6 +353,69 @@ def test_adaptive_falls_back_to_the_euclidean_step(monkeypatch):
     assert not scaled.converged.any(), scaled.status_labels()
 
 
+def _searches(pr, res, k, integrator):
+    """Sample k's accepted iterates, split into its searches: ``[(merit ||R e1||, ||e1||), ...]``, one per search.
+
+    Rebuilt here from ``history.lam`` (rows repeat on rejected trials; a fallback restart returns to lam0): the end
+    point and Jacobian at each accepted lam, and the merit's row weights as the rule computes them at the
+    search's lam0: R = 1 / (row norms of J1 M), M = diag(1 / ||J1[:, j]||) (column-scaled search) or I (the
+    Euclidean restart).
+    """
+    H = res.history.lam[:, k]
+    H = H[~torch.isnan(H[:, 0])]
+    seq = [H[0]]
+    for lam in H[1:]:
+        if not torch.equal(lam, seq[-1]):
+            seq.append(lam)
+    L = torch.stack(seq)
+    ep = tp.endpoint_jacobian(pr.system, pr.basis, pr.x0[k:k + 1].expand(len(L), -1), L, pr.T, integrator=integrator)
+    e = ep.y - pr.target[k]
+    J0 = ep.J[0]
+    starts = [i for i in range(len(L)) if torch.equal(L[i], L[0])]  # 0, and the restart if there was one
+    assert len(starts) <= 2, starts
+    out = []
+    for j, i0 in enumerate(starts):
+        i1 = starts[j + 1] if j + 1 < len(starts) else len(L)
+        M = torch.diag(1.0 / J0.norm(dim=0)) if j == 0 else torch.eye(J0.shape[1], dtype=J0.dtype)
+        R = 1.0 / (J0 @ M).norm(dim=1)
+        out.append(((R * e[i0:i1]).norm(dim=1), e[i0:i1].norm(dim=1)))
+    return out
+
+
+@pytest.mark.slow
+def test_adaptive_merit_never_grows_within_a_search_but_the_plain_error_may():
+    """What the adaptive rule's acceptance test keeps: along the accepted iterates of one search the row-weighted
+    merit ||R e1|| (R fixed at the search's lam0) does not increase.  The Euclidean ||e1|| is not that merit and
+    does grow on some steps (problems 7 and 9, variant paper, single: by up to 4.6 %), and a fallback restart
+    returns to lam0, so ||e1|| over the whole run is not monotone either.  Monte Carlo problems 0-11 (seed 2026),
+    both variants and modes, dt = 5 s; the merit is rebuilt from the history of lam (helper above)."""
+    import numpy as np
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    P = sample_problems(SamplerConfig(), 2026, np.arange(12))
+    integ = _SHIP_KW["integrator"]
+    grew, restarts = 0, 0
+    for variant in ("paper", "son-nomoto"):
+        pr = ShipProblem(variant=variant, T=1500.0, x0=torch.tensor(P.x0), target=torch.tensor(P.target),
+                         lam0=torch.tensor(P.lam0))
+        for mode, gains in (("single", (0.08,)), ("priority", (0.08, 0.04))):
+            res = tp.plan(pr.system, pr.basis, pr.tasks(mode), pr.x0, pr.lam0, pr.T, **{**_SHIP_KW, "gains": gains},
+                          history_lam=True)
+            assert res.converged.all(), (variant, mode, res.status_labels())
+            for k in range(12):
+                searches = _searches(pr, res, k, integ)
+                restarts += len(searches) - 1
+                for merit, plain in searches:
+                    assert len(merit) >= 2
+                    # non-increasing, to rounding (the merit is recomputed here from a fresh end point)
+                    assert (merit[1:] <= merit[:-1] * (1 + 1e-12)).all(), (variant, mode, k, merit.tolist())
+                    grew += int((plain[1:] > plain[:-1]).sum())
+    assert grew >= 2  # the plain error is not what the rule keeps monotone
+    assert restarts >= 4  # and some samples did restart from lam0 (the Euclidean fallback)
+
+
 def test_adaptive_first_step_with_a_metric_is_the_weighted_newton_step():
     """With metric W the primary step is W^-1 J^T (J W^-1 J^T)^-1 e1 (the W-minimum-norm Newton step), whatever
     its length: the first accepted update is parallel to it (reference computed here from the Jacobian at lam0)."""
