@@ -3,6 +3,8 @@ import math
 
 import pytest
 import torch
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
 
 import torchplan as tp
 from torchplan.constraints import ControlBound, ObstacleAvoidance, stack_constraints
@@ -169,6 +171,72 @@ def test_never_converged_on_a_plan_that_violates_a_hard_constraint():
     assert (res.status == Status.CONSTRAINT_VIOLATED).any() and (res.status == Status.CONVERGED).any(), \
         "the case must exercise both verdicts"
     assert "constraint_violated" in " ".join(res.message) and "bound[omega] by" in " ".join(res.message)
+
+
+def _fourier_omega_numpy(basis, lam, t):
+    """The unicycle's second control (omega) of a :class:`~torchplan.FourierBasis` plan, written out in NumPy
+    from the documented coefficient order ``(c, s_1, c_1, ..., s_k, c_k)`` (not through the basis code)."""
+    import numpy as np
+
+    lam = np.asarray(lam, float)
+    off = 1 + 2 * basis.harmonics[0]  # the first control's coefficients come first
+    c = lam[:, off:]
+    w = basis.omega
+    u = c[:, :1] + 0.0 * t[None, :]
+    for j in range(1, basis.harmonics[1] + 1):
+        u = u + c[:, 2 * j - 1:2 * j] * np.sin(j * w * t)[None, :] + c[:, 2 * j:2 * j + 1] * np.cos(j * w * t)[None, :]
+    # |u''| <= sum_j (|s_j| + |c_j|) (j w)^2: bounds how far u can rise between two grid points
+    curv = sum((np.abs(c[:, 2 * j - 1]) + np.abs(c[:, 2 * j])) * (j * w) ** 2 for j in range(1, basis.harmonics[1] + 1))
+    return u, curv
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(bound=st.floats(min_value=0.15, max_value=0.8), samples=st.integers(min_value=2, max_value=40),
+       margin=st.sampled_from([0.0, 1e-4, 0.02]), seed=st.integers(min_value=0, max_value=2**16),
+       spread=st.floats(min_value=0.05, max_value=1.0), step=st.sampled_from(["adaptive", "fixed"]))
+def test_constraint_verdicts_agree_with_an_independent_fine_grid(bound, samples, margin, seed, spread, step):
+    """Property: for random bounds |omega| <= b, planning grids (2..40 points, too coarse to hold the bound between
+    them), margins, targets and step rules on the unicycle, the verdicts agree with an independent evaluation of
+    the returned controls in NumPy on a 1e-4 s grid (every check-grid point included):
+
+    * a sample whose plan exceeds the bound there by more than the tolerance (1e-9) plus what a smooth control
+      can rise between two check points (h^2/8 max|u''|, h = 1e-3 s) ends ``constraint_violated``, never
+      ``converged``;
+    * a ``converged`` sample respects the bound there to that tolerance, and meets the end point to 1e-6;
+    * a ``constraint_violated`` sample met the end point, and its reported violation is the independent one on
+      the check grid to 1e-9."""
+    import numpy as np
+
+    system, basis = tp.Unicycle(), uni_basis()
+    B = 4
+    lam0 = uni_lam0(basis, B)
+    g = torch.Generator().manual_seed(seed)
+    targets = torch.tensor([4.0, 0.0, 0.0], dtype=torch.float64) + spread * torch.randn(B, 3, generator=g,
+                                                                                         dtype=torch.float64)
+    h, tol = 0.001, 1e-9
+    con = ControlBound("omega", -bound, bound, margin=margin, samples=samples, check_spacing=h, tolerance=tol)
+    res = tp.plan(system, basis, [tp.EndpointTask(targets)], torch.zeros(B, 3, dtype=torch.float64), lam0, T,
+                  integrator=INTEG, step=step, gains=(1.0,) if step == "adaptive" else (0.3,), max_iter=200,
+                  constraints=[con], column_scaling=False)
+    fine = np.linspace(0.0, T, 40001)
+    u, curv = _fourier_omega_numpy(basis, res.lam.numpy(), fine)
+    excess_fine = np.abs(u).max(axis=1) - bound
+    slack = h * h / 8 * curv
+    u_check, _ = _fourier_omega_numpy(basis, res.lam.numpy(), fine[::10])  # the check grid 0, h, ..., T
+    excess_check = np.abs(u_check).max(axis=1) - bound
+    labels = res.status_labels()
+    met = (res.error_norm <= 1e-6).numpy()
+    for b in range(B):
+        event(labels[b])
+        if met[b]:
+            assert labels[b] in ("converged", "constraint_violated"), (b, labels[b])
+            if excess_fine[b] > tol + slack[b]:
+                assert labels[b] == "constraint_violated", (b, excess_fine[b], res.message[b])
+        if labels[b] == "converged":
+            assert met[b] and excess_fine[b] <= tol + slack[b], (b, excess_fine[b], slack[b])
+        if labels[b] == "constraint_violated":
+            assert met[b] and excess_check[b] > tol
+            assert abs(res.constraint_violation[b, 0].item() - excess_check[b]) <= 1e-9, b
 
 
 def test_constraints_input_errors():
