@@ -167,12 +167,27 @@ def test_valid_problem_files_parse_to_what_they_say(tmp_path_factory, lines):
         assert p == dict(defaults, **{k: (float(v) if k == "T" else [float(a) for a in v]) for k, v in line.items()})
 
 
-@pytest.mark.parametrize("T", [30.0])
-def test_unreachable_target_ends_in_bounded_time(T):
-    """T far too short for the distance: the sample ends max_iter or diverged, never hangs."""
-    prob = tp.paper_problem(T=T, target=[[5000.0, 5000.0, 0.0], [60.0, 0.5, 0.0]])
-    res = prob.solve("single", max_iter=25, integrator=tp.Integrator(step_size=5.0), gains=(0.5,))
+@pytest.mark.parametrize("gain", [0.5, 0.01])
+def test_unreachable_target_ends_in_bounded_time(gain):
+    """T = 30 s, far too short for the distance (5000, 5000) m: the sample ends max_iter or diverged, never hangs,
+    and its counters say where it stopped.  A max_iter sample used exactly the 25 updates (26 evaluations, the
+    fixed rule) and still misses by more than 1 m; a diverged one stopped earlier, and the lam it returns is the
+    one whose end point is non-finite (checked here by a fresh rollout).  Gain 0.5: both samples diverge after
+    one update; gain 0.01: the near target (60, 0.5) m ends max_iter."""
+    prob = tp.paper_problem(T=30.0, target=[[5000.0, 5000.0, 0.0], [60.0, 0.5, 0.0]])
+    integ = tp.Integrator(step_size=5.0)
+    res = prob.solve("single", max_iter=25, integrator=integ, gains=(gain,))
     labels = res.status_labels()
     assert labels[0] in ("max_iter", "diverged")
     assert res.error_norm[0] > 1.0 or labels[0] == "diverged"
-    assert int(res.iterations.max()) <= 25
+    x0 = torch.as_tensor(prob.x0, dtype=torch.float64).expand(2, -1)
+    y = tp.endpoint_map(prob.system, prob.basis, x0, res.lam, prob.T, integrator=integ)
+    for k, label in enumerate(labels):
+        assert label in ("max_iter", "diverged"), labels
+        if label == "max_iter":
+            assert int(res.iterations[k]) == 25 and int(res.evaluations[k]) == 26
+            assert torch.isfinite(y[k]).all() and res.error_norm[k] > 1.0
+        else:
+            assert int(res.iterations[k]) < 25 and int(res.evaluations[k]) == int(res.iterations[k]) + 1
+            assert not torch.isfinite(y[k]).all() and torch.isnan(res.error_norm[k])
+    assert ("max_iter" in labels) == (gain == 0.01)
