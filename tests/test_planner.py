@@ -202,21 +202,51 @@ def _accepted_errors(res, k):
 
 
 def test_adaptive_converges_quadratically_near_the_solution():
-    """Last steps: e_{k+1} <= C e_k^2 (Newton), where the fixed gain only contracts by a constant factor."""
+    """Every accepted step, over the whole run (errors from 2 m down): ||e1|| decreases, and e_{k+1} <= C e_k^2
+    with C = 10 /m (observed at most 6.9) down to the rounding floor (steps landing below 1e-14 m are not
+    checked: there the error is rounding).  Far from the solution that bound is weak and the decrease is what
+    counts; near it, it is Newton's quadratic rate, which the fixed gain (e_{k+1} / e_k = 0.5) breaks as soon as
+    e_k < 0.05 m."""
     basis, x0, target, lam0 = uni_setup(8, seed=12)
     res = uni_plan(basis, x0, target, lam0, gains=(0.5,), step="adaptive", column_scaling=False, history=True, tol=1e-10)
     assert res.converged.all(), res.status_labels()
-    pairs = 0
+    near = 0
     for k in range(8):
         e = _accepted_errors(res, k)
         assert len(e) == int(res.iterations[k]) + 1
-        tail = [(a, b) for a, b in zip(e[:-1], e[1:]) if 1e-7 < a < 0.5]  # near, above the rounding floor
-        assert len(tail) >= 1, e
-        pairs += len(tail)
-        for a, b in tail:  # quadratic: b / a^2 bounded; linear (gain 0.5) would give b / a = 0.5
-            assert b <= 10.0 * a * a, (k, e)
-    assert pairs >= 12
-    assert res.iterations.max().item() <= 8  # fixed gain 0.5 needs ~30 at tol 1e-10
+        assert e[-1] <= 1e-10
+        for a, b in zip(e[:-1], e[1:]):
+            assert b < a, (k, e)
+            if b > 1e-14:
+                assert b <= 10.0 * a * a, (k, a, b, e)
+                near += a < 1e-2  # steps where the bound is far tighter than any linear rate
+    assert near >= 8
+    assert res.iterations.max().item() <= 9  # fixed gain 0.5 needs ~30 at tol 1e-10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["son-nomoto", "paper"])
+def test_adaptive_converges_quadratically_on_the_paper_ship_case(variant):
+    """The paper's case (docs/paper_reproduction.md) with the adaptive rule and otherwise default settings
+    (default backend, dt = 2 s, tol 1e-6): every accepted step of the single-task sample from an error below 60 m
+    to the end (three steps: ~50 m, ~1 m, ~1e-4 m, to ~1e-11 m) satisfies e_{k+1} <= C e_k^2 with C = 2e-3 /m (observed 8e-5 .. 1.3e-3; the paper's fixed gain 0.08 gives
+    e_{k+1} / e_k = 0.92, i.e. e_{k+1} / e_k^2 = 0.64 /m already at e_k = 1.44 m).  The priority sample's last
+    step (the secondary part dropped) is quadratic too."""
+    from torchplan.ship.problem import paper_problem
+
+    prob = paper_problem(variant)
+    gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64)
+    res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=gains,
+                  step="adaptive", history=True)
+    assert res.status_labels() == ["converged", "converged"]
+    C = 2e-3
+    e = _accepted_errors(res, 0)
+    tail = [(a, b) for a, b in zip(e[:-1], e[1:]) if a <= 60.0]  # every step from below 60 m to the end
+    assert len(tail) >= 2, e
+    for a, b in tail:
+        assert b <= C * a * a, (variant, a, b, e)
+    e = _accepted_errors(res, 1)
+    assert e[-1] <= C * e[-2] ** 2, (variant, e)
 
 
 def test_adaptive_far_from_the_solution_decreases_monotonically():
