@@ -1,4 +1,4 @@
-"""Fault injection: poisoned samples end `diverged`, all others are bit-identical to a clean run."""
+"""Fault injection: poisoned samples end `diverged`, all others end as in a clean run (torchdiffeq: bit-identical; default kernel backend, adaptive rule: lam to 1e-12)."""
 import math
 
 import pytest
@@ -53,3 +53,45 @@ def test_ship_fault_isolated():
     keep = [0, 2, 3]
     assert torch.equal(faulty.lam[keep], clean.lam[keep])
     assert torch.equal(faulty.status[keep], clean.status[keep])
+
+
+def _kernel_available():
+    import shutil
+
+    from torchplan.integrate.kernel.build import compiler
+
+    try:
+        return shutil.which(compiler()) is not None
+    except Exception:  # no compiler configured
+        return False
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not _kernel_available(), reason="no C++ compiler: the default backend would be torchdiffeq")
+@pytest.mark.parametrize("value", [float("nan"), float("inf")])
+def test_ship_faults_isolated_on_the_default_backend_with_the_adaptive_rule(value):
+    """The default backend (``Integrator(compile=True)``: the generated C++ kernel) and ``step="adaptive"``: the
+    poisoned samples (NaN or inf in y and J from iteration 2 on, OutputFaultInjection keeps the kernel) end
+    ``diverged``; every other sample ends as in a clean run, with the same status, counters, and lam to 1e-12
+    relative (observed: bit-identical; the tolerance allows the kernel's vector and remainder lanes to round
+    differently when the batch shrinks)."""
+    from torchplan.testing.faults import OutputFaultInjection
+
+    B = 6
+    prob = paper_problem("son-nomoto", T=600.0, target=[[1150.0 + 15 * k, 60.0 - 20 * k, 0.05 * (k - 2)] for k in range(B)],
+                         x0=[[0, 0, 0, 2.0, 0, 0]] * B, lam0=[[3e5, 0.0, 0.01 * k, 0, 0] for k in range(B)])
+    kw = dict(gains=(0.08, 0.04), step="adaptive", max_iter=100, integrator=tp.Integrator(compile=True))
+    tasks = prob.tasks("priority")
+    clean = tp.plan(prob.system, prob.basis, tasks, prob.x0, prob.lam0, prob.T, **kw)
+    fs = OutputFaultInjection(prob.system, samples=[1, 4], after_iteration=2, value=value)
+    faulty = tp.plan(fs, prob.basis, tasks, prob.x0, prob.lam0, prob.T, callback=fs.callback, **kw)
+    assert clean.backend == faulty.backend == "kernel", (clean.backend, faulty.backend, faulty.fallback)
+    labels = faulty.status_labels()
+    assert labels[1] == labels[4] == "diverged", labels
+    assert fs.injected >= 2
+    keep = [0, 2, 3, 5]
+    assert [labels[k] for k in keep] == [clean.status_labels()[k] for k in keep] == ["converged"] * 4
+    assert torch.equal(faulty.iterations[keep], clean.iterations[keep])
+    assert torch.equal(faulty.evaluations[keep], clean.evaluations[keep])
+    scale = clean.lam[keep].abs().amax(dim=0)
+    assert ((faulty.lam[keep] - clean.lam[keep]).abs() / scale).max().item() <= 1e-12
