@@ -161,7 +161,7 @@ class ControlEnergyTask(Task):
 class FunctionTask(Task):
     """A task from any differentiable ``fn(lam, trajectory) -> (B, s)``.
 
-    ``trajectory`` is a :class:`~torchplan.rollout.Trajectory` on the grid
+    ``trajectory`` is a :class:`~torchplan.integrate.Trajectory` on the grid
     ``times`` (``x`` of shape ``(B, K, n)``), integrated differentiably; the
     Jacobian comes from reverse-mode autograd with the batch-sum trick
     (``s`` backward passes).  The error is ``value - target`` (``target``

@@ -29,7 +29,7 @@ Workloads (docs/benchmarks.md):
   then cached).
 * **load**: ``uptime`` and the load average at every section (the machine
   may be shared).
-* **baseline**: :class:`~torchplan.baseline.CasadiShipPlanner` (compiled
+* **baseline**: :class:`~torchplan.ship.baseline.CasadiShipPlanner` (compiled
   CasADi, per problem, plain loop), measured in the same process run;
   every torchplan figure is also given as a ratio to it.
 
@@ -73,7 +73,7 @@ def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float
     Target position = paper target + ``rho (cos a, sin a)`` with ``rho`` uniform
     in ``[r_min, r_max]`` m and ``a`` uniform; target heading = paper heading
     + uniform ``[-heading, heading]`` rad.  ``x0``, ``lam0`` and ``T`` are the
-    paper's.  Returns a :class:`~torchplan.problems.ShipProblem` (float64, CPU).
+    paper's.  Returns a :class:`~torchplan.ship.problem.ShipProblem` (float64, CPU).
     """
     import numpy as np
     import torch

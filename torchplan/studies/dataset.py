@@ -12,7 +12,7 @@ Folders written before the index was renamed (``DIR/meta.json``) are still read.
   function of ``(config, k)`` (``batch_wall_time`` aside), see
   :mod:`torchplan.studies.sampling`.
 - Each shard carries, in its Parquet key-value metadata (key
-  ``torchplan.dataset``), its index ``k`` and the sha256 of its config
+  ``b"torchplan.dataset"``), its index ``k`` and the sha256 of its config
   (:func:`config_hash`: sampler, solver, seed, ``n``, shard size, format
   version), so a shard of another dataset is recognised even without the index.
 - Each shard is written to a temporary file (``.shard-0000k.parquet.*.tmp``) and renamed atomically;

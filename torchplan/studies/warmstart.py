@@ -5,7 +5,7 @@ error by roughly ``(1 - gamma)`` per iteration near the solution, so the
 iteration count grows like ``log(||e(lam0)|| / tol) / gamma``: a guess closer
 to the solution saves iterations in proportion to the log of the error it
 removes.  :class:`WarmStartMLP` regresses the solutions ``lam*`` of a dataset
-(:mod:`torchplan.dataset`, converged rows of one mode) on the problem data.
+(:mod:`torchplan.studies.dataset`, converged rows of one mode) on the problem data.
 
 Features ``(10,)``: ``x0 (6)``, ``target (3)`` (heading unwrapped, as the
 task compares it), ``T``; inputs and outputs are standardised with the

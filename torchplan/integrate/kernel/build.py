@@ -16,7 +16,7 @@ concurrent processes never load a half-written file.  A second build of the
 same source loads the cached file without calling the compiler.
 
 A missing compiler or a failing compile raises
-:class:`~torchplan.integrate.registry.BackendUnavailable` naming the tool and
+:class:`~torchplan.integrate.backend.BackendUnavailable` naming the tool and
 the first error line.
 """
 from __future__ import annotations
