@@ -32,6 +32,127 @@ def test_saturation_closed_form_range_and_slope():
     assert saturate(1e9, 1e5, 1.5e6, MATH) > 1.5e6 - 1.0
 
 
+def _sat_unguarded(v, lo, hi, ops):
+    """The saturation as first written, c + h z / sqrt(1 + z^2): overflows (z*z = inf) for |z| > 1.3e154."""
+    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    z = (v - c) / h
+    return c + h * z / ops.sqrt(1.0 + z * z)
+
+
+class _Unguarded(BoundedInputs):
+    def symbolic_key(self):
+        return ("unguarded",) + super().symbolic_key()
+
+    def rhs(self, x, u, ops):
+        sat = tuple(_sat_unguarded(uk, *self.bounds[k], ops) if k in self.bounds else uk for k, uk in enumerate(u))
+        return self.system.rhs(x, sat, ops)
+
+
+BOXES = [(-0.06, 0.06), (1e5, 1.5e6), (299999.0, 300001.0)]
+
+
+def _ulps(a, b):
+    d = (a - b).abs()
+    spacing = torch.nextafter(b.abs(), torch.tensor(math.inf, dtype=b.dtype)) - b.abs()
+    return (d / spacing).max().item()
+
+
+@pytest.mark.parametrize("lo,hi", BOXES)
+def test_saturation_gives_the_bound_for_huge_and_infinite_inputs(lo, hi):
+    """z = (v - c) / h = +-1e200 and +-inf: the bound itself, on torch tensors (with a finite zero slope) and
+    on floats, where the unguarded form returned the box centre (z*z = inf) or NaN."""
+    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    for z, want in ((1e200, hi), (-1e200, lo), (math.inf, hi), (-math.inf, lo), (1e300, hi)):
+        v = torch.tensor([c + h * z], dtype=torch.float64, requires_grad=True)
+        u = saturate(v, lo, hi, TORCH)
+        (g,) = torch.autograd.grad(u.sum(), v)
+        assert u.item() == want and g.item() == 0.0, (z, u.item(), g.item())
+        assert saturate(c + h * z, lo, hi, MATH) == want
+    assert _sat_unguarded(torch.tensor(c + h * 1e200, dtype=torch.float64), lo, hi, TORCH).item() == c  # the old bug
+    assert math.isnan(saturate(torch.tensor(math.nan, dtype=torch.float64), lo, hi, TORCH).item())
+    # float32 tensors are guarded with their own constant (z*z overflows float32 above 1.8e19)
+    v32 = torch.tensor([c + h * 1e30, c - h * 1e30], dtype=torch.float32)
+    assert saturate(v32, lo, hi, TORCH).tolist() == torch.tensor([hi, lo], dtype=torch.float32).tolist()
+
+
+@pytest.mark.parametrize("lo,hi", BOXES)
+def test_saturation_guard_leaves_ordinary_values_and_slopes_unchanged(lo, hi):
+    """On |z| from 1e-300 to 1e137 (and a linear grid on [-20, 20]) the guarded saturation equals the unguarded
+    one bit for bit, value and autograd slope (torch), and as a float (MATH)."""
+    c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    mag = torch.logspace(-300, 137, 3000, dtype=torch.float64)
+    z = torch.cat([-mag, torch.zeros(1, dtype=torch.float64), mag, torch.linspace(-20, 20, 4001, dtype=torch.float64)])
+    v = (c + h * z).requires_grad_(True)
+    new, ref = saturate(v, lo, hi, TORCH), _sat_unguarded(v, lo, hi, TORCH)
+    (g_new,) = torch.autograd.grad(new.sum(), v)
+    (g_ref,) = torch.autograd.grad(ref.sum(), v)
+    assert torch.equal(new, ref) and torch.equal(g_new, g_ref)
+    assert all(saturate(x, lo, hi, MATH) == _sat_unguarded(x, lo, hi, MATH) for x in v.detach()[::37].tolist())
+    # lo <= u <= hi up to the last rounding, not strictly: far out the rounded value is the bound itself, and the
+    # rounding of c + h z / sqrt(1 + z^2) can land one spacing of max(|lo|, |hi|) outside (-0.06 - 6.9e-18)
+    ulp = math.ulp(max(abs(lo), abs(hi)))
+    assert bool((new >= lo - ulp).all() and (new <= hi + ulp).all()) and bool((new == hi).any())
+
+
+def test_generated_linearization_with_the_guard():
+    """The symbolic trace (sympy, the generated torch code; the C++ kernel starts from the same trace) carries the
+    guard (the opaque ``satguard`` of the sympy namespace): on ordinary inputs F and A are within two ulps of each
+    component's scale of the unguarded trace's, and G = dF/dv within 1e-13 of the closed form
+    G_ship diag((1 + z^2)^(-3/2)) (observed 1.0e-14; the unguarded trace: 4.6e-14); at |z| = 1e200, where the
+    unguarded trace gave the box centre, F is the ship's F at the bounds and G is finite."""
+    ship = tp.ContainerShip("son-nomoto")
+    new, ref = BoundedInputs(ship, BOUNDS), _Unguarded(ship, BOUNDS)
+    z = torch.linspace(-10, 10, 2001, dtype=torch.float64)
+    x = torch.tensor([[10.0, -5.0, 0.3, 2.5, 0.1, -0.01]], dtype=torch.float64).repeat(len(z), 1)
+    c, h = 0.5 * (1e5 + 1.5e6), 0.5 * (1.5e6 - 1e5)
+    v = torch.stack([c + h * z.flip(0), 0.06 * z], dim=1)
+    F, A, G = new.linearize(x, v)
+    F0, A0, _ = ref.linearize(x, v)
+    # sympy folds the constants differently around the guard: components near zero differ by a few hundred of
+    # their own ulps, and no entry by more than two ulps of its component's scale (max over the grid; observed 2),
+    # the rounding level of both (either trace and the eager dynamics: 2.6e-16 of the scale from a 40-digit
+    # reference)
+    for new_, old_ in ((F, F0), (A, A0)):
+        scale = old_.abs().amax(dim=0)
+        room = torch.nextafter(scale, torch.tensor(math.inf, dtype=scale.dtype)) - scale
+        assert bool(((new_ - old_).abs() <= 2 * room).all())
+    _, _, Gs = ship.linearize(x, new.applied_controls(v))
+    exact = Gs * torch.stack([(1 + z.flip(0) ** 2) ** -1.5, (1 + z ** 2) ** -1.5], dim=1)[:, None, :]
+    nz = exact != 0
+    assert ((G - exact).abs()[nz] / exact.abs()[nz]).max().item() <= 1e-13
+    far = torch.tensor([[c + h * 1e200, 0.06 * 1e200], [c - h * 1e200, -0.06 * 1e200]], dtype=torch.float64)
+    Ff, _, Gf = new.linearize(x[:2], far)
+    at_bounds = torch.tensor([[1.5e6, 0.06], [1e5, -0.06]], dtype=torch.float64)
+    torch.testing.assert_close(Ff, ship.dynamics(x[:2], at_bounds), rtol=1e-15, atol=1e-17)
+    assert bool(torch.isfinite(Gf).all())
+
+
+def test_kernel_rollout_at_a_huge_virtual_thrust_applies_the_bound():
+    """The generated C++ kernel (skipped without a compiler) with the thrust coefficient at 1e200 (z ~ 1e194):
+    the ship is driven at the box's upper thrust, as a rollout at that thrust with only the rudder saturated
+    (torchdiffeq) shows to 1e-12 relative; the unguarded trace would drive it at the box centre."""
+    import shutil
+
+    from torchplan.integrate.kernel.build import compiler
+
+    if shutil.which(compiler()) is None:
+        pytest.skip("no C++ compiler")
+    T = 200.0
+    basis = tp.ShipBasis.for_horizon(T)
+    x0, lam = ship_batch(1)
+    sysb = BoundedInputs(tp.ContainerShip("son-nomoto"), BOUNDS)
+    big = lam.clone()
+    big[0, 0] = 1e200
+    fast = rollout(sysb, basis, x0, big, T, integrator=Integrator(step_size=5.0, backend="kernel"))
+    at_hi = lam.clone()
+    at_hi[0, 0] = 1.5e6
+    rudder_only = BoundedInputs(tp.ContainerShip("son-nomoto"), {"delta": BOUNDS["delta"]})
+    ref = rollout(rudder_only, basis, x0, at_hi, T, integrator=Integrator(step_size=5.0, backend="torchdiffeq"))
+    assert fast.backend == "kernel"
+    assert bool(torch.isfinite(fast.x_T).all())
+    assert ((fast.x_T - ref.x_T).abs() / ref.x_T.abs().amax()).max().item() <= 1e-12
+
+
 def test_bounded_dynamics_equal_the_wrapped_system_at_the_saturated_controls():
     ship = tp.ContainerShip("son-nomoto")
     sysb = BoundedInputs(ship, BOUNDS)

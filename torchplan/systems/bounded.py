@@ -8,15 +8,31 @@ bounds ``lo_k < hi_k``::
     sat_k(v) = c + h z / sqrt(1 + z^2),   z = (v - c) / h,
     c = (lo + hi) / 2,  h = (hi - lo) / 2
 
-(the algebraic sigmoid: ``lo < sat_k(v) < hi`` for every finite ``v``,
-``sat_k(c) = c``, slope 1 at ``v = c`` and ``dsat/dv = (1 + z^2)^(-3/2)``).
+(the algebraic sigmoid: ``lo < sat_k(v) < hi`` in exact arithmetic for every
+finite ``v``, ``sat_k(c) = c``, slope 1 at ``v = c`` and
+``dsat/dv = (1 + z^2)^(-3/2)``).  In floating point only ``lo <= sat_k(v) <= hi``
+holds, up to the last rounding: once ``|z|`` exceeds about ``1e8`` (float64)
+``z / sqrt(1 + z^2)`` rounds to ``+-1`` and ``sat_k`` returns the bound itself
+(thrust 300001.0 N for a box of 300 kN +- 1 N at ``lam0 ~ 3.7e18``), and the
+rounding of ``c + h z / sqrt(...)`` can land one spacing of ``max(|lo|, |hi|)``
+outside (``-0.06 - 6.9e-18``).  ``z * z`` would overflow for
+``|z| > 1.3e154``, so :func:`saturate` first passes ``z`` through
+``z / (1 + |z| / Z)`` with ``Z = 2^511`` (float64; ``2^63`` for float32 torch
+tensors), which equals ``z`` bit for bit wherever ``|z| < 2^457`` (float64)
+and stays below ``Z`` everywhere; on torch tensors and Python floats ``+-inf``
+is first clipped to the largest finite value.  So ``sat_k(+-inf)`` and
+``sat_k(+-1e200)`` are the bounds, not the box centre.
 Every iterate of the planner therefore respects the bounds *by
 construction*, at every time, not only on a grid; the end-point Jacobian
 contains the saturation's derivative because the wrapped system is traced
 symbolically like any other (the generated derivatives, the C++ kernel and
-the CasADi models all see ``F(x, sat(v))``).  Only ``sqrt`` and
+the CasADi models all see ``F(x, sat(v))``).  Only ``sqrt``, ``abs`` and
 arithmetic are used, so every backend and every ``ops`` namespace handles
-it.
+it; the sympy namespace carries the guard as one opaque function
+(``satguard``, printed by the torch and C++ code generators), because sympy
+would rewrite ``(z / D)^2`` as the overflowing ``z^2 / D^2``.  The generated
+torch code holds the float64 constant, so a float32 run of it keeps the
+float32 overflow of ``z * z`` above ``|z| ~ 1.8e19``.
 
 The wrapped system is no longer control-affine in ``v``
 (``control_affine = False``): the variational equations use
@@ -35,18 +51,35 @@ virtual control), an upper bound of the applied control's energy.
 from __future__ import annotations
 
 import math
+import sys
 
 import torch
 
 from .base import AffineSystem
+from .symbolic import SATGUARD_INV_Z
 
 __all__ = ["BoundedInputs", "saturate"]
 
 
 def saturate(v, lo: float, hi: float, ops):
-    """``sat(v)`` of the module docstring for one control (any ``ops`` namespace)."""
+    """``sat(v)`` of the module docstring for one control (any ``ops`` namespace).
+
+    Overflow-free: ``z`` is replaced by ``z / (1 + |z| / Z)`` before ``z * z`` (the identity in floating point
+    for ``|z| < 2^457`` in float64, bounded by ``Z``), and on torch tensors and floats ``+-inf`` is clipped to the
+    largest finite number first, so huge or infinite ``v`` give the bound.  The guard uses only ``abs`` and
+    arithmetic, so the symbolic trace, its derivatives and the generated kernels carry it too.
+    """
     c, h = 0.5 * (lo + hi), 0.5 * (hi - lo)
     z = (v - c) / h
+    inv_z = SATGUARD_INV_Z  # float64, floats and symbols: 2^-511
+    if isinstance(z, torch.Tensor):
+        fi = torch.finfo(z.dtype)
+        z = z.clamp(-fi.max, fi.max)  # +-inf -> +-max (NaN stays NaN); the identity, gradient 1, elsewhere
+        inv_z = 2.0 ** (1 - math.frexp(fi.max)[1] // 2)  # float64: 2^-511, float32: 2^-63
+    elif isinstance(z, float) and math.isinf(z):
+        z = math.copysign(sys.float_info.max, z)
+    guard = getattr(ops, "satguard", None)  # sympy: one opaque function, so that z*z is never formed
+    z = guard(z) if guard is not None else z / (1.0 + inv_z * ops.abs(z))
     return c + h * z / ops.sqrt(1.0 + z * z)
 
 

@@ -36,10 +36,37 @@ MATH = SimpleNamespace(name="math", sin=math.sin, cos=math.cos, sqrt=math.sqrt, 
 
 
 def sympy_ops():
-    """The namespace for sympy symbols."""
+    """The namespace for sympy symbols.
+
+    Besides the four functions it carries ``satguard``, the overflow guard ``z / (1 + |z| / Z)`` of
+    :func:`~torchplan.systems.bounded.saturate` as one opaque function: sympy would otherwise rewrite
+    ``(z / D)^2`` as ``z^2 / D^2``, whose ``z^2`` overflows.  Its derivative is ``1 / (1 + |z| / Z)^2``;
+    the torch and C++ printers write it out (``SATGUARD_INV_Z``: ``1 / Z``).
+    """
     import sympy
 
-    return SimpleNamespace(name="sympy", sin=sympy.sin, cos=sympy.cos, sqrt=sympy.sqrt, abs=sympy.Abs)
+    return SimpleNamespace(name="sympy", sin=sympy.sin, cos=sympy.cos, sqrt=sympy.sqrt, abs=sympy.Abs,
+                           satguard=_sympy_satguard())
+
+
+#: ``1 / Z`` of the saturation's overflow guard in generated code (float64)
+SATGUARD_INV_Z = 2.0 ** -511
+_SATGUARD: list = []
+
+
+def _sympy_satguard():
+    """The sympy function ``satguard(z) = z / (1 + |z| / Z)`` (created once, on first use of sympy)."""
+    if not _SATGUARD:
+        import sympy
+
+        class satguard(sympy.Function):
+            nargs = 1
+
+            def fdiff(self, argindex=1):
+                return 1 / (1 + SATGUARD_INV_Z * sympy.Abs(self.args[0])) ** 2
+
+        _SATGUARD.append(satguard)
+    return _SATGUARD[0]
 
 
 def casadi_ops():
@@ -135,6 +162,10 @@ def _printer():
 
         def _print_sign(self, expr):
             return f"sign({self._print(expr.args[0])})"
+
+        def _print_satguard(self, expr):
+            a = self._print(expr.args[0])
+            return f"(({a})/(1.0 + {SATGUARD_INV_Z!r}*abs({a})))"
 
         def _print_Abs(self, expr):
             return f"abs({self._print(expr.args[0])})"

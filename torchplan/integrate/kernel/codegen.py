@@ -176,6 +176,11 @@ def _printer(num=repr):
             return f"VABS({p(e.args[0])})"
         if fn == "sign":
             return f"VSIGN({p(e.args[0])})"
+        if fn == "satguard":  # torchplan.systems.symbolic.sympy_ops: z / (1 + |z| / Z)
+            from ...systems.symbolic import SATGUARD_INV_Z
+
+            a = p(e.args[0])
+            return f"(({a})/(VCONST(1.0) + {num_print(SATGUARD_INV_Z)}*VABS({a})))"
         raise ValueError(f"rhs: the C++ kernel cannot emit {fn} (in {e}); use +, -, *, /, powers, sin, cos, sqrt, abs")
 
     return p
