@@ -21,6 +21,7 @@ from .atomic import atomic_write_text
 from .basis import ControlBasis, FourierBasis, LegendreBasis, PiecewiseConstantBasis, ShipBasis
 from .integrate import Integrator, Trajectory, rollout, time_grid
 from .systems import AffineSystem, BoundedInputs, ContainerShip, Hovercraft, Unicycle
+from .systems.bounded import saturation_boxes
 
 __all__ = ["Status", "PlanResult", "PlanHistory", "FORMAT", "FORMAT_VERSION", "SPEC_TYPES"]
 
@@ -249,8 +250,13 @@ class PlanResult:
         nested lists}`` with non-finite values as the strings ``"nan"``,
         ``"inf"``, ``"-inf"``; ``info["system"]``/``info["basis"]`` become
         their ``spec()`` and ``info["settings"]`` a dict.  ``success``,
-        ``status_labels`` and ``message`` are added for readers and ignored
-        by :meth:`from_dict`.
+        ``status_labels``, ``message`` and ``saturation`` are added for readers
+        and ignored by :meth:`from_dict`: ``lam`` are the coefficients of the
+        virtual control ``v = Psi lam``; with a
+        :class:`~torchplan.systems.bounded.BoundedInputs` system the controls
+        applied are ``u = sat(v)`` into the boxes ``saturation``
+        (``{control name: [lo, hi]}``, also inside ``info["system"]``), else
+        ``saturation`` is ``None`` and ``u = v``.
         """
         h = self.history
         return {
@@ -268,6 +274,7 @@ class PlanResult:
             "constraint_names": list(self.constraint_names),
             "constraint_violation": None if self.constraint_violation is None else _enc(self.constraint_violation),
             "success": self.success.tolist(), "status_labels": self.status_labels(), "message": self.message,
+            "saturation": saturation_boxes(self.info.get("system")),
         }
 
     @classmethod

@@ -51,3 +51,37 @@ def test_bad_constraint_flags_name_the_flag(capsys, args, flag):
     assert main(["solve", *args]) == 2
     err = capsys.readouterr().err
     assert flag in err, err
+
+
+def test_a_json_row_alone_reproduces_the_bounded_plan(capsys):
+    """A bounded plan's row describes itself: ``lam`` are the coefficients of the virtual control v = Psi lam in
+    the basis ``basis``, and the applied controls are u = sat(v) into the boxes ``saturation``.  Built from the
+    row alone (variant, saturation, basis, x0, T, lam) and integrated by an adaptive solver (dopri5, tolerances
+    1e-10, not the planner's RK4), the plan lands on the row's target within 1e-4 m and 1e-7 rad (observed
+    3.6e-7 m and 2e-10 rad: the planner's RK4 at dt = 2 s); the same lam rolled out without the saturation misses
+    by 1.5 km."""
+    import math
+
+    import torch
+    import torchplan as tp
+    from torchplan.result import SPEC_TYPES
+
+    (row,) = solve_json(capsys, "--variant", "son-nomoto", "--rudder-bound", "0.06")["results"]
+    row = json.loads(json.dumps(row))  # exactly what a reader of the JSON has
+    assert row["status"] == "converged"
+    assert row["saturation"] == {"Gamma": [1e5, 1.5e6], "delta": [-0.06, 0.06]}
+    ship = tp.ContainerShip(row["variant"])
+    system = tp.BoundedInputs(ship, {name: tuple(box) for name, box in row["saturation"].items()})
+    basis = SPEC_TYPES[row["basis"]["type"]].from_spec(row["basis"])
+    x0, lam = torch.tensor([row["x0"]], dtype=torch.float64), torch.tensor([row["lam"]], dtype=torch.float64)
+    fine = tp.Integrator(method="dopri5", step_size=None, rtol=1e-10, atol=1e-10)
+    y = ship.h(tp.rollout(system, basis, x0, lam, row["T"], integrator=fine).x_T)[0]
+    target = torch.tensor(row["target"], dtype=torch.float64)
+    assert (y[:2] - target[:2]).norm().item() <= 1e-4, (y, target)
+    assert abs(y[2].item() - target[2].item()) <= 1e-7
+    # the applied thrust is sat(lam[0]) (the paper basis' thrust is the constant lam[0]), as the row says
+    c, h = 0.5 * (1e5 + 1.5e6), 0.5 * (1.5e6 - 1e5)
+    z = (row["lam"][0] - c) / h
+    assert row["thrust"] == pytest.approx(c + h * z / math.sqrt(1 + z * z), rel=1e-12)
+    unsaturated = ship.h(tp.rollout(ship, basis, x0, lam, row["T"], integrator=fine).x_T)[0]
+    assert (unsaturated[:2] - target[:2]).norm().item() > 1000.0

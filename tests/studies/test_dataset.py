@@ -318,3 +318,23 @@ def test_folder_of_the_old_layout_is_read_verified_and_migrated(tmp_path):
     assert verify(tmp_path) == []
     assert SHARD_METADATA_KEY in pq.read_schema(tmp_path / shard_name(2)).metadata  # regenerated: hashed
     assert SHARD_METADATA_KEY not in (pq.read_schema(tmp_path / shard_name(0)).metadata or {})  # kept
+
+
+def test_a_dataset_written_before_the_saturation_and_basis_columns_still_verifies_and_reads(tmp_path):
+    """Shards and an index of the older schema (no ``saturation``, ``basis``): verify accepts them, and
+    read_dataset gives the current columns, nulls (not recorded) in the old rows next to the new rows' values."""
+    from torchplan.ship.batch import ADDED_COLUMNS
+
+    s = spec(max_iter=5)
+    build(s, tmp_path, progress=False)
+    old = pq.read_table(tmp_path / shard_name(0))
+    _rewrite_shard(tmp_path, 0, old.drop_columns(list(ADDED_COLUMNS)))
+    meta = json.loads((tmp_path / "_meta.json").read_text())
+    meta["columns"] = [c for c in meta["columns"] if c[0] not in ADDED_COLUMNS]
+    (tmp_path / "_meta.json").write_text(json.dumps(meta))
+    assert verify(tmp_path) == []
+    t = read_dataset(tmp_path)
+    assert t.column_names == list(COLUMNS) and t.num_rows == 10
+    basis = t.column("basis").to_pylist()
+    assert basis[:4] == [None] * 4 and all(json.loads(b)["type"] == "ShipBasis" for b in basis[4:])
+    assert t.column("saturation").to_pylist() == [None] * 10  # unbounded problems: no saturation

@@ -13,8 +13,10 @@ from .common import (CLIError, add_constraint_arguments, add_output_arguments, a
 __all__ = ["add_parser", "cmd_solve", "read_problems"]
 
 #: per-problem JSON keys of the output taken from the results table, in order (``omega`` follows them)
-ROW_KEYS = ("x0", "target", "T", "lam0", "lam", "status", "iterations", "error_norm", "energy", "max_abs_rudder",
-            "thrust", "fraction_outside_bound", "y_T", "backend", "evaluations")
+ROW_KEYS = ("variant", "x0", "target", "T", "lam0", "lam", "saturation", "basis", "status", "iterations", "error_norm",
+            "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend", "evaluations")
+#: keys of ROW_KEYS held as JSON text in the results table, decoded in the --json rows
+_JSON_KEYS = ("saturation", "basis")
 
 #: exit status when some problem did not converge (the results are still printed)
 EXIT_NOT_CONVERGED = 3
@@ -109,7 +111,8 @@ def cmd_solve(args) -> int:
     table = solution.table.to_pydict()
     logger.debug(f"{config}; {len(solution.groups)} planner batch(es), {wall:.2f} s")
     omega_of_T = {g.T: g.problem.basis.omega for g in solution.groups}  # the frequency each batch used
-    rows = [dict({k: table[k][i] for k in ROW_KEYS}, omega=omega_of_T[table["T"][i]], wall_time=table["batch_wall_time"][i])
+    rows = [dict({k: (json.loads(table[k][i]) if k in _JSON_KEYS and table[k][i] is not None else table[k][i])
+                  for k in ROW_KEYS}, omega=omega_of_T[table["T"][i]], wall_time=table["batch_wall_time"][i])
             for i in range(len(problems))]
     omegas = list(dict.fromkeys(r["omega"] for r in rows))
     step, thrust_range = config.step, config.thrust_range

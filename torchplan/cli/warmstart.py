@@ -77,7 +77,9 @@ def _read_tables(paths, flag: str = "--data"):
             tables.append(pq.read_table(p))
         else:
             raise CLIError(f"{flag}: {p} is neither a dataset directory nor a Parquet file")
-    return pa.concat_tables(tables)
+    from ..ship.batch import upgrade_table
+
+    return pa.concat_tables([upgrade_table(t) for t in tables])  # older tables lack saturation, basis
 
 
 def cmd_train(args) -> int:

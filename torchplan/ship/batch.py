@@ -15,6 +15,7 @@ results and datasets), rows ordered by ``(problem_id, mode order)``.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -26,10 +27,12 @@ from ..integrate import Integrator
 from ..jacobian import JACOBIAN_METHODS
 from ..planner import STEP_RULES, PlannerSettings, plan
 from ..result import PlanResult
+from ..systems.bounded import saturation_boxes
 from ..systems.ship import VARIANTS
 from .problem import MODES, PAPER, ShipProblem, mode_gains
 
-__all__ = ["ProblemSet", "SolveConfig", "BatchSolution", "GroupSolution", "solve_batch", "table_schema", "COLUMNS",
+__all__ = ["ProblemSet", "SolveConfig", "BatchSolution", "GroupSolution", "solve_batch", "table_schema",
+           "legacy_table_schema", "upgrade_table", "ADDED_COLUMNS", "COLUMNS",
            "paper_problem_set"]
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -199,10 +202,17 @@ class SolveConfig:
 _CONSTRAINT_DEFAULTS = dict(harmonics=None, rudder_bound=None, thrust_range=None, bound_method="saturation",
                             obstacles=[], clearance=5.0, refine=0)
 
-#: columns of the results table, in order
-COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "status", "iterations",
-           "evaluations", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend",
-           "batch_wall_time")
+#: columns of the results table, in order.  ``lam``: the coefficients of the *virtual* control
+#: ``v(t) = Psi(t) lam`` in the basis of ``basis`` (JSON of the basis' ``spec()``); the ship receives
+#: ``u = sat(v)`` with the boxes of ``saturation`` (JSON ``{"Gamma": [lo, hi], "delta": [-b, b]}``, the
+#: control names of :class:`~torchplan.systems.ship.ContainerShip`; null: no saturation, ``u = v``).
+#: ``thrust``, ``max_abs_rudder`` and ``energy`` are of the applied ``u``.  Rolling ``lam`` out without the
+#: saturation misses the target by kilometres.
+COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "saturation", "basis", "status",
+           "iterations", "evaluations", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T",
+           "backend", "batch_wall_time")
+#: columns added after the first tables were written (older Parquet files lack them; :func:`upgrade_table`)
+ADDED_COLUMNS = ("saturation", "basis")
 
 
 def table_schema():
@@ -213,8 +223,30 @@ def table_schema():
     types = dict(problem_id=pa.int64(), seed=pa.int64(), variant=pa.string(), mode=pa.string(), x0=vec, target=vec,
                  T=pa.float64(), lam0=vec, lam=vec, status=pa.string(), iterations=pa.int64(),
                  evaluations=pa.int64(), error_norm=pa.float64(), energy=pa.float64(), max_abs_rudder=pa.float64(), thrust=pa.float64(),
-                 fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64())
+                 fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64(),
+                 saturation=pa.string(), basis=pa.string())
     return pa.schema([(c, types[c]) for c in COLUMNS])
+
+
+def legacy_table_schema():
+    """The schema of tables written before :data:`ADDED_COLUMNS` existed (still readable)."""
+    import pyarrow as pa
+
+    return pa.schema([f for f in table_schema() if f.name not in ADDED_COLUMNS])
+
+
+def upgrade_table(table):
+    """``table`` with the :data:`ADDED_COLUMNS` it lacks, as nulls (unknown), at their places; else unchanged.
+
+    A null ``saturation`` in an upgraded table means "not recorded", not "no saturation": read the run's
+    configuration (``rudder_bound``, ``thrust_range``, ``bound_method``) for those rows."""
+    import pyarrow as pa
+
+    for name in ADDED_COLUMNS:
+        if name not in table.column_names:
+            at = min(COLUMNS.index(name), table.num_columns)
+            table = table.add_column(at, pa.field(name, pa.string()), pa.nulls(table.num_rows, pa.string()))
+    return table
 
 
 @dataclass
@@ -270,6 +302,9 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
         groups.append(GroupSolution(T=float(T), problem_ids=g.problem_id, modes=modes, problem=prob, result=res,
                                     wall_time=wall))
         met = prob.metrics(res.lam)
+        boxes, basis_spec = saturation_boxes(prob.system), prob.basis.spec()
+        described = dict(saturation=None if boxes is None else json.dumps(boxes),
+                         basis=None if basis_spec is None else json.dumps(basis_spec))
         per_sample = dict(lam=res.lam.tolist(), status=res.status_labels(), iterations=res.iterations.tolist(),
                           evaluations=res.evaluations.tolist(), error_norm=res.error_norm.tolist(), energy=met.energy.tolist(),
                           max_abs_rudder=met.max_abs_rudder.tolist(), thrust=met.thrust.tolist(),
@@ -280,7 +315,8 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
                 order.append((int(g.problem_id[k]), mi))
                 row = dict(problem_id=int(g.problem_id[k]), seed=int(seed), variant=config.variant, mode=mode,
                            x0=g.x0[k].tolist(), target=g.target[k].tolist(), T=float(T), lam0=g.lam0[k].tolist(),
-                           backend=res.backend, batch_wall_time=wall, **{c: v[j] for c, v in per_sample.items()})
+                           backend=res.backend, batch_wall_time=wall, **described,
+                           **{c: v[j] for c, v in per_sample.items()})
                 for c in COLUMNS:
                     cols[c].append(row[c])
         if on_batch is not None:

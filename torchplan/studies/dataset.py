@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..atomic import atomic_write_bytes, atomic_write_text
-from ..ship.batch import SolveConfig, solve_batch, table_schema
+from ..ship.batch import SolveConfig, legacy_table_schema, solve_batch, table_schema, upgrade_table
 from .sampling import SamplerConfig, problem_ids_of_shard, sample_problems
 
 __all__ = ["DatasetSpec", "build", "verify", "shard_paths", "shard_name", "DatasetLock", "LockedError",
@@ -138,8 +138,8 @@ def _table_bytes(table, tag: dict | None = None) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
-def _schema_json() -> list:
-    return [[f.name, str(f.type)] for f in table_schema()]
+def _schema_json(schema=None) -> list:
+    return [[f.name, str(f.type)] for f in (schema or table_schema())]
 
 
 def solve_shard(sampler: SamplerConfig, solver: SolveConfig, *, seed: int, n: int, shard_size: int,
@@ -272,8 +272,8 @@ def _check_shard(path, spec: DatasetSpec, k: int, record: dict | None, *, legacy
         t = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001  (any pyarrow error means unreadable)
         return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
-    if not t.schema.equals(table_schema()):
-        return "schema differs from the expected columns"
+    if not (t.schema.equals(table_schema()) or t.schema.equals(legacy_table_schema())):  # older shards lack
+        return "schema differs from the expected columns"                                # saturation, basis
     raw = (t.schema.metadata or {}).get(SHARD_METADATA_KEY)
     if raw is None:
         if not (legacy and record is not None):
@@ -435,7 +435,7 @@ def verify(out) -> list[str]:
     legacy = meta.get("format_version", 1) < 2
     problems = []
     name = meta_path(out).name
-    if meta.get("columns") != _schema_json():
+    if meta.get("columns") not in (_schema_json(), _schema_json(legacy_table_schema())):  # older: no saturation, basis
         problems.append(f"{name}: column schema differs from this torchplan's")
     for k, path in enumerate(shard_paths(out, spec.n_shards)):
         rec = meta["shards"].get(str(k))
@@ -465,4 +465,4 @@ def read_dataset(out):
     if missing:
         raise ValueError(f"data: {out} lacks {len(missing)} shard(s) ({', '.join(missing[:3])}); rerun the "
                          "writing command to complete it")
-    return pa.concat_tables([pq.read_table(p).replace_schema_metadata(None) for p in paths])
+    return pa.concat_tables([upgrade_table(pq.read_table(p).replace_schema_metadata(None)) for p in paths])

@@ -58,7 +58,7 @@ import torch
 from .base import AffineSystem
 from .symbolic import SATGUARD_INV_Z
 
-__all__ = ["BoundedInputs", "saturate"]
+__all__ = ["BoundedInputs", "saturate", "saturation_boxes"]
 
 
 def saturate(v, lo: float, hi: float, ops):
@@ -81,6 +81,16 @@ def saturate(v, lo: float, hi: float, ops):
     guard = getattr(ops, "satguard", None)  # sympy: one opaque function, so that z*z is never formed
     z = guard(z) if guard is not None else z / (1.0 + inv_z * ops.abs(z))
     return c + h * z / ops.sqrt(1.0 + z * z)
+
+
+def saturation_boxes(system) -> dict | None:
+    """``{control name: [lo, hi]}`` of a :class:`BoundedInputs` (the boxes its controls are saturated into), else
+    ``None``: what a result row needs to say so that ``lam`` (the virtual control's coefficients) can be rolled out
+    as planned, ``u = sat(Psi lam)``.  Controls without a name are keyed by their index as a string."""
+    if not isinstance(system, BoundedInputs):
+        return None
+    names = tuple(system.control_names)
+    return {(names[k] if k < len(names) else str(k)): [lo, hi] for k, (lo, hi) in system.bounds.items()}
 
 
 class BoundedInputs(AffineSystem):
