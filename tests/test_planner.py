@@ -205,21 +205,51 @@ def _accepted_errors(res, k):
 
 
 def test_adaptive_converges_quadratically_near_the_solution():
-    """Last steps: e_{k+1} <= C e_k^2 (Newton), where the fixed gain only contracts by a constant factor."""
+    """Every accepted step, over the whole run (errors from 2 m down): ||e1|| decreases, and e_{k+1} <= C e_k^2
+    with C = 10 /m (observed at most 6.9) down to the rounding floor (steps landing below 1e-14 m are not
+    checked: there the error is rounding).  Far from the solution that bound is weak and the decrease is what
+    counts; near it, it is Newton's quadratic rate, which the fixed gain (e_{k+1} / e_k = 0.5) breaks as soon as
+    e_k < 0.05 m."""
     basis, x0, target, lam0 = uni_setup(8, seed=12)
     res = uni_plan(basis, x0, target, lam0, gains=(0.5,), step="adaptive", column_scaling=False, history=True, tol=1e-10)
     assert res.converged.all(), res.status_labels()
-    pairs = 0
+    near = 0
     for k in range(8):
         e = _accepted_errors(res, k)
         assert len(e) == int(res.iterations[k]) + 1
-        tail = [(a, b) for a, b in zip(e[:-1], e[1:]) if 1e-7 < a < 0.5]  # near, above the rounding floor
-        assert len(tail) >= 1, e
-        pairs += len(tail)
-        for a, b in tail:  # quadratic: b / a^2 bounded; linear (gain 0.5) would give b / a = 0.5
-            assert b <= 10.0 * a * a, (k, e)
-    assert pairs >= 12
-    assert res.iterations.max().item() <= 8  # fixed gain 0.5 needs ~30 at tol 1e-10
+        assert e[-1] <= 1e-10
+        for a, b in zip(e[:-1], e[1:]):
+            assert b < a, (k, e)
+            if b > 1e-14:
+                assert b <= 10.0 * a * a, (k, a, b, e)
+                near += a < 1e-2  # steps where the bound is far tighter than any linear rate
+    assert near >= 8
+    assert res.iterations.max().item() <= 9  # fixed gain 0.5 needs ~30 at tol 1e-10
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("variant", ["son-nomoto", "paper"])
+def test_adaptive_converges_quadratically_on_the_paper_ship_case(variant):
+    """The paper's case (docs/paper_reproduction.md) with the adaptive rule and otherwise default settings
+    (default backend, dt = 2 s, tol 1e-6): every accepted step of the single-task sample from an error below 60 m
+    to the end (three steps: ~50 m, ~1 m, ~1e-4 m, to ~1e-11 m) satisfies e_{k+1} <= C e_k^2 with C = 2e-3 /m (observed 8e-5 .. 1.3e-3; the paper's fixed gain 0.08 gives
+    e_{k+1} / e_k = 0.92, i.e. e_{k+1} / e_k^2 = 0.64 /m already at e_k = 1.44 m).  The priority sample's last
+    step (the secondary part dropped) is quadratic too."""
+    from torchplan.ship.problem import paper_problem
+
+    prob = paper_problem(variant)
+    gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64)
+    res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.lam0, prob.T, gains=gains,
+                  step="adaptive", history=True)
+    assert res.status_labels() == ["converged", "converged"]
+    C = 2e-3
+    e = _accepted_errors(res, 0)
+    tail = [(a, b) for a, b in zip(e[:-1], e[1:]) if a <= 60.0]  # every step from below 60 m to the end
+    assert len(tail) >= 2, e
+    for a, b in tail:
+        assert b <= C * a * a, (variant, a, b, e)
+    e = _accepted_errors(res, 1)
+    assert e[-1] <= C * e[-2] ** 2, (variant, e)
 
 
 def test_adaptive_far_from_the_solution_decreases_monotonically():
@@ -355,6 +385,69 @@ def test_adaptive_falls_back_to_the_euclidean_step():
     scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T,
                      **dict(_SHIP_KW, step=AdaptiveStep(fallback_evals=0)))
     assert not scaled.converged.any(), scaled.status_labels()
+
+
+def _searches(pr, res, k, integrator):
+    """Sample k's accepted iterates, split into its searches: ``[(merit ||R e1||, ||e1||), ...]``, one per search.
+
+    Rebuilt here from ``history.lam`` (rows repeat on rejected trials; a fallback restart returns to lam0): the end
+    point and Jacobian at each accepted lam, and the merit's row weights as the rule computes them at the
+    search's lam0: R = 1 / (row norms of J1 M), M = diag(1 / ||J1[:, j]||) (column-scaled search) or I (the
+    Euclidean restart).
+    """
+    H = res.history.lam[:, k]
+    H = H[~torch.isnan(H[:, 0])]
+    seq = [H[0]]
+    for lam in H[1:]:
+        if not torch.equal(lam, seq[-1]):
+            seq.append(lam)
+    L = torch.stack(seq)
+    ep = tp.endpoint_jacobian(pr.system, pr.basis, pr.x0[k:k + 1].expand(len(L), -1), L, pr.T, integrator=integrator)
+    e = ep.y - pr.target[k]
+    J0 = ep.J[0]
+    starts = [i for i in range(len(L)) if torch.equal(L[i], L[0])]  # 0, and the restart if there was one
+    assert len(starts) <= 2, starts
+    out = []
+    for j, i0 in enumerate(starts):
+        i1 = starts[j + 1] if j + 1 < len(starts) else len(L)
+        M = torch.diag(1.0 / J0.norm(dim=0)) if j == 0 else torch.eye(J0.shape[1], dtype=J0.dtype)
+        R = 1.0 / (J0 @ M).norm(dim=1)
+        out.append(((R * e[i0:i1]).norm(dim=1), e[i0:i1].norm(dim=1)))
+    return out
+
+
+@pytest.mark.slow
+def test_adaptive_merit_never_grows_within_a_search_but_the_plain_error_may():
+    """What the adaptive rule's acceptance test keeps: along the accepted iterates of one search the row-weighted
+    merit ||R e1|| (R fixed at the search's lam0) does not increase.  The Euclidean ||e1|| is not that merit and
+    does grow on some steps (problems 7 and 9, variant paper, single: by up to 4.6 %), and a fallback restart
+    returns to lam0, so ||e1|| over the whole run is not monotone either.  Monte Carlo problems 0-11 (seed 2026),
+    both variants and modes, dt = 5 s; the merit is rebuilt from the history of lam (helper above)."""
+    import numpy as np
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    P = sample_problems(SamplerConfig(), 2026, np.arange(12))
+    integ = _SHIP_KW["integrator"]
+    grew, restarts = 0, 0
+    for variant in ("paper", "son-nomoto"):
+        pr = ShipProblem(variant=variant, T=1500.0, x0=torch.tensor(P.x0), target=torch.tensor(P.target),
+                         lam0=torch.tensor(P.lam0))
+        for mode, gains in (("single", (0.08,)), ("priority", (0.08, 0.04))):
+            res = tp.plan(pr.system, pr.basis, pr.tasks(mode), pr.x0, pr.lam0, pr.T, **{**_SHIP_KW, "gains": gains},
+                          history_lam=True)
+            assert res.converged.all(), (variant, mode, res.status_labels())
+            for k in range(12):
+                searches = _searches(pr, res, k, integ)
+                restarts += len(searches) - 1
+                for merit, plain in searches:
+                    assert len(merit) >= 2
+                    # non-increasing, to rounding (the merit is recomputed here from a fresh end point)
+                    assert (merit[1:] <= merit[:-1] * (1 + 1e-12)).all(), (variant, mode, k, merit.tolist())
+                    grew += int((plain[1:] > plain[:-1]).sum())
+    assert grew >= 2  # the plain error is not what the rule keeps monotone
+    assert restarts >= 4  # and some samples did restart from lam0 (the Euclidean fallback)
 
 
 def test_adaptive_first_step_with_a_metric_is_the_weighted_newton_step():

@@ -26,6 +26,7 @@ from .result_io import (_DTYPES, _NONFINITE, FORMAT, FORMAT_VERSION, SPEC_TYPES,
                         _dec_info, _dec_settings, _dec_value, _enc, _enc_info, _enc_settings, _enc_value, _from_spec,
                         _is_tensor_dict)
 from .systems import AffineSystem
+from .systems.bounded import saturation_boxes
 
 __all__ = ["Status", "PlanResult", "PlanHistory", "FORMAT", "FORMAT_VERSION", "SPEC_TYPES"]
 
@@ -297,8 +298,13 @@ class PlanResult:
         nested lists}`` with non-finite values as the strings ``"nan"``,
         ``"inf"``, ``"-inf"``; ``info["system"]``/``info["basis"]`` become
         their ``spec()`` and ``info["settings"]`` a dict.  ``success``,
-        ``status_labels`` and ``message`` are added for readers and ignored
-        by :meth:`from_dict`.
+        ``status_labels``, ``message`` and ``saturation`` are added for readers
+        and ignored by :meth:`from_dict`: ``lam`` are the coefficients of the
+        virtual control ``v = Psi lam``; with a
+        :class:`~torchplan.systems.bounded.BoundedInputs` system the controls
+        applied are ``u = sat(v)`` into the boxes ``saturation``
+        (``{control name: [lo, hi]}``, also inside ``info["system"]``), else
+        ``saturation`` is ``None`` and ``u = v``.
         """
         h = self.history
         return {
@@ -316,6 +322,7 @@ class PlanResult:
             "constraint_names": list(self.constraint_names),
             "constraint_violation": None if self.constraint_violation is None else _enc(self.constraint_violation),
             "success": self.success.tolist(), "status_labels": self.status_labels(), "message": self.message,
+            "saturation": saturation_boxes(self.info.get("system")),
         }
 
     @classmethod

@@ -29,7 +29,7 @@ Workloads (docs/benchmarks.md):
   then cached).
 * **load**: ``uptime`` and the load average at every section (the machine
   may be shared).
-* **baseline**: :class:`~torchplan.baseline.CasadiShipPlanner` (compiled
+* **baseline**: :class:`~torchplan.ship.baseline.CasadiShipPlanner` (compiled
   CasADi, per problem, plain loop), measured in the same process run;
   every torchplan figure is also given as a ratio to it.
 

@@ -37,7 +37,7 @@ def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float
     Target position = paper target + ``rho (cos a, sin a)`` with ``rho`` uniform
     in ``[r_min, r_max]`` m and ``a`` uniform; target heading = paper heading
     + uniform ``[-heading, heading]`` rad.  ``x0``, ``lam0`` and ``T`` are the
-    paper's.  Returns a :class:`~torchplan.problems.ShipProblem` (float64, CPU).
+    paper's.  Returns a :class:`~torchplan.ship.problem.ShipProblem` (float64, CPU).
     """
     import numpy as np
     import torch
