@@ -1,0 +1,181 @@
+"""Prototype prioritised SQP rule (``torchplan/priority_proto.py``) against the planner's rules.
+
+Paper case (both variants, dt = 2 s) and the first ``--n`` problems of the 1,000-problem
+distribution (``SamplerConfig()``, seed 2026) for ``--variant`` at ``--dt`` (default 5 s),
+priority mode.  Rules: the prototype, the fixed rule (``max_iter=1000``), the adaptive rule
+with ``refine`` 0 and 30, and the adaptive single-task plan.  Per plan: status, evaluations,
+energy, thrust drift, and the stationarity ``||Z^T g_W|| / ||g_W||`` measured afresh at the
+plan (``Z`` a basis of the null space of ``J1`` over the rudder coefficients, thrust held).
+IPOPT (``optimality_gap.ipopt_min_energy``) with the thrust fixed to the prototype plan's
+thrust on the first ``--ipopt`` problems.
+
+    PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/priority_rule_proto.py --n 48 --ipopt 30
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from _common import setup, write_json
+import torchplan as tp
+from torchplan.jacobian import endpoint_jacobian
+from torchplan.priority_proto import PriorityRule, solve
+from torchplan.ship.problem import ShipProblem, paper_problem
+from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+STAT_TOL = 1e-6
+
+
+def stationarity(prob, lam, integ):
+    """``||Z^T g_W|| / ||g_W||`` and ``||e1||`` at ``lam (B, d)`` (thrust held: ``W`` = weighted coefficients)."""
+    Q = prob.basis.gram(prob.sigma, prob.T)
+    Wi = torch.nonzero(Q.abs().sum(1) > 0).flatten()
+    x0 = torch.as_tensor(prob.x0, dtype=torch.float64).expand(lam.shape[0], -1)
+    ep = endpoint_jacobian(prob.system, prob.basis, x0, lam, prob.T, integrator=integ)
+    e = ep.y - torch.as_tensor(prob.target, dtype=torch.float64)
+    bad = ~torch.isfinite(ep.J).flatten(1).all(1) | ~torch.isfinite(lam).all(1)
+    JW = torch.where(bad[:, None, None], torch.zeros_like(ep.J), ep.J)[:, :, Wi]
+    Z = torch.linalg.svd(JW, full_matrices=True).Vh[:, JW.shape[1]:, :].transpose(-1, -2)
+    g = (lam @ Q)[:, Wi]
+    st = (Z.transpose(-1, -2) @ g.unsqueeze(-1)).squeeze(-1).norm(dim=1) / g.norm(dim=1)
+    return torch.where(bad, torch.nan, st), torch.where(bad, torch.nan, e.norm(dim=1))
+
+
+def run_rules(prob, integ, rule: PriorityRule):
+    """Every rule on ``prob`` (priority mode); dict label -> per-sample record arrays."""
+    Q = prob.basis.gram(prob.sigma, prob.T)
+    lam0 = prob.initial_lam()
+    lam0 = lam0.expand(np.atleast_2d(np.asarray(prob.target)).shape[0], -1) if lam0.dim() == 1 else lam0
+    out = {}
+
+    def record(label, lam, primary_ok, evals, wall, extra=None):
+        st, en = stationarity(prob, lam, integ)
+        E = 0.5 * ((lam @ Q) * lam).sum(1)
+        out[label] = dict(primary=primary_ok.tolist(), stationarity=st.tolist(), error_norm=en.tolist(),
+                          both=(primary_ok & (st <= STAT_TOL)).tolist(), evaluations=evals.tolist(), energy=E.tolist(),
+                          thrust=lam[:, 0].tolist(), thrust_drift=((lam[:, 0] - lam0[:, 0]) / lam0[:, 0]).tolist(),
+                          lam=lam.tolist(), wall=wall, **(extra or {}))
+
+    t = time.perf_counter()
+    r = solve(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.initial_lam(), prob.T, integ, rule)
+    wall = time.perf_counter() - t
+    record("proto", r["lam"], r["error_norm"] <= rule.tol, r["evaluations"], wall,
+           dict(status=r["status"].tolist(), freed=r["freed"].tolist(), freed_at=r["freed_at"].tolist(),
+                soc=r["soc"].tolist(), accepted=r["accepted"].tolist(), own_stationarity=r["stationarity"].tolist()))
+    for label, kw, mode in [("fixed", dict(step="fixed", max_iter=1000), "priority"),
+                            ("adaptive", dict(step="adaptive"), "priority"),
+                            ("adaptive+refine30", dict(step="adaptive", refine=30), "priority"),
+                            ("single", dict(step="adaptive"), "single")]:
+        t = time.perf_counter()
+        res = prob.solve(mode, integrator=integ, **kw)
+        wall = time.perf_counter() - t
+        record(label, res.lam, res.status == int(tp.Status.CONVERGED), res.evaluations, wall,
+               dict(status=[tp.Status(int(s)).name.lower() for s in res.status]))
+    return out
+
+
+def summarize(out, ref="fixed"):
+    """Per rule: converged (primary / both levels), evaluations median & p90, energy ratio to ``ref`` and single."""
+    rows = {}
+    fx = out[ref]
+    for label, o in out.items():
+        prim, both = np.array(o["primary"]), np.array(o["both"])
+        ev = np.array(o["evaluations"])[both] if both.any() else np.array([np.nan])
+        E = np.array(o["energy"])
+        m = prim & np.array(fx["primary"])
+        ratio = E[m] / np.array(fx["energy"])[m]
+        ms = prim & np.array(out["single"]["primary"])
+        rs = E[ms] / np.array(out["single"]["energy"])[ms]
+        drift = np.abs(np.array(o["thrust_drift"]))[prim]
+        rows[label] = dict(n=len(prim), primary=int(prim.sum()), both=int(both.sum()),
+                           evaluations_median=float(np.median(ev)), evaluations_p90=float(np.quantile(ev, 0.9)),
+                           evaluations_max=float(ev.max()),
+                           ratio_to_fixed_n=int(m.sum()), ratio_to_fixed_median=float(np.median(ratio)) if m.any() else None,
+                           share_le_1p01_fixed=float((ratio <= 1.01).mean()) if m.any() else None,
+                           ratio_to_single_median=float(np.median(rs)) if ms.any() else None,
+                           share_le_single=float((rs <= 1.0 + 1e-9).mean()) if ms.any() else None,
+                           thrust_drift_median=float(np.median(drift)) if drift.size else None,
+                           thrust_drift_max=float(drift.max()) if drift.size else None, wall=o["wall"])
+    return rows
+
+
+def ipopt_reference(prob_list, out, dt, n):
+    """IPOPT minimum energy with the thrust fixed to the prototype plan's, on the first ``n`` problems."""
+    from optimality_gap import ipopt_min_energy
+
+    rows = []
+    for i, prob in enumerate(prob_list[:n]):
+        Q = prob.basis.gram(prob.sigma, prob.T).numpy()
+        scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
+        lam_p = np.array(out["proto"]["lam"][i])
+        starts = [lam_p, np.asarray(prob.lam0, dtype=float)]
+        if out["fixed"]["primary"][i]:
+            starts.append(np.array(out["fixed"]["lam"][i]))
+        t = time.perf_counter()
+        ip = ipopt_min_energy(prob.system, prob.basis, list(prob.x0), prob.T, dt, list(prob.target), Q, starts, scale,
+                              fix_thrust=float(lam_p[0]))
+        E_ip = ip["best"]["energy"] if ip["best"] else float("nan")
+        rows.append(dict(index=i, thrust=float(lam_p[0]), ipopt_energy=E_ip, proto_energy=out["proto"]["energy"][i],
+                         proto_both=out["proto"]["both"][i], ratio=out["proto"]["energy"][i] / E_ip,
+                         ipopt_wall=time.perf_counter() - t))
+        print(f"ipopt {i}: proto {rows[-1]['proto_energy']:.6g} ipopt {E_ip:.6g} ratio {rows[-1]['ratio']:.6f}", flush=True)
+    return rows
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=48)
+    ap.add_argument("--variant", default="son-nomoto")
+    ap.add_argument("--dt", type=float, default=5.0)
+    ap.add_argument("--ipopt", type=int, default=30)
+    ap.add_argument("--skip-paper", action="store_true")
+    ap.add_argument("--set", nargs="*", default=[], help="PriorityRule fields NAME=VALUE")
+    ap.add_argument("--name", default="priority_rule_proto")
+    args = ap.parse_args()
+    setup()
+    kw = {}
+    for s in args.set:
+        k, v = s.split("=")
+        kw[k] = eval(v)
+    rule = PriorityRule(**kw)
+    result = dict(rule=rule.__dict__, stationarity_tol=STAT_TOL)
+    if not args.skip_paper:
+        integ = tp.Integrator(step_size=2.0, compile=True)
+        paper = {}
+        for variant in ("son-nomoto", "paper"):
+            prob = paper_problem(variant)
+            prob.target = [list(prob.target)]
+            o = run_rules(prob, integ, rule)
+            paper[variant] = {k: {kk: (vv[0] if isinstance(vv, list) else vv) for kk, vv in v.items()} for k, v in o.items()}
+            for k, v in paper[variant].items():
+                print(f"paper case {variant} {k}: both {v['both']} evals {v['evaluations']} E {v['energy']:.6f} "
+                      f"stat {v['stationarity']:.1e} thrust drift {v['thrust_drift']:.2e} wall {v['wall']:.2f}", flush=True)
+        result["paper_case"] = paper
+    ps = sample_problems(SamplerConfig(), 2026, np.arange(args.n))
+    assert np.all(ps.T == ps.T[0])
+    prob = ShipProblem(variant=args.variant, T=float(ps.T[0]), x0=torch.tensor(ps.x0), target=torch.tensor(ps.target),
+                       lam0=torch.tensor(ps.lam0))
+    integ = tp.Integrator(step_size=args.dt, compile=True)
+    out = run_rules(prob, integ, rule)
+    summ = summarize(out)
+    for k, v in summ.items():
+        print(k, v, flush=True)
+    result.update(random=dict(variant=args.variant, dt=args.dt, n=args.n, seed=2026, rules=out, summary=summ))
+    write_json(args.name, result)
+    if args.ipopt:
+        singles = [ShipProblem(variant=args.variant, T=float(ps.T[i]), x0=list(ps.x0[i]), target=list(ps.target[i]),
+                               lam0=list(ps.lam0[i])) for i in range(args.n)]
+        ip = ipopt_reference(singles, out, args.dt, args.ipopt)
+        r = np.array([x["ratio"] for x in ip if x["proto_both"]])
+        result["random"]["ipopt"] = dict(rows=ip, n_both=int(r.size), share_le_1p01=float((r <= 1.01).mean()) if r.size else None,
+                                         ratio_median=float(np.median(r)) if r.size else None,
+                                         ratio_max=float(r.max()) if r.size else None)
+        print("ipopt", {k: v for k, v in result["random"]["ipopt"].items() if k != "rows"})
+        write_json(args.name, result)
+
+
+if __name__ == "__main__":
+    main()
