@@ -102,6 +102,53 @@ def summarize(out, ref="fixed"):
     return rows
 
 
+#: rule variants of the ablation (``--ablation``): label -> PriorityRule fields
+ABLATION = {
+    "default": {},
+    "no BFGS (B = Q)": dict(quasi_newton=False),
+    "no second-order correction": dict(second_order_correction=False),
+    "merit test everywhere (no kappa)": dict(kappa=None),
+    "kappa 0.5": dict(kappa=0.5),
+    "kappa 0.7": dict(kappa=0.7),
+    "tangent step follows alpha": dict(alpha_tangent=True),
+    "free: continue, no restart": dict(restart_on_free=False),
+    "free weight 0.3": dict(free_weight=0.3),
+    "free weight 0.1": dict(free_weight=0.1),
+    "never held (free from the start)": dict(hold=False),
+    "held only (never freed)": dict(free_after=10**9, window=0, alpha_min=0.0),
+    "secondary moves freed thrust, reg 1": dict(secondary_free=True, reg=1.0),
+    "secondary moves freed thrust, reg 10": dict(secondary_free=True, reg=10.0),
+}
+
+
+def ablation(prob, integ, ref):
+    """Every ``ABLATION`` variant on ``prob``; per variant the summary against the reference rules ``ref``."""
+    rows = {}
+    lam0 = prob.initial_lam()
+    fx_ok, fx_E = np.array(ref["fixed"]["primary"]), np.array(ref["fixed"]["energy"])
+    sg_E = np.array(ref["single"]["energy"])
+    for label, kw in ABLATION.items():
+        rule = PriorityRule(**kw)
+        t = time.perf_counter()
+        r = solve(prob.system, prob.basis, prob.tasks("priority"), prob.x0, lam0, prob.T, integ, rule)
+        wall = time.perf_counter() - t
+        both = (r["status"] == 0).numpy()
+        ev = r["evaluations"].numpy()[both]
+        E = r["energy"].numpy()
+        m = both & fx_ok
+        drift = np.abs((r["lam"][:, 0] / lam0[:, 0] - 1).numpy())[both]
+        rows[label] = dict(rule=kw, n=len(both), both=int(both.sum()),
+                           evaluations_median=float(np.median(ev)) if ev.size else None,
+                           evaluations_p90=float(np.quantile(ev, 0.9)) if ev.size else None,
+                           share_le_1p01_fixed=float((E[m] <= 1.01 * fx_E[m]).mean()) if m.any() else None,
+                           n_vs_fixed=int(m.sum()),
+                           share_le_single=float((E[both] <= sg_E[both] * (1 + 1e-9)).mean()) if both.any() else None,
+                           thrust_drift_median=float(np.median(drift)) if drift.size else None,
+                           freed=int(r["freed"].sum()), wall=wall)
+        print("ablation", label, {k: v for k, v in rows[label].items() if k != "rule"}, flush=True)
+    return rows
+
+
 def ipopt_reference(prob_list, out, dt, n):
     """IPOPT minimum energy with the thrust fixed to the prototype plan's, on the first ``n`` problems."""
     from optimality_gap import ipopt_min_energy
@@ -134,6 +181,7 @@ def main():
     ap.add_argument("--skip-paper", action="store_true")
     ap.add_argument("--set", nargs="*", default=[], help="PriorityRule fields NAME=VALUE")
     ap.add_argument("--name", default="priority_rule_proto")
+    ap.add_argument("--ablation", type=int, default=0, help="run the ABLATION variants on the first N problems")
     args = ap.parse_args()
     setup()
     kw = {}
@@ -165,6 +213,15 @@ def main():
         print(k, v, flush=True)
     result.update(random=dict(variant=args.variant, dt=args.dt, n=args.n, seed=2026, rules=out, summary=summ))
     write_json(args.name, result)
+    if args.ablation:
+        sub = np.arange(args.ablation)
+        ps_a = sample_problems(SamplerConfig(), 2026, sub)
+        prob_a = ShipProblem(variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
+                             target=torch.tensor(ps_a.target), lam0=torch.tensor(ps_a.lam0))
+        ref = {k: {kk: (vv[:args.ablation] if isinstance(vv, list) else vv) for kk, vv in out[k].items()}
+               for k in ("fixed", "single")}
+        result["random"]["ablation"] = dict(n=args.ablation, rows=ablation(prob_a, integ, ref))
+        write_json(args.name, result)
     if args.ipopt:
         singles = [ShipProblem(variant=args.variant, T=float(ps.T[i]), x0=list(ps.x0[i]), target=list(ps.target[i]),
                                lam0=list(ps.lam0[i])) for i in range(args.n)]

@@ -20,7 +20,7 @@ back towards the user's value).
 One step at the accepted point ``lam``, in the coordinates ``u = lam / D`` (``D = 1`` on ``W``,
 ``|lam0_j|`` on ``H``):
 
-* ``R`` row weights (``1 / ||J1[i, W]||`` at ``lam0``), infeasibility ``theta = ||R e1||``;
+* ``R`` row weights (``1 / ||J1[i, :]||`` at ``lam0``), infeasibility ``theta = ||R e1||``;
 * normal (primary) step, minimum norm in the primary metric ``m``:
   ``p_n = -m * (R J1 m)^+ R e1``;
 * tangent (secondary) step: ``Z`` an orthonormal basis of the null space of ``J1`` restricted to
@@ -75,6 +75,10 @@ class PriorityRule:
     free_weight: float = 1.0  # a freed coefficient's share of the column scaling in the primary metric
     secondary_free: bool = False  # the secondary part moves freed coefficients too (objective F)
     reg: float = 0.0  # weight of the pull-back term of F (relative deviations)
+    held_step: float | None = None  # relative change of a freed coefficient per step, at most (None: no limit)
+    alpha_tangent: bool = False  # the tangent step follows the normal step's length (False: computed for alpha = 1)
+    flow: float | None = None  # far from the manifold, the secondary part is flow x the paper's -P J2# e2 (None: Newton)
+    tangent_ratio: float | None = None  # far from the manifold: ||beta p_t||_u <= this x ||alpha p_n||_u (None: no cap)
 
 
 def _tpinv_apply(A, b, rcond=1e-12):
@@ -117,7 +121,7 @@ def solve(system, basis, tasks, x0, lam0, T, integrator, rule: PriorityRule = Pr
     lam_b, e_b, J_b = lam0.clone(), full(B_, r), full(B_, r, d)
     F_b, E_b, th_b, phi_b = full(B_), full(B_), full(B_), full(B_)
     R = torch.ones(B_, r, dtype=dtype)
-    pn, pt = full(B_, d), full(B_, d)
+    pn, pt, pt1, pflow = full(B_, d), full(B_, d), full(B_, d), full(B_, d)
     alpha, beta, rho = full(B_, v=1.0), full(B_, v=1.0), full(B_)
     freed = torch.zeros(B_, dtype=torch.bool) | (not rule.hold)
     reg_on = Hm[None, :] & freed[:, None] & rule.secondary_free  # (B, d) coordinates under the pull-back term
@@ -158,7 +162,9 @@ def solve(system, basis, tasks, x0, lam0, T, integrator, rule: PriorityRule = Pr
         cn = J.norm(dim=1)
         ref = cn[:, Wi].pow(2).mean(dim=1, keepdim=True).sqrt()
         w = torch.where(freed[idx], rule.free_weight, 0.0).to(dtype)
-        return torch.where(Hm[None, :], w[:, None] * ref / cn.clamp_min(1e-300), torch.ones_like(cn))
+        live = cn > 1e-10 * cn.amax(dim=1, keepdim=True)  # a (numerically) zero column stays where it is
+        return torch.where(Hm[None, :], torch.where(live, w[:, None] * ref / cn.clamp_min(1e-300), 0.0),
+                           torch.ones_like(cn))
 
     def multipliers(J, g_u, idx):
         S = secondary_set(idx)
@@ -182,17 +188,41 @@ def solve(system, basis, tasks, x0, lam0, T, integrator, rule: PriorityRule = Pr
         Zg = (Z.transpose(-1, -2) @ g_u.unsqueeze(-1)).squeeze(-1) * valid
         stat[idx] = Zg.norm(dim=1) / (g_u * S).norm(dim=1).clamp_min(1e-300)
         Bk = Bh[idx]
-        rhs = g_u + (Bk @ (pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
         vm = valid.to(dtype)
         Hr = (Z.transpose(-1, -2) @ Bk @ Z) * vm[:, :, None] * vm[:, None, :] + torch.diag_embed(1.0 - vm)
-        c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
-        w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
-        pt[idx] = -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1)
+        # the tangent step for the normal step alpha p_n is p_t0 + alpha p_t1 (Newton on F given the normal step)
+        rhs = torch.stack([g_u, (Bk @ (pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)], dim=-1)  # (n, d, 2)
+        c = (Z.transpose(-1, -2) @ rhs) * vm[:, :, None]
+        w = torch.linalg.solve(Hr, c)
+        steps = -Dk[:, :, None] * (Z @ w)
+        pt[idx], pt1[idx] = steps[..., 0], steps[..., 1]
+        if not rule.alpha_tangent:
+            pt[idx] = pt[idx] + pt1[idx]
+            pt1[idx] = 0.0
+        if rule.flow is not None:  # the paper's secondary direction -P J2# e2 = -(F / ||g||^2) Z Z^T g (in u)
+            _, Fk = F_b[idx], F_b[idx]
+            gS = g_u * S
+            d2 = -(Fk / gS.pow(2).sum(1).clamp_min(1e-300))[:, None] * (Z @ Zg.unsqueeze(-1)).squeeze(-1)
+            pflow[idx] = rule.flow * Dk * d2
 
     def make_trial(idx):
         """Trial points ``lam + alpha p_n + beta p_t``, their linearised error and predicted merit decrease."""
         a, b = alpha[idx], beta[idx]
-        p = a[:, None] * pn[idx] + b[:, None] * pt[idx]
+        if rule.held_step is not None and bool(Hm.any()):  # a freed coefficient changes by at most held_step x itself
+            lh, ph = lam_b[idx][:, Hm].abs(), pn[idx][:, Hm].abs()
+            amax = (rule.held_step * lh / ph.clamp_min(1e-300)).amin(dim=1)
+            a = torch.minimum(a, amax)
+            alpha[idx] = a
+        if rule.tangent_ratio is not None:
+            Dk = D[idx]
+            nt = (b[:, None] * (pt[idx] + a[:, None] * pt1[idx]) / Dk).norm(dim=1)
+            cap = rule.tangent_ratio * (a[:, None] * pn[idx] / Dk).norm(dim=1)
+            far_k = th_b[idx] > rule.far
+            b = torch.where(far_k & (nt > cap), b * cap / nt.clamp_min(1e-300), b)
+        p = a[:, None] * pn[idx] + b[:, None] * (pt[idx] + a[:, None] * pt1[idx])
+        if rule.flow is not None:
+            far_k = th_b[idx] > rule.far
+            p = torch.where(far_k[:, None], a[:, None] * (pn[idx] + pflow[idx]), p)
         J, e, Rr = J_b[idx], e_b[idx], R[idx]
         elin_t[idx] = e + (J @ p.unsqueeze(-1)).squeeze(-1)
         dth = (th_b[idx] - (Rr * elin_t[idx]).norm(dim=1)).clamp_min(0.0)
@@ -234,7 +264,9 @@ def solve(system, basis, tasks, x0, lam0, T, integrator, rule: PriorityRule = Pr
         finite = torch.isfinite(e).all(1) & torch.isfinite(J).flatten(1).all(1) & torch.isfinite(za).all(1)
         is_new, is_soc = new[active], soc[active]
         first = is_new & (n_eval[active] == 1)
-        R[active] = torch.where(first[:, None], 1.0 / J[:, :, Wi].norm(dim=2).clamp_min(1e-300), R[active])
+        rn = J.norm(dim=2)  # row norms (the held columns of the ship are ~1e-6 of the others: no effect there)
+        rn = torch.where(rn > 0, rn, torch.ones_like(rn))
+        R[active] = torch.where(first[:, None], 1.0 / rn, R[active])
         Ra = R[active]
         th = torch.where(finite, (Ra * e).norm(dim=1), INF)
         phi = torch.where(finite, F + rho[active] * th, INF)
