@@ -1,5 +1,8 @@
 """Prototype prioritised SQP rule (``torchplan/priority_proto.py``) against the planner's rules.
 
+The ported rule (``step="priority"``, ``torchplan/planner/rules/priority.py``) runs too, as
+``"priority (ported rule)"``: the same algorithm in the planner's loop.
+
 Paper case (both variants, dt = 2 s) and the first ``--n`` problems of the 1,000-problem
 distribution (``SamplerConfig()``, seed 2026) for ``--variant`` at ``--dt`` (default 5 s),
 priority mode.  Rules: the prototype, the fixed rule (``max_iter=1000``), the adaptive rule
@@ -65,7 +68,8 @@ def run_rules(prob, integ, rule: PriorityRule):
     record("proto", r["lam"], r["error_norm"] <= rule.tol, r["evaluations"], wall,
            dict(status=r["status"].tolist(), freed=r["freed"].tolist(), freed_at=r["freed_at"].tolist(),
                 soc=r["soc"].tolist(), accepted=r["accepted"].tolist(), own_stationarity=r["stationarity"].tolist()))
-    for label, kw, mode in [("fixed", dict(step="fixed", max_iter=1000), "priority"),
+    for label, kw, mode in [("priority (ported rule)", dict(step="priority"), "priority"),
+                            ("fixed", dict(step="fixed", max_iter=1000), "priority"),
                             ("adaptive", dict(step="adaptive"), "priority"),
                             ("adaptive+refine30", dict(step="adaptive", refine=30), "priority"),
                             ("single", dict(step="adaptive"), "single")]:

@@ -22,6 +22,7 @@ __all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP", "BUILTIN_BACKENDS", "AUT
 STEP_RULES = {
     "fixed": "torchplan.planner.rules.fixed:FixedStep",
     "adaptive": "torchplan.planner.rules.adaptive:AdaptiveStep",
+    "priority": "torchplan.planner.rules.priority:PriorityStep",
 }
 
 #: the rule every layer uses unless told otherwise (``docs/step_rules.md`` measures the choice)

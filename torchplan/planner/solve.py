@@ -28,12 +28,12 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
     loop = LoopState.create(problem)
     rule = problem.settings.rule
     run(rule, problem, loop, progress=progress, callback=callback)
-    info = {}
+    info = dict(rule.info(problem, loop))
     if problem.settings.refine > 0 and len(problem.tasks) > 1 and rule.refinable:
         loop.status[loop.status == RUNNING] = int(Status.MAX_ITER)
         stage = RefinementStage(problem.gains[:, 1] > 0)
         run(stage, problem, loop, progress=progress, callback=callback)
-        info = dict(stationarity=stage.stationarity, refine_steps=stage.steps)
+        info.update(stationarity=stage.stationarity, refine_steps=stage.steps)
     return build_result(problem, loop, t_start, info)
 
 

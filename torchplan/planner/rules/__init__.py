@@ -67,6 +67,10 @@ class StepRule:
         """
         raise NotImplementedError
 
+    def info(self, problem, loop) -> dict:
+        """Per-sample entries the rule adds to ``PlanResult.info`` at the end of the solve (default: none)."""
+        return {}
+
     def spec(self) -> dict:
         """``{"rule": name, **fields}``: what :class:`~torchplan.result.PlanResult` saves."""
         return {"rule": self.name, **dataclasses.asdict(self)}

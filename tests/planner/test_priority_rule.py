@@ -1,0 +1,140 @@
+"""The priority rule (``torchplan/planner/rules/priority.py``) on problems with known solutions."""
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import torchplan as tp
+from torchplan.defaults import STEP_RULES
+from torchplan.jacobian import endpoint_jacobian
+from torchplan.planner import make_rule
+from torchplan.planner.rules.priority import PriorityStep
+from torchplan.result import Status
+
+
+class Linear(tp.AffineSystem):
+    """``x1' = a x2 + c u1``, ``x2' = -k x1 - z x2 + u2`` (output the state): RK4's end point is affine in ``lam``."""
+
+    n, m, r = 2, 2, 2
+
+    def __init__(self, a: float, c: float, k: float = 0.0, z: float = 0.0):
+        self.a, self.c, self.k, self.z = a, c, k, z
+
+    def rhs(self, x, u, ops):
+        return (self.a * x[1] + self.c * u[0], -self.k * x[0] - self.z * x[1] + u[1])
+
+    def h(self, x):
+        return x
+
+
+T = 2.0
+BASIS = tp.FourierBasis(2, 2, omega=2 * math.pi / T)  # d = 10: five coefficients per control
+INTEG = tp.Integrator(step_size=0.05)
+SIGMA = (0.0, 1.0)  # the energy weighs u2 only: u1's coefficients are the held set
+W = BASIS.gram(SIGMA, T).abs().sum(1) > 0  # u2's five coefficients
+RULE = PriorityStep(stationarity_tol=1e-10)
+
+
+def _affine_map(system, x0):
+    """``y(lam) = y0 + A lam`` of the discretised end point (exact: the system is linear)."""
+    ep = endpoint_jacobian(system, BASIS, x0[None], torch.zeros(1, BASIS.d, dtype=torch.float64), T, integrator=INTEG)
+    return ep.y[0], ep.J[0]
+
+
+def _kkt(Q, A, b):
+    """``argmin 1/2 lam^T Q lam  s.t.  A lam = b`` (``Q`` SPD, ``A`` full row rank) from the KKT system."""
+    d, s = Q.shape[0], A.shape[0]
+    K = torch.zeros(d + s, d + s, dtype=torch.float64)
+    K[:d, :d], K[:d, d:], K[d:, :d] = Q, A.T, A
+    return torch.linalg.solve(K, torch.cat([torch.zeros(d, dtype=torch.float64), b]))[:d]
+
+
+def _plan(system, x0, target, lam0, **kw):
+    return tp.plan(system, BASIS, [tp.EndpointTask(target), tp.ControlEnergyTask(SIGMA)], x0, lam0, T,
+                   integrator=INTEG, step=kw.pop("step", RULE), tol=1e-10, **kw)
+
+
+def test_registered_with_its_tuning_as_fields():
+    assert STEP_RULES["priority"] == "torchplan.planner.rules.priority:PriorityStep"
+    rule = make_rule("priority")
+    assert isinstance(rule, PriorityStep) and make_rule(rule.spec()) == rule
+    assert make_rule(dict(rule="priority", kappa=0.5)).kappa == 0.5
+    with pytest.raises(ValueError, match="kappa"):
+        PriorityStep(kappa=1.5)
+    with pytest.raises(ValueError, match="window"):
+        PriorityStep(window=-1)
+
+
+def test_linear_quadratic_returns_the_kkt_solution_and_keeps_the_held_coefficients():
+    """min 1/2 lam^T Q lam s.t. A lam = b with the unweighted (held) coefficients fixed at lam0: the closed-form
+    KKT solution to 1e-10, stationarity reported, the held coefficients not moved at all, few evaluations."""
+    system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
+    x0 = torch.tensor([[0.3, -0.2], [0.0, 0.1]], dtype=torch.float64)
+    target = torch.tensor([[1.0, 0.5], [-0.4, 1.2]], dtype=torch.float64)
+    lam0 = torch.tensor([0.2, 0.1, -0.3, 0.05, 0.0] + [0.0] * 5, dtype=torch.float64)
+    res = _plan(system, x0, target, lam0)
+    assert res.converged.all(), res.status_labels()
+    Q = BASIS.gram(SIGMA, T)
+    for b in range(2):
+        y0, A = _affine_map(system, x0[b])
+        lam_w = _kkt(Q[W][:, W], A[:, W], target[b] - y0 - A[:, ~W] @ lam0[~W])
+        torch.testing.assert_close(res.lam[b, W], lam_w, rtol=0, atol=1e-10)
+    assert torch.equal(res.lam[:, ~W], lam0[~W].expand(2, -1))
+    assert (res.info["stationarity"] <= 1e-10).all()
+    assert not res.info["freed"].any() and torch.equal(res.info["held_drift"], torch.zeros(2, 5, dtype=torch.float64))
+    assert (res.evaluations <= 6).all()  # Newton on a quadratic with linear constraints
+
+
+def test_held_coefficients_are_freed_only_where_the_primary_needs_them():
+    """``x1' = u1``, ``x2' = -0.2 x2 + u2``: with u1 held, x1 cannot move.  The sample that asks x1 to stay frees u1 and
+    moves only the coefficient the end point sees (u1's constant; its sin/cos integrate to zero); the one that
+    asks nothing of x1 keeps u1 where it was.  Both weighted parts are the energy minimum given the held values."""
+    system = Linear(a=0.0, c=1.0, z=0.2)
+    x0 = torch.zeros(2, 2, dtype=torch.float64)
+    target = torch.tensor([[0.7, -0.3], [0.0, 0.4]], dtype=torch.float64)
+    lam0 = torch.zeros(10, dtype=torch.float64)
+    res = _plan(system, x0, target, lam0)
+    assert res.converged.all(), res.status_labels()
+    assert res.info["freed"].tolist() == [True, False]
+    assert abs(float(res.lam[0, 0]) - 0.7 / T) <= 1e-10 and float(res.lam[0, 1:5].abs().max()) <= 1e-12
+    assert torch.equal(res.lam[1, ~W], lam0[~W])
+    Q = BASIS.gram(SIGMA, T)
+    for b in range(2):
+        y0, A = _affine_map(system, x0[b])
+        rows = A[:, W].norm(dim=1) > 1e-12  # u2 acts on x2 only
+        rhs = (target[b] - y0 - A[:, ~W] @ res.lam[b, ~W])[rows]
+        torch.testing.assert_close(res.lam[b, W], _kkt(Q[W][:, W], A[rows][:, W], rhs), rtol=0, atol=1e-10)
+
+
+def test_a_zero_second_gain_asks_the_primary_only():
+    system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
+    x0 = torch.tensor([0.3, -0.2], dtype=torch.float64)
+    target = torch.tensor([1.0, 0.5], dtype=torch.float64)
+    lam0 = torch.tensor([0.2, 0.1, -0.3, 0.05, 0.0] + [0.0] * 5, dtype=torch.float64)
+    res = _plan(system, x0.expand(2, -1), target, lam0, gains=torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=torch.float64))
+    assert res.converged.all()
+    assert math.isnan(float(res.info["stationarity"][0])) and float(res.info["stationarity"][1]) <= 1e-10
+    E = 0.5 * ((res.lam @ BASIS.gram(SIGMA, T)) * res.lam).sum(1)
+    assert float(E[1]) < float(E[0])  # only the second sample lowered its energy
+
+
+def test_more_than_two_tasks_are_refused():
+    system = Linear(a=1.0, c=0.5)
+    tasks = [tp.EndpointTask([1.0, 0.5]), tp.ControlEnergyTask(SIGMA), tp.ControlEnergyTask((1.0, 0.0))]
+    with pytest.raises(ValueError, match="at most one secondary"):
+        tp.plan(system, BASIS, tasks, [0.0, 0.0], torch.zeros(10), T, integrator=INTEG, step="priority",
+                gains=(0.08, 0.04, 0.01))
+
+
+@pytest.mark.parametrize("variant, energy", [("son-nomoto", 1.81885), ("paper", 102.6346)])
+def test_paper_case_reaches_the_fixed_rules_energy_in_at_most_40_evaluations(variant, energy):
+    """The fixed rule's (the paper's) energies, 1.81885 and 102.6346 at dt = 2 s, with the thrust at 300 kN."""
+    from torchplan.ship.problem import paper_problem
+
+    res = paper_problem(variant).solve("priority", step="priority", integrator=tp.Integrator(step_size=2.0))
+    assert int(res.status[0]) == int(Status.CONVERGED)
+    assert float(res.task_values[1][0, 0]) <= 1.0001 * energy
+    assert int(res.evaluations[0]) <= 40
+    assert float(res.info["held_drift"][0, 0]) == 0.0 and float(res.info["stationarity"][0]) <= 1e-6

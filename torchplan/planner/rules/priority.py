@@ -1,0 +1,419 @@
+"""The priority rule: a per-sample prioritised SQP step for ``[primary, secondary]`` tasks.
+
+Problem, per sample (``docs/step_rules.md``, section *Priority rule*)::
+
+    min_lam  phi(lam)   s.t.   e1(lam) = 0
+
+``phi`` the second task's objective (:meth:`~torchplan.tasks.Task.quadratic_model`; the control
+energy ``1/2 lam^T Q lam`` is exact).  The coefficients split into ``W``, those the second task
+weighs (:meth:`~torchplan.tasks.Task.weighted_coefficients`), and the *held* set ``H`` (the ship's
+thrust with ``sigma = diag(0, 1)``).  A sample starts with ``H`` held: its primary step is the
+paper's Euclidean minimum-norm Gauss-Newton step over ``W``.  Its held coefficients are *freed*
+when the held search makes too little progress (``theta = ||R e1||`` not below ``progress`` times
+its value ``window`` evaluations before, or ``||e1|| > tol`` after ``free_after`` evaluations) or
+stalls (step length below ``alpha_min``): by default the sample then restarts from ``lam0`` with a
+primary metric in which a held coefficient ``j`` is column-scaled
+(``free_weight * rms_W ||J1[:, W]|| / ||J1[:, j]||``), so it moves as the primary task needs.
+The secondary part never moves ``H`` (``secondary_free=False``): the plan is a constrained
+stationary point of ``phi`` over ``W`` at its own held values.  With ``secondary_free=True`` it
+moves the freed coefficients too, under ``phi + reg/2 sum_H ((lam_j - lam0_j) / lam0_j)^2``.
+
+One step at the accepted ``lam``, in the coordinates ``u = lam / D`` (``D = 1`` on ``W``,
+``|lam0_j|`` on ``H``):
+
+* row weights ``R = 1 / ||J1[i, :]||`` at ``lam0`` (metres vs radians), ``theta = ||R e1||``;
+* normal step, minimum norm in the primary metric ``m``: ``p_n = -m * (R J1 m)^+ R e1``;
+* tangent step: ``Z`` an orthonormal basis of the null space of ``J1`` over the secondary's free
+  coefficients, ``B`` a Powell-damped BFGS approximation of the Lagrangian Hessian (started at the
+  Hessian of ``phi``; the update learns the constraint curvature from the change of ``J1^T y``,
+  ``y`` the least-squares multipliers), ``p_t = -Z (Z^T B Z)^{-1} Z^T (g + B p_n)``;
+* trial ``lam + alpha p_n + beta p_t``.  Far from the solution manifold (``theta > far``) it is
+  accepted when the end point follows the linear model,
+  ``||R(e1(z) - e1_lin)|| <= kappa ||R(e1_lin - e1)||``, so the primary error falls at every
+  accepted step whatever the secondary part asks; near it, by an Armijo test on the merit
+  ``phi + rho theta`` (``rho = 2 ||y||``) against the model's predicted decrease.  A rejected near
+  trial with a tangent part first gets a second-order correction
+  ``z - m * (R J1(z) m)^+ R e1(z)`` (one evaluation; against the Maratos effect); otherwise
+  ``beta`` shrinks (``/4``, dropped below ``beta_min``) and, where the end point got worse,
+  ``alpha`` halves.  After an accepted step ``alpha`` doubles (at most 1) and ``beta`` is
+  multiplied by 4 (at most 1).
+
+Converged means both levels: ``||e1|| <= tol`` and the first-order stationarity
+``||Z^T g|| <= stationarity_tol ||g_S||`` (``g`` in ``u``, ``S`` the secondary's free set;
+``result.info["stationarity"]``) at an accepted point.  A sample whose second gain is 0, or a
+single-task solve, needs the primary only (no tangent step).  Samples whose budget runs out
+(``max_evaluations`` evaluations, ``max_iter`` accepted updates) or whose freed search stalls end
+``max_iter``; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
+``freed (B,)``, ``freed_at (B,)`` (the evaluation count at freeing, -1: never) and
+``held_drift (B, |H|)`` (``lam - lam0`` of the held coefficients).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ...result import Status
+from ..loop import RUNNING
+from . import StepRule
+
+__all__ = ["PriorityStep"]
+
+
+@dataclass(frozen=True)
+class PriorityStep(StepRule):
+    """The prioritised SQP rule (module docstring); its fields are its tuning.
+
+    stationarity_tol: the secondary level's tolerance on ``||Z^T g|| / ||g_S||``.
+    max_evaluations: end-point evaluations per sample (restarts included).  kappa: model-fidelity
+    test while ``theta > far`` (``None``: the merit test everywhere).  eta: Armijo fraction of the
+    predicted merit decrease.  beta_min: secondary scale below which the tangent part is dropped.
+    alpha_min: step length below which a search has stalled.  second_order_correction,
+    quasi_newton: the correction step and the BFGS update (``False``: the Hessian of ``phi``).
+    hold: start with the unweighted coefficients held.  free_after, window, progress: when a held
+    search is judged too slow (module docstring).  restart_on_free: freeing restarts from ``lam0``
+    (else from the current point).  free_weight: a freed coefficient's share of the column scaling.
+    secondary_free, reg: the secondary part moves the freed coefficients, pulled back by ``reg``.
+    """
+
+    name = "priority"
+    label = "plan (priority)"
+
+    stationarity_tol: float = 1e-6
+    max_evaluations: int = 300
+    kappa: float | None = 0.6
+    far: float = 1e-2
+    eta: float = 0.1
+    beta_min: float = 1.0 / 64
+    alpha_min: float = 1e-3
+    second_order_correction: bool = True
+    quasi_newton: bool = True
+    hold: bool = True
+    free_after: int = 40
+    window: int = 8
+    progress: float = 0.5
+    restart_on_free: bool = True
+    free_weight: float = 1.0
+    secondary_free: bool = False
+    reg: float = 0.0
+
+    def __post_init__(self):
+        for name in ("stationarity_tol", "eta", "beta_min", "far", "free_weight"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0):
+                raise ValueError(f"PriorityStep.{name}: must be positive, got {v!r}")
+        if self.kappa is not None and not 0 < self.kappa < 1:
+            raise ValueError(f"PriorityStep.kappa: must be in (0, 1) or None, got {self.kappa!r}")
+        if not 0 < self.progress <= 1:
+            raise ValueError(f"PriorityStep.progress: must be in (0, 1], got {self.progress!r}")
+        for name in ("max_evaluations", "free_after", "window"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
+        if self.alpha_min < 0 or self.reg < 0:
+            raise ValueError("PriorityStep.alpha_min, reg: must be >= 0")
+
+    def max_passes(self, settings) -> int:
+        return self.max_evaluations + 1
+
+    def progress_total(self, settings):
+        return self.max_evaluations
+
+    # ------------------------------------------------------------------ set-up
+    def start(self, problem, loop):
+        B, d = problem.B, problem.basis.d
+        lam0 = problem.lam0
+        dtype, dev = lam0.dtype, lam0.device
+        if len(problem.tasks) > 2:
+            raise ValueError("step='priority': handles a primary task and at most one secondary task; "
+                             "use step='fixed' or 'adaptive' for more")
+        two = len(problem.tasks) == 2
+        Wm = problem.tasks[1].weighted_coefficients(d, dev) if two else torch.ones(d, dtype=torch.bool, device=dev)
+        r = problem.sizes[0]
+        if two and int(Wm.sum()) <= r:
+            raise ValueError(f"step='priority': the second task weighs {int(Wm.sum())} coefficients, not more than "
+                             f"the primary task's {r} rows: no room for it in the primary's null space")
+
+        def full(*shape, v=0.0):
+            return torch.full(shape, v, dtype=dtype, device=dev)
+
+        Hm = ~Wm
+        D = torch.where(Hm[None, :] & (lam0.abs() > 0), lam0.abs(), torch.ones_like(lam0))
+        secondary = (problem.gains[:, 1] > 0) if two else torch.zeros(B, dtype=torch.bool, device=dev)
+        freed = torch.full((B,), not self.hold, dtype=torch.bool, device=dev)
+        loop.rule_state = st = _State(
+            Wm=Wm, Hm=Hm, D=D, two=two, secondary=secondary, freed=freed,
+            freed_at=torch.full((B,), -1, dtype=torch.long, device=dev),
+            e=full(B, r), J=full(B, r, d), F=full(B), th=full(B), g=full(B, d),
+            Bh=full(B, d, d), R=full(B, r, v=1.0), pn=full(B, d), pt=full(B, d), alpha=full(B, v=1.0),
+            beta=full(B, v=1.0), rho=full(B), phi=full(B), pred=full(B), elin=full(B, r),
+            stat=full(B, v=float("nan")), th_check=full(B, v=float("inf")),
+            soc=torch.zeros(B, dtype=torch.bool, device=dev), need_hessian=torch.ones(B, dtype=torch.bool, device=dev),
+            weights_set=torch.zeros(B, dtype=torch.bool, device=dev))
+        st.reg_on = Hm[None, :] & freed[:, None] & self.secondary_free
+        return torch.arange(B, device=dev)
+
+    # ------------------------------------------------------------------ pieces
+    def _objective(self, problem, st, idx, lam, ev_tasks):
+        """``(F, g_u, H)``: the secondary objective, its gradient in ``u`` and its Hessian in ``lam``."""
+        n, d = lam.shape
+        if not st.two:
+            z = torch.zeros(n, dtype=lam.dtype, device=lam.device)
+            return z, torch.zeros_like(lam), torch.zeros(n, d, d, dtype=lam.dtype, device=lam.device)
+        phi, g, H = problem.tasks[1].quadratic_model(ev_tasks[1])
+        dev_ = torch.where(st.reg_on[idx], (lam - problem.lam0[idx]) / st.D[idx], torch.zeros_like(lam))
+        return phi + 0.5 * self.reg * dev_.pow(2).sum(1), st.D[idx] * g + self.reg * dev_, H
+
+    def _secondary_set(self, st, idx):
+        return st.Wm[None, :] | (st.Hm[None, :] & st.freed[idx, None] & self.secondary_free)
+
+    def _metric(self, st, J, idx):
+        """Column weights ``m (n, d)`` of the primary step."""
+        cn = J.norm(dim=1)
+        Wi = st.Wm
+        ref = cn[:, Wi].pow(2).mean(dim=1, keepdim=True).sqrt()
+        w = torch.where(st.freed[idx], self.free_weight, 0.0).to(J.dtype)
+        live = cn > 1e-10 * cn.amax(dim=1, keepdim=True)  # a (numerically) zero column stays where it is
+        return torch.where(st.Hm[None, :], torch.where(live, w[:, None] * ref / cn.clamp_min(1e-300), 0.0),
+                           torch.ones_like(cn))
+
+    def _multipliers(self, st, J, g_u, idx):
+        S = self._secondary_set(st, idx)
+        Ju = st.R[idx][:, :, None] * J * st.D[idx][:, None, :] * S[:, None, :]
+        return torch.linalg.lstsq(Ju.transpose(-1, -2), (g_u * S).unsqueeze(-1)).solution.squeeze(-1), Ju
+
+    def _model(self, problem, st, idx):
+        """Normal and tangent steps, stationarity and penalty at the accepted points of ``idx``."""
+        J, e, Rr, Dk = st.J[idx], st.e[idx], st.R[idx], st.D[idx]
+        d, r = J.shape[2], J.shape[1]
+        m = self._metric(st, J, idx)
+        st.pn[idx] = -m * _min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e)
+        sec = st.secondary[idx]
+        if not st.two or not bool(sec.any()):
+            st.pt[idx] = 0.0
+            st.rho[idx] = 0.0
+            return
+        S = self._secondary_set(st, idx)
+        g_u = st.g[idx]
+        y, Ju = self._multipliers(st, J, g_u, idx)
+        st.rho[idx] = 2.0 * y.norm(dim=1) + 1e-12
+        A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
+        Z = torch.linalg.svd(A, full_matrices=True).Vh[:, r:, :].transpose(-1, -2)  # (n, d, d - r)
+        kmax = d - r
+        k_s = S.sum(1) - r
+        vm = (torch.arange(kmax, device=J.device)[None, :] >= (kmax - k_s)[:, None]).to(J.dtype)
+        Zg = (Z.transpose(-1, -2) @ g_u.unsqueeze(-1)).squeeze(-1) * vm
+        st.stat[idx] = torch.where(sec, Zg.norm(dim=1) / (g_u * S).norm(dim=1).clamp_min(1e-300), torch.nan)
+        Bk = st.Bh[idx]
+        Hr = (Z.transpose(-1, -2) @ Bk @ Z) * vm[:, :, None] * vm[:, None, :] + torch.diag_embed(1.0 - vm)
+        rhs = g_u + (Bk @ (st.pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
+        c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
+        w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
+        st.pt[idx] = torch.where(sec[:, None], -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1), 0.0)
+
+    def _trial(self, problem, st, loop, idx):
+        """Trial points ``lam + alpha p_n + beta p_t``, their linearised error and predicted merit decrease."""
+        a, b = st.alpha[idx], st.beta[idx]
+        p = a[:, None] * st.pn[idx] + b[:, None] * st.pt[idx]
+        st.elin[idx] = st.e[idx] + (st.J[idx] @ p.unsqueeze(-1)).squeeze(-1)
+        dth = (st.th[idx] - (st.R[idx] * st.elin[idx]).norm(dim=1)).clamp_min(0.0)
+        pu = p / st.D[idx]
+        mF = (st.g[idx] * pu).sum(1) + 0.5 * (pu.unsqueeze(1) @ st.Bh[idx] @ pu.unsqueeze(-1)).flatten()
+        st.pred[idx] = st.rho[idx] * dth - mF
+        st.phi[idx] = st.F[idx] + st.rho[idx] * st.th[idx]
+        loop.trial[idx] = loop.lam[idx] + p
+
+    def _free(self, problem, st, loop, idx):
+        """Free the held coefficients of the samples ``idx`` (restart from ``lam0``, or continue)."""
+        st.freed[idx] = True
+        st.freed_at[idx] = loop.evaluations[idx]
+        st.reg_on[idx] = st.Hm[None, :] & self.secondary_free
+        st.alpha[idx], st.beta[idx] = 1.0, 1.0
+        st.th_check[idx] = float("inf")
+        st.soc[idx] = False
+        if self.restart_on_free:
+            st.need_hessian[idx] = True
+            loop.started[idx] = False
+            loop.lam[idx] = problem.lam0[idx]
+            loop.trial[idx] = problem.lam0[idx]
+        else:
+            self._model(problem, st, idx)
+            self._trial(problem, st, loop, idx)
+
+    # ------------------------------------------------------------------ one pass
+    def observe(self, problem, loop, active, z, ev):
+        st, settings = loop.rule_state, problem.settings
+        z = z.clone()  # z may be loop.trial itself, which this pass overwrites
+        status = loop.status
+        e, J = ev.tasks[0].error, ev.tasks[0].jacobian
+        finite = ev.finite
+        new = ~loop.started[active]
+        is_soc = st.soc[active]
+        if not bool(st.weights_set[active].all()):  # row weights at the first evaluation
+            first = ~st.weights_set[active]
+            rn = J.norm(dim=2)
+            rn = torch.where(torch.isfinite(rn) & (rn > 0), rn, torch.ones_like(rn))
+            st.R[active] = torch.where(first[:, None], 1.0 / rn, st.R[active])
+            st.weights_set[active] = True
+        F, g_u, H = self._objective(problem, st, active, z, ev.tasks)
+        Ra = st.R[active]
+        inf = torch.full_like(F, float("inf"))
+        th = torch.where(finite, (Ra * e).norm(dim=1), inf)
+        phi = torch.where(finite, F + st.rho[active] * th, inf)
+        ok = finite & (st.phi[active] - phi >= self.eta * st.pred[active].clamp_min(0.0)) & (phi < st.phi[active])
+        if self.kappa is not None:
+            dev_ = (Ra * (e - st.elin[active])).norm(dim=1)
+            lin = (Ra * (st.elin[active] - st.e[active])).norm(dim=1)
+            far = (st.th[active] > self.far) & ~is_soc
+            ok = torch.where(far, finite & (dev_ <= self.kappa * lin), ok)
+        accept = (new | ok) & finite
+        status[active[new & ~finite]] = int(Status.DIVERGED)
+
+        # ---- accepted: BFGS update, new accepted point, convergence, next trial
+        if accept.any():
+            sel = torch.nonzero(accept).flatten()
+            idx = active[sel]
+            old = ~new[sel]
+            if st.two and self.quasi_newton and old.any():
+                self._bfgs(st, loop, sel[old], idx[old], z, J, g_u)
+            loop.accept(active, accept, z, ev)
+            st.e[idx], st.J[idx], st.F[idx], st.th[idx], st.g[idx] = e[sel], J[sel], F[sel], th[sel], g_u[sel]
+            fresh = st.need_hessian[idx]
+            if fresh.any():  # the Hessian of the objective in u at the first point
+                fi, fs = idx[fresh], sel[fresh]
+                Dk = st.D[fi]
+                st.Bh[fi] = Dk[:, :, None] * H[fs] * Dk[:, None, :] \
+                    + torch.diag_embed(self.reg * st.reg_on[fi].to(H.dtype))
+                st.need_hessian[fi] = False
+            st.alpha[idx] = torch.where(old, (2 * st.alpha[idx]).clamp(max=1.0), 1.0)
+            st.beta[idx] = torch.where(old, (4 * st.beta[idx]).clamp(min=self.beta_min, max=1.0), 1.0)
+            st.soc[idx] = False
+            self._model(problem, st, idx)
+            e_norm = ev.e1[sel]
+            both = (e_norm <= settings.tol) & (~st.secondary[idx] | (st.stat[idx] <= self.stationarity_tol))
+            status[idx[both]] = int(Status.CONVERGED)
+            spent = ~both & (loop.iterations[idx] >= settings.max_iter)
+            status[idx[spent]] = int(Status.MAX_ITER)
+            go = idx[~both & ~spent]
+            if go.numel():
+                self._trial(problem, st, loop, go)
+
+        # ---- rejected: second-order correction, else shrink beta / alpha; a stalled held search is freed
+        rej = ~accept & ~(new & ~finite)
+        if rej.any():
+            sel = torch.nonzero(rej).flatten()
+            idx = active[sel]
+            try_soc = (self.second_order_correction & ~is_soc[sel] & finite[sel] & (st.beta[idx] > 0)
+                       & (st.pt[idx].abs().amax(dim=1) > 0) & (st.th[idx] <= self.far))
+            if try_soc.any():
+                ss, si = sel[try_soc], idx[try_soc]
+                m = self._metric(st, J[ss], si)
+                loop.trial[si] = z[ss] - m * _min_norm(st.R[si][:, :, None] * J[ss] * m[:, None, :], st.R[si] * e[ss])
+                st.soc[si] = True
+            plain = ~try_soc
+            if plain.any():
+                ps, pi = sel[plain], idx[plain]
+                st.soc[pi] = False
+                worse = ~finite[ps] | (th[ps] >= st.th[pi]) | is_soc[ps]
+                b = st.beta[pi]
+                st.beta[pi] = torch.where(b / 4 >= self.beta_min, b / 4, torch.zeros_like(b))
+                st.alpha[pi] = torch.where(worse | (b == 0), st.alpha[pi] * 0.5, st.alpha[pi])
+                stalled = st.alpha[pi] < self.alpha_min
+                fr = stalled & ~st.freed[pi] & bool(st.Hm.any())
+                status[pi[stalled & ~fr]] = int(Status.MAX_ITER)
+                if fr.any():
+                    self._free(problem, st, loop, pi[fr])
+                rest = pi[~stalled]
+                if rest.numel():
+                    self._trial(problem, st, loop, rest)
+
+        # ---- progress of the held search, budgets
+        run_ = status[active] == RUNNING
+        if self.window > 0 or self.free_after > 0:
+            chk = run_ & (loop.evaluations[active] % max(self.window, 1) == 0) if self.window > 0 else torch.zeros_like(run_)
+            slow = torch.zeros_like(run_)
+            ci = active[chk]
+            slow[chk] = st.th[ci] > self.progress * st.th_check[ci]
+            st.th_check[ci] = st.th[ci]
+            late = (loop.evaluations[active] >= self.free_after) if self.free_after > 0 else torch.zeros_like(run_)
+            want = run_ & ~st.freed[active] & (late | slow) & loop.started[active] & ~st.soc[active] \
+                & (loop.error_norm[active] > settings.tol)
+            if want.any() and bool(st.Hm.any()):
+                self._free(problem, st, loop, active[want])
+        spent = active[(status[active] == RUNNING) & (loop.evaluations[active] >= self.max_evaluations)]
+        status[spent] = int(Status.MAX_ITER)
+        return status[active] == RUNNING
+
+    def _bfgs(self, st, loop, so, io, z, J, g_u):
+        """Powell-damped BFGS update of the Lagrangian Hessian (in ``u``) along the accepted steps
+        (called before ``loop.lam`` takes the new points)."""
+        s = (z[so] - loop.lam[io]) / st.D[io]
+        g_old = st.g[io]
+        y, Ju_new = self._multipliers(st, J[so], g_u[so], io)
+        _, Ju_old = self._multipliers(st, st.J[io], g_old, io)
+        v = (g_u[so] - g_old) - ((Ju_new - Ju_old).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
+        Bk = st.Bh[io]
+        Bs = (Bk @ s.unsqueeze(-1)).squeeze(-1)
+        sBs, sv = (s * Bs).sum(1), (s * v).sum(1)
+        th_d = torch.where(sv >= 0.2 * sBs, torch.ones_like(sv), 0.8 * sBs / (sBs - sv).clamp_min(1e-300))
+        v = th_d[:, None] * v + (1 - th_d)[:, None] * Bs
+        sv = (s * v).sum(1)
+        scale = Bk.diagonal(dim1=-2, dim2=-1).abs().amax(dim=1)
+        good = (sBs > 1e-14 * s.pow(2).sum(1) * scale) & (sv > 0) & torch.isfinite(sv)
+        upd = Bk - Bs.unsqueeze(-1) * Bs.unsqueeze(1) / sBs.clamp_min(1e-300)[:, None, None] \
+            + v.unsqueeze(-1) * v.unsqueeze(1) / sv.clamp_min(1e-300)[:, None, None]
+        st.Bh[io] = torch.where(good[:, None, None], 0.5 * (upd + upd.transpose(-1, -2)), Bk)
+
+    def info(self, problem, loop) -> dict:
+        st = loop.rule_state
+        return dict(stationarity=st.stat.clone(), freed=st.freed.clone(), freed_at=st.freed_at.clone(),
+                    held_drift=(loop.lam - problem.lam0)[:, st.Hm].clone())
+
+
+def _min_norm(A, b, rcond=1e-12):
+    """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``)."""
+    G = A @ A.transpose(-1, -2)
+    w, V = torch.linalg.eigh(G)
+    cut = rcond * w.amax(dim=1, keepdim=True).clamp_min(1e-300)
+    winv = torch.where(w > cut, 1.0 / w.clamp_min(1e-300), torch.zeros_like(w))
+    c = (V.transpose(-1, -2) @ b.unsqueeze(-1)).squeeze(-1) * winv
+    return (A.transpose(-1, -2) @ (V @ c.unsqueeze(-1))).squeeze(-1)
+
+
+@dataclass
+class _State:
+    """Per-sample state of :class:`PriorityStep` (batch first): the weighted / held masks ``Wm, Hm (d,)``,
+    the scaling ``D (B, d)``, at the accepted point the error ``e``, Jacobian ``J``, objective ``F``,
+    infeasibility ``th``, gradient ``g`` (in ``u``), the Hessian approximation ``Bh``, the steps ``pn, pt``,
+    the step controls ``alpha, beta``, the penalty ``rho``, the pending trial's merit ``phi`` at the
+    accepted point, its predicted decrease ``pred`` and linearised error ``elin``; the stationarity
+    ``stat``; ``freed``/``freed_at``; the row weights ``R``."""
+
+    Wm: torch.Tensor
+    Hm: torch.Tensor
+    D: torch.Tensor
+    two: bool
+    secondary: torch.Tensor
+    freed: torch.Tensor
+    freed_at: torch.Tensor
+    e: torch.Tensor
+    J: torch.Tensor
+    F: torch.Tensor
+    th: torch.Tensor
+    g: torch.Tensor
+    Bh: torch.Tensor
+    R: torch.Tensor
+    pn: torch.Tensor
+    pt: torch.Tensor
+    alpha: torch.Tensor
+    beta: torch.Tensor
+    rho: torch.Tensor
+    phi: torch.Tensor
+    pred: torch.Tensor
+    elin: torch.Tensor
+    stat: torch.Tensor
+    th_check: torch.Tensor
+    soc: torch.Tensor
+    need_hessian: torch.Tensor
+    weights_set: torch.Tensor
+    reg_on: torch.Tensor | None = None
