@@ -179,7 +179,7 @@ def test_unreachable_target_ends_in_bounded_time(gain):
     one update; gain 0.01: the near target (60, 0.5) m ends max_iter."""
     prob = tp.paper_problem(T=30.0, target=[[5000.0, 5000.0, 0.0], [60.0, 0.5, 0.0]])
     integ = tp.Integrator(step_size=5.0)
-    res = prob.solve("single", max_iter=25, integrator=integ, gains=(gain,))
+    res = prob.solve("single", max_iter=25, integrator=integ, gains=(gain,), step="fixed")
     labels = res.status_labels()
     assert labels[0] in ("max_iter", "diverged")
     assert res.error_norm[0] > 1.0 or labels[0] == "diverged"

@@ -184,7 +184,8 @@ class PlanResult:
         return f" ({', '.join(bad)})" if bad else ""
 
     #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
-    MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace"}
+    MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace",
+                   "freed": "replace", "freed_at": "replace", "held_drift": "replace"}
 
     def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
         """Continue the samples ``sel (B_s,)`` of this result by ``other`` (a solve of those samples that
