@@ -53,7 +53,8 @@ def _kkt(Q, A, b):
 
 def _plan(system, x0, target, lam0, **kw):
     return tp.plan(system, BASIS, [tp.EndpointTask(target), tp.ControlEnergyTask(SIGMA)], x0, lam0, T,
-                   integrator=INTEG, step=kw.pop("step", RULE), tol=1e-10, **kw)
+                   integrator=INTEG, step=kw.pop("step", RULE), tol=1e-10,
+                   discretisation_tol=float("inf"), **kw)  # the discrete map's KKT point, not the continuous one
 
 
 def test_registered_with_its_tuning_as_fields():
