@@ -84,6 +84,12 @@ DOC_BLOCKS = {
         "bench_breakdown": "bench.doc_breakdown",
         "bench_memory": "bench.doc_memory",
         "bench_load": "bench.doc_load",
+        "bench_baseline": "bench.doc_baseline",
+        "bench_compile": "bench.doc_compile",
+        "bench_compile_second": "bench.doc_compile_second",
+        "bench_threads": "bench.doc_threads",
+        "bench_threads_prose": "bench.doc_threads_prose",
+        "bench_targets": "bench.doc_targets",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",

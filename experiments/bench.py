@@ -181,6 +181,186 @@ def doc_load():
     print(table_load(main_run()))
 
 
+THREADS_RUNS = ("bench_cpu_kernel_threads", "bench_cpu_kernel_threads2")
+
+
+def other_run(name: str) -> dict:
+    """``experiments/results/<name>.json`` (one of the short runs of the section "Two cores")."""
+    with open(os.path.join(os.path.dirname(MAIN_RUN), name + ".json"), encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def _w2(data: dict, setting: str, B: int) -> dict:
+    return next(r for r in data["w2"] if r["setting"] == setting and r["B"] == B)
+
+
+def _roll(data: dict, setting: str, B: int) -> dict:
+    return next(r for r in data["breakdown"] if r["setting"] == setting and r["B"] == B)
+
+
+def _w1(data: dict, setting: str = "kernel/variational") -> dict:
+    return {r["mode"]: r for r in data["w1"] if r["setting"] == setting}
+
+
+def _load_range(data: dict) -> str:
+    """The 1-minute load average over the run's checkpoints, ``lo-hi`` to one decimal."""
+    v = [r["load_average"][0] for r in data.get("load") or []]
+    return f"{min(v):.1f}-{max(v):.1f}"
+
+
+def _two_worker_ratio(data: dict, B: int = 4096) -> float:
+    return _w2(data, "kernel/variational/2threads", B)["rate_wall"] / _w2(data, "kernel/variational", B)["rate_wall"]
+
+
+def _rollout_speedup(data: dict, B: int = 4096) -> float:
+    """One-worker rollout wall time / two-worker rollout wall time (the rollout alone)."""
+    return _roll(data, "kernel/variational", B)["rollout_wall"] / _roll(data, "kernel/variational/2threads", B)["rollout_wall"]
+
+
+def baseline_sentence(data: dict) -> str:
+    """The baseline's W2 rate in the main run (section "What is compared")."""
+    b = data["baseline"]["w2"]
+    return (f"  In this run it takes {1e3 / b['rate_cpu']:.1f} ms CPU per sample-iteration in W2 "
+            f"({b['rate_cpu']:.0f} sample-iterations/s CPU, {b['rate_wall']:.0f}/s wall).")
+
+
+def compile_second_run(data: dict, other: dict) -> str:
+    """The sentence after the compile-cost table: cold and cached first calls of the second short run."""
+    k = other["compile"]["kernel/variational"]
+    cold = data["compile"]["kernel/variational"]["cold"]
+    return (f"On an idle core the cold first call is the CPU figure, ~{cold['cpu']:.0f} s; under this\n"
+            f"run's load ({_load_range(data)}) it took {cold['wall']:.1f} s of wall time.  The second short run measured\n"
+            f"{k['cold']['wall']:.2f} s wall / {k['cold']['cpu']:.2f} s CPU cold and {k['cached']['wall']:.2f} s / "
+            f"{k['cached']['cpu']:.2f} s cached\n"
+            f"(`experiments/results/{THREADS_RUNS[0]}.json`).")
+
+
+def table_threads(other: dict) -> str:
+    """The table of the section "Two cores" from one short run (its own baseline)."""
+    b = other["baseline"]["w2"]
+    v = [r["load_average"][0] for r in other.get("load") or []]
+    out = [f"(`experiments/results/{THREADS_RUNS[0]}.json`, sizes "
+           f"{' and '.join(str(x) for x in sorted({r['B'] for r in other['w2']}))},",
+           f"{other['config']['iters']} updates, its own CasADi baseline: {b['rate_cpu']:.0f} sample-it/s CPU, "
+           f"{b['rate_wall']:.0f} wall, load",
+           f"average {min(v):.1f}-{max(v):.1f} throughout):", "",
+           "| setting | B | sample-it/s (wall) | sample-it/s (CPU) | x baseline (wall / CPU) | rollout alone, wall [ms] |",
+           "|---|---|---|---|---|---|"]
+    for B in sorted({r["B"] for r in other["w2"]}, reverse=True):
+        for s, label in (("kernel/variational", "1 worker"), ("kernel/variational/2threads", "2 workers")):
+            r, ro = _w2(other, s, B), _roll(other, s, B)
+            ms = ro["rollout_wall"] * 1e3
+            x = lambda v: f"{v:.1f}" if v >= 10 else f"{v:.2f}"  # noqa: E731
+            out.append(f"| {s} ({label}) | {B} | {r['rate_wall']:.0f} | {r['rate_cpu']:.0f} | "
+                       f"{x(r['ratio_wall'])} / {x(r['ratio_cpu'])} | {ms:.0f} |" if ms >= 10 else
+                       f"| {s} ({label}) | {B} | {r['rate_wall']:.0f} | {r['rate_cpu']:.0f} | "
+                       f"{x(r['ratio_wall'])} / {x(r['ratio_cpu'])} | {ms:.1f} |")
+    return "\n".join(out)
+
+
+def threads_prose(data: dict, second: dict, third: dict) -> str:
+    """The paragraph after the table of "Two cores": the main, second and third runs at B = 4096."""
+    one, two = _w2(data, "kernel/variational", 4096), _w2(data, "kernel/variational/2threads", 4096)
+    r2 = lambda d, s: _roll(d, s, 4096)["rollout_wall"] * 1e3  # noqa: E731
+    w1 = _w1(third)
+    t1, t2 = _w2(third, "kernel/variational", 4096), _w2(third, "kernel/variational/2threads", 4096)
+    return (f"Main run (load {_load_range(data)}): {one['rate_wall']:.0f} (1 worker) vs {two['rate_wall']:.0f} "
+            f"(2 workers) sample-it/s wall\n"
+            f"at B = 4096, {_two_worker_ratio(data):.2f}x.  With no idle core on the machine, the\n"
+            f"second worker brings nothing measurable: in the second run the rollout's wall time is\n"
+            f"{r2(second, 'kernel/variational/2threads'):.0f} vs {r2(second, 'kernel/variational'):.0f} ms "
+            f"({1 / _rollout_speedup(second):.2f}x of the time), the planner's rate "
+            f"{_two_worker_ratio(data):.2f}-{_two_worker_ratio(second):.2f}x; the\n"
+            f"2-core scaling target could not be measured here.  A third short run\n"
+            f"(same command, `experiments/results/{THREADS_RUNS[1]}.json`), when\n"
+            f"the load was {_load_range(third)}, read the same: {t2['rate_wall']:.0f} (2 workers) vs "
+            f"{t1['rate_wall']:.0f}\n"
+            f"(1 worker) sample-it/s wall at B = 4096 ({_two_worker_ratio(third):.2f}x), rollout alone "
+            f"{r2(third, 'kernel/variational/2threads'):.0f} vs\n"
+            f"{r2(third, 'kernel/variational'):.0f} ms wall ({_rollout_speedup(third):.2f}x faster); its W1 ratios were "
+            f"{w1['single']['ratio_wall']:.2f}x / {w1['single']['ratio_cpu']:.2f}x (single,\n"
+            f"wall / CPU) and {w1['priority']['ratio_wall']:.2f}x / {w1['priority']['ratio_cpu']:.2f}x (priority).")
+
+
+def table_targets(data: dict, second: dict, third: dict) -> str:
+    """The Targets table: each target against the main run (and the short runs where stated)."""
+    w1, w1b = _w1(data), _w1(second)
+    cold = data["compile"]["kernel/variational"]["cold"]
+    cached = data["compile"]["kernel/variational"]["cached"]
+    big = _w2(data, "kernel/variational", 4096)
+    loads = [x["load_average"][0] for d in (data, second, third) for x in d["load"]]
+    met = lambda ok: "**met**" if ok else "**missed**"  # noqa: E731
+    w1_ok = max(w1[m][k] for m in w1 for k in ("ratio_wall", "ratio_cpu")) <= 1.0
+    w2_ok = min(big["ratio_wall_whole"], big["ratio_cpu_whole"]) >= 30
+    mem = next(r for r in data["memory"] if r["setting"] == "kernel/variational")
+    return "\n".join([
+        "| target | measured (main run unless stated) | status |",
+        "|---|---|---|",
+        f"| W1 paper problem, warm cache, <= 1.0x CasADi's time | {w1['single']['ratio_wall']:.2f}x wall / "
+        f"{w1['single']['ratio_cpu']:.2f}x CPU (single), {w1['priority']['ratio_wall']:.2f}x / "
+        f"{w1['priority']['ratio_cpu']:.2f}x (priority); second run {w1b['single']['ratio_wall']:.2f}x / "
+        f"{w1b['single']['ratio_cpu']:.2f}x and {w1b['priority']['ratio_wall']:.2f}x / {w1b['priority']['ratio_cpu']:.2f}x "
+        f"| {met(w1_ok)} |",
+        f"| first-ever call incl. codegen + compile <= 5 s | {cold['cpu']:.2f} s CPU, {cold['wall']:.1f} s wall under load "
+        f"{_load_range(data)} (cold cache); {cached['wall']:.2f} s wall cached | "
+        + ("met in CPU time; not in wall time on this loaded machine" if cold["cpu"] <= 5 < cold["wall"]
+           else met(cold["wall"] <= 5)) + " |",
+        f"| W2 B = 4096, one thread, >= 30x CasADi sample-it/s | {big['ratio_wall']:.1f}x wall / {big['ratio_cpu']:.1f}x CPU "
+        f"(k evaluations + updates, see W2); {big['ratio_wall_whole']:.1f}x / {big['ratio_cpu_whole']:.1f}x counting the "
+        f"last evaluation too (the previous runs' timing) | {met(w2_ok)} with either timing |",
+        f"| two cores >= 1.8x the one-thread rate | {_two_worker_ratio(data):.2f}x wall (main run), "
+        f"{_two_worker_ratio(second):.2f}x (second run), {_two_worker_ratio(third):.2f}x (third run, load "
+        f"{_load_range(third)}); rollout alone {_rollout_speedup(second):.2f}x / {_rollout_speedup(third):.2f}x | "
+        f"**not measurable**: no idle core (load {min(loads):.0f}-{max(loads):.0f} on {data['machine']['cores']} cores) |",
+        f"| <= 1 KiB per sample of kernel state, no per-step allocation | 288 B/sample allocated (outputs) + fixed 16 KiB "
+        f"stack per worker; no allocation in the step loop (the RSS probe, {mem['bytes_per_sample'] / 1024:.1f} KiB/sample, "
+        f"includes the planner's tensors, see \"Memory per sample\") | met |",
+        "| GPU B = 65,536 >= 1e6 sample-it/s | no GPU was lent to this session | not measured; "
+        "`experiments/bench_gpu.sh` ready |",
+    ])
+
+
+def doc_baseline():
+    print(baseline_sentence(main_run()))
+
+
+COMPILE_ROWS = (("kernel/variational", "cold", "cold (empty disk cache)"),
+                ("kernel/variational", "cached", "cached (library on disk)"),
+                ("kernel/variational", "in-process", "in-process, after the above"),
+                ("fused+compile/variational", "B=1", "B = 1 (inductor's disk cache warm)"),
+                ("fused+compile/variational", "B>=2", "B >= 2 (same)"))
+
+
+def table_compile_doc(data: dict) -> str:
+    """The compile-cost table of docs/benchmarks.md (the rows of ``compile`` it discusses, labelled)."""
+    out = ["| setting | first call | wall [s] | CPU [s] |", "|---|---|---|---|"]
+    for s, key, label in COMPILE_ROWS:
+        r = data["compile"][s][key]
+        cc = f" (compiler: {r['compiler_cpu']:.2f})" if r.get("compiler_cpu") else ""
+        out.append(f"| {s} | {label} | {r['wall']:.2f} | {r['cpu']:.2f}{cc} |")
+    return "\n".join(out)
+
+
+def doc_compile():
+    print(table_compile_doc(main_run()))
+
+
+def doc_compile_second():
+    print(compile_second_run(main_run(), other_run(THREADS_RUNS[0])))
+
+
+def doc_threads():
+    print(table_threads(other_run(THREADS_RUNS[0])))
+
+
+def doc_threads_prose():
+    print(threads_prose(main_run(), *(other_run(n) for n in THREADS_RUNS)))
+
+
+def doc_targets():
+    print(table_targets(main_run(), *(other_run(n) for n in THREADS_RUNS)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
