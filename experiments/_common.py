@@ -90,6 +90,10 @@ DOC_BLOCKS = {
         "bench_threads": "bench.doc_threads",
         "bench_threads_prose": "bench.doc_threads_prose",
         "bench_targets": "bench.doc_targets",
+        "bench_w1_converged": "bench.doc_w1_converged",
+        "bench_converge_baseline": "bench.doc_converge_baseline",
+        "bench_memory_prose": "bench.doc_memory_prose",
+        "bench_memory_glibc": "bench.doc_memory_glibc",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",

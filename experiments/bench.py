@@ -361,6 +361,58 @@ def doc_targets():
     print(table_targets(main_run(), *(other_run(n) for n in THREADS_RUNS)))
 
 
+def w1_converged_sentence(data: dict) -> str:
+    """The sentence after the W1 table: where the kernel's W1 runs ended."""
+    w1 = _w1(data)
+    s, p = w1["single"], w1["priority"]
+    its = s["iterations"] if s["iterations"] == p["iterations"] else f"{s['iterations']} / {p['iterations']}"
+    e = lambda v: f"{v:.1e}".replace("e-0", "e-")  # noqa: E731
+    return (f"Both modes reach the paper case's ||e1|| = {e(s['error_norm'])} / {e(p['error_norm'])} in {its}\n"
+            f"iterations on the kernel,")
+
+
+def converge_baseline_sentence(data: dict) -> str:
+    """How the baseline estimate of the convergence table was made."""
+    b = data["baseline_converge"]
+    conv = "all converged" if b["converged_fraction"] == 1 else f"{b['converged_fraction']:.0%} converged"
+    return (f"The baseline estimate is the mean time per problem of {b['problems']} problems solved to convergence by\n"
+            f"CasADi (mean {b['iterations_mean']:.0f} iterations, {conv}; {b['wall_per_problem']:.2f} s wall, "
+            f"{b['cpu_per_problem']:.2f} s CPU per\nproblem in this run) times B.")
+
+
+def memory_prose(data: dict, previous: dict) -> str:
+    """The paragraph after the memory table: the eager backends' common peak, the previous run's probe."""
+    eager = [r for r in data["memory"] if r["setting"] in ("torchdiffeq/variational", "fused/variational", "kernel/variational")]
+    kib = sorted({round(r["bytes_per_sample"] / 1024) for r in eager})
+    prev = [r["bytes_per_sample"] / 1024 for r in previous["memory"] if r["setting"] != "torchdiffeq/autograd"]
+    return (f"The same figure ({'-'.join(str(k) for k in kib)} KiB) for `torchdiffeq`, `fused` and `kernel` says that "
+            f"the peak is set by\nthe planner's part of the iteration (the previous run, `bench_cpu.json`,\n"
+            f"read {min(prev):.1f}-{max(prev):.1f} KiB on the same probe; the difference between the two runs is\n"
+            f"not understood).")
+
+
+def memory_glibc_sentence(previous: dict) -> str:
+    glibc = next(r for r in previous["memory_glibc_default"] if r["setting"] == "torchdiffeq/autograd")
+    return (f"With glibc's default heap settings the previous run read {glibc['bytes_per_sample'] / 2**20:.1f} MiB/sample\n"
+            f"for autograd at B = {glibc['B']} (`memory_glibc_default` in `bench_cpu.json`).")
+
+
+def doc_w1_converged():
+    print(w1_converged_sentence(main_run()))
+
+
+def doc_converge_baseline():
+    print(converge_baseline_sentence(main_run()))
+
+
+def doc_memory_prose():
+    print(memory_prose(main_run(), other_run("bench_cpu")))
+
+
+def doc_memory_glibc():
+    print(memory_glibc_sentence(other_run("bench_cpu")))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
