@@ -98,6 +98,10 @@ DOC_BLOCKS = {
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",
         "adaptive_tuning_table": "step_rules.doc_adaptive_tuning_table",
+        "step_rules_targets": "step_rules.doc_step_rules_targets",
+        "step_rules_observations": "step_rules.doc_step_rules_observations",
+        "step_rules_targets_second": "step_rules.doc_step_rules_targets_second",
+        "step_rules_refine_thrust": "step_rules.doc_step_rules_refine_thrust",
     },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",

@@ -511,6 +511,213 @@ def doc_readme_step_defaults():
     print(readme_defaults(load_result(MC_NAME)))
 
 
+# ----------------------------------------------------------------------------- the targets of docs/step_rules.md
+TARGET_SINGLE, TARGET_PRIORITY, TARGET_EVALS_SINGLE, TARGET_EVALS_PRIORITY, TARGET_ENERGY = 0.995, 0.99, 15, 40, 0.95
+
+
+def _runs(d, step="adaptive") -> dict:
+    """variant -> run of ``results/step_rules.json`` with the given step rule."""
+    return {r["variant"]: r for r in d["runs"] if r["step"] == step}
+
+
+def _tuned(d, label) -> dict:
+    """variant -> run of ``results/adaptive_tuning.json`` with the given label."""
+    return {r["variant"]: r for r in d["runs"] if r["label"] == label}
+
+
+def _num(v) -> str:
+    return f"{v:.0f}" if float(v).is_integer() else f"{v:g}"
+
+
+def _conv_cell(x, target, *, wilson=False) -> str:
+    rate = x["converged"] / x["n"]
+    need = int(np.ceil(target * x["n"] - 1e-9))
+    cell = f"{100 * rate:.1f} % ({x['converged']}/{x['n']}"
+    if wilson:
+        lo, hi = x["wilson95"]
+        cell += f"; Wilson {100 * lo:.1f}–{100 * hi:.1f} %"
+    cell += ")"
+    if x["converged"] >= need:
+        lo = x["wilson95"][0]
+        return cell + (" — met" if lo >= target else " — met at the point estimate")
+    k = need - x["converged"]
+    return cell + (f" — missed by {k} problem{'s' if k > 1 else ''} in {x['n']}" if k <= 2 else " — missed")
+
+
+def _evals_cell(v, target) -> str:
+    return f"{_num(v)} — met" if v <= target else f"{_num(v)} — missed by {_num(v - target)}"
+
+
+def targets_first(d) -> str:
+    """"Against the targets" of the first version (``results/step_rules.json``, adaptive runs)."""
+    runs = _runs(d)
+    cols = [v for v in ("son-nomoto", "paper") if v in runs]
+    lines = ["| target (adaptive) | " + " | ".join(f"measured, `{v}`" for v in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    S = {v: runs[v]["summary"] for v in cols}
+    rows = [("single task >= 99.5 % converged", lambda s: _conv_cell(s["single"], TARGET_SINGLE, wilson=True)),
+            ("single task median <= 15 evaluations", lambda s: _evals_cell(s["single"]["evaluations_median"], TARGET_EVALS_SINGLE)),
+            ("priority >= 99 % converged within 500 iterations", lambda s: _conv_cell(s["priority"], TARGET_PRIORITY)),
+            ("priority median <= 40 evaluations", lambda s: _evals_cell(s["priority"]["evaluations_median"], TARGET_EVALS_PRIORITY)),
+            ("priority energy <= single's on >= 95 % of the problems converging in both",
+             lambda s: (f"{100 * s['energy_ratio_priority_single']['fraction_le_1']:.1f} % (median ratio "
+                        f"{s['energy_ratio_priority_single']['median']:.3f}) — "
+                        + ("met" if s["energy_ratio_priority_single"]["fraction_le_1"] >= TARGET_ENERGY else "missed")))]
+    for label, fn in rows:
+        lines.append(f"| {label} | " + " | ".join(fn(S[v]) for v in cols) + " |")
+    return "\n".join(lines)
+
+
+def _failures(run, mode="single"):
+    rows = run["rows"]
+    return [(rows["status"][i], rows["error_norm"][i]) for i in range(len(rows["mode"]))
+            if rows["mode"][i] == mode and rows["status"][i] != "converged"]
+
+
+def observations_first(d, kappa) -> str:
+    """The observations under the first "Against the targets" table (``step_rules.json``,
+    ``step_rules_kappa025.json``)."""
+    ad, fx = _runs(d, "adaptive"), _runs(d, "fixed")
+    vs = [v for v in ("paper", "son-nomoto") if v in ad]
+    fac = {m: [fx[v]["summary"][m]["evaluations_median"] / ad[v]["summary"][m]["evaluations_median"] for v in vs]
+           for m in ("single", "priority")}
+    rng = lambda xs: f"{min(xs):.0f}–{max(xs):.0f}" if round(min(xs)) != round(max(xs)) else f"{min(xs):.0f}"  # noqa: E731
+    pct = lambda run, m: f"{100 * run['summary'][m]['success_rate']:.1f} %"  # noqa: E731
+    sn_f, sn_a = fx["son-nomoto"]["summary"]["single"], ad["son-nomoto"]["summary"]["single"]
+    fails = _failures(ad["paper"])
+    count = lambda st: sum(s == st for s, _ in fails)  # noqa: E731
+    errs = [e for _, e in fails]
+    k = kappa["runs"][0]["summary"]
+    er = {(st, v): (fx if st == "fixed" else ad)[v]["summary"]["energy_ratio_priority_single"]["median"]
+          for st in ("adaptive", "fixed") for v in vs}
+    other = lambda x: ", ".join(f"{n} `{s}`" for s, n in sorted(x["statuses"].items(), key=lambda t: -t[1]) if s != "converged")  # noqa: E731,E501
+    return "\n".join([
+        f"- The adaptive rule cuts the median evaluations by a factor of about {rng(fac['single'])} (single) and "
+        f"{rng(fac['priority'])}",
+        f"  (priority) against the fixed gain (medians over the converged problems of each rule), and it lifts the",
+        f"  task-priority success from {pct(fx['paper'], 'priority')} / {pct(fx['son-nomoto'], 'priority')} (fixed) to "
+        f"{pct(ad['paper'], 'priority')} / {pct(ad['son-nomoto'], 'priority')} (`paper` / `son-nomoto`).",
+        f"- Variant `son-nomoto`: the fixed gain itself fails on {100 * (1 - sn_f['success_rate']):.1f} % of these problems at",
+        f"  dt = {_num(d['config']['dt'])} s ({other(sn_f)}), the adaptive rule on {100 * (1 - sn_a['success_rate']):.1f} %.",
+        f"- Variant `paper`: the {len(fails)} adaptive failures end `singular` ({count('singular')}) or `max_iter`",
+        f"  ({count('max_iter')}) at `||e1||` of {min(errs):,.0f}–{max(errs):,.0f} m after long runs of short steps "
+        f"(hundreds",
+        "  of evaluations each, see the rows of the result file): the iterate crawls along a region where the end-point map is",
+        "  nearly rank deficient. An earlier version of the rule without the column",
+        "  scaling (Euclidean `J1#`, the paper's) did better on this variant",
+        "  (with the former unscaled singularity test) but failed on many `son-nomoto` problems (ending `singular`",
+        "  with thrust left at its initial value), so the column scaling was kept; that",
+        "  earlier run is not a committed result, so its counts are not quoted. A stricter contraction test,",
+        "  kappa = 0.25 (0.125 with a secondary part), run afterwards on the same "
+        f"{k['single']['n']}",
+        "  `paper` problems (`experiments/results/step_rules_kappa025.json`, made when these",
+        "  thresholds were module constants of `torchplan/planner.py`; today",
+        f"  `step_rules.py tune --set kappa_primary=0.25 kappa_combined=0.125`), converges "
+        f"{k['single']['converged']}/{k['single']['n']} single and {k['priority']['converged']}/{k['priority']['n']} "
+        f"priority with",
+        f"  medians of {_num(k['single']['evaluations_median'])} and {_num(k['priority']['evaluations_median'])} "
+        "evaluations: more robust, a little slower; it is not the",
+        "  committed default and was not run on `son-nomoto`.",
+        "- Energy: the adaptive priority plan is lower than the adaptive single-task plan",
+        f"  only modestly (median ratio {er[('adaptive', 'son-nomoto')]:.3f} / {er[('adaptive', 'paper')]:.3f}, "
+        "`son-nomoto` / `paper`), because the primary task converges",
+        f"  in ~{_num(ad['son-nomoto']['summary']['priority']['iterations_median'])} accepted steps and leaves the "
+        "secondary part little time; the fixed rule",
+        f"  lowers the energy more (median {er[('fixed', 'son-nomoto')]:.3f} / {er[('fixed', 'paper')]:.3f}) on the "
+        "problems where it",
+        "  converges at all. The manifold refinement (keep lowering the energy on the",
+        "  solution manifold after the end point is met) is in the section *Manifold",
+        "  refinement* below.",
+    ])
+
+
+def targets_second(tuning, first, gaps) -> str:
+    """"Against the targets (second version)": ``adaptive_tuning.json`` (runs ``final``, ``final+refine30``),
+    the first version's medians from ``step_rules.json`` and the IPOPT gaps of ``optimality_gap_planners.json``."""
+    fin, ref = _tuned(tuning, "final"), _tuned(tuning, "final+refine30")
+    old = _runs(first)
+    cols = [v for v in ("son-nomoto", "paper") if v in fin]
+    S = {v: fin[v]["summary"] for v in cols}
+    R = {v: ref[v]["summary"] for v in cols}
+
+    def conv(x, target):
+        return f"{x['converged']}/{x['n']} — " + ("met" if x["converged"] >= np.ceil(target * x["n"] - 1e-9) else "missed")
+
+    def evals(v, m, target):
+        e = S[v][m]["evaluations_median"]
+        if e <= target:
+            return f"{_num(e)} — met"
+        if e - target <= 1:
+            return f"{_num(e)} — missed by {_num(e - target)}"
+        return f"{_num(e)} — missed (the first version: {_num(old[v]['summary'][m]['evaluations_median'])})"
+
+    def energy(v):
+        a, b = S[v]["energy_ratio_priority_single"]["fraction_le_1"], R[v]["energy_ratio_priority_single"]["fraction_le_1"]
+        if v == "son-nomoto":
+            verdict = "met" if a >= TARGET_ENERGY else ("met with it" if b >= TARGET_ENERGY else "missed")
+            return f"{100 * a:.1f} % without refinement, {100 * b:.1f} % with `refine=30` — {verdict}"
+        verdict = "met" if a >= TARGET_ENERGY else ("met with `refine=30`" if b >= TARGET_ENERGY else "missed")
+        return f"{100 * a:.1f} %, {100 * b:.1f} % with `refine=30` — {verdict}"
+
+    g = gaps["summary"]["adaptive+refine"]
+    gap = {v: (f"{100 * g['share_gap_le_1pct']:.0f} % (N = {g['with_gap']}, T = {_num(gaps['random_T'])} s, "
+               f"dt = {_num(gaps['dt'])} s) — " + ("met" if g["share_gap_le_1pct"] >= 0.95 else "missed"))
+           if v == gaps["variant"] else "not measured" for v in cols}
+    rows = [("single task >= 99.5 % converged", lambda v: conv(S[v]["single"], TARGET_SINGLE)),
+            ("single task median <= 15 evaluations", lambda v: evals(v, "single", TARGET_EVALS_SINGLE)),
+            ("priority >= 99 % converged within 500 iterations", lambda v: conv(S[v]["priority"], TARGET_PRIORITY)),
+            ("priority median <= 40 evaluations", lambda v: evals(v, "priority", TARGET_EVALS_PRIORITY)),
+            ("priority energy <= single's on >= 95 % of problems converging in both", energy),
+            ("with the refinement, IPOPT gap (thrust fixed) <= 1 % on >= 95 % of converged problems", lambda v: gap[v])]
+    lines = ["| target (adaptive) | " + " | ".join(f"`{v}`" for v in cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    lines += [f"| {label} | " + " | ".join(fn(v) for v in cols) + " |" for label, fn in rows]
+    return "\n".join(lines)
+
+
+def refine_thrust_prose(tuning, first) -> str:
+    """The paragraph under the second targets table: the refined `paper` plans above the single-task energy."""
+    run = _tuned(tuning, "final+refine30")["paper"]
+    rows = run["rows"]
+    at = {(rows["problem_id"][i], rows["mode"][i]): i for i in range(len(rows["mode"]))}
+    above, below = [], []
+    for (pid, m), j in at.items():
+        i = at.get((pid, "single"))
+        if m != "priority" or i is None or "converged" != rows["status"][i] or "converged" != rows["status"][j]:
+            continue
+        dth = abs(rows["thrust"][j] - rows["thrust"][i])
+        (above if rows["energy"][j] > rows["energy"][i] else below).append(dth)
+    n = run["summary"]["priority"]["n"]
+    new = _tuned(tuning, "final")["paper"]["summary"]["single"]["evaluations_median"]
+    old = _runs(first)["paper"]["summary"]["single"]["evaluations_median"]
+    norw = _tuned(tuning, "no-row-weights")["paper"]["summary"]["single"]["evaluations_median"]
+    r100 = lambda v: f"{round(v, -2):,.0f}"  # noqa: E731
+    return "\n".join([
+        f"On `paper` the priority plans that stay above the single-task energy after refinement ({len(above)} of",
+        f"{n}) end at a different thrust than the single-task plan (median difference {r100(np.median(above))} N "
+        f"against",
+        f"{r100(np.median(below))} N for the others, rows of `experiments/results/adaptive_tuning.json`, run "
+        "`final+refine30`):",
+        "the refinement keeps the thrust, so it minimises over a different manifold. The single-task",
+        f"median of `paper` ({_num(new)}) is above the first version's ({_num(old)}); the row-weighted test accounts for",
+        f"{_num(new - norw)} of the {_num(new - old)} evaluations (`no-row-weights`: {_num(norw)}).",
+    ])
+
+
+def doc_step_rules_targets():
+    print(targets_first(load_result("step_rules")))
+
+
+def doc_step_rules_observations():
+    print(observations_first(load_result("step_rules"), load_result("step_rules_kappa025")))
+
+
+def doc_step_rules_targets_second():
+    print(targets_second(load_result("adaptive_tuning"), load_result("step_rules"), load_result("optimality_gap_planners")))
+
+
+def doc_step_rules_refine_thrust():
+    print(refine_thrust_prose(load_result("adaptive_tuning"), load_result("step_rules")))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of the docs from the results and exit")
