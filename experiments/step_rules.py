@@ -718,6 +718,64 @@ def doc_step_rules_refine_thrust():
     print(refine_thrust_prose(load_result("adaptive_tuning"), load_result("step_rules")))
 
 
+def mc_findings(res, committed) -> str:
+    """The bullets under the step-rule tables of ``docs/montecarlo.md`` (``results/montecarlo_steps.json``;
+    ``committed``: the 1,000-problem study's ``docs/figures/montecarlo/summary.json``)."""
+    run = {(r["variant"], r["step"]): r for r in res["runs"]}
+    rate = lambda v, st, m: f"{100 * run[(v, st)]['modes'][m]['success_rate']:.1f} %"  # noqa: E731
+    med = lambda v, st, m, q="median": run[(v, st)]["modes"][m]["evaluations_converged"][q]  # noqa: E731
+    both = lambda v, st: f"{rate(v, st, 'single')} / {rate(v, st, 'priority')}"  # noqa: E731
+    fixed = [med(v, "fixed", m) for v in ("paper", "son-nomoto") for m in ("single", "priority")]
+    new = [run[("paper", "fixed")]["modes"][m]["converged"] for m in ("single", "priority")]
+    old = [committed["modes"][m]["converged"] for m in ("single", "priority")]
+    er = lambda v, st: run[(v, st)]["priority_over_single"]["energy"]  # noqa: E731
+    pair = lambda st, k, fmt: " / ".join(  # noqa: E731
+        format(er(v, st)[k], fmt) if k != "share" else f"{100 * er(v, st)['fraction_le_1']:{fmt}} %"
+        for v in ("paper", "son-nomoto"))
+    share = {v: er(v, "adaptive+refine30")["fraction_le_1"] for v in ("paper", "son-nomoto")}
+    verdict = []
+    for v in ("son-nomoto", "paper"):
+        verdict.append(f"met on `{v}`" if share[v] >= TARGET_ENERGY
+                       else f"missed by {100 * (TARGET_ENERGY - share[v]):.1f} points on `{v}`")
+    excl = all(p["low"] > 0 for p in res["paired"].values())
+    return "\n".join([
+        "- **The fixed rule** (variant `paper`) reproduces the committed study within",
+        f"  rounding: {new[0]} / {new[1]} converged against {old[0]} / {old[1]} (`versus_committed_study` in",
+        "  the result file; the committed table ran the compiled fused RK4, this one the",
+        "  C++ kernel, and the fixed-gain iteration amplifies rounding on hard targets).",
+        f"  On `son-nomoto` at dt = {res['config']['dt']:g} s it converges on only {both('son-nomoto', 'fixed')}.",
+        f"- **The adaptive rule** converges on {both('paper', 'adaptive')} (`paper`) and {both('son-nomoto', 'adaptive')}",
+        "  (`son-nomoto`) of the problems, more than the fixed rule in every",
+        "  variant and mode" + (" (every paired interval above excludes zero)" if excl else "") + ", with medians of",
+        f"  {med('paper', 'adaptive', 'single'):.0f} / {med('paper', 'adaptive', 'priority'):.0f} (`paper`) and "
+        f"{med('son-nomoto', 'adaptive', 'single'):.0f} / {med('son-nomoto', 'adaptive', 'priority'):.0f} "
+        "(`son-nomoto`) end-point evaluations against",
+        f"  {min(fixed):.0f}-{max(fixed):.0f}. Its p90 on `paper` ({med('paper', 'adaptive', 'single', 'p90'):.0f} / "
+        f"{med('paper', 'adaptive', 'priority', 'p90'):.0f}) comes from the Euclidean restart of",
+        "  `docs/step_rules.md`, which rescues the problems where the column-scaled",
+        "  search stalls. Its solutions move the thrust (the fixed rule keeps 300 kN),",
+        "  so a thrust range (`--thrust-range`, `docs/constraints.md`) is the way to",
+        "  keep it physical.",
+        "- **Energy**: the priority plan's rudder energy relative to the single-task",
+        "  plan of the same rule, on the problems converging in both modes (`paper` / `son-nomoto`): fixed",
+        f"  median {pair('fixed', 'median', '.3f')}, adaptive {pair('adaptive', 'median', '.3f')} "
+        f"(<= 1 on {pair('adaptive', 'share', '.1f')}),",
+        f"  adaptive with 30 refinement steps {pair('adaptive+refine30', 'median', '.3f')} "
+        f"(<= 1 on {pair('adaptive+refine30', 'share', '.1f')};",
+        "  `montecarlo_steps_energy.png`): the target \"<= the single plan's on >= 95 %\"",
+        f"  is {verdict[0]} and {verdict[1]}.",
+    ])
+
+
+def doc_montecarlo_steps_findings():
+    import json
+
+    with open(os.path.join(os.path.dirname(RESULTS), "..", "docs", "figures", "montecarlo", "summary.json"),
+              encoding="utf-8") as fh:
+        committed = json.load(fh)
+    print(mc_findings(load_result(MC_NAME), committed))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of the docs from the results and exit")
