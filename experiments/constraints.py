@@ -919,6 +919,49 @@ def section_choices():
     print(choices_table(_common.load_result("constraints_choices")))
 
 
+def section_mc_prose():
+    """The first bullet under the random-target table (``constraints_oracle_mc.json``, thrust free)."""
+    data = load("constraints_oracle_mc")
+    if not data:
+        return
+    R = data["rows"]
+    feas = [r for r in R if r["ipopt"]["verdict"] == "feasible"]
+    active = [r for r in feas if r["ipopt"]["max_abs_delta"] >= r["case"]["bound"] - 1e-6]
+    at_max = [r for r in feas if abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) < 1.0]
+    rest = [r["ipopt"]["thrust"] for r in feas if abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) >= 1.0]
+    dmax = np.array([r["ipopt"]["max_abs_delta"] for r in feas])
+    bound = R[0]["case"]["bound"]
+    origins = {}
+    for r in feas:
+        origins[r["ipopt"]["best_origin"]] = origins.get(r["ipopt"]["best_origin"], 0) + 1
+    end = max(r["ipopt"]["check"]["endpoint_error"] for r in feas)
+    over = max(r["ipopt"]["check"]["max_abs_delta_fine"] - r["ipopt"]["check"]["max_abs_delta"] for r in feas)
+    words = {1: "one", 2: "two", 3: "three", 4: "four"}
+    lines = [f"* **Thrust free: {len(feas)} of {len(R)} targets are feasible, and the bound binds on "
+             + ("only one.**" if len(active) == 1 else f"{len(active)}.**")
+             + f" At",
+             f"  the minimum-energy plan the thrust sits at its {THRUST_RANGE[1] / 1e6:g} MN limit for {len(at_max)} targets."]
+    if rest:
+        lines.append(f"  Near targets want less: {len(rest)} plans use {min(rest) / 1e6:.2f}–{max(rest) / 1e6:.2f} MN.")
+    lines.append(f"  The rudder stays small: max |δ| has a median of {np.median(dmax):.3f} rad; "
+                 + ("only the one active case reaches" if len(active) == 1 else f"{len(active)} active cases reach")
+                 + f" the {bound:g} rad bound.")
+    for r in R:
+        if r["ipopt"]["verdict"] == "feasible":
+            continue
+        c, ip = r["case"], r["ipopt"]
+        dn, de = c["target"][0] - c["x0"][0], c["target"][1] - c["x0"][1]
+        lines.append(f"  IPOPT did not reach problem {c['index']} ({dn:.0f}, {de:.0f}) m with heading "
+                     f"{c['target'][2]:.2f} rad: {', '.join(f'`{x}`' for x in ip['statuses'])} from all "
+                     f"{words.get(ip['starts'], ip['starts'])} starts.".replace("heading -", "heading −"))
+    lines.append(f"  Of the {len(feas)} best plans, " + " and ".join(
+        f"{n} came from {'`lam0`' if o == 'lam0' else 'the ' + o + ' start'}" for o, n in sorted(origins.items())) + ".")
+    lines.append(f"  The torchplan rollout of every best plan meets the end point to {end:.1e}. Between the "
+                 f"{data['meta']['grid']:g} s grid points")
+    lines.append(f"  its max |δ| exceeds the grid value by at most {over:.1e} rad.")
+    print("\n".join(lines).replace("e-10", "e-10").replace("e-07", "e-7"))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
