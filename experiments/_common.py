@@ -127,6 +127,10 @@ DOC_BLOCKS = {
         "bases": "beyond_report.bases",
         "bases_hard": "beyond_report.bases_hard",
         "gap": "beyond_report.gap",
+        "obstacle_prose": "beyond_report.obstacle_prose",
+        "obstacle_hovercraft_prose": "beyond_report.obstacle_hovercraft_prose",
+        "hovercraft_prose": "beyond_report.hover_prose",
+        "bases_hard_prose": "beyond_report.bases_hard_prose",
     },
 }
 

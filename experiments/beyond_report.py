@@ -197,6 +197,85 @@ def bases_hard():
     bases("bases_hard")
 
 
+# --------------------------------------------------------------------------- prose under the tables
+def _e(v, spec=".1e"):
+    """``v`` in ``spec`` with the exponent's leading zero dropped (7.8e-07 -> 7.8e-7)."""
+    return format(v, spec).replace("e-0", "e-").replace("e+0", "e+")
+
+
+def _m(v, spec) -> str:
+    """``v`` in ``spec`` with a typographic minus sign."""
+    return format(v, spec).replace("-", "−")
+
+
+def obstacle_prose():
+    """The first sentence under the ship obstacle table (``obstacle.json``)."""
+    o = load("obstacle")
+    if not o:
+        return
+    print(f"**Result: the ship cannot dodge with the paper's basis.** The route barely moves: the minimum\n"
+          f"distance to the edge goes from {_m(o['baseline']['min_clearance'], '.1f')} m to {_m(o['obstacle']['min_clearance'], '.1f')} m, "
+          f"and the penetration integral stays large.")
+
+
+def obstacle_hovercraft_prose():
+    """The paragraph under the hovercraft obstacle table (``obstacle_hovercraft*.json``)."""
+    o, g = load("obstacle_hovercraft"), load("obstacle_hovercraft_g3small")
+    if not o or not g:
+        return
+    b, s, t = o["baseline"], o["obstacle"], g["obstacle"]
+    print(f"With a rich null space the task works. The route leaves the disc centre ({_m(b['min_clearance'], '.3f')} m, straight\n"
+          f"through it) and passes the disc edge ({_m(s['min_clearance'], '.3f')} m), while the end point is still met\n"
+          f"(||e₁|| = {_e(s['error_norm'])}); the energy rises from {b['energy']:.3f} to {s['energy']:.3f}. "
+          f"The {o['clearance']:g} m clearance margin is not\n"
+          f"fully kept (K = {s['task_value']:.2g}), for the same reason as the bound residual in §1: under the paper's\n"
+          f"product of projectors, the energy term keeps pulling the route back. A smaller energy gain\n"
+          f"shrinks that residual. At γ₃ = {g['energy_gain']:g} ({g['extra']} extra iterations) the route stays "
+          f"{t['min_clearance']:.3f} m from the\n"
+          f"disc edge, K = {_e(t['task_value'])}, nearly the full {g['clearance']:g} m clearance, at energy "
+          f"{t['energy']:.3f}:")
+
+
+def hover_prose():
+    """The paragraph under the hovercraft Monte Carlo table (``hovercraft_mc.json``)."""
+    h = load("hovercraft_mc")
+    if not h:
+        return
+    p, s = h["modes"]["priority"], h["modes"]["single"]
+    bad = [(st, e) for st, e in zip(p["status"], p["error_norm"]) if st != "converged"]
+    statuses = sorted({st for st, _ in bad})
+    errs = " and ".join(_e(e, ".3g") if _e(e, ".2g") != _e(e, ".3g") and abs(e - 1e-6) < 1e-7 else _e(e, ".2g")
+                        for _, e in bad)
+    words = {1: "One", 2: "Two", 3: "Three"}
+    print("The single-task algorithm converges linearly at the rate of its gain (||e₁|| halves every\n"
+          "iteration). The energy term makes some samples stall between 1e-5 and 1e-6. Its step lies in\n"
+          "ker J₁ only to first order, so each step adds a second-order end-point error that the\n"
+          f"primary term must remove again. {words.get(len(bad), len(bad))} of {h['N']} samples end "
+          f"{', '.join(f'`{x}`' for x in statuses)} at ||e₁|| = {errs}.\n"
+          f"The priority plans use less energy than `lam*` (median ratio {p['energy_ratio_median']:.2f}, against "
+          f"{s['energy_ratio_median']:.2f} for\nsingle-task).")
+
+
+def bases_hard_prose():
+    """The failure counts under the hard-bases table (``bases_hard.json``)."""
+    b = load("bases_hard")
+    if not b:
+        return
+    by_d = {}
+    for r in b["rows"]:
+        by_d.setdefault(r["d"], []).append(r)
+    name = {"fourier": "Fourier", "legendre": "Legendre", "piecewise": "piecewise"}
+    parts = []
+    for d in sorted(by_d):
+        rows = by_d[d]
+        fails = sum(r["N"] - r["converged"] for r in rows)
+        short = ", ".join(f"{name.get(r['basis'], r['basis'])} {r['converged']}/{r['N']}" for r in rows if r["converged"] < r["N"])
+        parts.append(f"{fails or 'none'} of {sum(r['N'] for r in rows)} at d = {d}" + (f" ({short})" if short else ""))
+    statuses = sorted({st for r in b["rows"] for st in r["status"] if st != "converged"})
+    print(f"Failures (status {', '.join(f'`{x}`' for x in statuses)}) become rarer with the size of the basis but do not "
+          f"vanish:\n" + ", ".join(parts[:-1]) + f" and {parts[-1]}\n(`experiments/results/bases_hard.json`).")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
     _common.fill_docs("beyond_report", globals(), only=path)
