@@ -127,6 +127,8 @@ DOC_BLOCKS = {
         "bases": "beyond_report.bases",
         "bases_hard": "beyond_report.bases_hard",
         "gap": "beyond_report.gap",
+        "rudder_prose": "beyond_report.rudder_prose",
+        "metric_prose": "beyond_report.metric_prose",
         "obstacle_prose": "beyond_report.obstacle_prose",
         "obstacle_hovercraft_prose": "beyond_report.obstacle_hovercraft_prose",
         "hovercraft_prose": "beyond_report.hover_prose",

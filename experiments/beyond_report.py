@@ -276,6 +276,91 @@ def bases_hard_prose():
           f"vanish:\n" + ", ".join(parts[:-1]) + f" and {parts[-1]}\n(`experiments/results/bases_hard.json`).")
 
 
+def _rows(name) -> dict:
+    """(variant, stack or mode) -> row of the merged ``rudder_bound`` / ``metric`` files."""
+    return {(r["variant"], r.get("stack", r["mode"])): r for r in (load(name) or dict(rows=[]))["rows"]}
+
+
+def _ipopt_fixed_paper():
+    """The first fixed-thrust IPOPT run on the paper case, variant ``paper`` (``optimality_gap_paper_fixed_v1.json``):
+    its best energy, the worse local minimum that another start reached, and the number of starts."""
+    v1 = load("optimality_gap_paper_fixed_v1")
+    r = next(r for r in v1["paper"] if r["variant"] == "paper")
+    others = [x["energy"] for x in r["ipopt_runs"] if x["success"] and x["energy"] > r["ipopt_energy"] * (1 + 1e-9)]
+    return r["ipopt_energy"], max(others), len(r["ipopt_runs"])
+
+
+def rudder_prose():
+    """The two variant bullets under the rudder-bound table (``rudder_bound_*.json``, ``metric_paper.json``,
+    ``optimality_gap_paper_fixed_v1.json``)."""
+    rb, me = _rows("rudder_bound"), _rows("metric")
+    bound = next(k[1] for k in rb if k[1].startswith("end>bound>energy"))
+    p, p0 = rb[("paper", bound)], rb[("paper", "priority")]
+    sn, sn0 = rb[("son-nomoto", bound)], rb[("son-nomoto", "priority")]
+    best, worse, starts = _ipopt_fixed_paper()
+    words = {2: "two", 3: "three", 4: "four", 5: "five"}
+    print("\n".join([
+        f"* **Variant `paper`, bound {p['bound']:g} rad: infeasible in practice.** The three-task stack converges",
+        f"  ({p['iterations']} iterations, first ||e₁|| ≤ 1e-6 at {p['first_converged_iteration']}), but max |δ| stays at "
+        f"{p['max_abs_rudder']:.3f} rad and the",
+        f"  rudder is outside the band {100 * p['fraction_outside']:.1f} % of the time (K = {p['bound_value']:.1f} against "
+        f"{p0['bound_value']:.1f} without the task).",
+        "  With the Euclidean metric the thrust does not move, so the null space of the end point is",
+        "  effectively one rudder direction. Along it the bound gradient is almost orthogonal to",
+        "  ker J₁ (the ratio `|P₁ J₂ᵀ|² / |J₂|²` at the final plan is not in the result file), so each",
+        "  bound step is scaled down by that factor. IPOPT finds no better plan at 300 kN: with the thrust fixed there, "
+        "its best rudder",
+        f"  energy from {words.get(starts, starts)} starts is {best:.4f}, equal to the task-priority energy "
+        f"({p0['energy']:.4f}), reached from a",
+        f"  random start (from the paper's `lam0` it ends in a worse local minimum, {worse:.2f}; §6). IPOPT",
+        "  is a local solver, so this is evidence, not proof, that no better plan exists. Meeting the",
+        "  bound needs a different thrust; the weighted metric of §3 moves it, and brings",
+        f"  max |δ| down to {me[('paper', 'priority')]['max_abs_rudder']:.3f} rad.",
+        f"* **Variant `son-nomoto`, bound {sn['bound']:g} rad: the bound task makes things slightly worse.**",
+        f"  `K` goes from {sn0['bound_value']:.4f} (two-task plan) to {sn['bound_value']:.4f}, max |δ| from "
+        f"{sn0['max_abs_rudder']:.4f} to {sn['max_abs_rudder']:.4f}, and energy",
+        f"  from {sn0['energy']:.3f} to {sn['energy']:.3f}. Here the same ratio is not small (its value is not in the",
+        "  result file either), so the bound can move. It settles",
+        "  instead at the equilibrium with the energy term described above, reached from a different",
+        "  transient: while the end point is still far off, the bound task pulls the plan, with",
+        f"  K = {sn['bound_history'][10]:.1f} at iteration 10. The plan ends on a different, worse point of the solution set.",
+    ]))
+
+
+def metric_prose():
+    """The two bullets under the metric table (``metric_*.json`` against the Euclidean ``rudder_bound_*.json``)."""
+    rb, me = _rows("rudder_bound"), _rows("metric")
+    vs = ("son-nomoto", "paper")
+    dth = {v: (me[(v, "single")]["thrust"] - rb[(v, "single")]["thrust"]) / 1e3 for v in vs}
+    eu = max(abs(rb[(v, m)]["thrust"] - 3e5) for v in vs for m in ("single", "priority"))
+    its = [me[(v, "single")]["iterations"] for v in vs] + [rb[(v, "single")]["iterations"] for v in vs]
+    ps, pp = me[("son-nomoto", "priority")], me[("paper", "priority")]
+    conv = [me[(v, "priority")]["status"] == "converged" for v in vs]
+    sgn = lambda x: f"{x:+.1f}".replace("-", "−")  # noqa: E731
+    thr = lambda t: f"{t / 1e3:.0f} kN" if t < 1e6 else f"{t / 1e6:.2f} MN"  # noqa: E731
+    print("\n".join([
+        "* **Single-task.** The metric changes which end-point solution is reached, at the same",
+        f"  iteration count ({min(its)}–{max(its)}). Thrust moves by {sgn(dth['son-nomoto'])} kN (`son-nomoto`) and "
+        f"{sgn(dth['paper'])} kN (`paper`),",
+        f"  against {eu:.1f} N in the Euclidean runs. For `paper`, the plan it finds uses less rudder",
+        f"  (energy {me[('paper', 'single')]['energy']:.1f} against {rb[('paper', 'single')]['energy']:.1f}, max |δ| "
+        f"{me[('paper', 'single')]['max_abs_rudder']:.3f} against {rb[('paper', 'single')]['max_abs_rudder']:.3f}).",
+        "* **End point > energy.** The energy task can now trade rudder for thrust. Energy drops to",
+        f"  {ps['energy']:.3f} (from {rb[('son-nomoto', 'priority')]['energy']:.3f}) for `son-nomoto` and to "
+        f"{pp['energy']:.1f} (from {rb[('paper', 'priority')]['energy']:.1f}) for `paper`, with max |δ| "
+        f"{ps['max_abs_rudder']:.3f}",
+        f"  and {pp['max_abs_rudder']:.3f} rad, but the thrust climbs to {thr(ps['thrust'])} and {thr(pp['thrust'])}. "
+        "Nothing in the energy task",
+        "  (σ = diag(0, 1)) penalises thrust, so the secondary task keeps pushing it up. "
+        + ("Neither run" if not any(conv) else "Not every run"),
+        f"  reached ||e₁|| ≤ 1e-6 within {max(ps['iterations'], pp['iterations'])} iterations: ||e₁|| ended at "
+        f"{_e(ps['error_history'][-1])} m and {_e(pp['error_history'][-1])} m, still",
+        "  decreasing slowly. The large secondary steps create second-order end-point errors that the",
+        "  primary term keeps removing, the same plateau seen on the hovercraft. A usable setting",
+        "  needs σ to weight thrust too (e.g. σ = R), or a smaller γ₂.",
+    ]))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
     _common.fill_docs("beyond_report", globals(), only=path)
