@@ -128,6 +128,7 @@ DOC_BLOCKS = {
         "bases_hard": "beyond_report.bases_hard",
         "gap": "beyond_report.gap",
         "rudder_prose": "beyond_report.rudder_prose",
+        "gap_prose": "beyond_report.gap_prose",
         "metric_prose": "beyond_report.metric_prose",
         "obstacle_prose": "beyond_report.obstacle_prose",
         "obstacle_hovercraft_prose": "beyond_report.obstacle_hovercraft_prose",

@@ -361,6 +361,92 @@ def metric_prose():
     ]))
 
 
+def _gap_numbers() -> dict:
+    """The figures of the optimality-gap bullets, from the ``optimality_gap*.json`` files and the rudder-bound rows."""
+    rb = _rows("rudder_bound")
+    free = {r["variant"]: r for r in load("optimality_gap_paper")["paper"]}
+    fixed = {(r["variant"], r["mode"]): r for r in load("optimality_gap_paper_fixed")["paper"]}
+    best_p, worse_p, _ = _ipopt_fixed_paper()
+    g = load("optimality_gap")
+    R = g["random"]
+    conv = [r for r in R if r["tp_status"] == "converged"]
+    gf = np.array([r["gap_fixed"] for r in R if r.get("gap_fixed") is not None])
+    gfree = np.array([r["gap"] for r in R if r["gap"] is not None])
+    starts_random = [x["wall_time"] for r in R for x in r["ipopt_runs"] + r.get("ipopt_fixed_runs", [])]
+    paper_files = [load("optimality_gap_paper"), load("optimality_gap_paper_fixed"), load("optimality_gap_paper_fixed_v1")]
+    starts_paper = [x["wall_time"] for f in paper_files for r in f["paper"] for x in r["ipopt_runs"]]
+    return dict(rb=rb, free=free, fixed=fixed, best_p=best_p, worse_p=worse_p, g=g, R=R, conv=conv, gf=gf, gfree=gfree,
+                starts_random=starts_random, starts_paper=starts_paper, dt=load("optimality_gap_paper")["dt"])
+
+
+def gap_prose():
+    """The bullets under the optimality-gap tables."""
+    n = _gap_numbers()
+    rb, free, fixed, R, conv, gf = n["rb"], n["free"], n["fixed"], n["R"], n["conv"], n["gf"]
+    plan = {v: rb[(v, "priority")]["energy"] for v in ("son-nomoto", "paper")}
+    th = {v: free[v]["ipopt_best"]["lam"][0] for v in free}
+    gap_free = {v: 100 * (plan[v] - free[v]["ipopt_energy"]) / free[v]["ipopt_energy"] for v in free}
+    ok = {v: sum(x["success"] for x in free[v]["ipopt_runs"]) for v in free}
+    en = [x["energy"] for v in free for x in free[v]["ipopt_runs"] if x["success"]]
+    fx = fixed[("son-nomoto", "priority")]
+    single_gap = {v: 100 * (rb[(v, "single")]["energy"] - (fx["ipopt_energy"] if v == "son-nomoto" else n["best_p"]))
+                  / (fx["ipopt_energy"] if v == "son-nomoto" else n["best_p"]) for v in ("son-nomoto", "paper")}
+    prio_gap = {"son-nomoto": 100 * fx["gap"], "paper": 100 * (plan["paper"] - n["best_p"]) / n["best_p"]}
+    worst10 = 1 + float(np.quantile(gf, 0.9))
+    ratio_th = sorted(t / 3e5 for t in th.values())
+    steps_random, steps_paper = n["g"]["random_T"] / n["g"]["dt"], PAPER["T"] / n["dt"]
+    disc = max(r["discretisation_check"] for r in free.values())
+    batch = R[0]["tp_wall_time_batch"]
+    starts = len(free["son-nomoto"]["ipopt_runs"])
+    fok = sum(x["success"] for x in fx["ipopt_runs"])
+    print("\n".join([
+        f"* **Exact same problem.** The CasADi end point equals the torch end point to {disc:.1f} m at the",
+        "  paper's `lam0`. The gaps below therefore come from the algorithms, not from the",
+        "  discretisation.",
+        "* **Thrust free: the task-priority plans are far from the minimum.** On the paper case,",
+        f"  IPOPT's best rudder energy is {free['son-nomoto']['ipopt_energy']:.3f} (`son-nomoto`, thrust "
+        f"{th['son-nomoto'] / 1e6:.2f} MN) and {free['paper']['ipopt_energy']:.2f} (`paper`,",
+        f"  thrust {th['paper'] / 1e6:.2f} MN), against {plan['son-nomoto']:.3f} and {plan['paper']:.1f} for the plans: "
+        f"gaps of {gap_free['son-nomoto']:.0f} % and {gap_free['paper']:.0f} %. These",
+        f"  minima are unrealistic ({ratio_th[0]:.0f}–{ratio_th[1]:.0f}× the design thrust). The free-thrust problem "
+        "is also strongly",
+        f"  non-convex: of {starts} starts, {ok['son-nomoto']} and {ok['paper']} succeeded, at energies from "
+        f"{min(en):.2f} to {max(en):.0f}. On the random set,",
+        f"  IPOPT from {len(R[0]['ipopt_runs'])} starts (`lam0`, `lam*` and the plan) sometimes ends *worse* than the plan",
+        f"  (10 % quantile {_m(100 * np.quantile(n['gfree'], 0.1), '.1f')} %, `experiments/results/optimality_gap.json`), "
+        "even when it starts *at* the plan, because the plan is not a KKT",
+        "  point of the free-thrust problem and IPOPT leaves it.",
+        "* **Thrust fixed at the plan's value (the problem the Euclidean planner solves): the end point >",
+        f"  energy plan is a local minimum.** On the paper case the gap is {prio_gap['son-nomoto']:.2f} % / "
+        f"{prio_gap['paper']:.2f} %: IPOPT's",
+        f"  best is {fx['ipopt_energy']:.5f} / {n['best_p']:.5f}, equal to the plan to all printed digits. This shows "
+        "that the",
+        "  plans are KKT points of the fixed-thrust problem, not that no better plan exists: for",
+        f"  `son-nomoto` both IPOPT successes ({fok}/{len(fx['ipopt_runs'])}) started from the planner's own plans "
+        "(single and",
+        "  priority), while from `lam0` and two random starts IPOPT failed (infeasible, iteration",
+        f"  limit) (`experiments/results/optimality_gap_paper_fixed.json`); for `paper` the {n['best_p']:.5f}",
+        f"  was also reached from a random start, and `lam0` led to a worse local minimum, {n['worse_p']:.2f}",
+        "  (`experiments/results/optimality_gap_paper_fixed_v1.json`). The single-task plans",
+        f"  are {single_gap['son-nomoto']:.1f} % (`son-nomoto`) and {single_gap['paper']:.2f} % (`paper`) above the "
+        f"minimum. On the {len(R)} random problems",
+        f"  (T = {n['g']['random_T']:g} s), {len(conv)} task-priority runs converged (the other {len(R) - len(conv)} ended",
+        f"  max_iter). Among those {len(conv)}, {100 * np.mean(gf < 0.01):.0f} % have a gap below 1 % and the median is "
+        f"{100 * np.median(gf):.2f} %, but the",
+        f"  worst 10 % use {worst10:.0f}× the minimum energy or more. There the plan converged to another branch of the",
+        "  one-dimensional solution set, whose energy minimum it then found.",
+        f"* **Wall time.** One IPOPT start takes {np.median(n['starts_random']):.2f} s (median; random problems, "
+        f"{steps_random:.0f} steps, quiet",
+        f"  machine; max {max(n['starts_random']):.0f} s) and {min(n['starts_paper']):.1f}–{max(n['starts_paper']):.0f} s "
+        f"on the paper case ({steps_paper:.0f} steps, overloaded machine). The",
+        f"  task-priority batch of {len(R)} took {batch:.1f} s ({batch / len(R):.2f} s per problem, most of it in the "
+        f"{len(R) - len(conv)} problems",
+        "  that ran to max_iter). Per converged plan",
+        "  the two are within an order of magnitude. IPOPT needs several starts; the batched planner",
+        "  needs none, but stays on the branch it starts on.",
+    ]))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
     _common.fill_docs("beyond_report", globals(), only=path)
