@@ -129,6 +129,7 @@ DOC_BLOCKS = {
         "gap": "beyond_report.gap",
         "rudder_prose": "beyond_report.rudder_prose",
         "gap_prose": "beyond_report.gap_prose",
+        "closing_note": "beyond_report.closing_note",
         "metric_prose": "beyond_report.metric_prose",
         "obstacle_prose": "beyond_report.obstacle_prose",
         "obstacle_hovercraft_prose": "beyond_report.obstacle_hovercraft_prose",

@@ -447,6 +447,79 @@ def gap_prose():
     ]))
 
 
+def closing_note():
+    """The closing note's figures (every one also in a section above), from the same files."""
+    rb, me = _rows("rudder_bound"), _rows("metric")
+    bound = next(k[1] for k in rb if k[1].startswith("end>bound>energy"))
+    p, p0, sn, sn0 = rb[("paper", bound)], rb[("paper", "priority")], rb[("son-nomoto", bound)], rb[("son-nomoto", "priority")]
+    best, _, starts = _ipopt_fixed_paper()
+    o, oh, og = load("obstacle"), load("obstacle_hovercraft"), load("obstacle_hovercraft_g3small")
+    h = load("hovercraft_mc")
+    hs, hp = h["modes"]["single"], h["modes"]["priority"]
+    stall = " and ".join(_e(e, ".3g") if abs(e - 1e-6) < 1e-7 else _e(e, ".2g")
+                         for st, e in zip(hp["status"], hp["error_norm"]) if st != "converged")
+    b, bh = load("bases"), load("bases_hard")
+    b_conv = {r["converged"] for r in b["rows"]}
+    b_rate = [r["rate_median"] for r in b["rows"]]
+    fails6 = [r["N"] - r["converged"] for r in bh["rows"] if r["d"] == 6]
+    big = [r["converged"] for r in bh["rows"] if r["d"] >= 18]
+    n = _gap_numbers()
+    gf = n["gf"]
+    th = sorted(n["free"][v]["ipopt_best"]["lam"][0] / 3e5 for v in n["free"])
+    red = sorted(rb[(v, "priority")]["energy"] / n["free"][v]["ipopt_energy"] for v in n["free"])
+    dth = {v: (me[(v, "single")]["thrust"] - rb[(v, "single")]["thrust"]) / 1e3 for v in ("son-nomoto", "paper")}
+    eu = max(abs(rb[(v, m)]["thrust"] - 3e5) for v in ("son-nomoto", "paper") for m in ("single", "priority"))
+    sgn = lambda x: f"{x:+.1f}".replace("-", "−")  # noqa: E731
+    thr = lambda t: f"{t / 1e3:.0f} kN" if t < 1e6 else f"{t / 1e6:.2f} MN"  # noqa: E731
+    ps, pp = me[("son-nomoto", "priority")], me[("paper", "priority")]
+    print("\n".join([
+        "* **Bounds and obstacles as tasks.** Both are smooth penalties that are zero iff satisfied,",
+        "  with exact Jacobians (autograd, checked against central differences). When satisfied they",
+        "  drop out of the stack automatically (J = 0, so J# = 0 and P = I; the update is bitwise the",
+        "  two-task one). Under the paper's update law they are weak at priority 2. On the ship, the",
+        f"  {p['bound']:g} rad bound is infeasible for variant `paper` at the fixed 300 kN thrust",
+        f"  (max |δ| {p0['max_abs_rudder']:.3f} → {p['max_abs_rudder']:.3f}, K {p0['bound_value']:.1f} → "
+        f"{p['bound_value']:.1f}; IPOPT from {starts} starts finds nothing below {best:.4f}",
+        f"  there). For `son-nomoto` with {sn['bound']:g} rad, the energy term holds the bound at a residual",
+        f"  (K {sn0['bound_value']:.4f} → {sn['bound_value']:.4f}). On the unicycle the violation drops more than 10× "
+        "(`tests/test_tasks.py`). The ship route",
+        f"  hardly moves off two on-route discs (edge distance {_m(o['baseline']['min_clearance'], '.0f')} → "
+        f"{_m(o['obstacle']['min_clearance'], '.0f')} m). The hovercraft, with",
+        f"  d = {oh['d']}, goes around its disc: edge distance {_m(oh['baseline']['min_clearance'], '.2f')} → "
+        f"{_m(oh['obstacle']['min_clearance'], '.3f')} m at γ₃ = {oh.get('energy_gain', 0.02):g}, and → "
+        f"+{og['obstacle']['min_clearance']:.3f} m",
+        f"  (clearance {og['clearance']:g} m) at γ₃ = {og['energy_gain']:g}, with the end point kept to 1e-6.",
+        "  Inequality tasks need null-space directions that reach them, and the paper's 5-coefficient",
+        "  ship basis with the Euclidean metric has almost none.",
+        f"* **Metric.** `W = gram(R, T)` makes the thrust move: {sgn(dth['son-nomoto'])} / {sgn(dth['paper'])} kN "
+        "single-task, against",
+        f"  {eu:.1f} N in the Euclidean runs. With the energy task it cuts rudder energy "
+        f"{rb[('son-nomoto', 'priority')]['energy']:.3f} → {ps['energy']:.3f}",
+        f"  (`son-nomoto`) and {rb[('paper', 'priority')]['energy']:.1f} → {pp['energy']:.1f} (`paper`, max |δ| "
+        f"{rb[('paper', 'priority')]['max_abs_rudder']:.3f} → {pp['max_abs_rudder']:.3f}), but by raising thrust",
+        f"  to {thr(ps['thrust'])} / {thr(pp['thrust'])}, and without reaching 1e-6 in "
+        f"{max(ps['iterations'], pp['iterations'])} iterations.",
+        f"* **Hovercraft.** The planner works unchanged: {hs['converged']}/{h['N']} single-task runs converge "
+        f"(median {hs['iter_median']:.0f}",
+        f"  iterations) and {hp['converged']}/{h['N']} priority runs ({h['N'] - hp['converged']} stall at {stall}). "
+        "The closed-form",
+        "  linearisation matches autograd to 1e-12.",
+        "* **Bases.** At moderate targets, basis type and size do not change convergence: "
+        + "/".join(f"{c}" for c in sorted(b_conv)) + f"/{b['rows'][0]['N']} for",
+        f"  every basis, contraction ≈ {np.median(b_rate):.2f} = 1 − γ. At {bh['amp']:g}× targets with "
+        f"γ = {bh['gain']:g}, the d = 6 bases fail on",
+        f"  {min(fails6)}–{max(fails6)} of {bh['rows'][0]['N']} targets, and the d ≥ 18 bases succeed on "
+        f"{min(big)}–{max(big)}.",
+        "* **Optimality.** The Euclidean end point > energy plan is the minimum-energy plan *at its",
+        f"  thrust*: gap {100 * (p0['energy'] - best) / best:.2f} % on the paper case in both variants, median "
+        f"{100 * np.median(gf):.2f} % ({100 * np.mean(gf < 0.01):.0f} % below 1 %) on",
+        f"  {len(n['conv'])} converged random problems, with a tail of plans on worse branches "
+        f"(≥ {1 + np.quantile(gf, 0.9):.0f}× for the worst",
+        f"  10 %). With thrust free, IPOPT finds {red[0]:.0f}–{red[1]:.0f}× lower rudder energy, at "
+        f"{th[0]:.0f}–{th[1]:.0f}× the thrust.",
+    ]))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
     _common.fill_docs("beyond_report", globals(), only=path)
