@@ -117,6 +117,7 @@ DOC_BLOCKS = {
         "oracle_mc_prose": "constraints.section_mc_prose",
         "oracle_obstacles": "constraints.section_obstacles",
         "planner_choices": "constraints.section_choices",
+        "oracle_versus": "constraints.section_versus",
     },
     "docs/beyond_the_paper.md": {
         "rudder": "beyond_report.rudder",

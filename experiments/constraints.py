@@ -962,6 +962,47 @@ def section_mc_prose():
     print("\n".join(lines).replace("e-10", "e-10").replace("e-07", "e-7"))
 
 
+def _tp_good(r) -> bool:
+    """torchplan's first run on this case converged and respects the case's bound or disc (the tables' rule)."""
+    t = r.get("torchplan") or {}
+    if t.get("status") != "converged":
+        return False
+    if r["case"].get("obstacle"):
+        return t.get("min_clearance") is not None and t["min_clearance"] >= -1e-9
+    return r["case"].get("bound") is None or t["max_abs_delta"] <= r["case"]["bound"] + 1e-9
+
+
+def section_versus():
+    """The table of "torchplan against the oracle": per case set, IPOPT's feasible cases and torchplan's plans on them."""
+    sets = [("paper case, {n} cases", "constraints_oracle", load("constraints_oracle"), "`constraints_oracle.json`")]
+    mc = load("constraints_oracle_mc")
+    if mc:
+        sets.append((f"{len(mc['rows'])} random targets, bound {mc['meta']['bound']:g} rad, thrust free", None, mc,
+                     "`constraints_oracle_mc.json`"))
+    groups = load_groups("constraints_oracle_obstacles")
+    for base, label, files in (("constraints_oracle_obstacles_fixed", "300 kN", "`constraints_oracle_obstacles_fixed*.json`"),
+                               ("constraints_oracle_obstacles", "thrust free", "`constraints_oracle_obstacles.json`")):
+        if base in groups:
+            sets.append((f"{len(groups[base]['rows'])} discs on the straight route, {label}", None, groups[base], files))
+    print("| case set | IPOPT feasible | torchplan reached and respected, among them | energy torchplan / IPOPT, median (max) "
+          "| result file |")
+    print("|---|---|---|---|---|")
+    for label, _, data, files in sets:
+        R = data["rows"]
+        feas = [r for r in R if r["ipopt"]["verdict"] == "feasible"]
+        good = [r for r in feas if _tp_good(r)]
+        rat = np.array([r["torchplan"]["energy"] / r["ipopt"]["energy"] for r in good])
+        cell_f, cell_g = f"{len(feas)}", f"{len(good)}/{len(feas)}"
+        if R and R[0]["case"].get("obstacle"):
+            block = [r for r in R if (r["ipopt"].get("unconstrained_clearance") or 1.0) < CLEAR_TOL]
+            fb = [r for r in block if r["ipopt"]["verdict"] == "feasible"]
+            gb = [r for r in fb if _tp_good(r)]
+            cell_f += f" ({len(fb)} of the {len(block)} blocking)" if block else " (none blocking)"
+            cell_g += f" ({len(gb)}/{len(fb)} blocking)" if block else ""
+        ratio = "–" if not rat.size else f"{np.median(rat):.3f} ({rat.max():.3g})"
+        print(f"| {label.format(n=len(R))} | {cell_f} | {cell_g} | {ratio} | {files} |")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
