@@ -116,6 +116,7 @@ DOC_BLOCKS = {
         "oracle_mc": "constraints.section_mc",
         "oracle_mc_prose": "constraints.section_mc_prose",
         "oracle_obstacles": "constraints.section_obstacles",
+        "oracle_obstacles_prose": "constraints.section_obstacles_prose",
         "planner_choices": "constraints.section_choices",
         "oracle_versus": "constraints.section_versus",
     },

@@ -1003,6 +1003,74 @@ def section_versus():
         print(f"| {label.format(n=len(R))} | {cell_f} | {cell_g} | {ratio} | {files} |")
 
 
+def section_obstacles_prose():
+    """The bullets under the obstacle table: the fixed-thrust run, then the free-thrust one."""
+    groups = load_groups("constraints_oracle_obstacles")
+    fixed, free = groups.get("constraints_oracle_obstacles_fixed"), groups.get("constraints_oracle_obstacles")
+    if not fixed or not free:
+        return
+    R, m = fixed["rows"], fixed["meta"]
+    un = m["unconstrained"]
+    block = [r for r in R if (r["ipopt"].get("unconstrained_clearance") or 1.0) < CLEAR_TOL]
+    fb = [r for r in block if r["ipopt"]["verdict"] == "feasible"]
+    lost = [r for r in block if r["ipopt"]["verdict"] != "feasible"]
+    fr = [r["case"]["obstacle"]["fraction"] for r in block]
+    rise = np.array([r["ipopt"]["energy"] / un["energy"] - 1 for r in fb])
+    torch_cl = min(r["ipopt"]["check"]["min_clearance"] for r in fb)
+    origins = {}
+    for r in fb:
+        origins[r["ipopt"]["best_origin"]] = origins.get(r["ipopt"]["best_origin"], 0) + 1
+    name = {"unconstrained optimum": "the unobstructed optimum", "random": "the random start", "lam0": "`lam0`"}
+    order = sorted(origins.items(), key=lambda t: -t[1])
+    parts = [f"{n} from {name.get(o, o)}" for o, n in order]
+    parts[0] = parts[0].replace(" from ", " came from ", 1)
+    starts = ", ".join(parts[:-1]) + " and " + parts[-1] if len(parts) > 1 else parts[0]
+    lam0_limit = sum(any(x["origin"] == "lam0" and x["status"] == "Maximum_Iterations_Exceeded" for x in r["ipopt"]["runs"])
+                     for r in block)
+    wb = np.median([r["ipopt"]["wall_time"] for r in block])
+    wn = np.median([r["ipopt"]["wall_time"] for r in R if r not in block])
+    lines = [
+        f"* **Most discs are not in the way.** The minimum-energy route (energy {un['energy']:.4f}, the",
+        "  task-priority plan's) is an S-curve. It crosses the straight line once. Only the discs centred at fractions",
+        f"  {min(fr):.2f}–{max(fr):.2f} of the segment block it ({len(block)} of the {len(R)}",
+        "  placements). For the other discs the unobstructed plan is already the answer. So a",
+        "  planner passes them without doing anything, and only the blocking placements test",
+        "  obstacle avoidance.",
+        f"* **Blocking discs: IPOPT finds a route round {len(fb)} of the {len(block)}.**"]
+    for r in lost:
+        o, ip = r["case"]["obstacle"], r["ipopt"]
+        why = ("all three starts hit the iteration limit" if len(ip["runs"]) == 3 and set(ip["statuses"]) == {"Maximum_Iterations_Exceeded"}
+               else ", ".join(f"`{x}`" for x in ip["statuses"]))
+        lines.append(f"  It fails on a {o['radius']:.0f} m disc at {o['fraction']:.2f} of the segment, which the unobstructed "
+                     f"route enters {-ip['unconstrained_clearance']:.0f} m deep ({why}).")
+    lines += [
+        f"  The energy rises by {100 * np.median(rise):.1f} % (median) and at most {100 * rise.max():.1f} %. The IPOPT plans",
+        f"  touch the disc edge on the {m['grid']:g} s grid (clearance ≥ −{_common_e(m['tolerances']['clearance'])} m). "
+        "A torchplan rollout at",
+        f"  dt = 1 s puts them at ≥ {_common_e(torch_cl, '.1e').replace('-', '−', 1)} m. The route dodges by sliding the "
+        "crossing point along",
+        "  the line. With the thrust fixed, the paper basis leaves a one-parameter family of plans",
+        "  that reach the target, and that freedom is enough here.",
+        f"* **Starts matter.** Of the {len(fb)} routes found, {starts}. From `lam0` IPOPT ran into its",
+        f"  {m['max_iter']}-iteration limit on {lam0_limit} of the {len(block)} blocking discs. A blocking placement cost "
+        f"about {wb:.0f} s of wall time (median, three starts),",
+        f"  a non-blocking one about {wn:.0f} s."]
+    fun = free["meta"]["unconstrained"]
+    cl = np.array([r["ipopt"]["unconstrained_clearance"] for r in free["rows"]])
+    fblock = int((cl < CLEAR_TOL).sum())
+    lines += [
+        ("* **With thrust free, no disc blocks.**" if fblock == 0 else f"* **With thrust free, {fblock} discs block.**")
+        + f" The minimum-energy plan (energy {fun['energy']:.4f}, thrust",
+        f"  {fun['thrust'] / 1e6:.1f} MN) runs on a wide loop and stays at least {cl.min():.0f} m from every disc edge "
+        f"(median",
+        f"  {np.median(cl):.0f} m). So the free-thrust placements do not test obstacle avoidance at all."]
+    print("\n".join(lines))
+
+
+def _common_e(v, spec=".0e"):
+    return format(v, spec).replace("e-0", "e-")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
