@@ -220,8 +220,15 @@ def _rollout_speedup(data: dict, B: int = 4096) -> float:
 def baseline_sentence(data: dict) -> str:
     """The baseline's W2 rate in the main run (section "What is compared")."""
     b = data["baseline"]["w2"]
-    return (f"  In this run it takes {1e3 / b['rate_cpu']:.1f} ms CPU per sample-iteration in W2 "
-            f"({b['rate_cpu']:.0f} sample-iterations/s CPU, {b['rate_wall']:.0f}/s wall).")
+    its = sorted({m["iterations"] for m in data["baseline"]["w1"].values()})
+    return ("* **baseline**: `torchplan.ship.baseline.CasadiShipPlanner`: one RK4 step as a CasADi `SX` function, "
+            "`mapaccum` over the 750 steps, end point and `casadi.jacobian` of it as ONE `casadi.Function`, JIT-compiled "
+            "to C, called per problem in a plain Python loop with the same task-priority update in NumPy "
+            f"({' / '.join(str(i) for i in its)} iterations on the paper case, both modes, as torchplan).\n"
+            f"  In this run it takes {1e3 / b['rate_cpu']:.1f} ms CPU per sample-iteration in W2 "
+            f"({b['rate_cpu']:.0f} sample-iterations/s CPU, {b['rate_wall']:.0f}/s wall).\n"
+            "  The previous run's result file was replaced by this one (it is in the git history, commit `c49a5d9`),\n"
+            "  so its figures are not quoted here.")
 
 
 def compile_second_run(data: dict, other: dict) -> str:
@@ -239,7 +246,10 @@ def table_threads(other: dict) -> str:
     """The table of the section "Two cores" from one short run (its own baseline)."""
     b = other["baseline"]["w2"]
     v = [r["load_average"][0] for r in other.get("load") or []]
-    out = [f"(`experiments/results/{THREADS_RUNS[0]}.json`, sizes "
+    out = ["`kernel/variational/2threads` sets only the kernel's workers",
+           "(`TORCHPLAN_KERNEL_THREADS=2`; torch stays on one thread).  The main run's",
+           "2threads rows above, and a second short run",
+           f"(`experiments/results/{THREADS_RUNS[0]}.json`, sizes "
            f"{' and '.join(str(x) for x in sorted({r['B'] for r in other['w2']}))},",
            f"{other['config']['iters']} updates, its own CasADi baseline: {b['rate_cpu']:.0f} sample-it/s CPU, "
            f"{b['rate_wall']:.0f} wall, load",
@@ -368,7 +378,8 @@ def w1_converged_sentence(data: dict) -> str:
     its = s["iterations"] if s["iterations"] == p["iterations"] else f"{s['iterations']} / {p['iterations']}"
     e = lambda v: f"{v:.1e}".replace("e-0", "e-")  # noqa: E731
     return (f"Both modes reach the paper case's ||e1|| = {e(s['error_norm'])} / {e(p['error_norm'])} in {its}\n"
-            f"iterations on the kernel,")
+            f"iterations on the kernel, as on every other path, with the same `lam` bit\n"
+            f"for bit as before the changes below.")
 
 
 def converge_baseline_sentence(data: dict) -> str:
