@@ -113,6 +113,7 @@ DOC_BLOCKS = {
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",
+        "oracle_table_prose": "constraints.section_table_prose",
         "oracle_mc": "constraints.section_mc",
         "oracle_mc_prose": "constraints.section_mc_prose",
         "oracle_obstacles": "constraints.section_obstacles",

@@ -1071,6 +1071,98 @@ def _common_e(v, spec=".0e"):
     return format(v, spec).replace("e-0", "e-")
 
 
+def section_table_prose():
+    """The bullets under the paper-case table (``constraints_oracle.json``)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    R = data["rows"]
+    order = sorted({basis_tag(r["case"]["basis"]) for r in R}, key=lambda t: (t != "paper basis", t))
+    km = lambda v: f"{v:.0f} m" if v < 1000 else f"{v / 1e3:.1f} km"  # noqa: E731
+    P = [r for r in R if r["case"]["variant"] == "paper"]
+    runs = [(r, x) for r in P for x in r["ipopt"]["runs"]]
+    resp = [(r, x) for r, x in runs if x["max_abs_delta"] <= r["case"]["bound"] + 1e-3]
+    brk = [(r, x) for r, x in runs if x["max_abs_delta"] > r["case"]["bound"] + 1e-3]
+    thr = [x["thrust"] for r, x in resp if r["case"]["thrust"] == "free"]
+    st = {}
+    for _, x in runs:
+        st[x["status"]] = st.get(x["status"], 0) + 1
+    main = max(st, key=st.get)
+    rest = "; " + ", ".join(f"{'one' if n == 1 else n} `{k}`" for k, n in st.items() if k != main) if len(st) > 1 else ""
+    mm = lambda rows, th: " / ".join(  # noqa: E731
+        f"{next(r['ipopt']['minimax']['value'] for r in rows if basis_tag(r['case']['basis']) == b and r['case']['thrust'] == th):.2f}"
+        for b in order)
+    feas_p = sum(r["ipopt"]["verdict"] == "feasible" for r in P)
+    lines = [
+        f"* **Variant `paper`: " + ("no feasible plan in any" if feas_p == 0 else f"{feas_p} feasible plans in") + f" of the {len(P)} cases.**"
+        f" That includes bound",
+        f"  {max(r['case']['bound'] for r in P):g} rad with {order[-1]} and thrust free up to "
+        f"{THRUST_RANGE[1] / 1e6:g} MN. Every start ends in",
+        f"  IPOPT's local-infeasibility exit (`{main}`{rest}).",
+        f"  Of the {len(runs)} runs, {len(resp)} stop at points that respect the bound (to 1e-3 rad) and miss the target",
+        f"  by {km(min(x['endpoint_error'] for _, x in resp))} to {km(max(x['endpoint_error'] for _, x in resp))}; "
+        f"in the free-thrust ones among them the thrust has drifted down to",
+        f"  {min(thr) / 1e6:.2f}–{max(thr) / 1e6:.2f} MN. The other {len(brk)} break the bound, while they miss the "
+        "target by between",
+        f"  {min(x['endpoint_error'] for _, x in brk):.2f} m and {km(max(x['endpoint_error'] for _, x in brk))}. "
+        "The least peak rudder that IPOPT finds reaching the target is",
+        f"  {mm(P, 'fixed')} rad at 300 kN and {mm(P, 'free')} rad with thrust free ("
+        + " / ".join(o.replace(" harmonics", "") for o in order) + " harmonics).",
+        f"  All of these are above {max(r['case']['bound'] for r in P):g} rad. More thrust and more",
+        "  harmonics lower the peak, but not far enough."]
+    S = [r for r in R if r["case"]["variant"] == "son-nomoto"]
+    fixed = [r for r in S if r["case"]["thrust"] == "fixed"]
+    loose = max(r["case"]["bound"] for r in S)
+    tight = min(r["case"]["bound"] for r in S)
+    binds = sorted({r["case"]["bound"] for r in fixed if r["ipopt"]["verdict"] == "feasible"}, reverse=True)
+    row = lambda rows, b, bound: next(r for r in rows if basis_tag(r["case"]["basis"]) == b and r["case"]["bound"] == bound)  # noqa: E731
+    lo = [row(fixed, b, loose)["ipopt"] for b in order]
+    stuck = [row(fixed, b, tight)["ipopt"] for b in order]
+    best_runs = [min(ip["runs"], key=lambda x: x["endpoint_error"]) for ip in stuck]
+    minimax = [row(fixed, b, tight)["ipopt"]["minimax"]["value"] for b in order]
+    found = [r for r in fixed if r["case"]["bound"] == tight and r["ipopt"]["verdict"] == "feasible"]
+    short = order
+    lines += [
+        f"* **Variant `son-nomoto`, thrust fixed at 300 kN: the bounds {' and '.join(f'{b:g}' for b in binds)} rad do not bind,",
+        f"  and {tight:g} rad is " + ("not found in any basis.**" if not found else "found in some bases.**")
+        + f" The minimum-energy plans have max |δ| {lo[0]['max_abs_delta']:.4f}",
+        f"  ({short[0]}, energy {lo[0]['energy']:.4f}, the task-priority plan's energy), "
+        f"{lo[1]['max_abs_delta']:.4f} ({short[1]},",
+        f"  {lo[1]['energy']:.4f}) and {lo[2]['max_abs_delta']:.4f} ({short[2]}, {lo[2]['energy']:.4f}). "
+        "A richer basis lowers the energy but *raises*",
+        f"  the peak rudder. At {tight:g} rad, IPOPT's closest stopping point in each basis (max |δ| "
+        + ", ".join(f"{x['max_abs_delta']:.4f}" for x in best_runs) + ")",
+        "  misses the target by " + ", ".join(f"{x['endpoint_error']:.2f}" for x in best_runs[:-1])
+        + f" and {best_runs[-1]['endpoint_error']:.2f} (largest component of the end-point error, m or rad). The",
+        "  \"smallest max abs δ\" column gives the least peak rudder that still reaches the target at",
+        f"  300 kN: {minimax[0]:.4f} rad ({short[0]}), {minimax[1]:.4f} ({short[1]}) and {minimax[2]:.4f} ({short[2]}), all",
+        f"  above {tight:g}. These are the dashed curves in the figure."]
+    free = [row([r for r in S if r["case"]["thrust"] == "free"], b, tight)["ipopt"] for b in order]
+    all_free = [r for r in S if r["case"]["thrust"] == "free"]
+    at_max = all(abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) < 1.0 for r in all_free if r["ipopt"]["verdict"] == "feasible")
+    lines += [
+        "* **Variant `son-nomoto`, thrust free: " + ("feasible in every case" if all(r["ipopt"]["verdict"] == "feasible" for r in all_free)
+                                                     else "feasible in some cases") + ", and no bound binds.** The",
+        "  minimum-energy plan puts the thrust at its upper limit of "
+        + (f"{THRUST_RANGE[1] / 1e6:g} MN" if at_max else "the range (not in every case)") + ". Its rudder then stays",
+        f"  within {free[0]['max_abs_delta']:.4f} rad ({short[0]}, energy {free[0]['energy']:.4f}), "
+        f"{free[1]['max_abs_delta']:.4f} ({short[1]}, {free[1]['energy']:.4f}) or {free[2]['max_abs_delta']:.4f}",
+        f"  ({short[2]}, {free[2]['energy']:.4f}). All three bounds are far above that. So for this variant a bounded",
+        "  rudder is a question of *thrust*, not of the bound or the basis. A planner that keeps",
+        f"  300 kN cannot meet {tight:g} rad; one that may raise the thrust meets it with the rudder used",
+        "  well below the bound."]
+    feas = [r for r in R if r["ipopt"]["verdict"] == "feasible"]
+    end = max(r["ipopt"]["check"]["endpoint_error"] for r in feas)
+    over = max(r["ipopt"]["check"]["max_abs_delta_fine"] - r["ipopt"]["check"]["max_abs_delta"] for r in feas)
+    lines += [
+        "* Every feasible IPOPT plan was rolled out again by torchplan: the end-point error is",
+        f"  ≤ {_common_e(end, '.1e')}, and max |δ| on a 0.1 s grid exceeds the {data['meta']['grid']:g} s-grid value by "
+        f"at most {_common_e(over, '.1e')} rad",
+        f"  (`ipopt.check`). A bound imposed on the {data['meta']['grid']:g} s grid can therefore be overshot between grid",
+        "  points by that much."]
+    print("\n".join(lines))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
