@@ -120,6 +120,7 @@ DOC_BLOCKS = {
         "oracle_obstacles_prose": "constraints.section_obstacles_prose",
         "planner_choices": "constraints.section_choices",
         "oracle_versus": "constraints.section_versus",
+        "constraints_which": "constraints.section_which_prose",
     },
     "docs/beyond_the_paper.md": {
         "rudder": "beyond_report.rudder",

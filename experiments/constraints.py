@@ -1163,6 +1163,60 @@ def section_table_prose():
     print("\n".join(lines))
 
 
+def section_which_prose():
+    """"When the rows enter" and "Which to use": ``constraints_choices.json`` and the per-method runs of
+    ``constraints_oracle.json`` (``torchplan.runs``)."""
+    ch = load("constraints_choices")
+    data = load("constraints_oracle")
+    groups = load_groups("constraints_oracle_obstacles")
+    if not ch or not data:
+        return
+    fixed = groups.get("constraints_oracle_obstacles_fixed")
+    nonblock = sum((r["ipopt"].get("unconstrained_clearance") or 1.0) >= CLEAR_TOL for r in fixed["rows"]) if fixed else None
+    oa, ob = ch["obstacles"]["after"], ch["obstacles"]["always"]
+    ma, mb, ms = ch["mc"]["constraint/after"], ch["mc"]["constraint/always"], ch["mc"]["saturation"]
+    feas = [r for r in data["rows"] if r["ipopt"]["verdict"] == "feasible"]
+
+    def method(key):
+        good = [r for r in feas if (r["torchplan"]["runs"].get(key) or {}).get("status") == "converged"
+                and r["torchplan"]["runs"][key]["max_abs_delta"] <= r["case"]["bound"] + 1e-9]
+        rat = np.array([r["torchplan"]["runs"][key]["energy"] / r["ipopt"]["energy"] for r in good])
+        return len(good), rat
+
+    sat_n, sat_r = method("saturation/priority")
+    con_n, con_r = method("constraint/priority")
+    cmp = lambda a, b: "better" if a > b else ("worse" if a < b else "the same")  # noqa: E731
+    print("\n".join([
+        "**When the rows enter.** A control bound's rows are stacked from the first iteration; an",
+        "obstacle's only after the sample has converged on the tasks alone (`constraint_phase`,",
+        "per constraint by default). The first iterates' routes sweep across discs that the final",
+        f"route misses ({nonblock} of the {len(fixed['rows'])} discs below do not block the final route at all), and a stack",
+        f"that includes them from the start follows those transients: {ob['success']} instead of {oa['success']} of "
+        f"{oa['n']}",
+        f"placements, p90 {ob['evaluations_p90']:.0f} instead of {oa['evaluations_p90']:.0f} evaluations (table below). "
+        "A bound on the controls has no",
+        f"such transient; stacked from the start it did marginally {cmp(mb['success'], ma['success'])} "
+        f"({mb['success']} against {ma['success']} of {ma['n']}).",
+        "",
+        "**Which to use.** Measured on the oracle's case sets (single task, table below): on the "
+        f"{ms['n']}",
+        f"random targets with bound 0.1 rad, saturation reaches and respects "
+        + ("every target" if ms["success"] == ms["n"] else f"{ms['success']} targets") + " in a median",
+        f"{ms['evaluations_median']:.0f} evaluations, the set-based rows {mb['success']} in {mb['evaluations_median']:.0f}. "
+        "On the paper-case table (priority mode,",
+        "`experiments/results/constraints_oracle.json`, `torchplan.runs`) saturation with the",
+        f"refinement converges within the bound on {sat_n} of the {len(feas)} cases where IPOPT finds a plan, at a median",
+        f"{np.median(sat_r):.3f}x IPOPT's energy (at most {sat_r.max():.3f}x), because the refinement may move a "
+        "saturated thrust up",
+        f"to its {THRUST_RANGE[1] / 1e6:g} MN limit as IPOPT does; the set-based rows converge on {con_n} of "
+        f"{len(feas)} at a median {np.median(con_r):.1f}x",
+        "(the thrust, held only by constraint rows, is not moved by the refinement). So `torchplan",
+        "solve` saturates bounds by default (`--bound-method saturation`); the set-based rows remain",
+        "for plans that must stay in the basis' span, and they are the only way to keep a route out of",
+        "a disc.",
+    ]))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
