@@ -1217,6 +1217,53 @@ def section_which_prose():
     ]))
 
 
+def section_meaning():
+    """"What this means for the planner": the figures of the three result sets above, once more."""
+    data, mc = load("constraints_oracle"), load("constraints_oracle_mc")
+    groups = load_groups("constraints_oracle_obstacles")
+    fixed, free = groups.get("constraints_oracle_obstacles_fixed"), groups.get("constraints_oracle_obstacles")
+    if not (data and mc and fixed and free):
+        return
+    R = data["rows"]
+    order = sorted({basis_tag(r["case"]["basis"]) for r in R}, key=lambda t: (t != "paper basis", t))
+    S = [r for r in R if r["case"]["variant"] == "son-nomoto"]
+    tight = min(r["case"]["bound"] for r in S)
+    at = lambda th: [r for r in S if r["case"]["bound"] == tight and r["case"]["thrust"] == th]  # noqa: E731
+    none_fixed = all(r["ipopt"]["verdict"] != "feasible" for r in at("fixed"))
+    mm = " / ".join(f"{next(r for r in at('fixed') if basis_tag(r['case']['basis']) == b)['ipopt']['minimax']['value']:.4f}"
+                    for b in order)
+    fd = [r["ipopt"]["max_abs_delta"] for r in at("free") if r["ipopt"]["verdict"] == "feasible"]
+    P = [r for r in R if r["case"]["variant"] == "paper"]
+    mf = [r for r in mc["rows"] if r["ipopt"]["verdict"] == "feasible"]
+    active = sum(r["ipopt"]["max_abs_delta"] >= r["case"]["bound"] - 1e-6 for r in mf)
+    block = [r for r in fixed["rows"] if (r["ipopt"].get("unconstrained_clearance") or 1.0) < CLEAR_TOL]
+    fb = [r for r in block if r["ipopt"]["verdict"] == "feasible"]
+    rise = max(r["ipopt"]["energy"] / fixed["meta"]["unconstrained"]["energy"] - 1 for r in fb)
+    fblock = sum((r["ipopt"].get("unconstrained_clearance") or 1.0) < CLEAR_TOL for r in free["rows"])
+    print("\n".join([
+        f"* `--variant son-nomoto --rudder-bound {tight:g}` has " + ("no plan" if none_fixed else "plans in some bases")
+        + " at the paper's 300 kN in any of",
+        f"  the {len(order)} bases. The least peak rudder that reaches the target there is {mm} rad.",
+        "  A planner that returns `converged` for this case at 300 kN is wrong. With",
+        f"  thrust free up to {THRUST_RANGE[1] / 1e6:g} MN, every basis has a plan with max |δ| ≈ "
+        f"{min(fd):.3f}–{max(fd):.3f} rad, well",
+        "  inside the bound. The planner must move the thrust to get there.",
+        "* `--variant paper` had " + ("no feasible plan in any case" if all(r["ipopt"]["verdict"] != "feasible" for r in P)
+                                      else "feasible plans in some cases") + " of the table, so",
+        "  \"infeasible in this basis\" (a non-`converged` status) is the answer IPOPT supports.",
+        f"* The random-target Monte Carlo with thrust free is feasible for {len(mf)} of {len(mc['rows'])} targets, and",
+        "  the bound is active at the optimum on " + ("only one" if active == 1 else f"{active}")
+        + ". So its ≥ 95 % target measures whether the",
+        "  planner finds the high-thrust solutions, more than whether it enforces a bound.",
+        f"* Of the {len(fixed['rows'])} obstacle placements, only {len(block)} (thrust 300 kN) block the unobstructed",
+        "  minimum-energy route. " + ("None block" if fblock == 0 else f"{fblock} block") + " it with thrust free. "
+        f"IPOPT routes round {len(fb)} of the {len(block)} at",
+        f"  an energy cost of ≤ {100 * rise:.1f} %. A clearance score over all {len(fixed['rows'])} placements is "
+        "dominated by",
+        f"  discs that are not in the way; the {len(block)} blocking ones are the real test.",
+    ]))
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
