@@ -121,6 +121,7 @@ DOC_BLOCKS = {
         "planner_choices": "constraints.section_choices",
         "oracle_versus": "constraints.section_versus",
         "constraints_which": "constraints.section_which_prose",
+        "oracle_nonblocking": "constraints.section_nonblocking",
         "constraints_meaning": "constraints.section_meaning",
     },
     "docs/beyond_the_paper.md": {

@@ -1264,6 +1264,21 @@ def section_meaning():
     ]))
 
 
+def section_nonblocking():
+    """How the fixed-thrust run settled the non-blocking discs (``constraints_oracle_obstacles_fixed*.json``)."""
+    fixed = load_groups("constraints_oracle_obstacles").get("constraints_oracle_obstacles_fixed")
+    if not fixed:
+        return
+    un = fixed["meta"]["unconstrained"]["energy"]
+    nb = [r for r in fixed["rows"] if (r["ipopt"].get("unconstrained_clearance") or 1.0) >= CLEAR_TOL]
+    same = [r for r in nb if r["ipopt"].get("best_origin") == "unconstrained optimum"
+            and abs(r["ipopt"]["energy"] - un) <= 5e-11 * un]
+    print("* **Thrust fixed** (the first run, `constraints_oracle_obstacles_fixed*.json`): one IPOPT\n"
+          "  run starts from the unobstructed plan. It returned that plan in "
+          + (f"all {len(nb)}" if len(same) == len(nb) else f"{len(same)} of the {len(nb)}") + " non-blocking\n"
+          f"  cases (energy {un:.10f} to 11 digits).")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
