@@ -90,6 +90,8 @@ DOC_BLOCKS = {
         "bench_threads": "bench.doc_threads",
         "bench_threads_prose": "bench.doc_threads_prose",
         "bench_targets": "bench.doc_targets",
+        "bench_machine": "bench.doc_machine",
+        "bench_breakdown_note": "bench.doc_breakdown_note",
         "bench_w1_converged": "bench.doc_w1_converged",
         "bench_converge_baseline": "bench.doc_converge_baseline",
         "bench_memory_prose": "bench.doc_memory_prose",

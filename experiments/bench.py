@@ -424,6 +424,45 @@ def doc_memory_glibc():
     print(memory_glibc_sentence(other_run("bench_cpu")))
 
 
+def machine_table(data: dict) -> str:
+    """The "Machine" table: what the main run recorded (``machine``, ``load``, ``config``) and the build setup."""
+    m, load = data["machine"], data["load"]
+    start, end = load[0]["load_average"], load[-1]["load_average"]
+    return "\n".join([
+        "| | |", "|---|---|",
+        f"| CPU | `{m['cpu']}` (from /proc/cpuinfo; a VM, AVX-512) |",
+        f"| cores | {m['cores']}, shared with other agents during the run: load average {start[0]:.1f} at the start, "
+        f"{min(end[:2]):.1f}-{max(end[:2]):.1f} at the end (table \"Machine load\" below), so wall times are ~2-2.5x the CPU times |",
+        f"| threads | {m['torch_threads']} torch thread (`torch.set_num_threads({m['torch_threads']})`); CasADi is "
+        "single-threaded; the kernel runs one worker unless stated |",
+        f"| software | Python {m['python']}, torch {m['torch']}, torchdiffeq, CasADi {m['casadi']} (JIT through gcc 12.2), "
+        "the kernel built by gcc 12.2 (`-O3 -march=native -ffp-contract=fast`, glibc's libmvec for sin/cos; the flags in "
+        "`torchplan/integrate/kernel/build.py`) |",
+        f"| dtype | float64 everywhere; RK4 (3/8 rule, torchdiffeq's `rk4`) with dt = {data['config']['dt']:g} s, "
+        f"T = 1500 s: {1500 / data['config']['dt']:.0f} steps |",
+    ])
+
+
+def breakdown_note(data: dict) -> str:
+    """The note under the breakdown table: the kernel's W1 time per iteration."""
+    w1 = _w1(data)
+    cpu = sorted(w1[m]["cpu"] for m in w1)
+    its = w1["single"]["iterations"]
+    return ("(Shares above 100% are timing noise of the shared machine: the rollout alone\n"
+            "was timed minutes after the W2 rows, at a higher load; CPU time of a shared\n"
+            "VM also grows with the load.  The kernel's B = 1 row is the W2 B = 1 call\n"
+            f"with its set-up, not the W1 iteration: {its} iterations in {cpu[0]:.2f}-{cpu[-1]:.2f} s CPU\n"
+            f"are ~{1e3 * cpu[0] / its:.1f}-{1e3 * cpu[-1] / its:.1f} ms each.)")
+
+
+def doc_machine():
+    print(machine_table(main_run()))
+
+
+def doc_breakdown_note():
+    print(breakdown_note(main_run()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
