@@ -307,3 +307,34 @@ def test_kernel_cuda_matches_cpu():
     out = rollout(ship, basis, x0.cuda(), lam.cuda(), 100.0, integrator=KERNEL, sensitivity=True)
     assert out.backend == "kernel" and out.x_T.is_cuda
     assert rel(out.x_T.cpu(), ref.x_T) < TOL and rel(out.xi_T.cpu(), ref.xi_T) < TOL
+
+
+_WARM = """
+import sys, torch, torchplan as tp
+pr = tp.paper_problem("son-nomoto")
+tr = tp.rollout(pr.system, pr.basis, torch.tensor([pr.x0], dtype=torch.float64),
+                torch.tensor([pr.lam0], dtype=torch.float64), pr.T, integrator=tp.Integrator(step_size=2.0, backend="kernel"))
+print(tr.backend, "sympy" in sys.modules, repr(tr.x_T[0].tolist()))
+"""
+
+
+def test_a_warm_start_reuses_the_generated_source_without_tracing(tmp_path):
+    """The generated C++ is kept on disk under a fingerprint of the model and of the generator's files: a second
+    process loads the library without importing sympy (the trace costs ~0.5 s of a command-line start) and gets
+    the same bits; another model (variant) gets another source file."""
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TORCHPLAN_CACHE_DIR=str(tmp_path))
+    runs = [subprocess.run([sys.executable, "-c", _WARM], capture_output=True, text=True, env=env, timeout=300)
+            for _ in range(2)]
+    out = [r.stdout.split(" ", 2) for r in runs]
+    assert all(r.returncode == 0 for r in runs), runs[0].stderr
+    assert out[0][0] == out[1][0] == "kernel" and out[0][1] == "True" and out[1][1] == "False"
+    assert out[0][2] == out[1][2]
+    sources = list(tmp_path.glob("source-*.cpp"))
+    assert len(sources) == 1
+    ships = [ContainerShip(variant=v) for v in ("paper", "son-nomoto")]
+    keys = [cpu._source_fingerprint(s, (s.symbolic_key(), (0, 1, 1, 1, 1))) for s in ships]
+    assert None not in keys and keys[0] != keys[1]

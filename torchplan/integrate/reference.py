@@ -6,7 +6,6 @@ Serves every torchdiffeq method (fixed-step and adaptive) and time grids
 from __future__ import annotations
 
 import torch
-from torchdiffeq import odeint
 
 from .backend import Backend, RolloutRequest, register_backend
 from .rhs import state_rhs, variational_rhs
@@ -19,6 +18,8 @@ class TorchdiffeqBackend(Backend):
     name = "torchdiffeq"
 
     def run(self, req: RolloutRequest) -> Trajectory:
+        from torchdiffeq import odeint  # imported on first use: it pulls in scipy (~0.5 s of a CLI start)
+
         system, basis, x0, lam, T = req.system, req.basis, req.x0, req.lam, req.T
         B, n = x0.shape
         d = lam.shape[1]

@@ -58,7 +58,7 @@ def kernel_library(system, owner) -> str:
         return _remember(system, owner, env, _LIBS[memo])
     src = _SOURCES.get(skey)
     if src is None:
-        src = _SOURCES[skey] = cpp_source(trace(system), owner)
+        src = _SOURCES[skey] = _stored_source(system, skey) or _store_source(system, skey, cpp_source(trace(system), owner))
     built = _build.build(src)
     if built.path not in _FUNCS:
         fns = []
@@ -69,6 +69,66 @@ def kernel_library(system, owner) -> str:
         _FUNCS[built.path] = tuple(fns)
     _LIBS[memo] = built.path
     return _remember(system, owner, env, built.path)
+
+
+def _source_fingerprint(system, skey) -> str | None:
+    """Key of the generated source on disk: the symbolic key, the source files of the code generator and
+    of every class the system (and a system it wraps) is made of.  Editing any of those files changes
+    it; ``None`` where a file cannot be read (no disk index then)."""
+    import hashlib
+    import inspect
+
+    from ...systems import symbolic
+    from . import codegen
+
+    files, todo, seen = {inspect.getsourcefile(symbolic), inspect.getsourcefile(codegen), __file__}, [system], set()
+    while todo:
+        obj = todo.pop()
+        if id(obj) in seen:
+            continue
+        seen.add(id(obj))
+        for cls in type(obj).__mro__[:-1]:
+            try:
+                files.add(inspect.getsourcefile(cls))
+            except TypeError:
+                return None
+        todo += [v for v in vars(obj).values() if hasattr(v, "rhs") and hasattr(v, "symbolic_key")]
+    h = hashlib.sha256(repr(skey).encode())
+    try:
+        for f in sorted(f for f in files if f):
+            with open(f, "rb") as fh:
+                h.update(fh.read())
+    except OSError:
+        return None
+    return h.hexdigest()[:24]
+
+
+def _source_path(system, skey) -> str | None:
+    fp = _source_fingerprint(system, skey)
+    return None if fp is None else os.path.join(_build.cache_dir(), f"source-{fp}.cpp")
+
+
+def _stored_source(system, skey) -> str | None:
+    """The generated source of an earlier process (so a warm start skips the sympy trace), or ``None``."""
+    path = _source_path(system, skey)
+    try:
+        with open(path, encoding="utf-8") as fh:
+            return fh.read()
+    except (OSError, TypeError):
+        return None
+
+
+def _store_source(system, skey, src: str) -> str:
+    path = _source_path(system, skey)
+    if path is not None:
+        try:
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            from ...atomic import atomic_write_text
+
+            atomic_write_text(path, src)
+        except OSError:
+            pass  # a read-only cache: the next process traces again
+    return src
 
 
 def _remember(system, owner, env, path):
