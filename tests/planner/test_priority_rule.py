@@ -87,6 +87,28 @@ def test_linear_quadratic_returns_the_kkt_solution_and_keeps_the_held_coefficien
     assert (res.evaluations <= 6).all()  # Newton on a quadratic with linear constraints
 
 
+@pytest.mark.parametrize("options", [
+    dict(levenberg=True), dict(tangent_radius=0.1), dict(tangent_far=False), dict(alpha_far=0.25),
+    dict(flow_steps=5, flow_max=2, window=2, progress=0.99), dict(free_weight_start=0.01, restart_on_free=False),
+    dict(secondary_always=True, reg=1e4),
+])
+def test_the_studied_options_keep_the_kkt_solution_of_the_linear_quadratic_problem(options):
+    """The options of the study (off by default) leave the answer of a well-posed problem as it was (to 1e-8; the
+    ``secondary_always`` pull ``reg`` keeps the held coefficients within 1e-4 of ``lam0``)."""
+    system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
+    x0 = torch.tensor([[0.3, -0.2], [0.0, 0.1]], dtype=torch.float64)
+    target = torch.tensor([[1.0, 0.5], [-0.4, 1.2]], dtype=torch.float64)
+    lam0 = torch.tensor([0.2, 0.1, -0.3, 0.05, 0.0] + [0.0] * 5, dtype=torch.float64)
+    res = _plan(system, x0, target, lam0, step=PriorityStep(stationarity_tol=1e-10, **options))
+    assert res.converged.all(), res.status_labels()
+    Q = BASIS.gram(SIGMA, T)
+    for b in range(2):
+        y0, A = _affine_map(system, x0[b])
+        lam_w = _kkt(Q[W][:, W], A[:, W], target[b] - y0 - A[:, ~W] @ res.lam[b, ~W])
+        torch.testing.assert_close(res.lam[b, W], lam_w, rtol=0, atol=1e-8)
+    assert float((res.lam[:, ~W] - lam0[~W]).abs().max()) <= (1e-4 if options.get("secondary_always") else 0.0)
+
+
 def test_held_coefficients_are_freed_only_where_the_primary_needs_them():
     """``x1' = u1``, ``x2' = -0.2 x2 + u2``: with u1 held, x1 cannot move.  The sample that asks x1 to stay frees u1 and
     moves only the coefficient the end point sees (u1's constant; its sin/cos integrate to zero); the one that

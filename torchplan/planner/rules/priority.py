@@ -10,8 +10,10 @@ weighs (:meth:`~torchplan.tasks.Task.weighted_coefficients`), and the *held* set
 thrust with ``sigma = diag(0, 1)``).  A sample starts with ``H`` held: its primary step is the
 paper's Euclidean minimum-norm Gauss-Newton step over ``W``.  Its held coefficients are *freed*
 when the held search makes too little progress (``theta = ||R e1||`` not below ``progress`` times
-its value ``window`` evaluations before, or ``||e1|| > tol`` after ``free_after`` evaluations) or
-stalls (step length below ``alpha_min``): by default the sample then restarts from ``lam0`` with a
+its value ``window`` evaluations before, or ``||e1|| > tol`` after ``free_after`` evaluations; the
+defaults 11 and 60, on the study's problems, free 76 of 100 ``son-nomoto`` and 6 of 48 ``paper``
+samples, where 8 and 40 freed 80 and 19) or stalls (step length below ``alpha_min``): by default the
+sample then restarts from ``lam0`` with a
 primary metric in which a held coefficient ``j`` is column-scaled
 (``free_weight * rms_W ||J1[:, W]|| / ||J1[:, j]||``), so it moves as the primary task needs.
 The secondary part never moves ``H`` (``secondary_free=False``): the plan is a constrained
@@ -37,6 +39,18 @@ One step at the accepted ``lam``, in the coordinates ``u = lam / D`` (``D = 1`` 
   ``beta`` shrinks (``/4``, dropped below ``beta_min``) and, where the end point got worse,
   ``alpha`` halves.  After an accepted step ``alpha`` doubles (at most 1) and ``beta`` is
   multiplied by 4 (at most 1).
+
+Options the study measured (``docs/step_rules.md``, *Priority rule, second round*), all off by
+default: ``free_weight_start``/``free_growth`` (a freed coefficient's column weight starts small and
+grows while the freed search is slow or stalls, Levenberg-style); ``levenberg`` (a damped normal step
+``A^T (A A^T + mu I)^{-1}``, ``mu`` raised on a worse end point before ``alpha`` halves);
+``tangent_radius`` (trust region on the tangent step), ``tangent_far=False`` (no tangent step while
+``theta > far``), ``alpha_far`` (a cap on ``alpha`` while ``theta > far``); ``flow_steps``/``flow_max``/
+``flow_gain``/``flow_tangent`` (a held search that would be freed first takes up to ``flow_max``
+phases of ``flow_steps`` fixed-gain steps ``flow_gain (p_n + flow_tangent p_t)``, accepted whatever the
+end point does, as the paper's rule does; ``free_after`` then counts from the end of the last phase);
+``secondary_always`` (the secondary part moves the held coefficients from the start, pulled back by
+``reg``; the primary step still holds them until freed).
 
 Converged means both levels: ``||e1|| <= tol`` and the first-order stationarity
 ``||Z^T g|| <= stationarity_tol ||g_S||`` (``g`` in ``u``, ``S`` the secondary's free set;
@@ -74,6 +88,8 @@ class PriorityStep(StepRule):
     search is judged too slow (module docstring).  restart_on_free: freeing restarts from ``lam0``
     (else from the current point).  free_weight: a freed coefficient's share of the column scaling.
     secondary_free, reg: the secondary part moves the freed coefficients, pulled back by ``reg``.
+    free_weight_start, free_growth, levenberg, tangent_radius, tangent_far, alpha_far, flow_gain,
+    flow_steps, flow_max, flow_tangent, secondary_always: the studied options (module docstring).
     """
 
     name = "priority"
@@ -89,13 +105,24 @@ class PriorityStep(StepRule):
     second_order_correction: bool = True
     quasi_newton: bool = True
     hold: bool = True
-    free_after: int = 40
-    window: int = 8
+    free_after: int = 60
+    window: int = 11
     progress: float = 0.5
     restart_on_free: bool = True
     free_weight: float = 1.0
     secondary_free: bool = False
     reg: float = 0.0
+    free_weight_start: float | None = None
+    free_growth: float = 10.0
+    alpha_far: float = 1.0
+    secondary_always: bool = False
+    tangent_radius: float | None = None
+    tangent_far: bool = True
+    levenberg: bool = False
+    flow_gain: float = 0.1
+    flow_steps: int = 0
+    flow_max: int = 0
+    flow_tangent: float = 1.0
 
     def __post_init__(self):
         for name in ("stationarity_tol", "eta", "beta_min", "far", "free_weight"):
@@ -107,6 +134,19 @@ class PriorityStep(StepRule):
         if not 0 < self.progress <= 1:
             raise ValueError(f"PriorityStep.progress: must be in (0, 1], got {self.progress!r}")
         for name in ("max_evaluations", "free_after", "window"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
+        if self.free_weight_start is not None and not 0 < self.free_weight_start <= self.free_weight:
+            raise ValueError("PriorityStep.free_weight_start: must be in (0, free_weight] or None, "
+                             f"got {self.free_weight_start!r}")
+        if not self.free_growth > 1:
+            raise ValueError(f"PriorityStep.free_growth: must be > 1, got {self.free_growth!r}")
+        if not 0 < self.alpha_far <= 1 or not self.flow_gain > 0 or self.flow_tangent < 0:
+            raise ValueError("PriorityStep.alpha_far: must be in (0, 1]; flow_gain > 0; flow_tangent >= 0")
+        if self.tangent_radius is not None and not self.tangent_radius > 0:
+            raise ValueError(f"PriorityStep.tangent_radius: must be positive or None, got {self.tangent_radius!r}")
+        for name in ("flow_steps", "flow_max"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
@@ -144,13 +184,19 @@ class PriorityStep(StepRule):
         loop.rule_state = st = _State(
             Wm=Wm, Hm=Hm, D=D, two=two, secondary=secondary, freed=freed,
             freed_at=torch.full((B,), -1, dtype=torch.long, device=dev),
+            mu=full(B),
+            flow=torch.zeros(B, dtype=torch.long, device=dev), flows=torch.zeros(B, dtype=torch.long, device=dev),
+            t0=torch.zeros(B, dtype=torch.long, device=dev),
+            fw=full(B, v=self.free_weight if self.free_weight_start is None or not self.hold
+                    else self.free_weight_start),
             e=full(B, r), J=full(B, r, d), F=full(B), th=full(B), g=full(B, d),
             Bh=full(B, d, d), R=full(B, r, v=1.0), pn=full(B, d), pt=full(B, d), alpha=full(B, v=1.0),
             beta=full(B, v=1.0), rho=full(B), phi=full(B), pred=full(B), elin=full(B, r),
             stat=full(B, v=float("nan")), th_check=full(B, v=float("inf")),
             soc=torch.zeros(B, dtype=torch.bool, device=dev), need_hessian=torch.ones(B, dtype=torch.bool, device=dev),
             weights_set=torch.zeros(B, dtype=torch.bool, device=dev))
-        st.reg_on = Hm[None, :] & freed[:, None] & self.secondary_free
+        moves_held = self.secondary_free or self.secondary_always
+        st.reg_on = Hm[None, :] & (freed[:, None] | self.secondary_always) & moves_held
         return torch.arange(B, device=dev)
 
     # ------------------------------------------------------------------ pieces
@@ -165,6 +211,8 @@ class PriorityStep(StepRule):
         return phi + 0.5 * self.reg * dev_.pow(2).sum(1), st.D[idx] * g + self.reg * dev_, H
 
     def _secondary_set(self, st, idx):
+        if self.secondary_always:
+            return (st.Wm | st.Hm)[None, :].expand(idx.numel(), -1)
         return st.Wm[None, :] | (st.Hm[None, :] & st.freed[idx, None] & self.secondary_free)
 
     def _metric(self, st, J, idx):
@@ -172,7 +220,7 @@ class PriorityStep(StepRule):
         cn = J.norm(dim=1)
         Wi = st.Wm
         ref = cn[:, Wi].pow(2).mean(dim=1, keepdim=True).sqrt()
-        w = torch.where(st.freed[idx], self.free_weight, 0.0).to(J.dtype)
+        w = torch.where(st.freed[idx], st.fw[idx], 0.0).to(J.dtype)
         live = cn > 1e-10 * cn.amax(dim=1, keepdim=True)  # a (numerically) zero column stays where it is
         return torch.where(st.Hm[None, :], torch.where(live, w[:, None] * ref / cn.clamp_min(1e-300), 0.0),
                            torch.ones_like(cn))
@@ -187,7 +235,7 @@ class PriorityStep(StepRule):
         J, e, Rr, Dk = st.J[idx], st.e[idx], st.R[idx], st.D[idx]
         d, r = J.shape[2], J.shape[1]
         m = self._metric(st, J, idx)
-        st.pn[idx] = -m * _min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e)
+        st.pn[idx] = -m * _min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e, mu=st.mu[idx] if self.levenberg else None)
         sec = st.secondary[idx]
         if not st.two or not bool(sec.any()):
             st.pt[idx] = 0.0
@@ -209,12 +257,25 @@ class PriorityStep(StepRule):
         rhs = g_u + (Bk @ (st.pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
         c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
         w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
-        st.pt[idx] = torch.where(sec[:, None], -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1), 0.0)
+        pt = -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1)
+        if self.tangent_radius is not None:  # a trust region on the tangent step: ||p_t / D|| <= radius ||lam / D||
+            lam_u = (st.lam_now[idx] / Dk).norm(dim=1)
+            pn_ = (pt / Dk).norm(dim=1)
+            pt = pt * (self.tangent_radius * lam_u / pn_.clamp_min(1e-300)).clamp(max=1.0)[:, None]
+        if not self.tangent_far:
+            pt = torch.where((st.th[idx] > self.far)[:, None], 0.0, pt)
+        st.pt[idx] = torch.where(sec[:, None], pt, 0.0)
 
     def _trial(self, problem, st, loop, idx):
         """Trial points ``lam + alpha p_n + beta p_t``, their linearised error and predicted merit decrease."""
         a, b = st.alpha[idx], st.beta[idx]
+        if self.alpha_far < 1:  # far from the manifold the normal step is at most alpha_far (a flow-like approach)
+            a = torch.where(st.th[idx] > self.far, a.clamp(max=self.alpha_far), a)
+            st.alpha[idx] = a
         p = a[:, None] * st.pn[idx] + b[:, None] * st.pt[idx]
+        if self.flow_steps > 0:  # a flow phase: the paper's fixed-gain step, accepted whatever the end point does
+            fl = st.flow[idx] > 0
+            p = torch.where(fl[:, None], self.flow_gain * (st.pn[idx] + self.flow_tangent * st.pt[idx]), p)
         st.elin[idx] = st.e[idx] + (st.J[idx] @ p.unsqueeze(-1)).squeeze(-1)
         dth = (st.th[idx] - (st.R[idx] * st.elin[idx]).norm(dim=1)).clamp_min(0.0)
         pu = p / st.D[idx]
@@ -227,7 +288,8 @@ class PriorityStep(StepRule):
         """Free the held coefficients of the samples ``idx`` (restart from ``lam0``, or continue)."""
         st.freed[idx] = True
         st.freed_at[idx] = loop.evaluations[idx]
-        st.reg_on[idx] = st.Hm[None, :] & self.secondary_free
+        st.mu[idx] = 0.0
+        st.reg_on[idx] = st.Hm[None, :] & (self.secondary_free or self.secondary_always)
         st.alpha[idx], st.beta[idx] = 1.0, 1.0
         st.th_check[idx] = float("inf")
         st.soc[idx] = False
@@ -240,9 +302,30 @@ class PriorityStep(StepRule):
             self._model(problem, st, idx)
             self._trial(problem, st, loop, idx)
 
+    def _enter_flow(self, problem, st, loop, idx):
+        """Start a flow phase on the samples ``idx``: ``flow_steps`` steps ``flow_gain (p_n + p_t)``, all accepted."""
+        st.flow[idx] = self.flow_steps
+        st.flows[idx] += 1
+        st.alpha[idx], st.beta[idx] = 1.0, 1.0
+        st.soc[idx] = False
+        st.mu[idx] = 0.0
+        self._model(problem, st, idx)
+        self._trial(problem, st, loop, idx)
+
+    def _raise_weight(self, problem, st, loop, idx):
+        """A freed search of the samples ``idx`` still stalls / is slow: ``fw *= free_growth`` (at most
+        ``free_weight``), continue from the accepted point with a fresh step length."""
+        st.fw[idx] = (st.fw[idx] * self.free_growth).clamp(max=self.free_weight)
+        st.alpha[idx], st.beta[idx] = 1.0, 1.0
+        st.th_check[idx] = float("inf")
+        st.soc[idx] = False
+        self._model(problem, st, idx)
+        self._trial(problem, st, loop, idx)
+
     # ------------------------------------------------------------------ one pass
     def observe(self, problem, loop, active, z, ev):
         st, settings = loop.rule_state, problem.settings
+        st.lam_now = loop.lam
         z = z.clone()  # z may be loop.trial itself, which this pass overwrites
         status = loop.status
         e, J = ev.tasks[0].error, ev.tasks[0].jacobian
@@ -266,8 +349,18 @@ class PriorityStep(StepRule):
             lin = (Ra * (st.elin[active] - st.e[active])).norm(dim=1)
             far = (st.th[active] > self.far) & ~is_soc
             ok = torch.where(far, finite & (dev_ <= self.kappa * lin), ok)
+        if self.flow_steps > 0:
+            in_flow = (st.flow[active] > 0) & ~new
+            ok = ok | in_flow
         accept = (new | ok) & finite
         status[active[new & ~finite]] = int(Status.DIVERGED)
+        if self.flow_steps > 0:
+            fl_i = active[in_flow]
+            st.flow[fl_i] = torch.where(finite[in_flow], st.flow[fl_i] - 1, torch.zeros_like(st.flow[fl_i]))
+            done = fl_i[st.flow[fl_i] == 0]  # the flow phase ends: the search resumes with full steps
+            st.alpha[done], st.beta[done] = 1.0, 1.0
+            st.th_check[done] = float("inf")
+            st.t0[done] = loop.evaluations[done]
 
         # ---- accepted: BFGS update, new accepted point, convergence, next trial
         if accept.any():
@@ -277,6 +370,7 @@ class PriorityStep(StepRule):
             if st.two and self.quasi_newton and old.any():
                 self._bfgs(st, loop, sel[old], idx[old], z, J, g_u)
             loop.accept(active, accept, z, ev)
+            st.lam_now = loop.lam
             st.e[idx], st.J[idx], st.F[idx], st.th[idx], st.g[idx] = e[sel], J[sel], F[sel], th[sel], g_u[sel]
             fresh = st.need_hessian[idx]
             if fresh.any():  # the Hessian of the objective in u at the first point
@@ -286,6 +380,9 @@ class PriorityStep(StepRule):
                     + torch.diag_embed(self.reg * st.reg_on[fi].to(H.dtype))
                 st.need_hessian[fi] = False
             st.alpha[idx] = torch.where(old, (2 * st.alpha[idx]).clamp(max=1.0), 1.0)
+            if self.levenberg:
+                mu_ = st.mu[idx] / 8
+                st.mu[idx] = torch.where(old & (mu_ >= 1e-8), mu_, torch.zeros_like(mu_))
             st.beta[idx] = torch.where(old, (4 * st.beta[idx]).clamp(min=self.beta_min, max=1.0), 1.0)
             st.soc[idx] = False
             self._model(problem, st, idx)
@@ -317,12 +414,28 @@ class PriorityStep(StepRule):
                 worse = ~finite[ps] | (th[ps] >= st.th[pi]) | is_soc[ps]
                 b = st.beta[pi]
                 st.beta[pi] = torch.where(b / 4 >= self.beta_min, b / 4, torch.zeros_like(b))
-                st.alpha[pi] = torch.where(worse | (b == 0), st.alpha[pi] * 0.5, st.alpha[pi])
+                halve = worse | (b == 0)
+                if self.levenberg:  # a worse end point first raises the damping of the normal step
+                    mu_ = st.mu[pi]
+                    lm = halve & (mu_ < 1.0)
+                    st.mu[pi] = torch.where(lm, (8 * mu_).clamp(min=1e-6), mu_)
+                    halve = halve & ~lm
+                    if lm.any():
+                        self._model(problem, st, pi[lm])
+                st.alpha[pi] = torch.where(halve, st.alpha[pi] * 0.5, st.alpha[pi])
                 stalled = st.alpha[pi] < self.alpha_min
+                if self.flow_steps > 0:
+                    go_fl = stalled & ~st.freed[pi] & (st.flows[pi] < self.flow_max)
+                    if go_fl.any():
+                        self._enter_flow(problem, st, loop, pi[go_fl])
+                    stalled = stalled & ~go_fl
                 fr = stalled & ~st.freed[pi] & bool(st.Hm.any())
-                status[pi[stalled & ~fr]] = int(Status.MAX_ITER)
+                grow = stalled & st.freed[pi] & (st.fw[pi] < self.free_weight) & bool(st.Hm.any())
+                status[pi[stalled & ~fr & ~grow]] = int(Status.MAX_ITER)
                 if fr.any():
                     self._free(problem, st, loop, pi[fr])
+                if grow.any():
+                    self._raise_weight(problem, st, loop, pi[grow])
                 rest = pi[~stalled]
                 if rest.numel():
                     self._trial(problem, st, loop, rest)
@@ -335,11 +448,23 @@ class PriorityStep(StepRule):
             ci = active[chk]
             slow[chk] = st.th[ci] > self.progress * st.th_check[ci]
             st.th_check[ci] = st.th[ci]
-            late = (loop.evaluations[active] >= self.free_after) if self.free_after > 0 else torch.zeros_like(run_)
-            want = run_ & ~st.freed[active] & (late | slow) & loop.started[active] & ~st.soc[active] \
-                & (loop.error_norm[active] > settings.tol)
+            late = ((loop.evaluations[active] - st.t0[active]) >= self.free_after) if self.free_after > 0 \
+                else torch.zeros_like(run_)
+            want = run_ & (late | slow) & loop.started[active] & ~st.soc[active] \
+                & (loop.error_norm[active] > settings.tol) & (st.flow[active] == 0)
+            if self.flow_steps > 0:  # a slow held search first follows the fixed-gain flow for flow_steps evaluations
+                go_fl = want & ~st.freed[active] & (st.flows[active] < self.flow_max)
+                if go_fl.any():
+                    self._enter_flow(problem, st, loop, active[go_fl])
+                want = want & ~go_fl
             if want.any() and bool(st.Hm.any()):
-                self._free(problem, st, loop, active[want])
+                fr_ = want & ~st.freed[active]
+                if fr_.any():
+                    self._free(problem, st, loop, active[fr_])
+                if self.free_weight_start is not None:  # a freed search still slow: the freed coefficients weigh more
+                    gr_ = want & ~fr_ & st.freed[active] & slow & (st.fw[active] < self.free_weight)
+                    if gr_.any():
+                        self._raise_weight(problem, st, loop, active[gr_])
         spent = active[(status[active] == RUNNING) & (loop.evaluations[active] >= self.max_evaluations)]
         status[spent] = int(Status.MAX_ITER)
         return status[active] == RUNNING
@@ -370,12 +495,17 @@ class PriorityStep(StepRule):
                     held_drift=(loop.lam - problem.lam0)[:, st.Hm].clone())
 
 
-def _min_norm(A, b, rcond=1e-12):
-    """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``)."""
+def _min_norm(A, b, rcond=1e-12, mu=None):
+    """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``);
+    with ``mu (n,)`` the damped ``A^T (A A^T + mu max eig(A A^T) I)^{-1} b`` (Levenberg)."""
     G = A @ A.transpose(-1, -2)
     w, V = torch.linalg.eigh(G)
-    cut = rcond * w.amax(dim=1, keepdim=True).clamp_min(1e-300)
-    winv = torch.where(w > cut, 1.0 / w.clamp_min(1e-300), torch.zeros_like(w))
+    wmax = w.amax(dim=1, keepdim=True).clamp_min(1e-300)
+    cut = rcond * wmax
+    if mu is not None:
+        winv = torch.where(w > cut, 1.0 / (w + mu[:, None] * wmax).clamp_min(1e-300), torch.zeros_like(w))
+    else:
+        winv = torch.where(w > cut, 1.0 / w.clamp_min(1e-300), torch.zeros_like(w))
     c = (V.transpose(-1, -2) @ b.unsqueeze(-1)).squeeze(-1) * winv
     return (A.transpose(-1, -2) @ (V @ c.unsqueeze(-1))).squeeze(-1)
 
@@ -417,3 +547,9 @@ class _State:
     need_hessian: torch.Tensor
     weights_set: torch.Tensor
     reg_on: torch.Tensor | None = None
+    fw: torch.Tensor | None = None
+    mu: torch.Tensor | None = None
+    flow: torch.Tensor | None = None
+    flows: torch.Tensor | None = None
+    t0: torch.Tensor | None = None
+    lam_now: torch.Tensor | None = None
