@@ -44,7 +44,7 @@ Options the study measured (``docs/step_rules.md``, *Priority rule, second round
 default: ``free_weight_start``/``free_growth`` (a freed coefficient's column weight starts small and
 grows while the freed search is slow or stalls, Levenberg-style); ``levenberg`` (a damped normal step
 ``A^T (A A^T + mu I)^{-1}``, ``mu`` raised on a worse end point before ``alpha`` halves);
-``tangent_radius`` (trust region on the tangent step), ``tangent_far=False`` (no tangent step while
+``tangent_radius`` (trust region on the tangent step, ``||p_t / D|| <= tangent_radius ||lam_W||``), ``tangent_far=False`` (no tangent step while
 ``theta > far``), ``alpha_far`` (a cap on ``alpha`` while ``theta > far``); ``flow_steps``/``flow_max``/
 ``flow_gain``/``flow_tangent`` (a held search that would be freed first takes up to ``flow_max``
 phases of ``flow_steps`` fixed-gain steps ``flow_gain (p_n + flow_tangent p_t)``, accepted whatever the
@@ -258,8 +258,8 @@ class PriorityStep(StepRule):
         c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
         w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
         pt = -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1)
-        if self.tangent_radius is not None:  # a trust region on the tangent step: ||p_t / D|| <= radius ||lam / D||
-            lam_u = (st.lam_now[idx] / Dk).norm(dim=1)
+        if self.tangent_radius is not None:  # a trust region on the tangent step: ||p_t / D|| <= radius ||lam_W||
+            lam_u = (st.lam_now[idx] * st.Wm).norm(dim=1).clamp_min(1e-12)
             pn_ = (pt / Dk).norm(dim=1)
             pt = pt * (self.tangent_radius * lam_u / pn_.clamp_min(1e-300)).clamp(max=1.0)[:, None]
         if not self.tangent_far:
