@@ -28,7 +28,7 @@ from _common import setup, write_json
 import torchplan as tp
 from torchplan.jacobian import endpoint_jacobian
 from torchplan.planner.rules.priority import PriorityStep
-from torchplan.priority_proto import PriorityRule, solve
+from _priority_proto import PriorityRule, solve
 from torchplan.ship.problem import ShipProblem, paper_problem
 from torchplan.studies.sampling import SamplerConfig, sample_problems
 

@@ -1,4 +1,4 @@
-"""PROTOTYPE (not exported): a prioritised SQP step rule for ``[end point, energy]`` task pairs.
+"""PROTOTYPE of the priority rule (the "proto" rows of experiments/results/priority_rule_proto*.json; the rule itself is torchplan/planner/rules/priority.py): a prioritised SQP step rule for ``[end point, energy]`` task pairs.
 
 Problem, per sample::
 
@@ -49,8 +49,8 @@ from dataclasses import dataclass
 
 import torch
 
-from .jacobian import endpoint_jacobian
-from .tasks import ControlEnergyTask, TaskContext
+from torchplan.jacobian import endpoint_jacobian
+from torchplan.tasks import ControlEnergyTask, TaskContext
 
 CONVERGED, PRIMARY_ONLY, FAILED = 0, 1, 2
 
