@@ -10,12 +10,11 @@ weighs (:meth:`~torchplan.tasks.Task.weighted_coefficients`), and the *held* set
 thrust with ``sigma = diag(0, 1)``).  A sample starts with ``H`` held: its primary step is the
 paper's Euclidean minimum-norm Gauss-Newton step over ``W``.  Its held coefficients are *freed*
 when the held search makes too little progress (``theta = ||R e1||`` not below ``progress`` times
-its value ``window`` evaluations before, or ``||e1|| > tol`` after ``free_after`` evaluations; the
-defaults 11 and 60, on the study's problems, free 76 of 100 ``son-nomoto`` and 6 of 48 ``paper``
-samples, where 8 and 40 freed 80 and 19) or stalls (step length below ``alpha_min``): by default the
-sample then restarts from ``lam0`` with a
-primary metric in which a held coefficient ``j`` is column-scaled
-(``free_weight * rms_W ||J1[:, W]|| / ||J1[:, j]||``), so it moves as the primary task needs.
+its value ``window`` evaluations before, or ``||e1|| > tol`` after ``free_after`` evaluations; how
+often that happens is measured in ``docs/step_rules.md``) or stalls (step length below
+``alpha_min``): by default the sample then restarts from ``lam0`` with a primary metric in which a
+held coefficient ``j`` is column-scaled (``free_weight * rms_W ||J1[:, W]|| / ||J1[:, j]||``), so it
+moves as the primary task needs.
 The secondary part never moves ``H`` (``secondary_free=False``): the plan is a constrained
 stationary point of ``phi`` over ``W`` at its own held values.  With ``secondary_free=True`` it
 moves the freed coefficients too, under ``phi + reg/2 sum_H ((lam_j - lam0_j) / lam0_j)^2``.
@@ -70,6 +69,7 @@ import torch
 from ...result import Status
 from ..loop import RUNNING
 from . import StepRule
+from .priority_parts import State, check_fields, damped_bfgs, enter_flow, min_norm, raise_weight
 
 __all__ = ["PriorityStep"]
 
@@ -125,33 +125,7 @@ class PriorityStep(StepRule):
     flow_tangent: float = 1.0
 
     def __post_init__(self):
-        for name in ("stationarity_tol", "eta", "beta_min", "far", "free_weight"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v > 0):
-                raise ValueError(f"PriorityStep.{name}: must be positive, got {v!r}")
-        if self.kappa is not None and not 0 < self.kappa < 1:
-            raise ValueError(f"PriorityStep.kappa: must be in (0, 1) or None, got {self.kappa!r}")
-        if not 0 < self.progress <= 1:
-            raise ValueError(f"PriorityStep.progress: must be in (0, 1], got {self.progress!r}")
-        for name in ("max_evaluations", "free_after", "window"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
-        if self.free_weight_start is not None and not 0 < self.free_weight_start <= self.free_weight:
-            raise ValueError("PriorityStep.free_weight_start: must be in (0, free_weight] or None, "
-                             f"got {self.free_weight_start!r}")
-        if not self.free_growth > 1:
-            raise ValueError(f"PriorityStep.free_growth: must be > 1, got {self.free_growth!r}")
-        if not 0 < self.alpha_far <= 1 or not self.flow_gain > 0 or self.flow_tangent < 0:
-            raise ValueError("PriorityStep.alpha_far: must be in (0, 1]; flow_gain > 0; flow_tangent >= 0")
-        if self.tangent_radius is not None and not self.tangent_radius > 0:
-            raise ValueError(f"PriorityStep.tangent_radius: must be positive or None, got {self.tangent_radius!r}")
-        for name in ("flow_steps", "flow_max"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
-        if self.alpha_min < 0 or self.reg < 0:
-            raise ValueError("PriorityStep.alpha_min, reg: must be >= 0")
+        check_fields(self)
 
     def max_passes(self, settings) -> int:
         return self.max_evaluations + 1
@@ -181,7 +155,7 @@ class PriorityStep(StepRule):
         D = torch.where(Hm[None, :] & (lam0.abs() > 0), lam0.abs(), torch.ones_like(lam0))
         secondary = (problem.gains[:, 1] > 0) if two else torch.zeros(B, dtype=torch.bool, device=dev)
         freed = torch.full((B,), not self.hold, dtype=torch.bool, device=dev)
-        loop.rule_state = st = _State(
+        loop.rule_state = st = State(
             Wm=Wm, Hm=Hm, D=D, two=two, secondary=secondary, freed=freed,
             freed_at=torch.full((B,), -1, dtype=torch.long, device=dev),
             mu=full(B),
@@ -235,7 +209,7 @@ class PriorityStep(StepRule):
         J, e, Rr, Dk = st.J[idx], st.e[idx], st.R[idx], st.D[idx]
         d, r = J.shape[2], J.shape[1]
         m = self._metric(st, J, idx)
-        st.pn[idx] = -m * _min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e, mu=st.mu[idx] if self.levenberg else None)
+        st.pn[idx] = -m * min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e, mu=st.mu[idx] if self.levenberg else None)
         sec = st.secondary[idx]
         if not st.two or not bool(sec.any()):
             st.pt[idx] = 0.0
@@ -290,34 +264,20 @@ class PriorityStep(StepRule):
         st.freed_at[idx] = loop.evaluations[idx]
         st.mu[idx] = 0.0
         st.reg_on[idx] = st.Hm[None, :] & (self.secondary_free or self.secondary_always)
-        st.alpha[idx], st.beta[idx] = 1.0, 1.0
         st.th_check[idx] = float("inf")
-        st.soc[idx] = False
         if self.restart_on_free:
+            st.alpha[idx], st.beta[idx] = 1.0, 1.0
+            st.soc[idx] = False
             st.need_hessian[idx] = True
             loop.started[idx] = False
             loop.lam[idx] = problem.lam0[idx]
             loop.trial[idx] = problem.lam0[idx]
         else:
-            self._model(problem, st, idx)
-            self._trial(problem, st, loop, idx)
+            self._fresh(problem, st, loop, idx)
 
-    def _enter_flow(self, problem, st, loop, idx):
-        """Start a flow phase on the samples ``idx``: ``flow_steps`` steps ``flow_gain (p_n + p_t)``, all accepted."""
-        st.flow[idx] = self.flow_steps
-        st.flows[idx] += 1
+    def _fresh(self, problem, st, loop, idx):
+        """A fresh step (full length) from the accepted points of the samples ``idx``."""
         st.alpha[idx], st.beta[idx] = 1.0, 1.0
-        st.soc[idx] = False
-        st.mu[idx] = 0.0
-        self._model(problem, st, idx)
-        self._trial(problem, st, loop, idx)
-
-    def _raise_weight(self, problem, st, loop, idx):
-        """A freed search of the samples ``idx`` still stalls / is slow: ``fw *= free_growth`` (at most
-        ``free_weight``), continue from the accepted point with a fresh step length."""
-        st.fw[idx] = (st.fw[idx] * self.free_growth).clamp(max=self.free_weight)
-        st.alpha[idx], st.beta[idx] = 1.0, 1.0
-        st.th_check[idx] = float("inf")
         st.soc[idx] = False
         self._model(problem, st, idx)
         self._trial(problem, st, loop, idx)
@@ -405,7 +365,7 @@ class PriorityStep(StepRule):
             if try_soc.any():
                 ss, si = sel[try_soc], idx[try_soc]
                 m = self._metric(st, J[ss], si)
-                loop.trial[si] = z[ss] - m * _min_norm(st.R[si][:, :, None] * J[ss] * m[:, None, :], st.R[si] * e[ss])
+                loop.trial[si] = z[ss] - m * min_norm(st.R[si][:, :, None] * J[ss] * m[:, None, :], st.R[si] * e[ss])
                 st.soc[si] = True
             plain = ~try_soc
             if plain.any():
@@ -427,7 +387,7 @@ class PriorityStep(StepRule):
                 if self.flow_steps > 0:
                     go_fl = stalled & ~st.freed[pi] & (st.flows[pi] < self.flow_max)
                     if go_fl.any():
-                        self._enter_flow(problem, st, loop, pi[go_fl])
+                        enter_flow(self, problem, st, loop, pi[go_fl])
                     stalled = stalled & ~go_fl
                 fr = stalled & ~st.freed[pi] & bool(st.Hm.any())
                 grow = stalled & st.freed[pi] & (st.fw[pi] < self.free_weight) & bool(st.Hm.any())
@@ -435,7 +395,7 @@ class PriorityStep(StepRule):
                 if fr.any():
                     self._free(problem, st, loop, pi[fr])
                 if grow.any():
-                    self._raise_weight(problem, st, loop, pi[grow])
+                    raise_weight(self, problem, st, loop, pi[grow])
                 rest = pi[~stalled]
                 if rest.numel():
                     self._trial(problem, st, loop, rest)
@@ -455,7 +415,7 @@ class PriorityStep(StepRule):
             if self.flow_steps > 0:  # a slow held search first follows the fixed-gain flow for flow_steps evaluations
                 go_fl = want & ~st.freed[active] & (st.flows[active] < self.flow_max)
                 if go_fl.any():
-                    self._enter_flow(problem, st, loop, active[go_fl])
+                    enter_flow(self, problem, st, loop, active[go_fl])
                 want = want & ~go_fl
             if want.any() and bool(st.Hm.any()):
                 fr_ = want & ~st.freed[active]
@@ -464,7 +424,7 @@ class PriorityStep(StepRule):
                 if self.free_weight_start is not None:  # a freed search still slow: the freed coefficients weigh more
                     gr_ = want & ~fr_ & st.freed[active] & slow & (st.fw[active] < self.free_weight)
                     if gr_.any():
-                        self._raise_weight(problem, st, loop, active[gr_])
+                        raise_weight(self, problem, st, loop, active[gr_])
         spent = active[(status[active] == RUNNING) & (loop.evaluations[active] >= self.max_evaluations)]
         status[spent] = int(Status.MAX_ITER)
         return status[active] == RUNNING
@@ -477,79 +437,9 @@ class PriorityStep(StepRule):
         y, Ju_new = self._multipliers(st, J[so], g_u[so], io)
         _, Ju_old = self._multipliers(st, st.J[io], g_old, io)
         v = (g_u[so] - g_old) - ((Ju_new - Ju_old).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
-        Bk = st.Bh[io]
-        Bs = (Bk @ s.unsqueeze(-1)).squeeze(-1)
-        sBs, sv = (s * Bs).sum(1), (s * v).sum(1)
-        th_d = torch.where(sv >= 0.2 * sBs, torch.ones_like(sv), 0.8 * sBs / (sBs - sv).clamp_min(1e-300))
-        v = th_d[:, None] * v + (1 - th_d)[:, None] * Bs
-        sv = (s * v).sum(1)
-        scale = Bk.diagonal(dim1=-2, dim2=-1).abs().amax(dim=1)
-        good = (sBs > 1e-14 * s.pow(2).sum(1) * scale) & (sv > 0) & torch.isfinite(sv)
-        upd = Bk - Bs.unsqueeze(-1) * Bs.unsqueeze(1) / sBs.clamp_min(1e-300)[:, None, None] \
-            + v.unsqueeze(-1) * v.unsqueeze(1) / sv.clamp_min(1e-300)[:, None, None]
-        st.Bh[io] = torch.where(good[:, None, None], 0.5 * (upd + upd.transpose(-1, -2)), Bk)
+        st.Bh[io] = damped_bfgs(st.Bh[io], s, v)
 
     def info(self, problem, loop) -> dict:
         st = loop.rule_state
         return dict(stationarity=st.stat.clone(), freed=st.freed.clone(), freed_at=st.freed_at.clone(),
                     held_drift=(loop.lam - problem.lam0)[:, st.Hm].clone())
-
-
-def _min_norm(A, b, rcond=1e-12, mu=None):
-    """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``);
-    with ``mu (n,)`` the damped ``A^T (A A^T + mu max eig(A A^T) I)^{-1} b`` (Levenberg)."""
-    G = A @ A.transpose(-1, -2)
-    w, V = torch.linalg.eigh(G)
-    wmax = w.amax(dim=1, keepdim=True).clamp_min(1e-300)
-    cut = rcond * wmax
-    if mu is not None:
-        winv = torch.where(w > cut, 1.0 / (w + mu[:, None] * wmax).clamp_min(1e-300), torch.zeros_like(w))
-    else:
-        winv = torch.where(w > cut, 1.0 / w.clamp_min(1e-300), torch.zeros_like(w))
-    c = (V.transpose(-1, -2) @ b.unsqueeze(-1)).squeeze(-1) * winv
-    return (A.transpose(-1, -2) @ (V @ c.unsqueeze(-1))).squeeze(-1)
-
-
-@dataclass
-class _State:
-    """Per-sample state of :class:`PriorityStep` (batch first): the weighted / held masks ``Wm, Hm (d,)``,
-    the scaling ``D (B, d)``, at the accepted point the error ``e``, Jacobian ``J``, objective ``F``,
-    infeasibility ``th``, gradient ``g`` (in ``u``), the Hessian approximation ``Bh``, the steps ``pn, pt``,
-    the step controls ``alpha, beta``, the penalty ``rho``, the pending trial's merit ``phi`` at the
-    accepted point, its predicted decrease ``pred`` and linearised error ``elin``; the stationarity
-    ``stat``; ``freed``/``freed_at``; the row weights ``R``."""
-
-    Wm: torch.Tensor
-    Hm: torch.Tensor
-    D: torch.Tensor
-    two: bool
-    secondary: torch.Tensor
-    freed: torch.Tensor
-    freed_at: torch.Tensor
-    e: torch.Tensor
-    J: torch.Tensor
-    F: torch.Tensor
-    th: torch.Tensor
-    g: torch.Tensor
-    Bh: torch.Tensor
-    R: torch.Tensor
-    pn: torch.Tensor
-    pt: torch.Tensor
-    alpha: torch.Tensor
-    beta: torch.Tensor
-    rho: torch.Tensor
-    phi: torch.Tensor
-    pred: torch.Tensor
-    elin: torch.Tensor
-    stat: torch.Tensor
-    th_check: torch.Tensor
-    soc: torch.Tensor
-    need_hessian: torch.Tensor
-    weights_set: torch.Tensor
-    reg_on: torch.Tensor | None = None
-    fw: torch.Tensor | None = None
-    mu: torch.Tensor | None = None
-    flow: torch.Tensor | None = None
-    flows: torch.Tensor | None = None
-    t0: torch.Tensor | None = None
-    lam_now: torch.Tensor | None = None
