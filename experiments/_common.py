@@ -88,6 +88,19 @@ DOC_BLOCKS = {
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",
         "adaptive_tuning_table": "step_rules.doc_adaptive_tuning_table",
+        # --- the priority rule's two sections (experiments/priority_rule_proto.py) ---
+        "priority_files": "priority_rule_proto.doc_priority_files",
+        "priority_paper_case": "priority_rule_proto.doc_priority_paper_case",
+        "priority_table": "priority_rule_proto.doc_priority_table",
+        "priority_ipopt": "priority_rule_proto.doc_priority_ipopt",
+        "priority_shortfall": "priority_rule_proto.doc_priority_shortfall",
+        "priority_v2_intro": "priority_rule_proto.doc_priority_v2_intro",
+        "priority_v2_table": "priority_rule_proto.doc_priority_v2_table",
+        "priority_v2_targets": "priority_rule_proto.doc_priority_v2_targets",
+        "priority_v2_why": "priority_rule_proto.doc_priority_v2_why",
+        "priority_v2_variants": "priority_rule_proto.doc_priority_v2_variants",
+        "priority_v2_summary": "priority_rule_proto.doc_priority_v2_summary",
+        # --- end of the priority rule's blocks ---
     },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",
