@@ -9,7 +9,7 @@ mkdir -p "$OUT"
 
 # 1. 1,000-problem Monte Carlo study, both modes in one batch per 500 problems (B = 1000).
 python -m torchplan montecarlo --n 1000 --seed 2026 --batch-size 500 --mode both --variant paper \
-    --dt 5 --max-iter 500 --compile --out "$OUT/mc1000"
+    --dt 5 --discretisation-tol inf --max-iter 500 --compile --out "$OUT/mc1000"
 # committed as experiments/results/montecarlo_1000_results.parquet (+ summary and figures in docs/figures/montecarlo/)
 python experiments/montecarlo_report.py "$OUT/mc1000/results.parquet"   # -> experiments/results/montecarlo_1000.json
 
@@ -23,7 +23,7 @@ python experiments/dataset_throughput.py --sizes 32:8 128:16 --out "$OUT/through
 for MODE in single priority; do
     MAXIT=$([ $MODE = single ] && echo 400 || echo 500)
     python -m torchplan warmstart train --data "$OUT/mc1000/results.parquet" --out "$OUT/ws_$MODE.pt" --mode $MODE
-    python -m torchplan warmstart eval --model "$OUT/ws_$MODE.pt" --mode $MODE --n 64 --seed 12345 --dt 5 \
+    python -m torchplan warmstart eval --model "$OUT/ws_$MODE.pt" --mode $MODE --n 64 --seed 12345 --dt 5 --discretisation-tol inf \
         --max-iter $MAXIT --json "$OUT/ws_eval_$MODE.json"
 done
 

@@ -37,6 +37,9 @@ from _priority_proto import PriorityRule, solve
 from torchplan.ship.problem import ShipProblem, paper_problem
 from torchplan.studies.sampling import SamplerConfig, sample_problems
 
+#: the study measures the discrete problem at the Monte Carlo step (dt = 5 s): the planner's half-step
+#: check of the continuous end point (torchplan/planner/check.py) is off, as it was when the results were made
+DISCRETE = tp.PlannerSettings(integrator=tp.Integrator(step_size=2.0), discretisation_tol=float("inf"))
 STAT_TOL = 1e-6
 
 
@@ -216,7 +219,7 @@ def basin_check(prob, integ, out, seed=0, noise=0.02):
     fx_ok, fx_E = np.array(out["fixed"]["primary"]), np.array(out["fixed"]["energy"])
 
     def rerun(lam):
-        p = ShipProblem(variant=prob.variant, T=prob.T, x0=prob.x0, target=prob.target, lam0=lam)
+        p = ShipProblem(settings=DISCRETE, variant=prob.variant, T=prob.T, x0=prob.x0, target=prob.target, lam0=lam)
         res = p.solve("priority", integrator=integ, step=held)
         return (res.status == int(tp.Status.CONVERGED)).numpy(), (0.5 * ((res.lam @ Q) * res.lam).sum(1)).numpy()
 
@@ -671,7 +674,7 @@ def main():
         integ = tp.Integrator(step_size=2.0, compile=True)
         paper = {}
         for variant in ("son-nomoto", "paper"):
-            prob = paper_problem(variant)
+            prob = paper_problem(variant, settings=DISCRETE)
             prob.target = [list(prob.target)]
             o = run_rules(prob, integ, rule, port)
             paper[variant] = {k: {kk: (vv[0] if isinstance(vv, list) else vv) for kk, vv in v.items()} for k, v in o.items()}
@@ -681,7 +684,7 @@ def main():
         result["paper_case"] = paper
     ps = sample_problems(SamplerConfig(), 2026, np.arange(args.n))
     assert np.all(ps.T == ps.T[0])
-    prob = ShipProblem(variant=args.variant, T=float(ps.T[0]), x0=torch.tensor(ps.x0), target=torch.tensor(ps.target),
+    prob = ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps.T[0]), x0=torch.tensor(ps.x0), target=torch.tensor(ps.target),
                        lam0=torch.tensor(ps.lam0))
     integ = tp.Integrator(step_size=args.dt, compile=True)
     out = run_rules(prob, integ, rule, port)
@@ -693,7 +696,7 @@ def main():
     if args.ablation:
         sub = np.arange(args.ablation)
         ps_a = sample_problems(SamplerConfig(), 2026, sub)
-        prob_a = ShipProblem(variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
+        prob_a = ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
                              target=torch.tensor(ps_a.target), lam0=torch.tensor(ps_a.lam0))
         ref = {k: {kk: (vv[:args.ablation] if isinstance(vv, list) else vv) for kk, vv in out[k].items()}
                for k in ("fixed", "single")}
@@ -705,14 +708,14 @@ def main():
     if args.port_ablation:
         sub = np.arange(args.port_ablation)
         ps_a = sample_problems(SamplerConfig(), 2026, sub)
-        prob_a = ShipProblem(variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
+        prob_a = ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
                              target=torch.tensor(ps_a.target), lam0=torch.tensor(ps_a.lam0))
         ref = {k: {kk: (vv[:args.port_ablation] if isinstance(vv, list) else vv) for kk, vv in out[k].items()}
                for k in ("fixed", "single")}
         result["random"]["port_ablation"] = dict(n=args.port_ablation, rows=port_ablation(prob_a, integ, ref))
         write_json(args.name, result)
     if args.ipopt:
-        singles = [ShipProblem(variant=args.variant, T=float(ps.T[i]), x0=list(ps.x0[i]), target=list(ps.target[i]),
+        singles = [ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps.T[i]), x0=list(ps.x0[i]), target=list(ps.target[i]),
                                lam0=list(ps.lam0[i])) for i in range(args.n)]
         ip = ipopt_reference(singles, out, args.dt, args.ipopt)
         r = np.array([x["ratio"] for x in ip if x["proto_both"]])

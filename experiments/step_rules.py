@@ -49,6 +49,9 @@ import numpy as np
 from _common import RESULTS, fill_docs, load_result, pyplot, save_figure, setup, write_json
 from torchplan.studies.summary import paired_difference_interval, paired_ratio, percentile, ratio_summary, wilson_interval
 
+#: the studies measure the discrete problem (made before the planner's half-step check of the
+#: continuous end point, torchplan/planner/check.py): the check is off
+DISCRETE = float("inf")
 SEED = 2026
 GAINS = "paper (0.08, 0.04); single (0.08, 0)"
 MC_NAME = "montecarlo_steps"
@@ -124,7 +127,7 @@ def cmd_compare(args):
     runs = []
     for variant in args.variants:
         for step in args.steps:
-            cfg = SolveConfig(variant=variant, step=step, dt=args.dt, max_iter=args.max_iter, compile=args.compile,
+            cfg = SolveConfig(variant=variant, step=step, dt=args.dt, discretisation_tol=DISCRETE, max_iter=args.max_iter, compile=args.compile,
                               backend="auto" if args.compile else args.backend)
             _, table, wall, cpu = solve(problems, cfg, chunk=args.chunk)
             d = table.to_pydict()
@@ -239,7 +242,7 @@ def cmd_tune(args):
     problems = problems_of(ids)
     runs = (load_result(args.name) or {}).get("runs", [])
     for variant in args.variants:
-        cfg = SolveConfig(variant=variant, step="adaptive", dt=args.dt, max_iter=args.max_iter, compile=True,
+        cfg = SolveConfig(variant=variant, step="adaptive", dt=args.dt, discretisation_tol=DISCRETE, max_iter=args.max_iter, compile=True,
                           backend="auto", modes=tuple(args.modes))
         sols, table, wall, cpu = solve(problems, cfg, settings=tuned_settings(cfg.settings(), overrides))
         d = table.to_pydict()
@@ -362,7 +365,7 @@ def cmd_montecarlo(args):
     for variant in args.variants:
         for step in args.steps:
             rule, _, refine = step.partition("+refine")  # "adaptive+refine30": the adaptive rule, 30 refinement steps
-            cfg = SolveConfig(variant=variant, modes=("single", "priority"), step=rule, dt=args.dt,
+            cfg = SolveConfig(variant=variant, modes=("single", "priority"), step=rule, dt=args.dt, discretisation_tol=DISCRETE,
                               max_iter=args.max_iter, compile=True, refine=int(refine or 0))
             _, table, wall, cpu = solve(problems, cfg)
             d = table.to_pydict()
