@@ -387,6 +387,42 @@ HEADER = ("| variant, n | rule | converged (primary) | both levels | evaluations
           "E / E_fixed median, share <= 1.01 (n) | E / E_single share <= 1 | thrust drift median / max |")
 
 
+THOUSAND = ("priority_rule_1000", "priority_rule_1000_paper")
+
+
+def doc_priority_1000():
+    """The priority rule on the whole 1,000-problem distribution (both variants, IPOPT not run), against the
+    fixed, adaptive and single-task plans, with Wilson intervals on the share converged at both levels and on
+    the energy targets."""
+    from torchplan.studies.summary import wilson_interval
+
+    res = [_res(n)["random"] for n in THOUSAND]
+    r0 = res[0]
+    print(f"All {r0['n']} problems of the distribution (`SamplerConfig()`, seed {r0['seed']}, dt = {r0['dt']:g} s, "
+          "priority mode; `experiments/priority_rule_proto.py --n 1000 --ipopt 0 --skip-paper`, "
+          "`experiments/results/priority_rule_1000.json` and `priority_rule_1000_paper.json`):\n")
+    print(HEADER + " freed |")
+    print("|" + "---|" * 9)
+    for r in res:
+        for label, name in ((PORT, "priority"), ("fixed", "fixed (max_iter 1000)"), ("adaptive", "adaptive (the default)"),
+                            ("adaptive+refine30", "adaptive, refine 30"), ("single", "single task (adaptive)")):
+            freed = r["rules"][label].get("freed")
+            print(_table_row(r, label, name, [str(int(np.sum(freed))) if freed is not None else "—"]))
+    print()
+    for r in res:
+        s = r["summary"][PORT]
+        ci = lambda k, n: "[" + ", ".join(_pct(v) for v in wilson_interval(int(round(k)), int(n))) + "]"
+        k_fx = s["share_le_1p01_fixed"] * s["ratio_to_fixed_n"]
+        n_sg = s["primary"]
+        print(f"- `{r['variant']}`: both levels {s['both']}/{s['n']} ({_pct(s['both'] / s['n'])}, 95 % Wilson "
+              f"{ci(s['both'], s['n'])}; target >= 99 %), evaluations median {_ev(s['evaluations_median'])}, p90 "
+              f"{_ev(s['evaluations_p90'])} (targets 40 / 80); energy <= 1.01 x the fixed rule's on "
+              f"{_pct(s['share_le_1p01_fixed'])} of the {s['ratio_to_fixed_n']} problems the fixed rule solves "
+              f"({ci(k_fx, s['ratio_to_fixed_n'])}; target 95 %), <= the single-task plan's on "
+              f"{_pct(s['share_le_single'])} ({ci(s['share_le_single'] * n_sg, n_sg)}; target 95 %); wall "
+              f"{s['wall']:.1f} s for the batch against the fixed rule's {r['summary']['fixed']['wall']:.1f} s.")
+
+
 def doc_priority_table():
     """The first round on the random problems: the ported rule, the fixed and the adaptive rules."""
     res = [_res(n)["random"] for n in FIRST]
