@@ -729,25 +729,23 @@ def main():
         print(k, v, flush=True)
     result.update(random=dict(variant=args.variant, dt=args.dt, n=args.n, seed=2026, rules=out, summary=summ))
     write_json(args.name, result)
-    if args.ablation:
-        sub = np.arange(args.ablation)
-        ps_a = sample_problems(SamplerConfig(), 2026, sub)
+    def first(n):
+        """The first ``n`` problems, and the fixed and single-task rows of ``out`` for them."""
+        ps_a = sample_problems(SamplerConfig(), 2026, np.arange(n))
         prob_a = ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
                              target=torch.tensor(ps_a.target), lam0=torch.tensor(ps_a.lam0))
-        ref = {k: {kk: (vv[:args.ablation] if isinstance(vv, list) else vv) for kk, vv in out[k].items()}
-               for k in ("fixed", "single")}
+        ref = {k: {kk: (vv[:n] if isinstance(vv, list) else vv) for kk, vv in out[k].items()} for k in ("fixed", "single")}
+        return prob_a, ref
+
+    if args.ablation:
+        prob_a, ref = first(args.ablation)
         result["random"]["ablation"] = dict(n=args.ablation, rows=ablation(prob_a, integ, ref))
         write_json(args.name, result)
     if args.basin:
         result["random"]["basin_check"] = basin_check(prob, integ, out)
         write_json(args.name, result)
     if args.port_ablation:
-        sub = np.arange(args.port_ablation)
-        ps_a = sample_problems(SamplerConfig(), 2026, sub)
-        prob_a = ShipProblem(settings=DISCRETE, variant=args.variant, T=float(ps_a.T[0]), x0=torch.tensor(ps_a.x0),
-                             target=torch.tensor(ps_a.target), lam0=torch.tensor(ps_a.lam0))
-        ref = {k: {kk: (vv[:args.port_ablation] if isinstance(vv, list) else vv) for kk, vv in out[k].items()}
-               for k in ("fixed", "single")}
+        prob_a, ref = first(args.port_ablation)
         result["random"]["port_ablation"] = dict(n=args.port_ablation, rows=port_ablation(prob_a, integ, ref))
         write_json(args.name, result)
     if args.ipopt:
