@@ -143,6 +143,10 @@ def test_summarize_counts_statuses_separately():
     assert s["single"]["success_rate"] == pytest.approx(0.4)
     assert s["single"]["iterations_converged"]["median"] == 20.0 and s["single"]["iterations_converged"]["max"] == 30.0
     assert s["single"]["within_rudder_bound_converged"] == 0.5
+    # a status outside the four (the half-step check, a hard constraint) is counted, not dropped
+    rows["status"][6] = "discretisation"
+    s = summarize(pa.table(rows))
+    assert s["priority"]["status_counts"] == dict(converged=1, max_iter=1, diverged=0, singular=0, discretisation=1)
     assert s["priority"]["n"] == 3 and s["priority"]["converged"] == 1
     assert "evaluations_converged" not in s["single"]  # a table without the column (older studies)
     # end-point evaluations (rejected trials of the adaptive rule included) over the converged rows

@@ -24,6 +24,7 @@ from .summary import describe, paired_difference_interval, wilson_interval
 __all__ = ["summarize", "summary_markdown", "plot_study", "STATUSES"]
 
 RUDDER_BOUND = PAPER["rudder_bound"]
+#: the statuses every summary counts (others, e.g. ``discretisation``, are counted where they occur)
 STATUSES = ("converged", "max_iter", "diverged", "singular")
 
 
@@ -44,7 +45,7 @@ def summarize(table, *, bound: float = RUDDER_BOUND, by: str = "mode") -> dict:
         lo, hi = wilson_interval(k, n)
         out[mode] = dict(
             n=n, converged=k, success_rate=k / n if n else float("nan"), success_rate_wilson95=[lo, hi],
-            status_counts={s: status.count(s) for s in STATUSES},
+            status_counts={s: status.count(s) for s in (*STATUSES, *sorted(set(status) - set(STATUSES)))},
             iterations_converged=describe([d["iterations"][i] for i in conv]),
             **({"evaluations_converged": describe([d["evaluations"][i] for i in conv])} if "evaluations" in d else {}),
             error_norm_all=describe([d["error_norm"][i] for i in idx]),
