@@ -26,6 +26,19 @@ def test_solve_json_contract(capsys):
     assert out["config"]["mode"] == "single" and out["config"]["dt"] == 5.0
 
 
+def test_solve_json_rows_carry_the_checks_and_the_priority_rule_measures(capsys):
+    """A row says how far the continuous end point moves at half the step (the check's estimate, below the
+    --discretisation-tol the run passed), and with --step priority the stationarity of the energy on the
+    solution set and how far the held thrust moved."""
+    out = run_json(capsys, "--mode", "priority", "--step", "priority")
+    (r,) = out["results"]
+    assert r["status"] == "converged"
+    assert 0 < r["discretisation_error"] <= 1e-2
+    assert r["stationarity"] <= 1e-6 and r["freed"] in (True, False) and len(r["held_drift"]) == 1
+    plain = run_json(capsys, "--mode", "single", "--discretisation-tol", "inf")["results"][0]
+    assert plain["discretisation_error"] is None and "stationarity" not in plain  # no check, no secondary measure
+
+
 def test_problems_file_is_one_batch_in_input_order(tmp_path, capsys):
     lines = [
         {"target": [991.5, 20, 0.02]},

@@ -94,6 +94,30 @@ def read_problems(path: str, defaults: dict) -> list[dict]:
     return problems
 
 
+#: per-sample entries of ``PlanResult.info`` that a JSON row carries (where the solve produced them): the
+#: half-step estimate of the continuous end point's error, and the priority rule's / refinement's
+#: stationarity measure and held coefficients' movement
+INFO_KEYS = ("discretisation_error", "stationarity", "freed", "held_drift")
+
+
+def _per_sample_info(solution) -> dict:
+    """``{(problem_id, mode): {key: value}}`` of :data:`INFO_KEYS` (NaN as ``None``)."""
+    import math
+
+    out = {}
+    for g in solution.groups:
+        keys = [k for k in INFO_KEYS if k in g.result.info]
+        for m, mode in enumerate(g.modes):
+            for j, pid in enumerate(g.problem_ids):
+                k = m * len(g.problem_ids) + j
+                row = {}
+                for key in keys:
+                    v = g.result.info[key][k].tolist()
+                    row[key] = None if isinstance(v, float) and math.isnan(v) else v
+                out[(int(pid), mode)] = row
+    return out
+
+
 def cmd_solve(args) -> int:
     flags = dict(x0=args.x0, target=args.target, T=args.T, lam0=args.lam0)
     problems = read_problems(args.problems, flags) if args.problems else [flags]
@@ -114,6 +138,9 @@ def cmd_solve(args) -> int:
     rows = [dict({k: (json.loads(table[k][i]) if k in _JSON_KEYS and table[k][i] is not None else table[k][i])
                   for k in ROW_KEYS}, omega=omega_of_T[table["T"][i]], wall_time=table["batch_wall_time"][i])
             for i in range(len(problems))]
+    per_sample = _per_sample_info(solution)
+    for i, r in enumerate(rows):
+        r.update(per_sample.get((table["problem_id"][i], table["mode"][i]), {}))
     omegas = list(dict.fromkeys(r["omega"] for r in rows))
     step, thrust_range = config.step, config.thrust_range
     config = dict(variant=args.variant, mode=args.mode, gains=args.gains,
