@@ -96,6 +96,7 @@ DOC_BLOCKS = {
         "bench_converge_baseline": "bench.doc_converge_baseline",
         "bench_memory_prose": "bench.doc_memory_prose",
         "bench_memory_glibc": "bench.doc_memory_glibc",
+        "bench_time_goes": "bench.doc_time_goes",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",

@@ -463,6 +463,34 @@ def doc_breakdown_note():
     print(breakdown_note(main_run()))
 
 
+def time_goes(data: dict) -> str:
+    """The bullets of "Where the time goes": the kernel's rollout against its iteration (``breakdown``)."""
+    steps = 1500 / data["config"]["dt"]
+    r1, r4 = _roll(data, "kernel/variational", 1), _roll(data, "kernel/variational", 4096)
+    per_step = r4["rollout_cpu"] / (4096 * steps)
+    torch_shares = [r["rollout_share_cpu"] for r in data["breakdown"] if not r["setting"].startswith("kernel")]
+    return "\n".join([
+        f"* **kernel, B = 1**: the {steps:.0f} steps of `x` and `xi`, with the Python around them (`time_grid`",
+        "  and the stage features cached per basis, output allocation, ctypes arguments), take",
+        f"  {r1['rollout_cpu'] * 1e3:.2f} ms CPU of the {r1['iteration_cpu'] * 1e3:.2f} ms W2 B = 1 call.  The rest of a W1",
+        "  iteration is the tasks, the two pseudo-inverses (each a handful of torch calls) and the update.",
+        "* **kernel, B = 4096**: the kernel is the iteration (the rollout alone, timed at a higher load,",
+        f"  took {r4['rollout_cpu'] * 1e3:.0f} ms CPU against {r4['iteration_cpu'] * 1e3:.0f} ms for the whole iteration),",
+        "  compute-bound (36 vectors of state per 8 samples, several hundred vector operations per RK4",
+        "  stage, no memory traffic in the step loop but the shared feature table):",
+        f"  {r4['rollout_cpu'] * 1e3:.0f} ms CPU for 4096 x {steps:.0f} steps is ~{per_step * 1e9:.0f} ns per sample-step,",
+        f"  ~{per_step * 1e9 / 4:.0f} ns per sample and right-hand-side evaluation.",
+        "* **torch paths**: the integration is most of the iteration (integration share "
+        f"{min(torch_shares):.0%}-{max(torch_shares):.0%}",
+        "  in the table; eager: many small torch ops per stage; compiled: the dispatch of each compiled call",
+        "  at B = 1 and full-batch buffers per step at large B).",
+    ])
+
+
+def doc_time_goes():
+    print(time_goes(main_run()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
