@@ -140,6 +140,9 @@ DOC_BLOCKS = {
         "constraints_which": "constraints.section_which_prose",
         "oracle_nonblocking": "constraints.section_nonblocking",
         "constraints_meaning": "constraints.section_meaning",
+        "constraints_sat_rounding": "constraints.section_sat_rounding",
+        "oracle_saturated_plans": "constraints.section_saturated_plans",
+        "constraints_torchplan_caption": "constraints.section_torchplan_caption",
     },
     "docs/beyond_the_paper.md": {
         "rudder": "beyond_report.rudder",

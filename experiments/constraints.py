@@ -1279,6 +1279,81 @@ def section_nonblocking():
           f"  cases (energy {un:.10f} to 11 digits).")
 
 
+def _e(x: float) -> str:
+    """``x`` as ``3.7e18`` / ``6.9e-18`` (two significant digits, no ``+`` or leading zeros in the exponent)."""
+    m, e = f"{x:.1e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def section_sat_rounding():
+    """Section (a): the largest thrust coefficient of the oracle runs' saturated plans and what it reads
+    (``constraints_oracle.json``), and one float64 spacing of the rudder bound (arithmetic, not a run)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    rows = [r for r in data["rows"] if r["case"]["thrust"] == "fixed" and r.get("torchplan")]
+    r = max(rows, key=lambda r: r["torchplan"]["lam"][0])
+    bound = min(c["case"]["bound"] for c in data["rows"])
+    print("about 1e8, `z / sqrt(1 + z²)` rounds to ±1 and `u` *is* the bound (the oracle runs' thrust,\n"
+          f"boxed into {r['case']['thrust_value'] / 1e3:.0f} kN ± 1 N, reads {r['torchplan']['thrust']:.1f} N at "
+          f"λ₀ ≈ {_e(r['torchplan']['lam'][0])} in `constraints_oracle.json`), and the last rounding of\n"
+          "`c + h z / sqrt(1 + z²)` can put `u` one spacing of max(|lo|, |hi|) outside "
+          f"(−{bound:g} − {_e(np.spacing(bound))}\n"
+          "rad for the bound of the table), far below the 1e-9 tolerance of the checks.")
+
+
+def section_saturated_plans():
+    """The cases where IPOPT found no plan in the basis and torchplan's saturated plans converged
+    (``constraints_oracle.json``)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    rows = [r for r in data["rows"] if r["ipopt"]["verdict"] != "feasible"
+            and (r.get("torchplan") or {}).get("status") == "converged"]
+    if not rows:
+        return
+    groups = sorted({(r["case"]["variant"], r["case"]["thrust"], r["case"]["bound"]) for r in rows})
+    bases = sorted({r["case"]["basis"] for r in rows}, key=str)
+    deltas = [r["torchplan"]["max_abs_delta"] for r in rows]
+    where = "; ".join(f"{v}, {'300 kN' if th == 'fixed' else 'free thrust'}, bound {b:g} rad" for v, th, b in groups)
+    tags = " or ".join(str(b) if b != "paper" else "the paper basis" for b in bases)
+    dl = f"{max(deltas):.4f}" if f"{min(deltas):.4f}" == f"{max(deltas):.4f}" else f"{min(deltas):.4f}-{max(deltas):.4f}"
+    words = {1: "One", 2: "Two", 3: "Three", 4: "Four"}
+    print(f"above are the measurements on the ship. {words.get(len(rows), len(rows))} cases go the other way: {where} with {tags}\n"
+          f"harmonics, where IPOPT finds no plan, torchplan's saturated plans converge with max |δ|\n"
+          f"{dl} rad (`constraints_oracle.json`).")
+
+
+def section_torchplan_caption():
+    """The caption of ``constraints_torchplan.png`` (the rows that ``_constraints_planner.figure`` draws)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    free = [r["torchplan"]["max_abs_delta"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+            and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r.get("torchplan")]
+    thrust = {r["torchplan"]["thrust"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+              and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r.get("torchplan")}
+    ip = [r["ipopt"]["max_abs_delta"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+          and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r["ipopt"]["verdict"] == "feasible"]
+    # the rows of both files, as _constraints_planner.figure reads them
+    both = [r for name in ("constraints_oracle_obstacles_fixed", "constraints_oracle_obstacles_fixed_part100-200")
+            for r in (load(name) or {}).get("rows", [])]
+    obs = sorted((r for r in both if (r["ipopt"].get("unconstrained_clearance") or 1) < 0 and r.get("torchplan")),
+                 key=lambda r: r["case"]["obstacle"]["radius"])
+    pick = [obs[int(i)] for i in np.linspace(0, len(obs) - 1, min(6, len(obs)))] if obs else []
+    clear = min(r["torchplan"]["min_clearance"] for r in pick)
+    th = " / ".join(f"{t / 1e6:.1f} MN" for t in sorted(thrust))
+    print("Left: with the thrust free, torchplan's plans (priority with refinement) go to " + th + " and\n"
+          f"keep the rudder within {min(free):.3f}-{max(free):.3f} rad (IPOPT: {min(ip):.3f}-{max(ip):.3f} rad); at 300 kN "
+          "the saturated rudder rides the\n"
+          "bound for most of the horizon (the 2- and 4-harmonic plans converge, the paper basis stops\n"
+          f"at its budget). Right: {len(pick)} of the {len(obs)} blocking discs at 300 kN (IPOPT routed around "
+          f"{sum(r['ipopt']['verdict'] == 'feasible' for r in obs)}), each route keeping >= "
+          f"{clear:.1f} m\n"
+          "of clearance (the figure's legend; 5 m planning clearance) on the 1 s grid (`python experiments/constraints.py\n"
+          "figures`).")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
