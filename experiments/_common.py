@@ -161,6 +161,11 @@ DOC_BLOCKS = {
         "obstacle_hovercraft_prose": "beyond_report.obstacle_hovercraft_prose",
         "hovercraft_prose": "beyond_report.hover_prose",
         "bases_hard_prose": "beyond_report.bases_hard_prose",
+        "step_sizes": "beyond_report.step_sizes",
+        "rudder_intro": "beyond_report.rudder_intro",
+        "obstacle_intro": "beyond_report.obstacle_intro",
+        "bases_intro": "beyond_report.bases_intro",
+        "gap_intro": "beyond_report.gap_intro",
     },
 }
 

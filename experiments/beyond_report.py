@@ -520,6 +520,83 @@ def closing_note():
     ]))
 
 
+def step_sizes():
+    """The "Step sizes" paragraph: the son-nomoto baselines of the rudder-bound runs (``rudder_bound_*.json``)."""
+    rb, dt = _rows("rudder_bound"), load("rudder_bound")["dt"]
+    sg, pr = rb[("son-nomoto", "single")], rb[("son-nomoto", "priority")]
+    print("\n".join([
+        f"**Step sizes.** Every ship experiment here uses the RK4 step `dt = {dt:g} s` ({PAPER['T'] / dt:.0f} steps per",
+        "rollout) because the machine was overloaded. The baselines still match the dt = 2 s paper case "
+        "(`docs/paper_reproduction.md`): at",
+        f"dt = {dt:g} s the `son-nomoto` single / priority plans take {sg['iterations']} / {pr['iterations']} iterations "
+        "and reach",
+        f"max |δ| {sg['max_abs_rudder']:.4f} / {pr['max_abs_rudder']:.4f} and rudder energy {sg['energy']:.3f} / "
+        f"{pr['energy']:.3f} (`rudder_bound_son-nomoto.json`). A check",
+        "run at dt = 5 s agreed, but its output was not kept. The IPOPT comparison always uses the same `dt` as the",
+        "plan it is compared with.",
+    ]))
+
+
+def rudder_intro():
+    """The sentence before the rudder-bound table: the son-nomoto two-task plan's peak rudder."""
+    rb = _rows("rudder_bound")
+    pr, paper = rb[("son-nomoto", "priority")], rb[("paper", "priority")]
+    print(f"`son-nomoto`, the end point > energy plan already stays inside {paper['bound']:g} rad "
+          f"(max |δ| {pr['max_abs_rudder']:.4f}), so")
+
+
+def obstacle_intro():
+    """The run description before the ship obstacle table (``obstacle.json``)."""
+    o = load("obstacle")
+    if not o:
+        return
+    eh = o["obstacle"]["error_history"]
+    back = next(i for i, e in enumerate(eh) if i > 0 and e <= 1e-6)
+    print("\n".join([
+        f"**Ship (variant `{o['variant']}`, dt = {o['dt']:g} s).** The end point > energy route is the baseline. "
+        f"{len(o['centers'])}",
+        f"discs of radius {o['radius']:g} m are placed *on that route* at t = 0.35 T and 0.7 T, so both block it",
+        f"(minimum distance to the disc edge {_m(o['baseline']['min_clearance'], '.0f')} m). The paper's start–target "
+        "straight line is drawn for",
+        "reference: the route is an S-curve that crosses it only once, so discs on the line itself would",
+        f"hardly be in the way. Stack: end point > obstacle > energy, gains (0.08, {o['gain']:g}, 0.04),",
+        f"clearance {o['clearance']:g} m, `extra_iterations = {o['extra']}`. The run is warm-started from the baseline "
+        "plan, so",
+        f"the end point is met at iteration 0 (‖e₁‖ = {_e(eh[0])}), but the first obstacle update moves it",
+        f"off (‖e₁‖ = {_e(eh[1])} m at iteration 1); the primary task brings it back to ≤ 1e-6 at",
+        f"iteration {back}, where the run ends (`experiments/results/obstacle.json`, `error_history`). A",
+    ]))
+
+
+def bases_intro():
+    """The sentence under the moderate bases table: the contraction per iteration (``bases.json``)."""
+    b = load("bases")
+    if not b:
+        return
+    rates = [r["rate_median"] for r in b["rows"] if r["rate_median"] is not None]
+    n = {r["N"] for r in b["rows"]}
+    rng = f"{min(rates):.3f}" if f"{min(rates):.3f}" == f"{max(rates):.3f}" else f"{min(rates):.3f}–{max(rates):.3f}"
+    h = load("bases_hard") or {}
+    every = all(r["converged"] == r["N"] for r in b["rows"])
+    print("At gain " f"{b['gain']:g} and moderate targets, the basis does not matter: "
+          + ("every" if every else "nearly every") + " basis and size converges on\n"
+          f"all {max(n)} targets at about the rate set by the gain, 1 − γ = {1 - b['gain']:g} (median contraction "
+          f"{rng} per iteration; the end-point map is\n"
+          f"nearly linear along the path). Making the problem harder, with {h.get('amp', 1.0):g}× the target amplitude and\n"
+          f"a full Newton step (γ = {h.get('gain', 1.0):g}), separates them:")
+
+
+def gap_intro():
+    """The sentence before the optimality-gap tables: IPOPT's free-thrust son-nomoto plan (``optimality_gap_paper.json``)."""
+    free = {r["variant"]: r for r in load("optimality_gap_paper")["paper"]}
+    sn = free["son-nomoto"]
+    th = sn["ipopt_best"]["lam"][0]
+    print(f"optimisation. IPOPT exploits this. Its best son-nomoto plan uses {th / 1e6:.1f}e6 N, "
+          f"{dict(enumerate(('zero', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten'))).get(round(th / 3e5), round(th / 3e5))} times the\n"
+          f"paper's thrust, to reach the target with a rudder energy of {sn['ipopt_energy']:.2f}. The Euclidean "
+          "task-priority")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
     _common.fill_docs("beyond_report", globals(), only=path)
