@@ -554,7 +554,7 @@ def obstacle_intro():
     back = next(i for i, e in enumerate(eh) if i > 0 and e <= 1e-6)
     print("\n".join([
         f"**Ship (variant `{o['variant']}`, dt = {o['dt']:g} s).** The end point > energy route is the baseline. "
-        f"{len(o['centers'])}",
+        + {1: "One", 2: "Two", 3: "Three"}.get(len(o["centers"]), str(len(o["centers"]))),
         f"discs of radius {o['radius']:g} m are placed *on that route* at t = 0.35 T and 0.7 T, so both block it",
         f"(minimum distance to the disc edge {_m(o['baseline']['min_clearance'], '.0f')} m). The paper's start–target "
         "straight line is drawn for",
