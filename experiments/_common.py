@@ -105,6 +105,7 @@ DOC_BLOCKS = {
         "step_rules_observations": "step_rules.doc_step_rules_observations",
         "step_rules_targets_second": "step_rules.doc_step_rules_targets_second",
         "step_rules_refine_thrust": "step_rules.doc_step_rules_refine_thrust",
+        "step_rules_ipopt_gap": "step_rules.doc_step_rules_ipopt_gap",
         # --- the priority rule's two sections (experiments/priority_rule_proto.py) ---
         "priority_files": "priority_rule_proto.doc_priority_files",
         "priority_paper_case": "priority_rule_proto.doc_priority_paper_case",

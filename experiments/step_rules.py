@@ -705,6 +705,51 @@ def refine_thrust_prose(tuning, first) -> str:
     ])
 
 
+def _pct(x: float) -> str:
+    """A gap as the table prints it: two decimals below 1 %, one below 100 %, none above."""
+    v = 100 * x
+    return f"{v:.2f} %" if abs(v) < 1 else (f"{v:.1f} %" if abs(v) < 100 else f"{v:.0f} %")
+
+
+def planner_gaps(gaps) -> str:
+    """"IPOPT gap (thrust fixed)": the table and the bullets of ``optimality_gap_planners.json``."""
+    names = {"fixed": "fixed", "adaptive": "adaptive", "adaptive+refine": "adaptive + refine 30"}
+    q = ("0.0", "0.1", "0.5", "0.9", "0.95", "1.0")
+    lines = ["| planner | converged | evaluations median | gap min | 10 % | median | 90 % | 95 % | max | share with gap <= 1 % |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for label in gaps["planners"]:
+        x = gaps["summary"][label]
+        lines.append(f"| {names.get(label, label)} | {x['converged']}/{x['n']} | {_num(x['evaluations_median'])} | "
+                     + " | ".join(_pct(x["gap_quantiles"][k]) for k in q) + f" | {100 * x['share_gap_le_1pct']:.1f} % |")
+    ad, rf = gaps["summary"]["adaptive"], gaps["summary"]["adaptive+refine"]
+    plans = [(r["index"], r["plans"]["adaptive+refine"]) for r in gaps["random"]
+             if r["plans"]["adaptive+refine"]["status"] == "converged" and r["plans"]["adaptive+refine"]["gap_fixed"] is not None]
+    out = [(i, p) for i, p in plans if abs(p["gap_fixed"]) > 0.01]
+    rest = max(abs(p["gap_fixed"]) for i, p in plans if abs(p["gap_fixed"]) <= 0.01)
+    good = len(plans) - len(out)
+    lines += ["",
+              "- Without the refinement the adaptive priority plan is far from the minimum (median gap",
+              f"  {_pct(ad['gap_quantiles']['0.5'])}): the end point converges in a few long steps and the secondary part "
+              "has no time to act."]
+    if len(out) == 1:
+        i, p = out[0]
+        lines += [f"- With it, {good} of {len(plans)} plans are at IPOPT's minimum to rounding (|gap| <= {rest:.1e} for "
+                  "all but one);",
+                  f"  the one outlier (problem {i}, gap {p['gap_fixed']:.0f}×, stationarity {p['stationarity']:.1e}) is a "
+                  "constrained stationary point on",
+                  "  another branch of the one-dimensional solution set than IPOPT's best; the refinement, like the",
+                  "  fixed rule, stays on the branch it starts on."]
+    else:
+        lines += [f"- With it, {good} of {len(plans)} plans are at IPOPT's minimum to rounding (|gap| <= {rest:.1e}); "
+                  f"{len(out)} end on other branches of the solution set."]
+    lines.append("- A negative gap means IPOPT, from its two starts, found a worse local minimum than the plan.")
+    return "\n".join(lines).replace("e-0", "e-")
+
+
+def doc_step_rules_ipopt_gap():
+    print(planner_gaps(load_result("optimality_gap_planners")))
+
+
 def doc_step_rules_targets():
     print(targets_first(load_result("step_rules")))
 
