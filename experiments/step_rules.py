@@ -750,6 +750,73 @@ def doc_step_rules_ipopt_gap():
     print(planner_gaps(load_result("optimality_gap_planners")))
 
 
+def _fmt_e(v: float) -> str:
+    m, e = f"{v:.1e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def diagnosis(diag, first) -> str:
+    """"Diagnosis": the first version's failures re-run with its overrides (``adaptive_diagnosis.json``)."""
+    run = next(r for r in diag["runs"] if r["variant"] == "paper")
+    fails = [x for x in run["diagnosis"] if x["mode"] == "single"]
+    en = [x["error_norm"] for x in fails]
+    rg = [x["relative_gradient"] for x in fails]
+    sv = [min(x["singular_values"]) / max(x["singular_values"]) for x in fails]
+    neg = sum(x["thrust"] < 0 for x in fails)
+    mine = run["summary"]["single"]
+    theirs = _runs(first)["paper"]["summary"]["single"]
+    same = "the same" if mine["converged"] == theirs["converged"] else f"against {theirs['converged']}/{theirs['n']}, not the same"
+    ov = run["overrides"]
+    over = (f"`alpha_switch={ov['_ALPHA_SWITCH']:g} fallback_evals={ov['_FALLBACK_EVALS']:g} "
+            f"row_weights={str(ov['_ROW_WEIGHTS']).lower()}`")
+    return "\n".join([
+        f"The {len(fails)} variant-`paper` single-task problems on which the first version failed",
+        "(`experiments/results/adaptive_diagnosis.json`, made by",
+        "`experiments/step_rules.py tune --diagnose` with the overrides that reproduce the",
+        f"first version, {over}: {same}",
+        f"{mine['converged']}/{mine['n']} single-task successes as `step_rules.json`; the failures end `max_iter`",
+        "there instead of `singular` because a singular Gram now gets a minimal damping",
+        "instead of stopping the sample) are **not** stationary points of the residual:",
+        f"at the last iterate `||e1||` is {min(en):,.0f}–{max(en):,.0f} m, the relative gradient of the merit",
+        f"`||Jt^T e1|| / (sigma_max ||e1||)` (column-scaled Jacobian) is {min(rg):.2f}–{max(rg):.2f}, and the",
+        "column-scaled Jacobian is nearly rank deficient (`sigma_min / sigma_max` from",
+        f"{_fmt_e(min(sv))} to {_fmt_e(max(sv))}). In {neg} of the {len(fails)} the thrust has become **negative** "
+        "(the ship",
+        "runs backwards to a target behind it: the column-scaled Newton step treats a",
+        "newton of thrust like a radian of rudder once scaled, and lowering the thrust is",
+        "the cheapest way to shorten the path). There the rudder loses authority, the",
+        "Newton direction is dominated by the near-null direction, and the step length",
+        "shrinks without end: the iterate crawls.",
+    ])
+
+
+def first_version_rerun(diag, first) -> str:
+    """The sentence of "What was tried" on the first version re-run on this machine (``adaptive_diagnosis.json``)."""
+    runs = {r["variant"]: r["summary"] for r in diag["runs"]}
+    old = _runs(first)
+    cell = lambda v: f"{runs[v]['single']['converged']}/{runs[v]['single']['n']}, {runs[v]['priority']['converged']}/{runs[v]['priority']['n']}"  # noqa: E731
+    med = lambda v: f"{_num(runs[v]['single']['evaluations_median'])} / {_num(runs[v]['priority']['evaluations_median'])}"  # noqa: E731
+    diffs = [(v, m, old[v]["summary"][m]["converged"], runs[v][m]["converged"]) for v in ("paper", "son-nomoto")
+             for m in ("single", "priority") if old[v]["summary"][m]["converged"] != runs[v][m]["converged"]]
+    word = {1: "one", 2: "two", 3: "three"}
+    note = "; ".join(f"the committed `step_rules.json` has {a} for `{v}` {m}:\n{word.get(abs(a - b), abs(a - b))} "
+                     f"problem{'s' if abs(a - b) > 1 else ''} differ{'' if abs(a - b) > 1 else 's'} between the two runs"
+                     for v, m, a, b in diffs)
+    return "\n".join([
+        "this machine (`experiments/results/adaptive_diagnosis.json`, rule `old-rule`) is",
+        f"{cell('paper')} (paper) and {cell('son-nomoto')} (son-nomoto), medians {med('paper')} and",
+        f"{med('son-nomoto')} evaluations" + (f" ({note})." if note else "."),
+    ])
+
+
+def doc_step_rules_diagnosis():
+    print(diagnosis(load_result("adaptive_diagnosis"), load_result("step_rules")))
+
+
+def doc_step_rules_first_rerun():
+    print(first_version_rerun(load_result("adaptive_diagnosis"), load_result("step_rules")))
+
+
 def doc_step_rules_targets():
     print(targets_first(load_result("step_rules")))
 
