@@ -817,6 +817,62 @@ def doc_step_rules_first_rerun():
     print(first_version_rerun(load_result("adaptive_diagnosis"), load_result("step_rules")))
 
 
+def tuning_findings(tuning, first) -> str:
+    """"What the rows show": the bullets under the tuning table (``adaptive_tuning.json``, ``step_rules.json``)."""
+    S = {lab: {v: r["summary"] for v, r in _tuned(tuning, lab).items()} for lab in
+         ("final", "no-damping", "no-fallback", "no-damping-no-fallback", "lm-ratio-test", "kappa0.7")}
+    old = _runs(first)["paper"]["summary"]["single"]["converged"]
+    c = lambda lab, v, m: S[lab][v][m]["converged"]  # noqa: E731
+    e = lambda lab, v, m: _num(S[lab][v][m]["evaluations_median"])  # noqa: E731
+    p90 = [S["final"]["paper"][m]["evaluations_p90"] for m in ("single", "priority")]
+    n = S["final"]["paper"]["single"]["n"]
+    lm_gain = {v: c("final", v, "priority") - c("no-damping", v, "priority") for v in ("paper", "son-nomoto")}
+    lm_loss = c("no-damping-no-fallback", "paper", "single") - c("no-fallback", "paper", "single")
+    lm_p = c("lm-ratio-test", "paper", "single")
+    lm_share = S["lm-ratio-test"]["son-nomoto"]["energy_ratio_priority_single"]["fraction_le_1"]
+    k_fail = [c("final", "paper", m) - c("kappa0.7", "paper", m) for m in ("single", "priority")]
+    per_variant = ("one problem per variant" if set(lm_gain.values()) == {1}
+                   else f"{lm_gain['paper']} (paper) and {lm_gain['son-nomoto']} (son-nomoto) problems")
+    return "\n".join([
+        "- **Row-equilibrated model test** (`_ROW_WEIGHTS`): the first version measured the",
+        "  deviation from the linear model in the raw output norm, where 1 rad of heading",
+        "  weighs as much as 1 m, so heading errors were never controlled. Weighting the rows",
+        "  by the inverse row norms of the column-scaled Jacobian at `lam0` alone lifts",
+        f"  `paper` from {old} to {c('no-damping-no-fallback', 'paper', 'single')} (`no-damping-no-fallback`); test",
+        "  `tests/test_planner.py::test_adaptive_row_equilibrated_test_where_the_unweighted_one_crawls`",
+        "  (problems 19 and 82: at most 40 evaluations, the test's bound, instead of crawling for 500 updates).",
+        "- **Euclidean fallback** (`AdaptiveStep.fallback_evals = 150`): a column-scaled search that fails or",
+        "  has not converged after 150 evaluations restarts from `lam0` with the Euclidean step,",
+        "  which keeps the thrust near 3e5 N and turns with the rudder. That is what takes",
+        f"  `paper` to {c('final', 'paper', 'single')}/{n} (`no-fallback`: {c('no-fallback', 'paper', 'single')}). "
+        f"It costs the 150 evaluations, so the p90",
+        f"  of `paper` is {min(p90):.0f}–{max(p90):.0f} evaluations. Test `test_adaptive_falls_back_to_the_euclidean_step`.",
+        "  The Euclidean step alone is no option: it cannot change the thrust, so it fails on",
+        "  most `son-nomoto` problems, where the path length (speed) must change (a tuning run of",
+        "  the damped variant `lm-ratio-test` with `column_scaling=False` said so; not a committed result).",
+        "- **Levenberg–Marquardt damping** once `alpha` would fall below 0.01 (`_ALPHA_SWITCH`):",
+        f"  with the fallback it gains {per_variant} in priority mode "
+        f"({c('final', 'paper', 'priority')} vs {c('no-damping', 'paper', 'priority')}), without",
+        f"  the fallback it loses {lm_loss} on `paper` ({c('no-fallback', 'paper', 'single')} vs "
+        f"{c('no-damping-no-fallback', 'paper', 'single')}). It is kept in the default because the",
+        "  combination measured best, but the evidence for it is weak: the two changes above do the work.",
+        "- **Pure LM with the ratio test** (actual vs predicted decrease of `||R e1||^2`, `mu0 = 0.01`,",
+        f"  no step length; `lm-ratio-test`): clearly worse on `paper` ({lm_p}/{n}): with the ratio test",
+        "  far-away iterates take long steps that lead onto the negative-thrust branch more often.",
+        f"  Its energies are lower on `son-nomoto` ({100 * lm_share:.0f} % of priority plans below the single-task",
+        "  plan), because it moves away from `lam0` differently; not kept.",
+        f"- `kappa = 0.7`: fewer evaluations on `son-nomoto` ({e('kappa0.7', 'son-nomoto', 'single')} / "
+        f"{e('kappa0.7', 'son-nomoto', 'priority')}), more on `paper` ({e('kappa0.7', 'paper', 'single')} / "
+        f"{e('kappa0.7', 'paper', 'priority')}),",
+        ("  one failure more per `paper` mode" if k_fail == [1, 1] else
+         f"  {k_fail[0]} / {k_fail[1]} failures more on `paper` (single / priority)") + "; not kept.",
+    ])
+
+
+def doc_step_rules_tuning_findings():
+    print(tuning_findings(load_result("adaptive_tuning"), load_result("step_rules")))
+
+
 def doc_step_rules_targets():
     print(targets_first(load_result("step_rules")))
 
