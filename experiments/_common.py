@@ -109,6 +109,9 @@ DOC_BLOCKS = {
         "step_rules_diagnosis": "step_rules.doc_step_rules_diagnosis",
         "step_rules_first_rerun": "step_rules.doc_step_rules_first_rerun",
         "step_rules_tuning_findings": "step_rules.doc_step_rules_tuning_findings",
+        "step_rules_fixed_paper_case": "step_rules.doc_step_rules_fixed_paper_case",
+        "step_rules_refine_convergence": "step_rules.doc_step_rules_refine_convergence",
+        "step_rules_adaptive_paper_case": "step_rules.doc_step_rules_adaptive_paper_case",
         # --- the priority rule's two sections (experiments/priority_rule_proto.py) ---
         "priority_files": "priority_rule_proto.doc_priority_files",
         "priority_paper_case": "priority_rule_proto.doc_priority_paper_case",

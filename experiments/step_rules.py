@@ -873,6 +873,122 @@ def doc_step_rules_tuning_findings():
     print(tuning_findings(load_result("adaptive_tuning"), load_result("step_rules")))
 
 
+def paper_case_log(name: str) -> list[dict]:
+    """The lines ``variant V mode M [refine R]: status S iterations I ... key value ...`` of
+    ``experiments/results/<name>.log`` as dicts (numbers as floats; ``nan`` kept)."""
+    import re
+
+    out = []
+    with open(os.path.join(RESULTS, name + ".log"), encoding="utf-8") as fh:
+        for line in fh:
+            m = re.match(r"variant (\S+) mode (\S+)(?: refine (\d+))?: (.*)", line.strip())
+            if not m:
+                continue
+            row = {"variant": m.group(1), "mode": m.group(2), "refine": int(m.group(3) or 0)}
+            words = m.group(4).split()
+            for k, v in zip(words[::2], words[1::2]):
+                try:
+                    row[k] = float(v)
+                except ValueError:
+                    row[k] = v
+            out.append(row)
+    return out
+
+
+def refine_convergence(gaps) -> str:
+    """"Manifold refinement": the stationarity after 30 trials (``adaptive_paper_case.log``) and on the random
+    problems (``optimality_gap_planners.json``)."""
+    log = [r for r in paper_case_log("adaptive_paper_case") if r["refine"] and r["mode"] == "priority"]
+    st = [r["stationarity"] for r in log]
+    rnd = [r["plans"]["adaptive+refine"]["stationarity"] for r in gaps["random"]
+           if r["plans"]["adaptive+refine"]["status"] == "converged" and r["plans"]["adaptive+refine"].get("stationarity") is not None]
+    refine = log[0]["refine"]
+    rng = _fmt_e(st[0]) if _fmt_e(min(st)) == _fmt_e(max(st)) else f"{_fmt_e(min(st))}–{_fmt_e(max(st))}"
+    return "\n".join([
+        "The Hessian ignores the curvature of the constraint, so the refinement converges linearly:",
+        f"on the paper case after {refine} trials the stationarity measure is {rng} (priority, both variants,",
+        f"`experiments/results/adaptive_paper_case.log`); on the random problems below its median is",
+        f"{_fmt_e(float(np.median(rnd)))} (`optimality_gap_planners.json`).",
+    ])
+
+
+def fixed_paper_case() -> dict:
+    """(variant, mode) -> status, iterations, evaluations, energy of the fixed rule's paper case at dt = 2 s
+    (``experiments/results/step_rules_paper_case.log``: one line per variant, lists by mode)."""
+    import ast
+
+    out = {}
+    with open(os.path.join(RESULTS, "step_rules_paper_case.log"), encoding="utf-8") as fh:
+        for line in fh:
+            if line.startswith("#") or not line.strip():
+                continue
+            v, rest = line.split(" ", 1)
+            lists = ast.literal_eval("[" + rest.strip().replace("] [", "], [") + "]")
+            for i, m in enumerate(lists[0]):
+                out[(v, m)] = dict(status=lists[1][i], iterations=lists[2][i], evaluations=lists[3][i],
+                                   energy=float(lists[4][i]), energy_text=lists[4][i])
+    return out
+
+
+def fixed_rule_paper_case() -> str:
+    """The sentence of the intro: the fixed rule's paper case is unchanged (``step_rules_paper_case.log``)."""
+    fx = fixed_paper_case()
+    it = lambda v: "/".join(str(fx[(v, m)]["iterations"]) for m in ("single", "priority"))  # noqa: E731
+    en = lambda v: "/".join(fx[(v, m)]["energy_text"] for m in ("single", "priority"))  # noqa: E731
+    return "\n".join([
+        f"  still takes {it('paper')} iterations (variant `paper`, single/priority, energies",
+        f"  {en('paper')}) and {it('son-nomoto')} (`son-nomoto`, {en('son-nomoto')}) at dt = 2 s",
+        "  (`experiments/results/step_rules_paper_case.log`).",
+    ])
+
+
+def doc_step_rules_fixed_paper_case():
+    print(fixed_rule_paper_case())
+
+
+def adaptive_paper_case(steps) -> str:
+    """The paper case with ``step="adaptive"`` (``adaptive_paper_case.log``) against the fixed rule
+    (``step_rules_paper_case.log``)."""
+    log = {(r["variant"], r["mode"], r["refine"]): r for r in paper_case_log("adaptive_paper_case")}
+    fx = fixed_paper_case()
+    vs = ("paper", "son-nomoto")
+    ev = {v: f"{log[(v, 'single', 0)]['evaluations']:.0f} / {log[(v, 'priority', 0)]['evaluations']:.0f}" for v in vs}
+    conv = all(log[(v, m, 0)]["status"] == "converged" for v in vs for m in ("single", "priority"))
+    thr = {v: sorted(log[(v, m, 0)]["thrust"] for m in ("single", "priority")) for v in vs}
+
+    def th(v):
+        a, b = thr[v]
+        return f"{a / 1e5:.2f}e5 N" if f"{a:.3g}" == f"{b:.3g}" else f"{a / 1e5:.2f}–{b / 1e5:.2f}e5 N"
+
+    def en(d, v, key=lambda m: m):
+        spec = ".1f" if v == "paper" else ".3f"
+        return " / ".join(format(d[key(m)]["energy"], spec) for m in ("single", "priority"))
+
+    def en_fixed(v):
+        spec = ".2f" if v == "paper" else ".3f"
+        return " / ".join(format(fx[(v, m)]["energy"], spec) for m in ("single", "priority"))
+
+    ref = {v: log[(v, "priority", 30)]["energy"] for v in vs}
+    return "\n".join([
+        "The paper case with `step=\"adaptive\"` (dt = 2 s; `experiments/results/adaptive_paper_case.log`)",
+        ("converges in both variants" if conv else "does not converge everywhere")
+        + f": `paper` {ev['paper']} evaluations (single / priority), `son-nomoto` {ev['son-nomoto']};",
+        f"the thrust moves (to {th('paper')} and {th('son-nomoto')}), so the energies ({en(log, 'paper', lambda m: ('paper', m, 0))} "
+        f"and {en(log, 'son-nomoto', lambda m: ('son-nomoto', m, 0))})",
+        f"are above the fixed rule's ({en_fixed('paper')} and {en_fixed('son-nomoto')}, which keep 3e5 N; "
+        "`experiments/results/step_rules_paper_case.log`). With",
+        f"`refine=30` the priority energies fall to {ref['paper']:.2f} (`paper`) and {ref['son-nomoto']:.3f} (`son-nomoto`).",
+    ])
+
+
+def doc_step_rules_refine_convergence():
+    print(refine_convergence(load_result("optimality_gap_planners")))
+
+
+def doc_step_rules_adaptive_paper_case():
+    print(adaptive_paper_case(None))
+
+
 def doc_step_rules_targets():
     print(targets_first(load_result("step_rules")))
 
