@@ -134,6 +134,8 @@ DOC_BLOCKS = {
         "montecarlo_1000_table": "montecarlo_report.doc_summary_table",
         "montecarlo_1000_time": "montecarlo_report.doc_time",
         "montecarlo_1000_findings": "montecarlo_report.doc_findings",
+        "dataset_throughput_table": "dataset_throughput.doc_table",
+        "dataset_throughput_prose": "dataset_throughput.doc_prose",
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",

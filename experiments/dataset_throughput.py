@@ -7,6 +7,7 @@ they hold the same table (``batch_wall_time`` aside), and writes the wall time o
 index and the load average to ``experiments/results/dataset_throughput.json``.
 
     PYTHONPATH=. python experiments/dataset_throughput.py [--sizes 32:8 128:16] [--out runs/throughput]
+    PYTHONPATH=. python experiments/dataset_throughput.py --doc     # docs/montecarlo.md's blocks from the result
 """
 from __future__ import annotations
 
@@ -67,5 +68,63 @@ def main():
     print(write_json("dataset_throughput", dict(seed=args.seed, cpu_count=os.cpu_count(), rows=rows)))
 
 
+def _result() -> dict:
+    from _common import load_result
+
+    return load_result("dataset_throughput")
+
+
+def table(res) -> str:
+    """The table of "Dataset throughput, local vs Ray"."""
+    lines = ["| N, shard size | load average before | executor | wall [s] | problems/s | shard solve [s] min–max (sum) |",
+             "|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        lines.append(f"| {r['n']}, {r['shard_size']} | {r['load_before']:.1f} | {r['executor']} | {r['wall']:.1f} | "
+                     f"{r['problems_per_s']:.2f} | {r['shard_solve_min']:.1f}–{r['shard_solve_max']:.1f} "
+                     f"({r['shard_solve_sum']:.1f}) |")
+    return "\n".join(lines)
+
+
+def prose(res) -> str:
+    """The paragraph under the table: verification and the local/Ray comparison per size."""
+    rows = res["rows"]
+    ok = all(r["verify_ok"] for r in rows)
+    same_all = all(r.get("same_table_as_local", True) for r in rows if r["executor"] == "ray")
+    loads = [r["load_before"] for r in rows]
+    by = {(r["n"], r["executor"]): r for r in rows}
+    sizes = sorted({r["n"] for r in rows})
+    out = [("Every run passes `--verify`" if ok else "Not every run passes `--verify`")
+           + (", and each Ray run holds the same table as the local" if same_all else
+              "; not every Ray run holds the same table as the local"),
+           "one (`batch_wall_time` aside; NaN errors of diverged rows compared as equal).",
+           f"The machine was shared with other jobs ({res['cpu_count']} cores, load average "
+           f"{min(loads):.0f}–{max(loads):.0f} before each run), so these wall",
+           "times are several times what an idle machine gives."]
+    for n in sizes:
+        lo, ra = by[(n, "local")], by[(n, "ray")]
+        shards = n // lo["shard_size"]
+        if ra["wall"] >= lo["wall"]:
+            out.append(f"At N = {n} ({shards} shards) Ray's start-up and shutdown eat the gain of running two shards "
+                       f"at a time ({ra['wall']:.0f} vs {lo['wall']:.0f} s);")
+        else:
+            out.append(f"at N = {n} ({shards} shards) its two workers finish in {ra['wall']:.0f} s against "
+                       f"{lo['wall']:.0f} s locally: on a busy machine two processes simply get a larger share of "
+                       "the two cores.")
+    return "\n".join(out)
+
+
+def doc_table():
+    print(table(_result()))
+
+
+def doc_prose():
+    print(prose(_result()))
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--doc"]:
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("dataset_throughput", globals())))
+    else:
+        main()
