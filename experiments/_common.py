@@ -136,6 +136,8 @@ DOC_BLOCKS = {
         "montecarlo_1000_findings": "montecarlo_report.doc_findings",
         "dataset_throughput_table": "dataset_throughput.doc_table",
         "dataset_throughput_prose": "dataset_throughput.doc_prose",
+        "ws_first_tables": "montecarlo_report.doc_ws_first_tables",
+        "ws_first_prose": "montecarlo_report.doc_ws_first_prose",
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",

@@ -166,6 +166,84 @@ def doc_findings():
     print(findings(_load(SUMMARY), _report()))
 
 
+WS_FIRST = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "figures", "montecarlo")
+WS_MAX_ITER = {"single": 400, "priority": 500}  # the settings of the first warm-start evaluation
+
+
+def _ws_first() -> dict:
+    """(model, mode) -> the report ``docs/figures/montecarlo/ws_eval_<model>_<mode>.json`` (model: shard0, all)."""
+    import json
+
+    out = {}
+    for w in ("shard0", "all"):
+        for m in ("single", "priority"):
+            with open(os.path.join(WS_FIRST, f"ws_eval_{w}_{m}.json"), encoding="utf-8") as fh:
+                out[(w, m)] = json.load(fh)
+    return out
+
+
+def ws_first_tables(ws) -> str:
+    """The two tables of "Learned warm start vs the paper's lam0 (first measurement)"."""
+    def cells(st, rows=None):
+        it = st["iterations_converged"]
+        lo, hi = st["success_rate_wilson95"]
+        div = st["status_counts"].get("diverged", 0)
+        return [str(rows) if rows is not None else "–",
+                f"{st['converged']}/{st['n']} = {st['success_rate']:.3f}" + (f" ({div} diverged)" if div else ""),
+                f"[{lo:.3f}, {hi:.3f}]", f"{it['median']:g} / {it['mean']:.1f} / {it['p90']:.0f}"]
+
+    lines = ["| mode (max_iter) | start | training rows | success | 95 % Wilson | iterations median / mean / p90 (converged) |",
+             "|---|---|---|---|---|---|"]
+    for m in ("single", "priority"):
+        lab = f"{m} ({WS_MAX_ITER[m]})"
+        lines.append("| " + " | ".join([lab, "paper's lam0"] + cells(ws[("shard0", m)]["starts"]["default"])) + " |")
+        for w, name in (("shard0", "learned, shard 0"), ("all", "learned, all")):
+            r = ws[(w, m)]
+            lines.append("| " + " | ".join([lab, name] + cells(r["starts"]["learned"], r["model_config"]["n_train"])) + " |")
+    lines += ["", "Iterations saved on problems that converge from both starts:", "",
+              "| mode | model | problems | mean | median | mean relative |", "|---|---|---|---|---|---|"]
+    for m in ("single", "priority"):
+        for w, name in (("shard0", "shard 0"), ("all", "all")):
+            r = ws[(w, m)]
+            red = r["iteration_reduction_both_converged"]
+            lines.append(f"| {m} | {name} | {r['both_converged']} | {red['mean']:.1f} | {red['median']:g} | "
+                         f"{100 * red['mean_relative']:.1f} % |")
+    return "\n".join(lines)
+
+
+def ws_first_prose(ws) -> str:
+    """The paragraph under the two tables (the same reports)."""
+    import math
+
+    saved = sorted(ws[(w, "single")]["iteration_reduction_both_converged"]["mean"] for w in ("shard0", "all"))
+    rate = -math.log(0.92)
+    logs = [x * rate for x in saved]
+    p0 = ws[("shard0", "priority")]["starts"]["default"]["success_rate"]
+    pl = sorted(ws[(w, "priority")]["starts"]["learned"]["success_rate"] for w in ("shard0", "all"))
+    va, vs = ws[("all", "single")]["model_config"]["val_loss_last"], ws[("shard0", "single")]["model_config"]["val_loss_last"]
+    n = ws[("shard0", "priority")]["n"]
+    return "\n".join([
+        f"The single-mode saving fits the linear rate: {saved[0]:.0f}–{saved[1]:.0f} iterations x {rate:.3f} ≈ "
+        f"{logs[0]:.1f}–{logs[1]:.1f},",
+        f"i.e. the learned guess starts ~{math.exp(logs[0]):.0f}–{math.exp(logs[1]):.0f}x closer than the paper's. "
+        "In priority mode the learned start also raises",
+        f"the success rate within {WS_MAX_ITER['priority']} iterations ({p0:.3f} -> {pl[0]:.2f}–{pl[1]:.2f}; the Wilson",
+        f"intervals overlap at n = {n}). Twice the training data did not help: the",
+        "validation MSE is dominated by a few outlying solutions (the single-mode",
+        f"model trained on all rows has validation MSE {va:.2g} in standardised units",
+        f"against {vs:.2g} for the shard-0 model; `model_config` of the reports), so a robust loss or more problems per",
+        "region are the next steps.",
+    ])
+
+
+def doc_ws_first_tables():
+    print(ws_first_tables(_ws_first()))
+
+
+def doc_ws_first_prose():
+    print(ws_first_prose(_ws_first()))
+
+
 if __name__ == "__main__":
     import json
 
