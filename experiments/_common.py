@@ -138,6 +138,8 @@ DOC_BLOCKS = {
         "dataset_throughput_prose": "dataset_throughput.doc_prose",
         "ws_first_tables": "montecarlo_report.doc_ws_first_tables",
         "ws_first_prose": "montecarlo_report.doc_ws_first_prose",
+        "ws_compare_table": "warmstart_compare.doc_compact_same",
+        "ws_compare_adaptive_data_table": "warmstart_compare.doc_compact_adaptive_data",
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",

@@ -32,6 +32,7 @@ one row per problem, start and cell), figure ``docs/figures/warmstart_compare.pn
 
     PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/warmstart_compare.py            # everything
     PYTHONPATH=$PWD python experiments/warmstart_compare.py --table                      # markdown of the result
+    PYTHONPATH=$PWD python experiments/warmstart_compare.py --doc                        # docs/montecarlo.md's blocks
 """
 from __future__ import annotations
 
@@ -264,5 +265,28 @@ def plot(res, name=NAME):
     save_figure(fig, name)
 
 
+def _load(name: str) -> dict:
+    with open(os.path.join(RESULTS, name + ".json"), encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def doc_compact_same():
+    """docs/montecarlo.md: the compact table of ``warmstart_compare.json`` (each rule looks up its own solutions)."""
+    print(compact(_load(NAME)))
+
+
+def doc_compact_adaptive_data():
+    """docs/montecarlo.md: the fixed-rule cells of ``warmstart_compare_adaptive_data.json``."""
+    res = _load(NAME + "_adaptive_data")
+    print(compact(dict(res, cells=[c for c in res["cells"] if c["step"] == "fixed"])))
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if sys.argv[1:] == ["--doc"]:
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("warmstart_compare", globals())))
+    else:
+        main()
