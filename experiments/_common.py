@@ -127,6 +127,11 @@ DOC_BLOCKS = {
         "priority_1000": "priority_rule_proto.doc_priority_1000",
         # --- end of the priority rule's blocks ---
     },
+    "docs/paper_reproduction.md": {
+        "paper_default_table": "paper_reproduction.doc_default_paper",
+        "paper_default_son_nomoto_table": "paper_reproduction.doc_default_son_nomoto",
+        "paper_step_size_check": "paper_reproduction.doc_step_size_check",
+    },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",
         "montecarlo_steps_paired": "step_rules.doc_montecarlo_steps_paired",

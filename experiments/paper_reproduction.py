@@ -227,5 +227,79 @@ def reading_label(c: dict, reading: str) -> str:
     return "stop" if reading == "stop" else f"+{c['config']['extra_iterations']} extra"
 
 
+CELLS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "docs", "paper_reproduction_cells.json")
+
+
+def _cells() -> dict:
+    """cell name -> cell of ``docs/paper_reproduction_cells.json`` (the committed cells of this study)."""
+    with open(CELLS, encoding="utf-8") as fh:
+        return {c["cell"]: c for c in json.load(fh)}
+
+
+def _minus(text: str) -> str:
+    return text.replace("-", "−")
+
+
+def default_table(variant: str) -> str:
+    """The table of the default case at dt = 2 s (``torchplan paper``), from its cell."""
+    c = _cells()[f"{variant}_w2piT_dt2_torchplan_paper"]
+    names = {"single": "single-task", "priority": "task-priority"}
+    lines = ["| algorithm | status | iterations | final ‖e1‖ | λ | thrust [kN] | max abs δ [rad] | rudder energy ½λᵀQλ | "
+             f"time with abs δ > {c['config']['rudder_bound']:g} | wall time [s] |",
+             "|---|---|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for r in c["stop"]:
+        lam = ", ".join(_minus(f"{v:.6g}") for v in r["lam"])
+        lines.append(f"| {names[r['algorithm']]} | {r['status']} | {r['iterations']} | {r['error_norm']:.3e} | ({lam}) | "
+                     f"{r['thrust'] / 1e3:.6f} | {r['max_abs_rudder']:.4f} | {r['energy']:.4f} | "
+                     f"{100 * r['fraction_outside_bound']:.1f} % | {r['wall_time']:.1f} |")
+    return "\n".join(lines)
+
+
+def step_size_check() -> str:
+    """"Step size, honestly": the default cases at dt = 2 s against dt = 10 s, and the failing cells at dt = 10 s."""
+    cells = _cells()
+    its, digits, lam = [], [], []
+    for v in VARIANTS:
+        a, b = cells[f"{v}_w2piT_dt2_torchplan_paper"]["stop"], cells[f"{v}_w2piT"]["stop"]
+        its.append("/".join(str(r["iterations"]) for r in a))
+        assert [r["iterations"] for r in a] == [r["iterations"] for r in b]
+        for x, y in zip(a, b):
+            for k in ("max_abs_rudder", "energy"):
+                digits.append(-math.log10(max(abs(x[k] - y[k]) / abs(x[k]), 1e-17)))
+            lam.append(max(abs(p - q) / max(abs(p), 1e-300) for p, q in zip(x["lam"], y["lam"]) if abs(p) > 1e-3))
+    p4, s4, s1 = cells["paper_w4piT"]["stop"], cells["son-nomoto_w4piT"]["stop"], cells["son-nomoto_w1piT"]["stop"]
+    lam_e = f"{max(lam):.0e}".replace("e-0", "e-")
+    return "\n".join([
+        f"iteration counts ({' and '.join(its)}) and the same max |δ| and energy to at least {math.floor(min(digits)):.0f}",
+        f"significant digits, λ to {lam_e} relative (grid table below). At dt = {cells['paper_w4piT']['config']['dt']:g} s, "
+        f"`paper`, 4π/T ends `{p4[0]['status']}` after {p4[0]['iterations']} update;",
+        f"`son-nomoto`, 4π/T ends `{s4[0]['status']}` after {s4[0]['iterations']} iterations (‖e1‖ = "
+        f"{s4[0]['error_norm']:.0f} m); `son-nomoto`, π/T",
+        f"ends `{s1[0]['status']}`, the values non-finite at iterations {s1[0]['iterations']} and {s1[1]['iterations']} "
+        "(`docs/paper_reproduction_cells.json`).",
+        "These failures were re-checked at dt = 2 s where that was cheap and behaved the same way",
+        "(the same divergence, the same `singular` stop, the same runaway of the rudder amplitudes);",
+        "those re-check runs were not kept, so their figures are not quoted here.",
+    ])
+
+
+def doc_default_paper():
+    print(default_table("paper"))
+
+
+def doc_default_son_nomoto():
+    print(default_table("son-nomoto"))
+
+
+def doc_step_size_check():
+    print(step_size_check())
+
+
 if __name__ == "__main__":
+    if sys.argv[1:] == ["--doc"]:
+        sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("paper_reproduction", globals())))
+        sys.exit(0)
     sys.exit(main())
