@@ -193,18 +193,7 @@ def report(cells: list[dict], histories: dict, docs: str) -> None:
                                       names=names, tag=tag):
                 if os.path.basename(path) not in [names[k] for k in keys]:
                     os.unlink(path)
-    print("| variant | ω | dt [s] | reading | algorithm | status | iterations (first ‖e1‖ ≤ 1e-6) | final ‖e1‖ | "
-          "thrust Γ [N] | max abs δ [rad] | time abs δ > 0.175 | rudder energy | λ₂..λ₅ |")
-    print("|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---|")
-    for c in cells:
-        for reading in readings_of(c):
-            for r in c[reading]:
-                lam = ", ".join(f"{v:.4f}" for v in r["lam"][1:])
-                first = r["first_convergence"] if r["first_convergence"] is not None else "never"
-                print(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {reading_label(c, reading)} | "
-                      f"{r['algorithm']} | {r['status']} | {r['iterations']} ({first}) | {r['error_norm']:.2e} | "
-                      f"{r['thrust']:.4f} | {r['max_abs_rudder']:.4f} | {100 * r['fraction_outside_bound']:.1f} % | "
-                      f"{r['energy']:.4f} | {lam} |")
+    print(grid_table(cells))
     print()
     print("| variant | ω | dt [s] | reading | both < 500 it. | thrust ≈ 300 kN | single leaves ±0.175 | "
           "priority inside ±0.175 | priority less energy (ratio) |")
@@ -233,7 +222,11 @@ CELLS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 def _cells() -> dict:
     """cell name -> cell of ``docs/paper_reproduction_cells.json`` (the committed cells of this study)."""
     with open(CELLS, encoding="utf-8") as fh:
-        return {c["cell"]: c for c in json.load(fh)}
+        cells = json.load(fh)
+    for c in cells:  # the fields that collect() adds
+        c.setdefault("variant", c["config"]["variant"])
+        c.setdefault("omega_k", round(c["config"]["omega"] * c["config"]["T"] / math.pi))
+    return {c["cell"]: c for c in cells}
 
 
 def _minus(text: str) -> str:
@@ -293,6 +286,32 @@ def doc_default_son_nomoto():
 
 def doc_step_size_check():
     print(step_size_check())
+
+
+def grid_table(cells: list[dict]) -> str:
+    """The grid table: one row per cell, reading and algorithm."""
+    lines = ["| variant | ω | dt [s] | reading | algorithm | status | iterations (first ‖e1‖ ≤ 1e-6) | final ‖e1‖ | "
+             "thrust Γ [N] | max abs δ [rad] | time abs δ > 0.175 | rudder energy | λ₂..λ₅ |",
+             "|---|---|---:|---|---|---|---:|---:|---:|---:|---:|---:|---|"]
+    for c in cells:
+        for reading in readings_of(c):
+            for r in c[reading]:
+                lam = ", ".join(f"{v:.4f}" for v in r["lam"][1:])
+                first = r["first_convergence"] if r["first_convergence"] is not None else "never"
+                lines.append(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | "
+                             f"{reading_label(c, reading)} | {r['algorithm']} | {r['status']} | {r['iterations']} ({first}) | "
+                             f"{r['error_norm']:.2e} | {r['thrust']:.4f} | {r['max_abs_rudder']:.4f} | "
+                             f"{100 * r['fraction_outside_bound']:.1f} % | {r['energy']:.4f} | {lam} |")
+    return "\n".join(lines)
+
+
+GRID_ORDER = ("paper_w2piT_dt2_torchplan_paper", "paper_w2piT", "son-nomoto_w2piT_dt2_torchplan_paper", "son-nomoto_w2piT",
+              "paper_w1piT", "son-nomoto_w1piT", "paper_w4piT", "son-nomoto_w4piT")
+
+
+def doc_grid_table():
+    cells = _cells()
+    print(grid_table([cells[n] for n in GRID_ORDER]))
 
 
 if __name__ == "__main__":
