@@ -132,6 +132,7 @@ DOC_BLOCKS = {
         "paper_default_son_nomoto_table": "paper_reproduction.doc_default_son_nomoto",
         "paper_step_size_check": "paper_reproduction.doc_step_size_check",
         "paper_grid_table": "paper_reproduction.doc_grid_table",
+        "paper_claims_table": "paper_reproduction.doc_claims_table",
     },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",

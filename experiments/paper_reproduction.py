@@ -314,6 +314,46 @@ def doc_grid_table():
     print(grid_table([cells[n] for n in GRID_ORDER]))
 
 
+def claims_doc_table(cells: list[dict]) -> str:
+    """The table of "Which claims hold, under which reading" (the claims of :func:`claims`, with the figures
+    behind each verdict)."""
+    lines = ["| variant | ω | dt [s] | reading | both reach the target in < 500 it. | thrust ≈ 300 kN | single-task rudder "
+             f"leaves ±{BOUND:g} (max abs δ) | task-priority rudder stays inside (max abs δ) | less energy with priority "
+             "(ratio E_prio / E_single) |", "|---|---|---:|---|---|---|---|---|---|"]
+    for c in cells:
+        for reading in readings_of(c):
+            rows = c[reading]
+            cl, (s_, p_) = claims(rows), rows
+            st = [r["status"] for r in rows]
+            if cl["under_500"]:
+                reach = "yes" + (f" ({s_['iterations']}, {p_['iterations']})" if reading == "stop" else "")
+            elif "max_iter" in st:
+                r = rows[st.index("max_iter")]
+                reach = f"**no** ({r['algorithm']}: ‖e1‖ = {r['error_norm']:.2g} m after {r['iterations']})"
+            elif st == ["diverged", "diverged"]:
+                reach = "**no** (both diverge" + (" at the 1st update)" if s_["iterations"] == p_["iterations"] == 1 else ")")
+            elif st[0] == st[1]:
+                reach = f"**no** (both {st[0]}" + (f" at {s_['iterations']})" if s_["iterations"] == p_["iterations"] else ")")
+            else:
+                reach = f"**no** ({', '.join(st)})"
+            if cl["single_leaves_band"] is None:
+                rest = ["n/a", "n/a", "n/a"]
+            else:
+                ratio = p_["energy"] / s_["energy"]
+                less = yn(cl["priority_less_energy"])
+                rest = [f"{yn(cl['single_leaves_band'])} ({s_['max_abs_rudder']:.3f})",
+                        f"{yn(cl['priority_inside_band'])} ({p_['max_abs_rudder']:.3f})",
+                        (f"{less}, barely ({ratio:.5f})" if less == "yes" and ratio > 0.999 else f"{less} ({ratio:.3f})")]
+            lines.append(f"| {c['variant']} | {OMEGA_LABEL[c['omega_k']]} | {c['config']['dt']:g} | {reading_label(c, reading)} | "
+                         + " | ".join([reach, yn(cl["thrust_300kN"])] + rest) + " |")
+    return "\n".join(lines)
+
+
+def doc_claims_table():
+    cells = _cells()
+    print(claims_doc_table([cells[n] for n in GRID_ORDER]))
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--doc"]:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
