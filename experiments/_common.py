@@ -147,6 +147,7 @@ DOC_BLOCKS = {
         "ws_first_prose": "montecarlo_report.doc_ws_first_prose",
         "ws_compare_table": "warmstart_compare.doc_compact_same",
         "ws_compare_adaptive_data_table": "warmstart_compare.doc_compact_adaptive_data",
+        "ws_compare_gain": "warmstart_compare.doc_findings_gain",
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",

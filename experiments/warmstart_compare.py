@@ -281,6 +281,79 @@ def doc_compact_adaptive_data():
     print(compact(dict(res, cells=[c for c in res["cells"] if c["step"] == "fixed"])))
 
 
+def _pp(p) -> str:
+    d = p["success_difference"]
+    return f"{100 * d['difference']:+.1f} pp [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+
+
+def findings_gain(same: dict, adata: dict) -> str:
+    """The first two bullets under the tables: what a warm start buys with each rule."""
+    import math
+
+    cell = {(c["variant"], c["step"], c["mode"]): c for c in same["cells"]}
+    acell = {(c["variant"], c["step"], c["mode"]): c for c in adata["cells"]}
+    ad = [c for c in same["cells"] if c["step"] == "adaptive"]
+    fx = [c for c in same["cells"] if c["step"] == "fixed"]
+    sv = lambda c, n: 100 * c["paired"][n]["evaluations_saved"]["median_relative"]  # noqa: E731
+    sr = lambda c, n: 100 * c["starts"][n]["success_rate"]  # noqa: E731
+    ev = lambda c, n: c["starts"][n]["evaluations"]["median"]  # noqa: E731
+    ie = lambda c, n: c["starts"][n]["initial_error"]["median"]  # noqa: E731
+    all_ad = [sv(c, n) for c in ad for n in c["paired"]]
+    nfo = [sv(c, "nearest_first_order") for c in ad]
+    ev_s = sorted({ev(c, "nearest_first_order") for c in ad if c["mode"] == "single"})
+    ev_p = sorted({ev(c, "nearest_first_order") for c in ad if c["mode"] == "priority"})
+    rng = lambda v, f="{:.0f}": f.format(v[0]) if f.format(v[0]) == f.format(v[-1]) else f"{f.format(v[0])}-{f.format(v[-1])}"  # noqa: E731
+    pa_s, pa_p = cell[("paper", "adaptive", "single")], cell[("paper", "adaptive", "priority")]
+    sn_s = cell[("son-nomoto", "adaptive", "single")]
+    best_fx = [max(sv(c, n) for n in c["paired"]) for c in fx]
+    k = -math.log(0.92)  # the fixed gain contracts ||e1|| by 1 - gamma_1 = 0.92 per iteration
+    tol = same["config"]["tol"]
+    e0 = {v: ie(cell[(v, "fixed", "single")], "lam0") for v in ("son-nomoto", "paper")}
+    cm = sorted(100 * math.sqrt(e * tol) for e in e0.values())
+    nfo_ie = sorted(ie(c, "nearest_first_order") for c in same["cells"])
+    fs = cell[("son-nomoto", "fixed", "single")]
+    e_nfo = ie(fs, "nearest_first_order")
+    its = math.log(e0["son-nomoto"] / e_nfo) / k
+    lam0_ev = ev(fs, "lam0")
+    afs = acell[("son-nomoto", "fixed", "single")]
+    pfp, pfs = cell[("paper", "fixed", "priority")], cell[("paper", "fixed", "single")]
+    return "\n".join([
+        f"- **With the adaptive rule a warm start pays**: every lookup saves {rng(sorted(all_ad))} % of",
+        f"  the evaluations (median per problem), `nearest_first_order` the most ({rng(sorted(nfo))} %;",
+        f"  {rng(ev_s)} evaluations median for the single task, {rng(ev_p)} for task priority). On",
+        f"  variant `paper` the lookups also raise the success rate: `nearest` {sr(pa_s, 'nearest'):.1f} % /",
+        f"  {sr(pa_p, 'nearest'):.1f} % against {sr(pa_s, 'lam0'):.1f} % / {sr(pa_p, 'lam0'):.1f} % from `lam0`, "
+        f"{_pp(pa_s['paired']['nearest'])} and",
+        f"  {_pp(pa_p['paired']['nearest'])} (95 % Newcombe paired); the first-order guess reaches",
+        f"  {sr(pa_s, 'nearest_first_order'):.1f} % / {sr(pa_p, 'nearest_first_order'):.1f} % "
+        f"({_pp(pa_s['paired']['nearest_first_order'])} and {_pp(pa_p['paired']['nearest_first_order'])}). "
+        "On `son-nomoto` the",
+        f"  paper's `lam0` already converges on {sr(sn_s, 'lam0'):.1f} %, so no success gain can be shown",
+        f"  ({_pp(sn_s['paired']['nearest'])}, `nearest`).",
+        f"- **With the fixed rule the best saving is {rng(sorted(best_fx))} %** (the target of 50 %",
+        f"  is missed): the fixed gain contracts `||e1||` by 0.92 per iteration, so the",
+        f"  count is `log(||e1(lam0)|| / tol) / {k:.3f}` and halving it needs a guess within",
+        f"  `sqrt(||e1(lam0)|| tol)` of the target, about {cm[0]:.0f}-{cm[1]:.0f} cm for the paper's `lam0`",
+        f"  (median end-point error {e0['son-nomoto'] / 1e3:.2f} km on `son-nomoto`, {e0['paper'] / 1e3:.1f} km on "
+        "`paper`). The best",
+        f"  lookup, `nearest_first_order`, starts {nfo_ie[0]:.0f}-{nfo_ie[-1]:.0f} m away (median initial `||e1||`,",
+        f"  `--table`); on `son-nomoto` single ({e_nfo:.0f} m) that predicts `log({e0['son-nomoto']:.0f} / {e_nfo:.0f}) / "
+        f"{k:.3f}`, about {its:.0f} of ~{lam0_ev:.0f}",
+        f"  iterations ({100 * its / lam0_ev:.0f} %; measured: {sv(fs, 'nearest_first_order'):.0f} %). What the warm "
+        "start buys with the fixed rule",
+        f"  is success: on `son-nomoto` {_pp(fs['paired']['nearest_first_order'])} (single, same-rule data)",
+        f"  and {_pp(afs['paired']['nearest_first_order'])} (adaptive-rule data, {sr(afs, 'nearest_first_order'):.1f} % "
+        f"against {sr(afs, 'lam0'):.1f} %); in",
+        f"  task priority on `paper` {_pp(pfp['paired']['nearest'])} (`nearest`, {sr(pfp, 'nearest'):.1f} % against",
+        f"  {sr(pfp, 'lam0'):.1f} %); on `paper` single, where `lam0` already converges on {sr(pfs, 'lam0'):.1f} %,",
+        f"  `nearest_first_order` gives {sr(pfs, 'nearest_first_order'):.1f} %, {_pp(pfs['paired']['nearest_first_order'])}.",
+    ])
+
+
+def doc_findings_gain():
+    print(findings_gain(_load(NAME), _load(NAME + "_adaptive_data")))
+
+
 if __name__ == "__main__":
     import sys
 
