@@ -148,6 +148,7 @@ DOC_BLOCKS = {
         "ws_compare_table": "warmstart_compare.doc_compact_same",
         "ws_compare_adaptive_data_table": "warmstart_compare.doc_compact_adaptive_data",
         "ws_compare_gain": "warmstart_compare.doc_findings_gain",
+        "ws_compare_which": "warmstart_compare.doc_findings_which",
     },
     "docs/constraints.md": {
         "oracle_table": "constraints.section_table",

@@ -354,6 +354,78 @@ def doc_findings_gain():
     print(findings_gain(_load(NAME), _load(NAME + "_adaptive_data")))
 
 
+def findings_which(same: dict, adata: dict) -> str:
+    """The last three bullets under the tables: which solutions, the MLP, the pick."""
+    cell = {(c["variant"], c["step"], c["mode"]): c for c in same["cells"]}
+    acell = {(c["variant"], c["step"], c["mode"]): c for c in adata["cells"]}
+    sv = lambda c, n: c["paired"][n]["evaluations_saved"]["median_relative"]  # noqa: E731
+    sr = lambda c, n: 100 * c["starts"][n]["success_rate"]  # noqa: E731
+    ie = lambda c, n: c["starts"][n]["initial_error"]["median"]  # noqa: E731
+    words = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight"}
+    apf = acell[("paper", "fixed", "single")]
+    sfs, sfp = cell[("son-nomoto", "fixed", "single")], cell[("son-nomoto", "fixed", "priority")]
+    afs = acell[("son-nomoto", "fixed", "single")]
+    cells = same["cells"]
+    lookups = [n for n in cells[0]["paired"]]
+    mlp_fewest = sum(min(lookups, key=lambda n: sv(c, n)) == "mlp" for c in cells)
+    mlp_lowest = sum(min(lookups, key=lambda n: c["starts"][n]["converged"]) == "mlp" for c in cells)
+    mlp_ie = sorted(ie(c, "mlp") for c in cells)
+    nfo_ie = sorted(ie(c, "nearest_first_order") for c in cells)
+    val_ad = sorted(c["mlp_loss"]["validation"] for c in cells if c["training_data_step"] == "adaptive")
+    val_sf = sorted(c["mlp_loss"]["validation"] for c in cells if c["training_data_step"] == "fixed" and c["variant"] == "son-nomoto")
+    both = cells + adata["cells"]  # 16 cells (the adaptive cells of both files are the same runs)
+    nfo_most = [c for c in both if max(lookups, key=lambda n: sv(c, n)) == "nearest_first_order"]
+    exc = [c for c in both if c not in nfo_most]
+    nfo_best = sum(v == "nearest_first_order" for v in same["best"].values())
+    pap, pfp = cell[("paper", "adaptive", "single")], cell[("paper", "fixed", "priority")]
+    if len(exc) == 1:
+        e = exc[0]
+        top = max(lookups, key=lambda n: sv(e, n))
+        exc_text = (f" (the\n  exception: `{e['variant']}`, {e['step']}, {e['mode']}, "
+                    f"{'same-rule' if any(e is c for c in cells) else 'adaptive-rule'} data, where `{top}` saves {100 * sv(e, top):.0f} %\n"
+                    f"  and the first-order guess {100 * sv(e, 'nearest_first_order'):.0f} %)")
+    else:
+        exc_text = ""
+    return "\n".join([
+        "- **Which solutions to look up matters more than how**: the adaptive rule's",
+        "  solutions are another family (thrust far from 300 kN, see the step-rule",
+        "  study above), and the fixed rule, whose Euclidean `J1#` barely moves the",
+        "  thrust, does worse from them on variant `paper` (single: "
+        f"{sr(apf, 'nearest'):.1f} % from",
+        f"  `nearest` against {sr(apf, 'lam0'):.1f} % from `lam0`, second table). On `son-nomoto` the",
+        f"  fixed-rule dataset holds only the problems the fixed rule solves ({sfs['n_train_rows']:,} of",
+        f"  {same['config']['n_train']:,} single, {sfp['n_train_rows']:,} priority), so the hard half of the "
+        "distribution has no",
+        "  close neighbour and the adaptive-rule solutions serve the fixed rule better",
+        f"  ({sr(afs, 'nearest_first_order'):.1f} % against {sr(sfs, 'nearest_first_order'):.1f} % for "
+        "`nearest_first_order`).",
+        "- **The MLP is the weakest warm start**: in `warmstart_compare.json` it saves the",
+        f"  fewest evaluations in {mlp_fewest} of the {len(cells)} cells and has the lowest success of the four",
+        f"  in {mlp_lowest}; its guesses start {mlp_ie[0] / 1e3:.2f}-{mlp_ie[-1] / 1e3:.1f} km from the target "
+        "(median initial `||e1||`,",
+        f"  against {nfo_ie[0]:.0f}-{nfo_ie[-1]:.0f} m for `nearest_first_order`): the solutions are not a smooth",
+        f"  function of the target (validation MSE {val_ad[0]:.2f}-{val_ad[-1]:.2f} in standardised units on the",
+        f"  adaptive-rule data, {val_sf[0]:.1f}-{val_sf[-1]:.1f} on the `son-nomoto` fixed-rule data; `mlp_loss`",
+        "  in the result file).",
+        "- **Pick (by measurement)**: `nearest` with `--first-order` — the most",
+        f"  evaluations saved in {len(nfo_most)} of the {len(both)} cells of the two result files{exc_text}",
+        f"  and the highest success in {words.get(nfo_best, nfo_best)} of the {words.get(len(cells), len(cells))}",
+        "  cells of `warmstart_compare.json` (`best` in the file; the rule: highest",
+        "  success, ties within one problem broken by fewer evaluations); plain",
+        "  `nearest` where the success counts most: with the adaptive rule on `paper`",
+        f"  ({sr(pap, 'nearest'):.1f} % against {sr(pap, 'nearest_first_order'):.1f} %) and with the fixed rule in "
+        "task priority on `paper`",
+        f"  ({sr(pfp, 'nearest'):.1f} % against {sr(pfp, 'nearest_first_order'):.1f} %). Build the dataset with the "
+        "step rule that",
+        "  will use it (`--step` of `torchplan dataset`), except where that rule fails",
+        "  on much of the distribution (the fixed rule on `son-nomoto`).",
+    ])
+
+
+def doc_findings_which():
+    print(findings_which(_load(NAME), _load(NAME + "_adaptive_data")))
+
+
 if __name__ == "__main__":
     import sys
 
