@@ -354,6 +354,63 @@ def doc_claims_table():
     print(claims_doc_table([cells[n] for n in GRID_ORDER]))
 
 
+def claims_3_to_5() -> str:
+    """Claims 3-5 and "Stop vs continue" (the default cells at dt = 2 s; the extra iterations of the dt = 10 s cells;
+    the projected gradients of ``experiments/results/stationarity.json``)."""
+    cells = _cells()
+    d = {v: cells[f"{v}_w2piT_dt2_torchplan_paper"]["stop"] for v in VARIANTS}
+    (ps, pp), (ss, sp) = d["paper"], d["son-nomoto"]
+    pct = lambda r: f"{100 * r['fraction_outside_bound']:.1f} %"  # noqa: E731
+    rel = lambda a, b: (b["energy"] - a["energy"]) / a["energy"]  # noqa: E731
+    ten = {v: cells[f"{v}_w2piT"] for v in VARIANTS}
+    e_stop = {v: ten[v]["stop"][1]["energy"] for v in VARIANTS}
+    e_fin = {v: ten[v]["final"][1]["energy"] for v in VARIANTS}
+    dd = max(abs(ten[v]["final"][i]["max_abs_rudder"] - ten[v]["stop"][i]["max_abs_rudder"]) for v in VARIANTS for i in (0, 1))
+    err = max(r["error_norm"] for v in VARIANTS for r in ten[v]["final"])
+    st_path = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "stationarity.json")
+    with open(st_path, encoding="utf-8") as fh:
+        st = {(r["variant"], r["reading"], r["algorithm"]): r["P1_Qlam_over_Qlam"] for r in json.load(fh)["rows"] if r["dt"] == 10.0}
+    e = lambda x: f"{x:.1e}".replace("e-0", "e-")  # noqa: E731
+    sn_single = st[("son-nomoto", "stop", "single")]
+    dd_text = "5e-6" if dd < 5e-6 else f"{dd:.0e}".replace("e-0", "e-")
+    err_text = f"{err:.0e}".replace("e-", "e-").replace("e-0", "e-")
+    return "\n".join([
+        f"**Claim 3 — the single-task rudder leaves the ±{BOUND:g} rad band.** Holds for the `paper`",
+        f"variant (max |δ| = {ps['max_abs_rudder']:.3f} rad, outside the band {pct(ps)} of the time), fails for the",
+        f"`son-nomoto` variant (max |δ| = {ss['max_abs_rudder']:.3f} rad, "
+        + ("never outside)." if ss["fraction_outside_bound"] == 0 else f"outside {pct(ss)}).") ,
+        "",
+        "**Claim 4 — the task-priority rudder stays inside the band.** Fails for the `paper`",
+        f"variant (max |δ| = {pp['max_abs_rudder']:.3f} rad, outside {pct(pp)} of the time; the rudder curves of the two",
+        f"algorithms are almost on top of each other), holds for `son-nomoto` ({sp['max_abs_rudder']:.3f} rad) — but",
+        "there the single-task rudder stays inside too, so under no reading do claims 3 and 4 hold",
+        "together. Continuing for 500 more iterations does not change this: see below.",
+        "",
+        "**Claim 5 — the task-priority algorithm uses less rudder energy.** Holds in every",
+        f"converged case, strongly for `son-nomoto` ({sp['energy']:.4f} vs {ss['energy']:.4f}, "
+        f"{_minus(f'{100 * rel(ss, sp):.0f}')} %), negligibly for",
+        f"`paper` ({pp['energy']:.4f} vs {ps['energy']:.4f}, {_minus(f'{100 * rel(ps, pp):.3f}')} %).",
+        "",
+        "**Stop vs continue.** Continuing up to 500 iterations after primary convergence changes",
+        f"nothing measurable: the task-priority rudder energy goes from {e_stop['paper']:.10f} to",
+        f"{e_fin['paper']:.10f} (`paper`) and from {e_stop['son-nomoto']:.10f} to {e_fin['son-nomoto']:.10f} "
+        f"(`son-nomoto`), max |δ| by",
+        f"< {dd_text} rad, while ‖e1‖ drops to ~{err_text}. The reason: at the moment the primary task",
+        "converges, the task-priority iterate is already close to a stationary point of the energy on",
+        "the solution set — the energy gradient projected on the null space of J1, ‖P1 Qλ‖ / ‖Qλ‖, is",
+        f"{e(st[('paper', 'stop', 'priority')])} (`paper`) and {e(st[('son-nomoto', 'stop', 'priority')])} (`son-nomoto`) "
+        f"there and {e(st[('paper', 'final', 'priority')])} and {e(st[('son-nomoto', 'final', 'priority')])} after the 500 extra",
+        f"iterations, against {e(st[('paper', 'stop', 'single')])} and {sn_single:.2g} "
+        "at the single-task solutions (dt = 10 s cells;",
+        "`experiments/results/stationarity.json`, from `experiments/stationarity.py`). The paper's",
+        "stopping rule is therefore not what limits the energy task here.",
+    ])
+
+
+def doc_claims_3_to_5():
+    print(claims_3_to_5())
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--doc"]:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
