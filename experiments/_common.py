@@ -133,6 +133,7 @@ DOC_BLOCKS = {
         "paper_step_size_check": "paper_reproduction.doc_step_size_check",
         "paper_grid_table": "paper_reproduction.doc_grid_table",
         "paper_claims_table": "paper_reproduction.doc_claims_table",
+        "paper_claims_1_2": "paper_reproduction.doc_claims_1_2",
         "paper_claims_3_to_5": "paper_reproduction.doc_claims_3_to_5",
     },
     "docs/montecarlo.md": {

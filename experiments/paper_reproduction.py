@@ -411,6 +411,53 @@ def doc_claims_3_to_5():
     print(claims_3_to_5())
 
 
+def claims_1_2() -> str:
+    """Claims 1 and 2 (the cells of ``docs/paper_reproduction_cells.json``, the π/T history included)."""
+    cells = _cells()
+    default = [r for v in VARIANTS for r in cells[f"{v}_w2piT_dt2_torchplan_paper"]["stop"]]
+    its = sorted(r["iterations"] for r in default)
+    p1 = cells["paper_w1piT"]
+    s1, q1 = p1["stop"]
+    h = p1["history"]["priority"]["error_norm"]
+    p4, s4 = cells["paper_w4piT"]["stop"], cells["son-nomoto_w4piT"]["stop"]
+    conv = [r for c in cells.values() for rd in readings_of(c) for r in c[rd] if r["status"] == "converged"]
+    bad = [r for c in cells.values() for rd in readings_of(c) for r in c[rd] if r["status"] != "converged"]
+    dconv = max(abs(r["thrust"] - 3e5) for r in conv)
+    dbad = max(abs(r["thrust"] - 3e5) for r in bad)
+    bound_conv = next(b for b in (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3) if dconv < b)
+    return "\n".join([
+        "**Claim 1 — both algorithms reach the target in under 500 iterations.** Holds for",
+        f"ω = 2π/T in both variants ({its[0]}–{its[-1]} iterations, ‖e1‖ < 1e-6, pinned in",
+        "`tests/ship/test_paper_case.py`). It fails for the other two frequencies in both variants: at π/T the",
+        f"`paper` single-task run converges ({s1['iterations']} iterations, but with max |δ| = "
+        f"{s1['max_abs_rudder']:.2f} rad) while the",
+        f"task-priority run stalls and slowly drifts away (‖e1‖ = {h[250]:.2g} m at iteration 250,",
+        f"{q1['error_norm']:.2g} m at {q1['iterations']}: the error grows while the energy term is active, which the "
+        "single-task",
+        "run, identical but for γ2 = 0, does not show; not analysed further); the `son-nomoto` runs",
+        "at π/T grow the rudder amplitude without bound (tens of radians) until the values are",
+        f"non-finite. At 4π/T the very first update of the `paper` variant asks for a {p4[0]['max_abs_rudder']:.1f} rad",
+        "rudder and the values at that control are non-finite; the `son-nomoto` variant reaches a",
+        f"numerically singular J1 J1ᵀ after {s4[0]['iterations']} iterations at ‖e1‖ = {s4[0]['error_norm']:.0f} m. "
+        "So the claim holds",
+        "under the natural reading ω = 2π/T only, which suggests that the paper used it.",
+        "",
+        "**Claim 2 — thrust stays about 300 kN.** Holds everywhere, but for a reason that makes it",
+        f"uninformative: thrust moves by less than {bound_conv:.0e} N in every converged run (by at most".replace("e-0", "e-"),
+        f"{dbad:.2g} N even in the diverging ones). The end-point Jacobian's thrust column is tiny against",
+        "the rudder columns (in metres per newton against metres per radian; the column norms were",
+        "measured at the solution but not kept in a result file),",
+        "so the Euclidean pseudo-inverse, which minimises ‖Δλ‖, practically never moves λ1. Thrust",
+        "is fixed by the initial guess λ0, not chosen by the planner. To let the planner use",
+        "thrust one needs the weighted inner product of the paper's R(t) (or any metric that",
+        "scales λ1 to the rudder coefficients); with it the thrust claim would become a real test.",
+    ])
+
+
+def doc_claims_1_2():
+    print(claims_1_2())
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--doc"]:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
