@@ -135,6 +135,7 @@ DOC_BLOCKS = {
         "paper_claims_table": "paper_reproduction.doc_claims_table",
         "paper_claims_1_2": "paper_reproduction.doc_claims_1_2",
         "paper_claims_3_to_5": "paper_reproduction.doc_claims_3_to_5",
+        "paper_closing_note": "paper_reproduction.doc_closing_note",
     },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",

@@ -458,6 +458,39 @@ def doc_claims_1_2():
     print(claims_1_2())
 
 
+def closing_note() -> str:
+    """The closing note (the default cells at dt = 2 s)."""
+    cells = _cells()
+    ps, pp = cells["paper_w2piT_dt2_torchplan_paper"]["stop"]
+    ss, sp = cells["son-nomoto_w2piT_dt2_torchplan_paper"]["stop"]
+    dth = max(abs(r["thrust"] - 3e5) for r in (ps, pp))
+    bound = next(b for b in (1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3) if dth < b)
+    out = round(100 * min(ps["fraction_outside_bound"], pp["fraction_outside_bound"]))
+    out2 = round(100 * max(ps["fraction_outside_bound"], pp["fraction_outside_bound"]))
+    outs = f"{out} %" if out == out2 else f"{out}-{out2} %"
+    e_p = 100 * (ps["energy"] - pp["energy"]) / ps["energy"]
+    e_s = 100 * (sp["energy"] - ss["energy"]) / ss["energy"]
+    return "\n".join([
+        "Under the default settings (`torchplan paper`: variant `paper`, ω = 2π/T, RK4 dt = 2 s,",
+        "stop at ‖e1‖ ≤ 1e-6) both algorithms converge in "
+        + (f"{ps['iterations']} iterations" if ps["iterations"] == pp["iterations"]
+           else f"{ps['iterations']} / {pp['iterations']} iterations") + "; thrust stays at",
+        f"300 kN (to {bound:.0e} N); the single-task rudder reaches {ps['max_abs_rudder']:.4f} rad and the task-priority "
+        "rudder".replace("e-0", "e-"),
+        f"{pp['max_abs_rudder']:.4f} rad, both outside ±{BOUND:g} rad for {outs} of the time; the rudder energy is "
+        f"{ps['energy']:.4f}",
+        f"(single) vs {pp['energy']:.4f} (priority). Of the paper's claims, \"< 500 iterations\", \"≈ 300 kN\", \"the",
+        "single-task rudder leaves the band\" and \"less energy with priority\" hold (the thrust claim",
+        f"trivially, the energy claim by {e_p:.3f} %); \"the task-priority rudder stays inside the band\"",
+        f"does not. With the `son-nomoto` sign (dt = 2 s too: {ss['iterations']} and {sp['iterations']} iterations) "
+        f"the energy saving is real ({_minus(f'{e_s:.0f}')} %) and the",
+    ])
+
+
+def doc_closing_note():
+    print(closing_note())
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--doc"]:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
