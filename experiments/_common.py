@@ -97,6 +97,8 @@ DOC_BLOCKS = {
         "bench_memory_prose": "bench.doc_memory_prose",
         "bench_memory_glibc": "bench.doc_memory_glibc",
         "bench_time_goes": "bench.doc_time_goes",
+        "bench_perf_dev_w1": "bench.doc_perf_dev_w1",
+        "bench_perf_dev_kernel": "bench.doc_perf_dev_kernel",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",

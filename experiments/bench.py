@@ -491,6 +491,82 @@ def doc_time_goes():
     print(time_goes(main_run()))
 
 
+def perf_dev_log() -> dict:
+    """``experiments/results/bench_perf_dev.log`` parsed: ``w1`` (one dict per W1 A/B section: ``load`` (lo, hi),
+    ``cpu`` {(side, mode): [CPU s, ...]}) and ``kernel`` (the kernel-flags section: ``load``, ``cpu``
+    {setting: [min CPU ms, ...]})."""
+    import re
+
+    path = os.path.join(os.path.dirname(MAIN_RUN), "bench_perf_dev.log")
+    out, sec = {"w1": [], "kernel": None}, None
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if line.startswith("## "):
+                m = re.search(r"load ([\d.]+)(?:-([\d.]+))?", line)
+                load = (float(m.group(1)), float(m.group(2) or m.group(1))) if m else None
+                if line.startswith("## W1, new ="):
+                    sec = {"load": load, "cpu": {}}
+                    out["w1"].append(sec)
+                elif line.startswith("## Kernel alone"):
+                    sec = {"load": load, "cpu": {}}
+                    out["kernel"] = sec
+                else:
+                    sec = None
+                continue
+            if sec is None:
+                continue
+            m = re.match(r"(base|new)\s*: single: .* cpu=([\d.]+) priority: .* cpu=([\d.]+)", line)
+            if m:
+                sec["cpu"].setdefault((m.group(1), "single"), []).append(float(m.group(2)))
+                sec["cpu"].setdefault((m.group(1), "priority"), []).append(float(m.group(3)))
+                continue
+            m = re.match(r"(\w+)\s+min wall\s+[\d.]+ ms\s+min cpu\s+([\d.]+) ms", line)
+            if m:
+                sec["cpu"].setdefault(m.group(1), []).append(float(m.group(2)))
+    return out
+
+
+def perf_dev_w1(log: dict) -> str:
+    """The A/B figures of the W1 changes (``bench_perf_dev.log``)."""
+    r = lambda v: f"{min(v):.2f}-{max(v):.2f}"  # noqa: E731
+    parts = []
+    for label, sec in zip(("the first two changes", "all of them"), log["w1"]):
+        c = sec["cpu"]
+        load = f"{sec['load'][0]:.1f}-{sec['load'][1]:.1f}"
+        parts.append(f"{label}, load {load}: {r(c[('base', 'single')])} -> {r(c[('new', 'single')])} (single), "
+                     f"{r(c[('base', 'priority')])} -> {r(c[('new', 'priority')])} (priority)")
+    return "  " + ";\n  ".join(parts) + "."
+
+
+def perf_dev_kernel(log: dict) -> str:
+    """The kernel-alone A/B figures (``bench_perf_dev.log``): the ``dt/3``, ``dt/8`` change and the other flags."""
+    k = log["kernel"]
+    c = k["cpu"]
+    base, dt = c["base"], c["dt"]
+    # the dt runs alternate with the last base runs: pair them in order
+    pairs = list(zip(base[-len(dt):], dt))
+    ch = sorted(100 * (b - a) / a for a, b in pairs)
+    first = base[0]
+    slower = {f: 100 * (c[f][0] - first) / first for f in ("O2", "notrap", "W4", "W16", "nofma") if f in c}
+    faster = [f for f, v in slower.items() if v < 0]
+    return "\n".join([
+        f"took {min(base):.0f}-{max(base):.0f} ms CPU before and {min(dt):.0f}-{max(dt):.0f} ms",
+        f"after the `dt/3`, `dt/8` change ({ch[0]:.0f}% to {ch[-1]:.0f}% under load {k['load'][0]:.1f}-{k['load'][1]:.1f}; "
+        "other flags",
+        "tried there, `-O2`, `-fno-trapping-math`, W = 4 or 16 lanes, were "
+        + ("not faster" if not faster else "faster: " + ", ".join(faster)) + ",",
+        f"and `-ffp-contract=off` was {slower['nofma']:.0f}% slower, one run each).",
+    ])
+
+
+def doc_perf_dev_w1():
+    print(perf_dev_w1(perf_dev_log()))
+
+
+def doc_perf_dev_kernel():
+    print(perf_dev_kernel(perf_dev_log()))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--from-json", help="plot and tabulate an existing result file instead of running")
