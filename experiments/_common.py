@@ -112,7 +112,7 @@ DOC_BLOCKS = {
         "step_rules_first_rerun": "step_rules.doc_step_rules_first_rerun",
         "step_rules_tuning_findings": "step_rules.doc_step_rules_tuning_findings",
         "step_rules_fixed_paper_case": "step_rules.doc_step_rules_fixed_paper_case",
-        "step_rules_refine_convergence": "step_rules.doc_step_rules_refine_convergence",
+        "step_rules_refine_convergence": "step_rules.doc_step_rules_refine_convergence_paragraph",
         "step_rules_adaptive_paper_case": "step_rules.doc_step_rules_adaptive_paper_case",
         # --- the priority rule's two sections (experiments/priority_rule_proto.py) ---
         "priority_files": "priority_rule_proto.doc_priority_files",
@@ -137,7 +137,7 @@ DOC_BLOCKS = {
         "paper_claims_table": "paper_reproduction.doc_claims_table",
         "paper_claims_1_2": "paper_reproduction.doc_claims_1_2",
         "paper_claims_3_to_5": "paper_reproduction.doc_claims_3_to_5",
-        "paper_closing_note": "paper_reproduction.doc_closing_note",
+        "paper_closing_note": "paper_reproduction.doc_closing_note_paragraph",
     },
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",
@@ -147,7 +147,7 @@ DOC_BLOCKS = {
         "montecarlo_1000_time": "montecarlo_report.doc_time",
         "montecarlo_1000_findings": "montecarlo_report.doc_findings",
         "dataset_throughput_table": "dataset_throughput.doc_table",
-        "dataset_throughput_prose": "dataset_throughput.doc_prose",
+        "dataset_throughput_prose": "dataset_throughput.doc_prose_paragraph",
         "ws_first_tables": "montecarlo_report.doc_ws_first_tables",
         "ws_first_prose": "montecarlo_report.doc_ws_first_prose",
         "ws_compare_table": "warmstart_compare.doc_compact_same",
@@ -167,8 +167,8 @@ DOC_BLOCKS = {
         "constraints_which": "constraints.section_which_prose",
         "oracle_nonblocking": "constraints.section_nonblocking",
         "constraints_meaning": "constraints.section_meaning",
-        "constraints_sat_rounding": "constraints.section_sat_rounding",
-        "oracle_saturated_plans": "constraints.section_saturated_plans",
+        "constraints_sat_rounding": "constraints.section_sat_rounding_paragraph",
+        "oracle_saturated_plans": "constraints.section_saturated_plans_paragraph",
         "constraints_torchplan_caption": "constraints.section_torchplan_caption",
     },
     "docs/beyond_the_paper.md": {
@@ -189,10 +189,10 @@ DOC_BLOCKS = {
         "hovercraft_prose": "beyond_report.hover_prose",
         "bases_hard_prose": "beyond_report.bases_hard_prose",
         "step_sizes": "beyond_report.step_sizes",
-        "rudder_intro": "beyond_report.rudder_intro",
-        "obstacle_intro": "beyond_report.obstacle_intro",
+        "rudder_intro": "beyond_report.rudder_intro_paragraph",
+        "obstacle_intro": "beyond_report.obstacle_intro_paragraph",
         "bases_intro": "beyond_report.bases_intro",
-        "gap_intro": "beyond_report.gap_intro",
+        "gap_intro": "beyond_report.gap_intro_paragraph",
     },
 }
 

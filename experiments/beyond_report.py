@@ -602,6 +602,24 @@ def fill_doc(path=None):
     _common.fill_docs("beyond_report", globals(), only=path)
 
 
+def rudder_intro_paragraph():
+    """``rudder_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    rudder_intro()
+    print('the 0.175 bound would never activate there; that variant uses 0.06 rad instead, to exercise\nthe task.')
+
+
+def obstacle_intro_paragraph():
+    """``obstacle_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    obstacle_intro()
+    print("cold start from the paper's `lam0` was tried with 1000 iterations and not finished; there is\nno result file for it.")
+
+
+def gap_intro_paragraph():
+    """``gap_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    gap_intro()
+    print("plans never move thrust (§3). The fair comparison is therefore against IPOPT with thrust fixed\nat the plan's value, the problem the planner actually solves; both are reported.")
+
+
 if __name__ == "__main__":
     import sys
 

@@ -1409,5 +1409,17 @@ def main(argv=None):
     commands[args.cmd](args)
 
 
+def section_sat_rounding_paragraph():
+    """``section_sat_rounding`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    section_sat_rounding()
+    print('The formula is evaluated without overflow\n(`z` passes through `z / (1 + |z|/2^511)` first, the identity for |z| < 2^457), so huge or\ninfinite `v` give the bound, not the box centre. The wrapped\nsystem is traced symbolically like any other: the generated derivatives, the C++ kernel and\nthe CasADi models all see `F(x, sat(v))`, and the end-point Jacobian contains\n`dsat/dv = (1 + z²)^(−3/2)` (tests: `tests/systems/test_bounded.py`, kernel and fused\nbackends against torchdiffeq to 1e-12, variational against autograd Jacobian to 1e-9).\nWhat it costs: the applied control is no longer in the basis\' span (a saturated series),\nthe energy task acts on `λ` (the virtual control, an upper bound of the applied energy; a\nresult row\'s `lam` is that virtual control\'s coefficients and its `saturation` field names the\nboxes, `{"Gamma": [lo, hi], "delta": [-b, b]}`, so the row alone reproduces the plan, see\n[cli.md](cli.md)), and\na target that the bounds make unreachable drives `v` into the flat part of `sat`; the plan\nthen ends `max_iter` with a message naming the control that sat at its bound.')
+
+
+def section_saturated_plans_paragraph():
+    """``section_saturated_plans`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    section_saturated_plans()
+    print('They are not in IPOPT\'s search space: the applied rudder `sat(Ψ λ)` is not a\nseries of that basis (it is flattened near the bound), so the oracle\'s verdict "not found\nin this basis" and these plans do not contradict each other. On variant `paper` every\ntorchplan run stops unconverged at its iteration budget with the rudder at its bound (the\nmessage says so), as the oracle predicts. The issue\'s command,\n`torchplan solve --variant son-nomoto --rudder-bound 0.06`, is the paper-basis, free-thrust,\n0.06 rad row of the table (the CLI\'s default thrust range is the study\'s), tested in\n`tests/cli/test_constraints_cli.py`.')
+
+
 if __name__ == "__main__":
     main()

@@ -491,6 +491,12 @@ def doc_closing_note():
     print(closing_note())
 
 
+def doc_closing_note_paragraph():
+    """``doc_closing_note`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    doc_closing_note()
+    print('priority rudder stays inside the band, but so does the single-task rudder. No reading of the\ngrid reproduces all five claims at once; continuing after primary convergence changes\nnothing, and at the other two basis frequencies the two algorithms do not both converge\n(only the `paper`-variant single-task run at π/T does).')
+
+
 if __name__ == "__main__":
     if sys.argv[1:] == ["--doc"]:
         sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))

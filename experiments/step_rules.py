@@ -1108,5 +1108,11 @@ def main(argv=None):
     dict(compare=cmd_compare, tune=cmd_tune, montecarlo=cmd_montecarlo)[args.cmd](args)
 
 
+def doc_step_rules_refine_convergence_paragraph():
+    """``doc_step_rules_refine_convergence`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    doc_step_rules_refine_convergence()
+    print("A BFGS update of the reduced Hessian from the change of the Lagrangian's\nreduced gradient along each accepted tangent step was tried: on 20 `son-nomoto` problems it\nbrought the measure further down on most of them, but on a unicycle test problem (three tangent\ndirections) one sample stopped at a large KKT residual, so it was not kept (not a committed\nresult; its figures are not quoted here).")
+
+
 if __name__ == "__main__":
     main()
