@@ -167,6 +167,8 @@ DOC_BLOCKS = {
         "constraints_which": "constraints.section_which_prose",
         "oracle_nonblocking": "constraints.section_nonblocking",
         "constraints_meaning": "constraints.section_meaning",
+        "oracle_checks_endpoint": "constraints.section_checks_endpoint",
+        "oracle_checks_route": "constraints.section_checks_route",
         "constraints_sat_rounding": "constraints.section_sat_rounding_paragraph",
         "oracle_saturated_plans": "constraints.section_saturated_plans_paragraph",
         "constraints_torchplan_caption": "constraints.section_torchplan_caption",

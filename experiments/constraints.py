@@ -1354,6 +1354,26 @@ def section_torchplan_caption():
           "figures`).")
 
 
+def section_checks_endpoint():
+    """The CasADi model against torchplan's rollouts: end points (``constraints_oracle_checks.json``)."""
+    c = load("constraints_oracle_checks")
+    if not c:
+        return
+    variants = sorted({r["variant"] for r in c["rows"]})
+    bases = {str(r["basis"]) for r in c["rows"]}
+    print("  (`experiments/results/constraints_oracle_checks.json`): the end points agree to\n"
+          f"  {_e(c['worst']['endpoint'])} m for " + ("both variants" if len(variants) == 2 else ", ".join(variants))
+          + f" and all {dict(enumerate(('zero', 'one', 'two', 'three', 'four'))).get(len(bases), len(bases))} bases.")
+
+
+def section_checks_route():
+    """The Hermite-interpolated route against a dt = 1 s rollout (``constraints_oracle_checks.json``)."""
+    c = load("constraints_oracle_checks")
+    if not c:
+        return
+    print(f"  agree to {_e(c['worst']['route_dt1'])} m.")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
