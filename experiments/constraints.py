@@ -1279,6 +1279,101 @@ def section_nonblocking():
           f"  cases (energy {un:.10f} to 11 digits).")
 
 
+def _e(x: float) -> str:
+    """``x`` as ``3.7e18`` / ``6.9e-18`` (two significant digits, no ``+`` or leading zeros in the exponent)."""
+    m, e = f"{x:.1e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def section_sat_rounding():
+    """Section (a): the largest thrust coefficient of the oracle runs' saturated plans and what it reads
+    (``constraints_oracle.json``), and one float64 spacing of the rudder bound (arithmetic, not a run)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    rows = [r for r in data["rows"] if r["case"]["thrust"] == "fixed" and r.get("torchplan")]
+    r = max(rows, key=lambda r: r["torchplan"]["lam"][0])
+    bound = min(c["case"]["bound"] for c in data["rows"])
+    print("about 1e8, `z / sqrt(1 + z²)` rounds to ±1 and `u` *is* the bound (the oracle runs' thrust,\n"
+          f"boxed into {r['case']['thrust_value'] / 1e3:.0f} kN ± 1 N, reads {r['torchplan']['thrust']:.1f} N at "
+          f"λ₀ ≈ {_e(r['torchplan']['lam'][0])} in `constraints_oracle.json`), and the last rounding of\n"
+          "`c + h z / sqrt(1 + z²)` can put `u` one spacing of max(|lo|, |hi|) outside "
+          f"(−{bound:g} − {_e(np.spacing(bound))}\n"
+          "rad for the bound of the table), far below the 1e-9 tolerance of the checks.")
+
+
+def section_saturated_plans():
+    """The cases where IPOPT found no plan in the basis and torchplan's saturated plans converged
+    (``constraints_oracle.json``)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    rows = [r for r in data["rows"] if r["ipopt"]["verdict"] != "feasible"
+            and (r.get("torchplan") or {}).get("status") == "converged"]
+    if not rows:
+        return
+    groups = sorted({(r["case"]["variant"], r["case"]["thrust"], r["case"]["bound"]) for r in rows})
+    bases = sorted({r["case"]["basis"] for r in rows}, key=str)
+    deltas = [r["torchplan"]["max_abs_delta"] for r in rows]
+    where = "; ".join(f"{v}, {'300 kN' if th == 'fixed' else 'free thrust'}, bound {b:g} rad" for v, th, b in groups)
+    tags = " or ".join(str(b) if b != "paper" else "the paper basis" for b in bases)
+    dl = f"{max(deltas):.4f}" if f"{min(deltas):.4f}" == f"{max(deltas):.4f}" else f"{min(deltas):.4f}-{max(deltas):.4f}"
+    words = {1: "One", 2: "Two", 3: "Three", 4: "Four"}
+    print(f"above are the measurements on the ship. {words.get(len(rows), len(rows))} cases go the other way: {where} with {tags}\n"
+          f"harmonics, where IPOPT finds no plan, torchplan's saturated plans converge with max |δ|\n"
+          f"{dl} rad (`constraints_oracle.json`).")
+
+
+def section_torchplan_caption():
+    """The caption of ``constraints_torchplan.png`` (the rows that ``_constraints_planner.figure`` draws)."""
+    data = load("constraints_oracle")
+    if not data:
+        return
+    free = [r["torchplan"]["max_abs_delta"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+            and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r.get("torchplan")]
+    thrust = {r["torchplan"]["thrust"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+              and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r.get("torchplan")}
+    ip = [r["ipopt"]["max_abs_delta"] for r in data["rows"] if r["case"]["variant"] == "son-nomoto"
+          and r["case"]["bound"] == 0.06 and r["case"]["thrust"] == "free" and r["ipopt"]["verdict"] == "feasible"]
+    # the rows of both files, as _constraints_planner.figure reads them
+    both = [r for name in ("constraints_oracle_obstacles_fixed", "constraints_oracle_obstacles_fixed_part100-200")
+            for r in (load(name) or {}).get("rows", [])]
+    obs = sorted((r for r in both if (r["ipopt"].get("unconstrained_clearance") or 1) < 0 and r.get("torchplan")),
+                 key=lambda r: r["case"]["obstacle"]["radius"])
+    pick = [obs[int(i)] for i in np.linspace(0, len(obs) - 1, min(6, len(obs)))] if obs else []
+    clear = min(r["torchplan"]["min_clearance"] for r in pick)
+    th = " / ".join(f"{t / 1e6:.1f} MN" for t in sorted(thrust))
+    print("Left: with the thrust free, torchplan's plans (priority with refinement) go to " + th + " and\n"
+          f"keep the rudder within {min(free):.3f}-{max(free):.3f} rad (IPOPT: {min(ip):.3f}-{max(ip):.3f} rad); at 300 kN "
+          "the saturated rudder rides the\n"
+          "bound for most of the horizon (the 2- and 4-harmonic plans converge, the paper basis stops\n"
+          f"at its budget). Right: {len(pick)} of the {len(obs)} blocking discs at 300 kN (IPOPT routed around "
+          f"{sum(r['ipopt']['verdict'] == 'feasible' for r in obs)}), each route keeping >= "
+          f"{clear:.1f} m\n"
+          "of clearance (the figure's legend; 5 m planning clearance) on the 1 s grid (`python experiments/constraints.py\n"
+          "figures`).")
+
+
+def section_checks_endpoint():
+    """The CasADi model against torchplan's rollouts: end points (``constraints_oracle_checks.json``)."""
+    c = load("constraints_oracle_checks")
+    if not c:
+        return
+    variants = sorted({r["variant"] for r in c["rows"]})
+    bases = {str(r["basis"]) for r in c["rows"]}
+    print("  (`experiments/results/constraints_oracle_checks.json`): the end points agree to\n"
+          f"  {_e(c['worst']['endpoint'])} m for " + ("both variants" if len(variants) == 2 else ", ".join(variants))
+          + f" and all {dict(enumerate(('zero', 'one', 'two', 'three', 'four'))).get(len(bases), len(bases))} bases.")
+
+
+def section_checks_route():
+    """The Hermite-interpolated route against a dt = 1 s rollout (``constraints_oracle_checks.json``)."""
+    c = load("constraints_oracle_checks")
+    if not c:
+        return
+    print(f"  agree to {_e(c['worst']['route_dt1'])} m.")
+
+
 def fill_doc(path=None):
     """Rewrite the generated blocks of ``docs/constraints.md`` (``_common.DOC_BLOCKS``) with fresh tables."""
     _common.fill_docs("constraints", globals(), only=path)
@@ -1332,6 +1427,18 @@ def main(argv=None):
                     figures=lambda a: print(fig_rudder(), fig_obstacles(), __import__("_constraints_planner").figure()),
                     doc=lambda a: fill_doc(a.path))
     commands[args.cmd](args)
+
+
+def section_sat_rounding_paragraph():
+    """``section_sat_rounding`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    section_sat_rounding()
+    print('The formula is evaluated without overflow\n(`z` passes through `z / (1 + |z|/2^511)` first, the identity for |z| < 2^457), so huge or\ninfinite `v` give the bound, not the box centre. The wrapped\nsystem is traced symbolically like any other: the generated derivatives, the C++ kernel and\nthe CasADi models all see `F(x, sat(v))`, and the end-point Jacobian contains\n`dsat/dv = (1 + z²)^(−3/2)` (tests: `tests/systems/test_bounded.py`, kernel and fused\nbackends against torchdiffeq to 1e-12, variational against autograd Jacobian to 1e-9).\nWhat it costs: the applied control is no longer in the basis\' span (a saturated series),\nthe energy task acts on `λ` (the virtual control, an upper bound of the applied energy; a\nresult row\'s `lam` is that virtual control\'s coefficients and its `saturation` field names the\nboxes, `{"Gamma": [lo, hi], "delta": [-b, b]}`, so the row alone reproduces the plan, see\n[cli.md](cli.md)), and\na target that the bounds make unreachable drives `v` into the flat part of `sat`; the plan\nthen ends `max_iter` with a message naming the control that sat at its bound.')
+
+
+def section_saturated_plans_paragraph():
+    """``section_saturated_plans`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    section_saturated_plans()
+    print('They are not in IPOPT\'s search space: the applied rudder `sat(Ψ λ)` is not a\nseries of that basis (it is flattened near the bound), so the oracle\'s verdict "not found\nin this basis" and these plans do not contradict each other. On variant `paper` every\ntorchplan run stops unconverged at its iteration budget with the rudder at its bound (the\nmessage says so), as the oracle predicts. The issue\'s command,\n`torchplan solve --variant son-nomoto --rudder-bound 0.06`, is the paper-basis, free-thrust,\n0.06 rad row of the table (the CLI\'s default thrust range is the study\'s), tested in\n`tests/cli/test_constraints_cli.py`.')
 
 
 if __name__ == "__main__":

@@ -705,6 +705,290 @@ def refine_thrust_prose(tuning, first) -> str:
     ])
 
 
+def _pct(x: float) -> str:
+    """A gap as the table prints it: two decimals below 1 %, one below 100 %, none above."""
+    v = 100 * x
+    return f"{v:.2f} %" if abs(v) < 1 else (f"{v:.1f} %" if abs(v) < 100 else f"{v:.0f} %")
+
+
+def planner_gaps(gaps) -> str:
+    """"IPOPT gap (thrust fixed)": the table and the bullets of ``optimality_gap_planners.json``."""
+    names = {"fixed": "fixed", "adaptive": "adaptive", "adaptive+refine": "adaptive + refine 30"}
+    q = ("0.0", "0.1", "0.5", "0.9", "0.95", "1.0")
+    lines = ["| planner | converged | evaluations median | gap min | 10 % | median | 90 % | 95 % | max | share with gap <= 1 % |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for label in gaps["planners"]:
+        x = gaps["summary"][label]
+        lines.append(f"| {names.get(label, label)} | {x['converged']}/{x['n']} | {_num(x['evaluations_median'])} | "
+                     + " | ".join(_pct(x["gap_quantiles"][k]) for k in q) + f" | {100 * x['share_gap_le_1pct']:.1f} % |")
+    ad, rf = gaps["summary"]["adaptive"], gaps["summary"]["adaptive+refine"]
+    plans = [(r["index"], r["plans"]["adaptive+refine"]) for r in gaps["random"]
+             if r["plans"]["adaptive+refine"]["status"] == "converged" and r["plans"]["adaptive+refine"]["gap_fixed"] is not None]
+    out = [(i, p) for i, p in plans if abs(p["gap_fixed"]) > 0.01]
+    rest = max(abs(p["gap_fixed"]) for i, p in plans if abs(p["gap_fixed"]) <= 0.01)
+    good = len(plans) - len(out)
+    lines += ["",
+              "- Without the refinement the adaptive priority plan is far from the minimum (median gap",
+              f"  {_pct(ad['gap_quantiles']['0.5'])}): the end point converges in a few long steps and the secondary part "
+              "has no time to act."]
+    if len(out) == 1:
+        i, p = out[0]
+        lines += [f"- With it, {good} of {len(plans)} plans are at IPOPT's minimum to rounding (|gap| <= {rest:.1e} for "
+                  "all but one);",
+                  f"  the one outlier (problem {i}, gap {p['gap_fixed']:.0f}×, stationarity {p['stationarity']:.1e}) is a "
+                  "constrained stationary point on",
+                  "  another branch of the one-dimensional solution set than IPOPT's best; the refinement, like the",
+                  "  fixed rule, stays on the branch it starts on."]
+    else:
+        lines += [f"- With it, {good} of {len(plans)} plans are at IPOPT's minimum to rounding (|gap| <= {rest:.1e}); "
+                  f"{len(out)} end on other branches of the solution set."]
+    lines.append("- A negative gap means IPOPT, from its two starts, found a worse local minimum than the plan.")
+    return "\n".join(lines).replace("e-0", "e-")
+
+
+def doc_step_rules_ipopt_gap():
+    print(planner_gaps(load_result("optimality_gap_planners")))
+
+
+def _fmt_e(v: float) -> str:
+    m, e = f"{v:.1e}".split("e")
+    return f"{m}e{int(e)}"
+
+
+def diagnosis(diag, first) -> str:
+    """"Diagnosis": the first version's failures re-run with its overrides (``adaptive_diagnosis.json``)."""
+    run = next(r for r in diag["runs"] if r["variant"] == "paper")
+    fails = [x for x in run["diagnosis"] if x["mode"] == "single"]
+    en = [x["error_norm"] for x in fails]
+    rg = [x["relative_gradient"] for x in fails]
+    sv = [min(x["singular_values"]) / max(x["singular_values"]) for x in fails]
+    neg = sum(x["thrust"] < 0 for x in fails)
+    mine = run["summary"]["single"]
+    theirs = _runs(first)["paper"]["summary"]["single"]
+    same = "the same" if mine["converged"] == theirs["converged"] else f"against {theirs['converged']}/{theirs['n']}, not the same"
+    ov = run["overrides"]
+    over = (f"`alpha_switch={ov['_ALPHA_SWITCH']:g} fallback_evals={ov['_FALLBACK_EVALS']:g} "
+            f"row_weights={str(ov['_ROW_WEIGHTS']).lower()}`")
+    return "\n".join([
+        f"The {len(fails)} variant-`paper` single-task problems on which the first version failed",
+        "(`experiments/results/adaptive_diagnosis.json`, made by",
+        "`experiments/step_rules.py tune --diagnose` with the overrides that reproduce the",
+        f"first version, {over}: {same}",
+        f"{mine['converged']}/{mine['n']} single-task successes as `step_rules.json`; the failures end `max_iter`",
+        "there instead of `singular` because a singular Gram now gets a minimal damping",
+        "instead of stopping the sample) are **not** stationary points of the residual:",
+        f"at the last iterate `||e1||` is {min(en):,.0f}–{max(en):,.0f} m, the relative gradient of the merit",
+        f"`||Jt^T e1|| / (sigma_max ||e1||)` (column-scaled Jacobian) is {min(rg):.2f}–{max(rg):.2f}, and the",
+        "column-scaled Jacobian is nearly rank deficient (`sigma_min / sigma_max` from",
+        f"{_fmt_e(min(sv))} to {_fmt_e(max(sv))}). In {neg} of the {len(fails)} the thrust has become **negative** "
+        "(the ship",
+        "runs backwards to a target behind it: the column-scaled Newton step treats a",
+        "newton of thrust like a radian of rudder once scaled, and lowering the thrust is",
+        "the cheapest way to shorten the path). There the rudder loses authority, the",
+        "Newton direction is dominated by the near-null direction, and the step length",
+        "shrinks without end: the iterate crawls.",
+    ])
+
+
+def first_version_rerun(diag, first) -> str:
+    """The sentence of "What was tried" on the first version re-run on this machine (``adaptive_diagnosis.json``)."""
+    runs = {r["variant"]: r["summary"] for r in diag["runs"]}
+    old = _runs(first)
+    cell = lambda v: f"{runs[v]['single']['converged']}/{runs[v]['single']['n']}, {runs[v]['priority']['converged']}/{runs[v]['priority']['n']}"  # noqa: E731
+    med = lambda v: f"{_num(runs[v]['single']['evaluations_median'])} / {_num(runs[v]['priority']['evaluations_median'])}"  # noqa: E731
+    diffs = [(v, m, old[v]["summary"][m]["converged"], runs[v][m]["converged"]) for v in ("paper", "son-nomoto")
+             for m in ("single", "priority") if old[v]["summary"][m]["converged"] != runs[v][m]["converged"]]
+    word = {1: "one", 2: "two", 3: "three"}
+    note = "; ".join(f"the committed `step_rules.json` has {a} for `{v}` {m}:\n{word.get(abs(a - b), abs(a - b))} "
+                     f"problem{'s' if abs(a - b) > 1 else ''} differ{'' if abs(a - b) > 1 else 's'} between the two runs"
+                     for v, m, a, b in diffs)
+    return "\n".join([
+        "this machine (`experiments/results/adaptive_diagnosis.json`, rule `old-rule`) is",
+        f"{cell('paper')} (paper) and {cell('son-nomoto')} (son-nomoto), medians {med('paper')} and",
+        f"{med('son-nomoto')} evaluations" + (f" ({note})." if note else "."),
+    ])
+
+
+def doc_step_rules_diagnosis():
+    print(diagnosis(load_result("adaptive_diagnosis"), load_result("step_rules")))
+
+
+def doc_step_rules_first_rerun():
+    print(first_version_rerun(load_result("adaptive_diagnosis"), load_result("step_rules")))
+
+
+def tuning_findings(tuning, first) -> str:
+    """"What the rows show": the bullets under the tuning table (``adaptive_tuning.json``, ``step_rules.json``)."""
+    S = {lab: {v: r["summary"] for v, r in _tuned(tuning, lab).items()} for lab in
+         ("final", "no-damping", "no-fallback", "no-damping-no-fallback", "lm-ratio-test", "kappa0.7")}
+    old = _runs(first)["paper"]["summary"]["single"]["converged"]
+    c = lambda lab, v, m: S[lab][v][m]["converged"]  # noqa: E731
+    e = lambda lab, v, m: _num(S[lab][v][m]["evaluations_median"])  # noqa: E731
+    p90 = [S["final"]["paper"][m]["evaluations_p90"] for m in ("single", "priority")]
+    n = S["final"]["paper"]["single"]["n"]
+    lm_gain = {v: c("final", v, "priority") - c("no-damping", v, "priority") for v in ("paper", "son-nomoto")}
+    lm_loss = c("no-damping-no-fallback", "paper", "single") - c("no-fallback", "paper", "single")
+    lm_p = c("lm-ratio-test", "paper", "single")
+    lm_share = S["lm-ratio-test"]["son-nomoto"]["energy_ratio_priority_single"]["fraction_le_1"]
+    k_fail = [c("final", "paper", m) - c("kappa0.7", "paper", m) for m in ("single", "priority")]
+    per_variant = ("one problem per variant" if set(lm_gain.values()) == {1}
+                   else f"{lm_gain['paper']} (paper) and {lm_gain['son-nomoto']} (son-nomoto) problems")
+    return "\n".join([
+        "- **Row-equilibrated model test** (`_ROW_WEIGHTS`): the first version measured the",
+        "  deviation from the linear model in the raw output norm, where 1 rad of heading",
+        "  weighs as much as 1 m, so heading errors were never controlled. Weighting the rows",
+        "  by the inverse row norms of the column-scaled Jacobian at `lam0` alone lifts",
+        f"  `paper` from {old} to {c('no-damping-no-fallback', 'paper', 'single')} (`no-damping-no-fallback`); test",
+        "  `tests/test_planner.py::test_adaptive_row_equilibrated_test_where_the_unweighted_one_crawls`",
+        "  (problems 19 and 82: at most 40 evaluations, the test's bound, instead of crawling for 500 updates).",
+        "- **Euclidean fallback** (`AdaptiveStep.fallback_evals = 150`): a column-scaled search that fails or",
+        "  has not converged after 150 evaluations restarts from `lam0` with the Euclidean step,",
+        "  which keeps the thrust near 3e5 N and turns with the rudder. That is what takes",
+        f"  `paper` to {c('final', 'paper', 'single')}/{n} (`no-fallback`: {c('no-fallback', 'paper', 'single')}). "
+        f"It costs the 150 evaluations, so the p90",
+        f"  of `paper` is {min(p90):.0f}–{max(p90):.0f} evaluations. Test `test_adaptive_falls_back_to_the_euclidean_step`.",
+        "  The Euclidean step alone is no option: it cannot change the thrust, so it fails on",
+        "  most `son-nomoto` problems, where the path length (speed) must change (a tuning run of",
+        "  the damped variant `lm-ratio-test` with `column_scaling=False` said so; not a committed result).",
+        "- **Levenberg–Marquardt damping** once `alpha` would fall below 0.01 (`_ALPHA_SWITCH`):",
+        f"  with the fallback it gains {per_variant} in priority mode "
+        f"({c('final', 'paper', 'priority')} vs {c('no-damping', 'paper', 'priority')}), without",
+        f"  the fallback it loses {lm_loss} on `paper` ({c('no-fallback', 'paper', 'single')} vs "
+        f"{c('no-damping-no-fallback', 'paper', 'single')}). It is kept in the default because the",
+        "  combination measured best, but the evidence for it is weak: the two changes above do the work.",
+        "- **Pure LM with the ratio test** (actual vs predicted decrease of `||R e1||^2`, `mu0 = 0.01`,",
+        f"  no step length; `lm-ratio-test`): clearly worse on `paper` ({lm_p}/{n}): with the ratio test",
+        "  far-away iterates take long steps that lead onto the negative-thrust branch more often.",
+        f"  Its energies are lower on `son-nomoto` ({100 * lm_share:.0f} % of priority plans below the single-task",
+        "  plan), because it moves away from `lam0` differently; not kept.",
+        f"- `kappa = 0.7`: fewer evaluations on `son-nomoto` ({e('kappa0.7', 'son-nomoto', 'single')} / "
+        f"{e('kappa0.7', 'son-nomoto', 'priority')}), more on `paper` ({e('kappa0.7', 'paper', 'single')} / "
+        f"{e('kappa0.7', 'paper', 'priority')}),",
+        ("  one failure more per `paper` mode" if k_fail == [1, 1] else
+         f"  {k_fail[0]} / {k_fail[1]} failures more on `paper` (single / priority)") + "; not kept.",
+    ])
+
+
+def doc_step_rules_tuning_findings():
+    print(tuning_findings(load_result("adaptive_tuning"), load_result("step_rules")))
+
+
+def paper_case_log(name: str) -> list[dict]:
+    """The lines ``variant V mode M [refine R]: status S iterations I ... key value ...`` of
+    ``experiments/results/<name>.log`` as dicts (numbers as floats; ``nan`` kept)."""
+    import re
+
+    out = []
+    with open(os.path.join(RESULTS, name + ".log"), encoding="utf-8") as fh:
+        for line in fh:
+            m = re.match(r"variant (\S+) mode (\S+)(?: refine (\d+))?: (.*)", line.strip())
+            if not m:
+                continue
+            row = {"variant": m.group(1), "mode": m.group(2), "refine": int(m.group(3) or 0)}
+            words = m.group(4).split()
+            for k, v in zip(words[::2], words[1::2]):
+                try:
+                    row[k] = float(v)
+                except ValueError:
+                    row[k] = v
+            out.append(row)
+    return out
+
+
+def refine_convergence(gaps) -> str:
+    """"Manifold refinement": the stationarity after 30 trials (``adaptive_paper_case.log``) and on the random
+    problems (``optimality_gap_planners.json``)."""
+    log = [r for r in paper_case_log("adaptive_paper_case") if r["refine"] and r["mode"] == "priority"]
+    st = [r["stationarity"] for r in log]
+    rnd = [r["plans"]["adaptive+refine"]["stationarity"] for r in gaps["random"]
+           if r["plans"]["adaptive+refine"]["status"] == "converged" and r["plans"]["adaptive+refine"].get("stationarity") is not None]
+    refine = log[0]["refine"]
+    rng = _fmt_e(st[0]) if _fmt_e(min(st)) == _fmt_e(max(st)) else f"{_fmt_e(min(st))}–{_fmt_e(max(st))}"
+    return "\n".join([
+        "The Hessian ignores the curvature of the constraint, so the refinement converges linearly:",
+        f"on the paper case after {refine} trials the stationarity measure is {rng} (priority, both variants,",
+        f"`experiments/results/adaptive_paper_case.log`); on the random problems below its median is",
+        f"{_fmt_e(float(np.median(rnd)))} (`optimality_gap_planners.json`).",
+    ])
+
+
+def fixed_paper_case() -> dict:
+    """(variant, mode) -> status, iterations, evaluations, energy of the fixed rule's paper case at dt = 2 s
+    (``experiments/results/step_rules_paper_case.log``: one line per variant, lists by mode)."""
+    import ast
+
+    out = {}
+    with open(os.path.join(RESULTS, "step_rules_paper_case.log"), encoding="utf-8") as fh:
+        for line in fh:
+            if line.startswith("#") or not line.strip():
+                continue
+            v, rest = line.split(" ", 1)
+            lists = ast.literal_eval("[" + rest.strip().replace("] [", "], [") + "]")
+            for i, m in enumerate(lists[0]):
+                out[(v, m)] = dict(status=lists[1][i], iterations=lists[2][i], evaluations=lists[3][i],
+                                   energy=float(lists[4][i]), energy_text=lists[4][i])
+    return out
+
+
+def fixed_rule_paper_case() -> str:
+    """The sentence of the intro: the fixed rule's paper case is unchanged (``step_rules_paper_case.log``)."""
+    fx = fixed_paper_case()
+    it = lambda v: "/".join(str(fx[(v, m)]["iterations"]) for m in ("single", "priority"))  # noqa: E731
+    en = lambda v: "/".join(fx[(v, m)]["energy_text"] for m in ("single", "priority"))  # noqa: E731
+    return "\n".join([
+        f"  still takes {it('paper')} iterations (variant `paper`, single/priority, energies",
+        f"  {en('paper')}) and {it('son-nomoto')} (`son-nomoto`, {en('son-nomoto')}) at dt = 2 s",
+        "  (`experiments/results/step_rules_paper_case.log`).",
+    ])
+
+
+def doc_step_rules_fixed_paper_case():
+    print(fixed_rule_paper_case())
+
+
+def adaptive_paper_case(steps) -> str:
+    """The paper case with ``step="adaptive"`` (``adaptive_paper_case.log``) against the fixed rule
+    (``step_rules_paper_case.log``)."""
+    log = {(r["variant"], r["mode"], r["refine"]): r for r in paper_case_log("adaptive_paper_case")}
+    fx = fixed_paper_case()
+    vs = ("paper", "son-nomoto")
+    ev = {v: f"{log[(v, 'single', 0)]['evaluations']:.0f} / {log[(v, 'priority', 0)]['evaluations']:.0f}" for v in vs}
+    conv = all(log[(v, m, 0)]["status"] == "converged" for v in vs for m in ("single", "priority"))
+    thr = {v: sorted(log[(v, m, 0)]["thrust"] for m in ("single", "priority")) for v in vs}
+
+    def th(v):
+        a, b = thr[v]
+        return f"{a / 1e5:.2f}e5 N" if f"{a:.3g}" == f"{b:.3g}" else f"{a / 1e5:.2f}–{b / 1e5:.2f}e5 N"
+
+    def en(d, v, key=lambda m: m):
+        spec = ".1f" if v == "paper" else ".3f"
+        return " / ".join(format(d[key(m)]["energy"], spec) for m in ("single", "priority"))
+
+    def en_fixed(v):
+        spec = ".2f" if v == "paper" else ".3f"
+        return " / ".join(format(fx[(v, m)]["energy"], spec) for m in ("single", "priority"))
+
+    ref = {v: log[(v, "priority", 30)]["energy"] for v in vs}
+    return "\n".join([
+        "The paper case with `step=\"adaptive\"` (dt = 2 s; `experiments/results/adaptive_paper_case.log`)",
+        ("converges in both variants" if conv else "does not converge everywhere")
+        + f": `paper` {ev['paper']} evaluations (single / priority), `son-nomoto` {ev['son-nomoto']};",
+        f"the thrust moves (to {th('paper')} and {th('son-nomoto')}), so the energies ({en(log, 'paper', lambda m: ('paper', m, 0))} "
+        f"and {en(log, 'son-nomoto', lambda m: ('son-nomoto', m, 0))})",
+        f"are above the fixed rule's ({en_fixed('paper')} and {en_fixed('son-nomoto')}, which keep 3e5 N; "
+        "`experiments/results/step_rules_paper_case.log`). With",
+        f"`refine=30` the priority energies fall to {ref['paper']:.2f} (`paper`) and {ref['son-nomoto']:.3f} (`son-nomoto`).",
+    ])
+
+
+def doc_step_rules_refine_convergence():
+    print(refine_convergence(load_result("optimality_gap_planners")))
+
+
+def doc_step_rules_adaptive_paper_case():
+    print(adaptive_paper_case(None))
+
+
 def doc_step_rules_targets():
     print(targets_first(load_result("step_rules")))
 
@@ -822,6 +1106,12 @@ def main(argv=None):
     if args.cmd is None:
         ap.error("a subcommand (compare, tune, montecarlo) or --doc")
     dict(compare=cmd_compare, tune=cmd_tune, montecarlo=cmd_montecarlo)[args.cmd](args)
+
+
+def doc_step_rules_refine_convergence_paragraph():
+    """``doc_step_rules_refine_convergence`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
+    doc_step_rules_refine_convergence()
+    print("A BFGS update of the reduced Hessian from the change of the Lagrangian's\nreduced gradient along each accepted tangent step was tried: on 20 `son-nomoto` problems it\nbrought the measure further down on most of them, but on a unicycle test problem (three tangent\ndirections) one sample stopped at a large KKT residual, so it was not kept (not a committed\nresult; its figures are not quoted here).")
 
 
 if __name__ == "__main__":

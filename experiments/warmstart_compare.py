@@ -32,6 +32,7 @@ one row per problem, start and cell), figure ``docs/figures/warmstart_compare.pn
 
     PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/warmstart_compare.py            # everything
     PYTHONPATH=$PWD python experiments/warmstart_compare.py --table                      # markdown of the result
+    PYTHONPATH=$PWD python experiments/warmstart_compare.py --doc                        # docs/montecarlo.md's blocks
 """
 from __future__ import annotations
 
@@ -264,5 +265,173 @@ def plot(res, name=NAME):
     save_figure(fig, name)
 
 
+def _load(name: str) -> dict:
+    with open(os.path.join(RESULTS, name + ".json"), encoding="utf-8") as fh:
+        return json.load(fh)
+
+
+def doc_compact_same():
+    """docs/montecarlo.md: the compact table of ``warmstart_compare.json`` (each rule looks up its own solutions)."""
+    print(compact(_load(NAME)))
+
+
+def doc_compact_adaptive_data():
+    """docs/montecarlo.md: the fixed-rule cells of ``warmstart_compare_adaptive_data.json``."""
+    res = _load(NAME + "_adaptive_data")
+    print(compact(dict(res, cells=[c for c in res["cells"] if c["step"] == "fixed"])))
+
+
+def _pp(p) -> str:
+    d = p["success_difference"]
+    return f"{100 * d['difference']:+.1f} pp [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+
+
+def findings_gain(same: dict, adata: dict) -> str:
+    """The first two bullets under the tables: what a warm start buys with each rule."""
+    import math
+
+    cell = {(c["variant"], c["step"], c["mode"]): c for c in same["cells"]}
+    acell = {(c["variant"], c["step"], c["mode"]): c for c in adata["cells"]}
+    ad = [c for c in same["cells"] if c["step"] == "adaptive"]
+    fx = [c for c in same["cells"] if c["step"] == "fixed"]
+    sv = lambda c, n: 100 * c["paired"][n]["evaluations_saved"]["median_relative"]  # noqa: E731
+    sr = lambda c, n: 100 * c["starts"][n]["success_rate"]  # noqa: E731
+    ev = lambda c, n: c["starts"][n]["evaluations"]["median"]  # noqa: E731
+    ie = lambda c, n: c["starts"][n]["initial_error"]["median"]  # noqa: E731
+    all_ad = [sv(c, n) for c in ad for n in c["paired"]]
+    nfo = [sv(c, "nearest_first_order") for c in ad]
+    ev_s = sorted({ev(c, "nearest_first_order") for c in ad if c["mode"] == "single"})
+    ev_p = sorted({ev(c, "nearest_first_order") for c in ad if c["mode"] == "priority"})
+    rng = lambda v, f="{:.0f}": f.format(v[0]) if f.format(v[0]) == f.format(v[-1]) else f"{f.format(v[0])}-{f.format(v[-1])}"  # noqa: E731
+    pa_s, pa_p = cell[("paper", "adaptive", "single")], cell[("paper", "adaptive", "priority")]
+    sn_s = cell[("son-nomoto", "adaptive", "single")]
+    best_fx = [max(sv(c, n) for n in c["paired"]) for c in fx]
+    k = -math.log(0.92)  # the fixed gain contracts ||e1|| by 1 - gamma_1 = 0.92 per iteration
+    tol = same["config"]["tol"]
+    e0 = {v: ie(cell[(v, "fixed", "single")], "lam0") for v in ("son-nomoto", "paper")}
+    cm = sorted(100 * math.sqrt(e * tol) for e in e0.values())
+    nfo_ie = sorted(ie(c, "nearest_first_order") for c in same["cells"])
+    fs = cell[("son-nomoto", "fixed", "single")]
+    e_nfo = ie(fs, "nearest_first_order")
+    its = math.log(e0["son-nomoto"] / e_nfo) / k
+    lam0_ev = ev(fs, "lam0")
+    afs = acell[("son-nomoto", "fixed", "single")]
+    pfp, pfs = cell[("paper", "fixed", "priority")], cell[("paper", "fixed", "single")]
+    return "\n".join([
+        f"- **With the adaptive rule a warm start pays**: every lookup saves {rng(sorted(all_ad))} % of",
+        f"  the evaluations (median per problem), `nearest_first_order` the most ({rng(sorted(nfo))} %;",
+        f"  {rng(ev_s)} evaluations median for the single task, {rng(ev_p)} for task priority). On",
+        f"  variant `paper` the lookups also raise the success rate: `nearest` {sr(pa_s, 'nearest'):.1f} % /",
+        f"  {sr(pa_p, 'nearest'):.1f} % against {sr(pa_s, 'lam0'):.1f} % / {sr(pa_p, 'lam0'):.1f} % from `lam0`, "
+        f"{_pp(pa_s['paired']['nearest'])} and",
+        f"  {_pp(pa_p['paired']['nearest'])} (95 % Newcombe paired); the first-order guess reaches",
+        f"  {sr(pa_s, 'nearest_first_order'):.1f} % / {sr(pa_p, 'nearest_first_order'):.1f} % "
+        f"({_pp(pa_s['paired']['nearest_first_order'])} and {_pp(pa_p['paired']['nearest_first_order'])}). "
+        "On `son-nomoto` the",
+        f"  paper's `lam0` already converges on {sr(sn_s, 'lam0'):.1f} %, so no success gain can be shown",
+        f"  ({_pp(sn_s['paired']['nearest'])}, `nearest`).",
+        f"- **With the fixed rule the best saving is {rng(sorted(best_fx))} %** (the target of 50 %",
+        f"  is missed): the fixed gain contracts `||e1||` by 0.92 per iteration, so the",
+        f"  count is `log(||e1(lam0)|| / tol) / {k:.3f}` and halving it needs a guess within",
+        f"  `sqrt(||e1(lam0)|| tol)` of the target, about {cm[0]:.0f}-{cm[1]:.0f} cm for the paper's `lam0`",
+        f"  (median end-point error {e0['son-nomoto'] / 1e3:.2f} km on `son-nomoto`, {e0['paper'] / 1e3:.1f} km on "
+        "`paper`). The best",
+        f"  lookup, `nearest_first_order`, starts {nfo_ie[0]:.0f}-{nfo_ie[-1]:.0f} m away (median initial `||e1||`,",
+        f"  `--table`); on `son-nomoto` single ({e_nfo:.0f} m) that predicts `log({e0['son-nomoto']:.0f} / {e_nfo:.0f}) / "
+        f"{k:.3f}`, about {its:.0f} of ~{lam0_ev:.0f}",
+        f"  iterations ({100 * its / lam0_ev:.0f} %; measured: {sv(fs, 'nearest_first_order'):.0f} %). What the warm "
+        "start buys with the fixed rule",
+        f"  is success: on `son-nomoto` {_pp(fs['paired']['nearest_first_order'])} (single, same-rule data)",
+        f"  and {_pp(afs['paired']['nearest_first_order'])} (adaptive-rule data, {sr(afs, 'nearest_first_order'):.1f} % "
+        f"against {sr(afs, 'lam0'):.1f} %); in",
+        f"  task priority on `paper` {_pp(pfp['paired']['nearest'])} (`nearest`, {sr(pfp, 'nearest'):.1f} % against",
+        f"  {sr(pfp, 'lam0'):.1f} %); on `paper` single, where `lam0` already converges on {sr(pfs, 'lam0'):.1f} %,",
+        f"  `nearest_first_order` gives {sr(pfs, 'nearest_first_order'):.1f} %, {_pp(pfs['paired']['nearest_first_order'])}.",
+    ])
+
+
+def doc_findings_gain():
+    print(findings_gain(_load(NAME), _load(NAME + "_adaptive_data")))
+
+
+def findings_which(same: dict, adata: dict) -> str:
+    """The last three bullets under the tables: which solutions, the MLP, the pick."""
+    cell = {(c["variant"], c["step"], c["mode"]): c for c in same["cells"]}
+    acell = {(c["variant"], c["step"], c["mode"]): c for c in adata["cells"]}
+    sv = lambda c, n: c["paired"][n]["evaluations_saved"]["median_relative"]  # noqa: E731
+    sr = lambda c, n: 100 * c["starts"][n]["success_rate"]  # noqa: E731
+    ie = lambda c, n: c["starts"][n]["initial_error"]["median"]  # noqa: E731
+    words = {1: "one", 2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight"}
+    apf = acell[("paper", "fixed", "single")]
+    sfs, sfp = cell[("son-nomoto", "fixed", "single")], cell[("son-nomoto", "fixed", "priority")]
+    afs = acell[("son-nomoto", "fixed", "single")]
+    cells = same["cells"]
+    lookups = [n for n in cells[0]["paired"]]
+    mlp_fewest = sum(min(lookups, key=lambda n: sv(c, n)) == "mlp" for c in cells)
+    mlp_lowest = sum(min(lookups, key=lambda n: c["starts"][n]["converged"]) == "mlp" for c in cells)
+    mlp_ie = sorted(ie(c, "mlp") for c in cells)
+    nfo_ie = sorted(ie(c, "nearest_first_order") for c in cells)
+    val_ad = sorted(c["mlp_loss"]["validation"] for c in cells if c["training_data_step"] == "adaptive")
+    val_sf = sorted(c["mlp_loss"]["validation"] for c in cells if c["training_data_step"] == "fixed" and c["variant"] == "son-nomoto")
+    both = cells + adata["cells"]  # 16 cells (the adaptive cells of both files are the same runs)
+    nfo_most = [c for c in both if max(lookups, key=lambda n: sv(c, n)) == "nearest_first_order"]
+    exc = [c for c in both if c not in nfo_most]
+    nfo_best = sum(v == "nearest_first_order" for v in same["best"].values())
+    pap, pfp = cell[("paper", "adaptive", "single")], cell[("paper", "fixed", "priority")]
+    if len(exc) == 1:
+        e = exc[0]
+        top = max(lookups, key=lambda n: sv(e, n))
+        exc_text = (f" (the\n  exception: `{e['variant']}`, {e['step']}, {e['mode']}, "
+                    f"{'same-rule' if any(e is c for c in cells) else 'adaptive-rule'} data, where `{top}` saves {100 * sv(e, top):.0f} %\n"
+                    f"  and the first-order guess {100 * sv(e, 'nearest_first_order'):.0f} %)")
+    else:
+        exc_text = ""
+    return "\n".join([
+        "- **Which solutions to look up matters more than how**: the adaptive rule's",
+        "  solutions are another family (thrust far from 300 kN, see the step-rule",
+        "  study above), and the fixed rule, whose Euclidean `J1#` barely moves the",
+        "  thrust, does worse from them on variant `paper` (single: "
+        f"{sr(apf, 'nearest'):.1f} % from",
+        f"  `nearest` against {sr(apf, 'lam0'):.1f} % from `lam0`, second table). On `son-nomoto` the",
+        f"  fixed-rule dataset holds only the problems the fixed rule solves ({sfs['n_train_rows']:,} of",
+        f"  {same['config']['n_train']:,} single, {sfp['n_train_rows']:,} priority), so the hard half of the "
+        "distribution has no",
+        "  close neighbour and the adaptive-rule solutions serve the fixed rule better",
+        f"  ({sr(afs, 'nearest_first_order'):.1f} % against {sr(sfs, 'nearest_first_order'):.1f} % for "
+        "`nearest_first_order`).",
+        "- **The MLP is the weakest warm start**: in `warmstart_compare.json` it saves the",
+        f"  fewest evaluations in {mlp_fewest} of the {len(cells)} cells and has the lowest success of the four",
+        f"  in {mlp_lowest}; its guesses start {mlp_ie[0] / 1e3:.2f}-{mlp_ie[-1] / 1e3:.1f} km from the target "
+        "(median initial `||e1||`,",
+        f"  against {nfo_ie[0]:.0f}-{nfo_ie[-1]:.0f} m for `nearest_first_order`): the solutions are not a smooth",
+        f"  function of the target (validation MSE {val_ad[0]:.2f}-{val_ad[-1]:.2f} in standardised units on the",
+        f"  adaptive-rule data, {val_sf[0]:.1f}-{val_sf[-1]:.1f} on the `son-nomoto` fixed-rule data; `mlp_loss`",
+        "  in the result file).",
+        "- **Pick (by measurement)**: `nearest` with `--first-order` — the most",
+        f"  evaluations saved in {len(nfo_most)} of the {len(both)} cells of the two result files{exc_text}",
+        f"  and the highest success in {words.get(nfo_best, nfo_best)} of the {words.get(len(cells), len(cells))}",
+        "  cells of `warmstart_compare.json` (`best` in the file; the rule: highest",
+        "  success, ties within one problem broken by fewer evaluations); plain",
+        "  `nearest` where the success counts most: with the adaptive rule on `paper`",
+        f"  ({sr(pap, 'nearest'):.1f} % against {sr(pap, 'nearest_first_order'):.1f} %) and with the fixed rule in "
+        "task priority on `paper`",
+        f"  ({sr(pfp, 'nearest'):.1f} % against {sr(pfp, 'nearest_first_order'):.1f} %). Build the dataset with the "
+        "step rule that",
+        "  will use it (`--step` of `torchplan dataset`), except where that rule fails",
+        "  on much of the distribution (the fixed rule on `son-nomoto`).",
+    ])
+
+
+def doc_findings_which():
+    print(findings_which(_load(NAME), _load(NAME + "_adaptive_data")))
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if sys.argv[1:] == ["--doc"]:
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("warmstart_compare", globals())))
+    else:
+        main()
