@@ -40,6 +40,7 @@ class Status(IntEnum):
     SINGULAR = 3  #: the primary Gram matrix J J^T is numerically singular
     CONSTRAINT_VIOLATED = 4  #: ||e_1|| <= tol, but a hard constraint fails on its check grid
     DISCRETISATION = 5  #: ||e_1|| <= tol on the integration grid, but the continuous system misses (half-step check)
+    SECONDARY_UNMET = 6  #: ||e_1|| <= tol, but the secondary task is not stationary when the budget ran out (``step="priority"``)
 
     @property
     def label(self) -> str:
@@ -144,6 +145,12 @@ class PlanResult:
                            f"{self._discretisation_error(len(out))} when re-integrated at half the step (more than "
                            f"discretisation_tol): the continuous system misses the target; use a smaller "
                            f"Integrator(step_size=...)")
+            elif s == Status.SECONDARY_UNMET:
+                st = self.info.get("stationarity")
+                st = f"{float(st[len(out)]):.2g}" if isinstance(st, torch.Tensor) else "unknown"
+                out.append(f"secondary_unmet: {e} met tol {after}, but the secondary task's stationarity "
+                           f"||Z^T g|| / ||g|| = {st} is above stationarity_tol when the budget ran out: the end point "
+                           f"is reached, the lower-priority task is not finished (raise max_evaluations / max_iter)")
             else:
                 out.append(f"running: not finished {after}, {e}")
         return out

@@ -161,3 +161,21 @@ def test_paper_case_reaches_the_fixed_rules_energy_in_at_most_40_evaluations(var
     assert float(res.task_values[1][0, 0]) <= 1.0001 * energy
     assert int(res.evaluations[0]) <= 40
     assert float(res.info["held_drift"][0, 0]) == 0.0 and float(res.info["stationarity"][0]) <= 1e-6
+
+
+def test_an_end_point_met_with_the_secondary_unfinished_is_its_own_status_never_converged():
+    """A budget of 3 evaluations and a tangent step held to 1e-3 ||lam_W||: the (linear) end point is met exactly by
+    the normal step, the energy is not stationary -> ``secondary_unmet`` with the stationarity in the message; the
+    same problem with the budget the rule needs is ``converged``."""
+    system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
+    x0 = torch.tensor([0.3, -0.2], dtype=torch.float64)
+    target = torch.tensor([1.0, 0.5], dtype=torch.float64)
+    lam0 = torch.tensor([0.2, 0.1, -0.3, 0.05, 0.0] + [0.3] * 5, dtype=torch.float64)
+    short = _plan(system, x0, target, lam0, step=PriorityStep(stationarity_tol=1e-10, max_evaluations=3,
+                                                              tangent_radius=1e-3))
+    assert short.status_labels() == ["secondary_unmet"], short.message
+    assert float(short.error_norm[0]) <= 1e-10 and float(short.info["stationarity"][0]) > 1e-10
+    assert "secondary_unmet" in short.message[0] and "stationarity" in short.message[0]
+    assert not bool(short.converged[0])
+    full = _plan(system, x0, target, lam0, step=PriorityStep(stationarity_tol=1e-10, max_evaluations=3))
+    assert full.status_labels() == ["converged"], full.message

@@ -56,7 +56,8 @@ Converged means both levels: ``||e1|| <= tol`` and the first-order stationarity
 ``result.info["stationarity"]``) at an accepted point.  A sample whose second gain is 0, or a
 single-task solve, needs the primary only (no tangent step).  Samples whose budget runs out
 (``max_evaluations`` evaluations, ``max_iter`` accepted updates) or whose freed search stalls end
-``max_iter``; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
+``max_iter``, or ``secondary_unmet`` where their accepted point meets the end point (``||e1|| <= tol``)
+but not the stationarity; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
 ``freed (B,)``, ``freed_at (B,)`` (the evaluation count at freeing, -1: never) and
 ``held_drift (B, |H|)`` (``lam - lam0`` of the held coefficients).
 """
@@ -427,6 +428,10 @@ class PriorityStep(StepRule):
                         raise_weight(self, problem, st, loop, active[gr_])
         spent = active[(status[active] == RUNNING) & (loop.evaluations[active] >= self.max_evaluations)]
         status[spent] = int(Status.MAX_ITER)
+        # a budget spent at an accepted point that meets the end point: its own status, never "converged"
+        unmet = (status[active] == int(Status.MAX_ITER)) & loop.started[active] & st.secondary[active] \
+            & (loop.error_norm[active] <= settings.tol)
+        status[active[unmet]] = int(Status.SECONDARY_UNMET)
         return status[active] == RUNNING
 
     def _bfgs(self, st, loop, so, io, z, J, g_u):
