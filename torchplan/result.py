@@ -192,7 +192,7 @@ class PlanResult:
 
     #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
     MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace",
-                   "freed": "replace", "freed_at": "replace", "held_drift": "replace"}
+                   "freed": "replace", "freed_at": "replace", "held_drift": "replace", "fallbacks": "add"}
 
     def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
         """Continue the samples ``sel (B_s,)`` of this result by ``other`` (a solve of those samples that

@@ -179,3 +179,26 @@ def test_an_end_point_met_with_the_secondary_unfinished_is_its_own_status_never_
     assert not bool(short.converged[0])
     full = _plan(system, x0, target, lam0, step=PriorityStep(stationarity_tol=1e-10, max_evaluations=3))
     assert full.status_labels() == ["converged"], full.message
+
+
+def test_a_stalled_freed_search_restarts_before_it_gives_up():
+    """Ship problem 449 of the Monte Carlo distribution (son-nomoto, dt = 5 s): the freed search stalls; without
+    restarts the sample ends ``max_iter``, with the default ``fallback`` it converges both levels, and the restarts
+    it took are reported."""
+    import numpy as np
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    ps = sample_problems(SamplerConfig(), 2026, np.array([449]))
+    prob = ShipProblem(variant="son-nomoto", T=float(ps.T[0]), x0=torch.tensor(ps.x0), target=torch.tensor(ps.target),
+                       lam0=torch.tensor(ps.lam0),
+                       settings=tp.PlannerSettings(integrator=tp.Integrator(step_size=5.0), discretisation_tol=math.inf))
+    none = prob.solve("priority", step=PriorityStep(fallback=()))
+    assert none.status_labels() == ["max_iter"] and bool(none.info["freed"][0])
+    assert int(none.info["fallbacks"][0]) == 0
+    res = prob.solve("priority", step="priority")
+    assert res.status_labels() == ["converged"], res.message
+    assert int(res.info["fallbacks"][0]) >= 1 and float(res.info["stationarity"][0]) <= 1e-6
+    with pytest.raises(ValueError, match="fallback"):
+        PriorityStep(fallback=("again",))

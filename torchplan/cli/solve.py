@@ -97,7 +97,7 @@ def read_problems(path: str, defaults: dict) -> list[dict]:
 #: per-sample entries of ``PlanResult.info`` that a JSON row carries (where the solve produced them): the
 #: half-step estimate of the continuous end point's error, and the priority rule's / refinement's
 #: stationarity measure and held coefficients' movement
-INFO_KEYS = ("discretisation_error", "stationarity", "freed", "held_drift")
+INFO_KEYS = ("discretisation_error", "stationarity", "freed", "held_drift", "fallbacks")
 
 
 def _per_sample_info(solution) -> dict:

@@ -51,6 +51,12 @@ end point does, as the paper's rule does; ``free_after`` then counts from the en
 ``secondary_always`` (the secondary part moves the held coefficients from the start, pulled back by
 ``reg``; the primary step still holds them until freed).
 
+A freed search that stalls is not given up at once: ``fallback`` (default ``("continue", "merit")``)
+lists its restarts, taken in turn: ``"continue"`` restarts the freed search from the point where
+the held search was freed (not from ``lam0``), ``"merit"`` restarts it from ``lam0`` with the
+Armijo merit test everywhere (no model-fidelity test far from the manifold).  Only a sample whose
+restarts are spent ends ``max_iter`` (``result.info["fallbacks"]``: how many it took).
+
 Converged means both levels: ``||e1|| <= tol`` and the first-order stationarity
 ``||Z^T g|| <= stationarity_tol ||g_S||`` (``g`` in ``u``, ``S`` the secondary's free set;
 ``result.info["stationarity"]``) at an accepted point.  A sample whose second gain is 0, or a
@@ -58,7 +64,7 @@ single-task solve, needs the primary only (no tangent step).  Samples whose budg
 (``max_evaluations`` evaluations, ``max_iter`` accepted updates) or whose freed search stalls end
 ``max_iter``, or ``secondary_unmet`` where their accepted point meets the end point (``||e1|| <= tol``)
 but not the stationarity; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
-``freed (B,)``, ``freed_at (B,)`` (the evaluation count at freeing, -1: never) and
+``freed (B,)``, ``freed_at (B,)`` (the evaluation count at freeing, -1: never), ``fallbacks (B,)`` and
 ``held_drift (B, |H|)`` (``lam - lam0`` of the held coefficients).
 """
 from __future__ import annotations
@@ -91,6 +97,7 @@ class PriorityStep(StepRule):
     secondary_free, reg: the secondary part moves the freed coefficients, pulled back by ``reg``.
     free_weight_start, free_growth, levenberg, tangent_radius, tangent_far, alpha_far, flow_gain,
     flow_steps, flow_max, flow_tangent, secondary_always: the studied options (module docstring).
+    fallback: the restarts of a stalled freed search, in turn (``"continue"``, ``"merit"``; ``()``: none).
     """
 
     name = "priority"
@@ -124,6 +131,7 @@ class PriorityStep(StepRule):
     flow_steps: int = 0
     flow_max: int = 0
     flow_tangent: float = 1.0
+    fallback: tuple = ("continue", "merit")
 
     def __post_init__(self):
         check_fields(self)
@@ -169,7 +177,9 @@ class PriorityStep(StepRule):
             beta=full(B, v=1.0), rho=full(B), phi=full(B), pred=full(B), elin=full(B, r),
             stat=full(B, v=float("nan")), th_check=full(B, v=float("inf")),
             soc=torch.zeros(B, dtype=torch.bool, device=dev), need_hessian=torch.ones(B, dtype=torch.bool, device=dev),
-            weights_set=torch.zeros(B, dtype=torch.bool, device=dev))
+            weights_set=torch.zeros(B, dtype=torch.bool, device=dev),
+            fallbacks=torch.zeros(B, dtype=torch.long, device=dev), merit=torch.zeros(B, dtype=torch.bool, device=dev),
+            lam_freed=lam0.clone())
         moves_held = self.secondary_free or self.secondary_always
         st.reg_on = Hm[None, :] & (freed[:, None] | self.secondary_always) & moves_held
         return torch.arange(B, device=dev)
@@ -263,6 +273,7 @@ class PriorityStep(StepRule):
         """Free the held coefficients of the samples ``idx`` (restart from ``lam0``, or continue)."""
         st.freed[idx] = True
         st.freed_at[idx] = loop.evaluations[idx]
+        st.lam_freed[idx] = loop.lam[idx]
         st.mu[idx] = 0.0
         st.reg_on[idx] = st.Hm[None, :] & (self.secondary_free or self.secondary_always)
         st.th_check[idx] = float("inf")
@@ -275,6 +286,25 @@ class PriorityStep(StepRule):
             loop.trial[idx] = problem.lam0[idx]
         else:
             self._fresh(problem, st, loop, idx)
+
+    def _fall_back(self, problem, st, loop, idx):
+        """A freed search of the samples ``idx`` stalled: the next restart of ``fallback`` (``"continue"``: from the
+        point where the held search was freed; ``"merit"``: from ``lam0`` with the merit test everywhere)."""
+        k = st.fallbacks[idx]
+        st.fallbacks[idx] += 1
+        for i, kind in enumerate(self.fallback):
+            sub = idx[k == i]
+            if sub.numel() == 0:
+                continue
+            start = st.lam_freed[sub] if kind == "continue" else problem.lam0[sub]
+            st.merit[sub] = st.merit[sub] | (kind == "merit")
+            st.alpha[sub], st.beta[sub], st.mu[sub] = 1.0, 1.0, 0.0
+            st.soc[sub] = False
+            st.need_hessian[sub] = True
+            st.th_check[sub] = float("inf")
+            loop.started[sub] = False
+            loop.lam[sub] = start
+            loop.trial[sub] = start
 
     def _fresh(self, problem, st, loop, idx):
         """A fresh step (full length) from the accepted points of the samples ``idx``."""
@@ -308,7 +338,7 @@ class PriorityStep(StepRule):
         if self.kappa is not None:
             dev_ = (Ra * (e - st.elin[active])).norm(dim=1)
             lin = (Ra * (st.elin[active] - st.e[active])).norm(dim=1)
-            far = (st.th[active] > self.far) & ~is_soc
+            far = (st.th[active] > self.far) & ~is_soc & ~st.merit[active]
             ok = torch.where(far, finite & (dev_ <= self.kappa * lin), ok)
         if self.flow_steps > 0:
             in_flow = (st.flow[active] > 0) & ~new
@@ -392,7 +422,13 @@ class PriorityStep(StepRule):
                     stalled = stalled & ~go_fl
                 fr = stalled & ~st.freed[pi] & bool(st.Hm.any())
                 grow = stalled & st.freed[pi] & (st.fw[pi] < self.free_weight) & bool(st.Hm.any())
-                status[pi[stalled & ~fr & ~grow]] = int(Status.MAX_ITER)
+                out = stalled & ~fr & ~grow
+                if out.any():
+                    oi = pi[out]
+                    left = st.fallbacks[oi] < len(self.fallback)
+                    status[oi[~left]] = int(Status.MAX_ITER)
+                    if left.any():
+                        self._fall_back(problem, st, loop, oi[left])
                 if fr.any():
                     self._free(problem, st, loop, pi[fr])
                 if grow.any():
@@ -447,4 +483,5 @@ class PriorityStep(StepRule):
     def info(self, problem, loop) -> dict:
         st = loop.rule_state
         return dict(stationarity=st.stat.clone(), freed=st.freed.clone(), freed_at=st.freed_at.clone(),
+                    fallbacks=st.fallbacks.clone(),
                     held_drift=(loop.lam - problem.lam0)[:, st.Hm].clone())

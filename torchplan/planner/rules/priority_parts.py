@@ -37,6 +37,9 @@ def check_fields(rule) -> None:
         v = getattr(rule, name)
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
             raise ValueError(f"PriorityStep.{name}: must be a non-negative integer, got {v!r}")
+    bad = [k for k in rule.fallback if k not in ("continue", "merit")] if isinstance(rule.fallback, tuple) else [rule.fallback]
+    if bad:
+        raise ValueError(f"PriorityStep.fallback: a tuple of 'continue' / 'merit', got {rule.fallback!r}")
     if rule.alpha_min < 0 or rule.reg < 0:
         raise ValueError("PriorityStep.alpha_min, reg: must be >= 0")
 
@@ -129,3 +132,6 @@ class State:
     flows: torch.Tensor | None = None
     t0: torch.Tensor | None = None
     lam_now: torch.Tensor | None = None
+    fallbacks: torch.Tensor | None = None
+    merit: torch.Tensor | None = None
+    lam_freed: torch.Tensor | None = None
