@@ -29,7 +29,7 @@ def test_api_solve_config_and_cli_agree(command):
         if name in cli:
             assert cli[name] == PLANNER[name], (command, name, cli[name])
     assert api.step == RECOMMENDED_STEP
-    assert tuple(choices["step"]) == tuple(STEP_RULES)
+    assert tuple(choices["step"]) == ("auto", *STEP_RULES)
 
 
 def test_the_paper_command_keeps_the_paper_rule():

@@ -16,7 +16,7 @@ each is the ``name`` of one backend module in ``torchplan/integrate/``.
 """
 from __future__ import annotations
 
-__all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP", "BUILTIN_BACKENDS", "AUTO_ORDER", "AUTO_ORDER_COMPILE"]
+__all__ = ["PLANNER", "STEP_RULES", "RECOMMENDED_STEP", "AUTO_STEP", "step_choices", "BUILTIN_BACKENDS", "AUTO_ORDER", "AUTO_ORDER_COMPILE"]
 
 #: step rule name -> "module:Class" (the registry; :func:`torchplan.planner.rules.rule_class` resolves it)
 STEP_RULES = {
@@ -25,8 +25,18 @@ STEP_RULES = {
     "priority": "torchplan.planner.rules.priority:PriorityStep",
 }
 
+#: ``step="auto"``: the priority rule where it applies (a primary and one secondary task, no ``refine``,
+#: no ``metric``), else the adaptive rule (:func:`torchplan.planner.rules.resolve_step`)
+AUTO_STEP = {"two_tasks": "priority", "otherwise": "adaptive"}
+
 #: the rule every layer uses unless told otherwise (``docs/step_rules.md`` measures the choice)
-RECOMMENDED_STEP = "adaptive"
+RECOMMENDED_STEP = "auto"
+
+
+def step_choices() -> tuple[str, ...]:
+    """What ``step=`` / ``--step`` accept by name: ``"auto"`` and the registered rules."""
+    return ("auto", *STEP_RULES)
+
 
 #: defaults of :class:`torchplan.planner.PlannerSettings` (and of the same-named fields and flags
 #: of :class:`torchplan.ship.batch.SolveConfig` and the command line)

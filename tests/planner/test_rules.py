@@ -106,3 +106,26 @@ def test_a_rule_object_is_saved_and_rebuilt(tmp_path):
     assert settings.rule == AdaptiveStep(kappa_primary=0.3, fallback_evals=0)
     assert make_rule({"rule": "fixed"}) == make_rule("fixed")
     assert set(back.status.tolist()) <= {int(s) for s in Status}
+
+
+def test_auto_is_the_priority_rule_for_two_tasks_and_the_adaptive_rule_otherwise():
+    """``step="auto"`` (the default): the priority rule for ``[primary, secondary]`` without refine / metric, else the
+    adaptive rule; a default two-task solve reports the priority rule's per-sample info, a single-task one does not."""
+    from torchplan.defaults import PLANNER
+    from torchplan.planner.rules.fixed import FixedStep
+    from torchplan.planner.rules.priority import PriorityStep
+
+    assert PLANNER["step"] == "auto"
+    s = tp.PlannerSettings()
+    assert isinstance(s.rule_for(2), PriorityStep) and isinstance(s.rule_for(1), AdaptiveStep)
+    assert isinstance(s.rule_for(3), AdaptiveStep)
+    assert isinstance(tp.PlannerSettings(refine=5).rule_for(2), AdaptiveStep)
+    assert isinstance(tp.PlannerSettings(metric=torch.eye(5, dtype=torch.float64)).rule_for(2), AdaptiveStep)
+    assert isinstance(tp.PlannerSettings(step="fixed").rule_for(2), FixedStep)
+    from torchplan.ship.problem import paper_problem
+
+    prob = paper_problem("son-nomoto")
+    two, one = prob.solve("priority"), prob.solve("single")
+    assert two.converged.all() and one.converged.all()
+    assert "freed" in two.info and float(two.info["stationarity"][0]) <= 1e-6
+    assert "freed" not in one.info

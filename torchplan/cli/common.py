@@ -242,12 +242,13 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
         g.add_argument("--omega", type=float, default=None, help="basis frequency [rad/s] (default: 2*pi/T)")
     g.add_argument("--max-iter", type=int, default=D["max_iter"], help="iteration budget")
     if step:
-        g.add_argument("--step", choices=list(planner_defaults.STEP_RULES), default=D["step"],
-                       help="fixed: the paper's fixed-gain update; adaptive: restricted-step Gauss-Newton step on the "
-                            "end point, secondary part shrunk first (docs/step_rules.md).  The library's choice, "
-                            "shown below and the same in Python (PlannerSettings), converged on more of the 1,000 Monte Carlo "
-                            "problems in every variant and mode (docs/montecarlo.md); `torchplan paper` always runs "
-                            "the paper's fixed rule")
+        g.add_argument("--step", choices=list(planner_defaults.step_choices()), default=D["step"],
+                       help="auto: the priority rule in priority mode (end point to tol and the energy to first-order "
+                            "stationarity on the solution set, thrust held unless the end point needs it), the adaptive "
+                            "rule in single mode or with --refine; fixed: the paper's fixed-gain update; adaptive: "
+                            "restricted-step Gauss-Newton step on the end point, secondary part shrunk first; priority: "
+                            "the prioritised SQP step (docs/step_rules.md).  The default is the same in Python "
+                            "(PlannerSettings); `torchplan paper` always runs the paper's fixed rule")
         g.add_argument("--refine", type=int, default=D["refine"], metavar="N",
                        help="with --step adaptive: up to N steps lowering the energy on the solution manifold after "
                             "the end point is met (priority mode; docs/step_rules.md)")

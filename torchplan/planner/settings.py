@@ -12,7 +12,7 @@ from ..integrate import Integrator
 from ..jacobian import JACOBIAN_METHODS
 from ..validation import check_positive
 from .refine import Refinement
-from .rules import StepRule, make_rule
+from .rules import StepRule, make_rule, resolve_step
 from .update import metric_inverse
 
 __all__ = ["PlannerSettings", "IterationState", "metric_inverse", "CONSTRAINT_PHASES"]
@@ -63,8 +63,12 @@ class PlannerSettings:
     step: the step rule, a name of :data:`torchplan.defaults.STEP_RULES`
     (``"fixed"``: the paper's rule with the gains ``gains``; ``"adaptive"``:
     the restricted-step Gauss-Newton step on the primary task,
-    :class:`~torchplan.planner.rules.adaptive.AdaptiveStep`) or a rule
-    object with its own tuning, e.g. ``AdaptiveStep(kappa_primary=0.3)``.
+    :class:`~torchplan.planner.rules.adaptive.AdaptiveStep`; ``"priority"``:
+    the prioritised SQP step that converges both levels,
+    :class:`~torchplan.planner.rules.priority.PriorityStep`), ``"auto"`` (the
+    default: ``"priority"`` for a primary and one secondary task without
+    ``refine`` or ``metric``, else ``"adaptive"``; ``docs/step_rules.md``)
+    or a rule object with its own tuning, e.g. ``AdaptiveStep(kappa_primary=0.3)``.
     column_scaling (adaptive rule): compute the primary Newton step on the
     column-scaled Jacobian (``True``, unit invariant in ``lam``; what
     ``docs/step_rules.md`` measured on the ship) or on ``J1`` itself
@@ -105,7 +109,7 @@ class PlannerSettings:
             object.__setattr__(self, "step", make_rule(self.step))
         if isinstance(self.refinement, dict):
             object.__setattr__(self, "refinement", Refinement(**self.refinement))
-        rule = make_rule(self.step)  # validates the name
+        rule = None if self.step == "auto" else make_rule(self.step)  # validates the name
         check_positive("tol", self.tol)
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 0:
             raise ValueError(f"max_iter: must be a non-negative integer, got {self.max_iter!r}")
@@ -113,7 +117,7 @@ class PlannerSettings:
             raise ValueError(f"extra_iterations: must be a non-negative integer, got {self.extra_iterations!r}")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or self.refine < 0:
             raise ValueError(f"refine: must be a non-negative integer (max refinement steps), got {self.refine!r}")
-        if self.refine and not rule.refinable:
+        if self.refine and rule is not None and not rule.refinable:
             raise ValueError(f"refine: the manifold refinement runs after the adaptive rule, not after "
                              f"step={rule.name!r}; use step='adaptive' (or refine=0 with the {rule.name} rule)")
         if not isinstance(self.refinement, Refinement):
@@ -128,8 +132,13 @@ class PlannerSettings:
 
     @property
     def rule(self) -> StepRule:
-        """The step rule object (:attr:`step` resolved through :data:`torchplan.defaults.STEP_RULES`)."""
-        return make_rule(self.step)
+        """The step rule object (:attr:`step` resolved through :data:`torchplan.defaults.STEP_RULES`;
+        ``"auto"`` as for two tasks, see :meth:`rule_for`)."""
+        return self.rule_for(2)
+
+    def rule_for(self, tasks: int) -> StepRule:
+        """The step rule a solve with ``tasks`` tasks runs (``"auto"``: :func:`~torchplan.planner.rules.resolve_step`)."""
+        return make_rule(resolve_step(self.step, tasks=tasks, refine=self.refine, metric=self.metric))
 
     def replace(self, **changes) -> "PlannerSettings":
         """A copy with ``changes`` (``dataclasses.replace``)."""

@@ -25,7 +25,7 @@ import torch
 
 from ..integrate import Integrator
 from ..jacobian import JACOBIAN_METHODS
-from ..defaults import PLANNER, STEP_RULES
+from ..defaults import PLANNER, step_choices
 from ..planner import PlannerSettings, make_rule, plan
 from ..result import PlanResult
 from ..systems.bounded import saturation_boxes
@@ -90,8 +90,8 @@ class SolveConfig:
     (``None``: ``2 pi / T`` per problem).  max_iter, tol, jacobian,
     extra_iterations, step, refine, discretisation_tol: :class:`~torchplan.planner.PlannerSettings`,
     with its defaults (:data:`torchplan.defaults.PLANNER`; step: a name of
-    :data:`torchplan.defaults.STEP_RULES`, ``"fixed"`` the paper's rule,
-    ``"adaptive"`` the default; refine: manifold refinement steps, adaptive
+    :data:`torchplan.defaults.STEP_RULES` or ``"auto"`` (the default: the priority rule in priority
+    mode, the adaptive rule otherwise), ``"fixed"`` the paper's rule; refine: manifold refinement steps, adaptive
     only).  dt: RK4
     step [s].  backend, compile: :class:`~torchplan.integrate.Integrator`.
     device: torch device; dtype: ``"float64"`` or ``"float32"``.
@@ -155,10 +155,10 @@ class SolveConfig:
             raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {self.jacobian!r}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype: expected one of {tuple(DTYPES)}, got {self.dtype!r}")
-        if self.step not in STEP_RULES:
-            raise ValueError(f"step: expected one of {tuple(STEP_RULES)}, got {self.step!r}")
+        if self.step not in step_choices():
+            raise ValueError(f"step: expected one of {step_choices()}, got {self.step!r}")
         if isinstance(self.refine, bool) or not isinstance(self.refine, int) or self.refine < 0 or (
-                self.refine and not make_rule(self.step).refinable):
+                self.refine and self.step != "auto" and not make_rule(self.step).refinable):
             raise ValueError(f"refine: expected a non-negative integer used with step='adaptive', got {self.refine!r} "
                              f"with step={self.step!r}")
         self.integrator()  # validates backend

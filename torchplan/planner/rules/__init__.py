@@ -21,9 +21,9 @@ import importlib
 from dataclasses import dataclass
 from typing import ClassVar
 
-from ...defaults import STEP_RULES
+from ...defaults import AUTO_STEP, STEP_RULES, step_choices
 
-__all__ = ["StepRule", "make_rule", "rule_class", "register", "STEP_RULES"]
+__all__ = ["StepRule", "make_rule", "resolve_step", "rule_class", "register", "STEP_RULES"]
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ class StepRule:
 def rule_class(name: str) -> type[StepRule]:
     """The :class:`StepRule` subclass registered as ``name``."""
     if name not in STEP_RULES:
-        raise ValueError(f"step: expected one of {tuple(STEP_RULES)} or a StepRule, got {name!r}")
+        raise ValueError(f"step: expected one of {step_choices()} or a StepRule, got {name!r}")
     target = STEP_RULES[name]
     if isinstance(target, str):
         module, _, cls = target.partition(":")
@@ -87,8 +87,17 @@ def rule_class(name: str) -> type[StepRule]:
     return target
 
 
+def resolve_step(step, *, tasks: int, refine: int = 0, metric=None):
+    """``step``, with ``"auto"`` replaced by the rule it stands for (:data:`torchplan.defaults.AUTO_STEP`):
+    ``"priority"`` for a primary and one secondary task without ``refine`` or ``metric``, else ``"adaptive"``."""
+    if isinstance(step, str) and step == "auto":
+        return AUTO_STEP["two_tasks"] if tasks == 2 and not refine and metric is None else AUTO_STEP["otherwise"]
+    return step
+
+
 def make_rule(step) -> StepRule:
-    """A rule object from a name, a rule object, or a saved ``{"rule": name, **fields}``."""
+    """A rule object from a name, a rule object, or a saved ``{"rule": name, **fields}`` (``"auto"``:
+    resolve it first with :func:`resolve_step`, which knows the tasks)."""
     if isinstance(step, StepRule):
         return step
     if isinstance(step, dict):
@@ -96,7 +105,7 @@ def make_rule(step) -> StepRule:
         return rule_class(fields.pop("rule"))(**fields)
     if isinstance(step, str):
         return rule_class(step)()
-    raise ValueError(f"step: expected one of {tuple(STEP_RULES)} or a StepRule, got {type(step).__name__}")
+    raise ValueError(f"step: expected one of {step_choices()} or a StepRule, got {type(step).__name__}")
 
 
 def register(cls: type[StepRule]) -> type[StepRule]:
