@@ -22,7 +22,8 @@ and ``--random N`` reachable ship problems with horizon ``--random-T``.
     PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/optimality_gap.py --random 50
 
 Planner comparison on the random problems (thrust-fixed gap of each plan;
-``results/optimality_gap_planners.json``)::
+``results/optimality_gap_planners.json``; ``--sampler-ids 1000:1100`` takes held-out problems of
+the Monte Carlo distribution instead, ``results/optimality_gap_heldout*.json``)::
 
     PYTHONPATH=$PWD OMP_NUM_THREADS=1 python experiments/optimality_gap.py --dt 10 --random 100 \
         --random-max-iter 600 --planners fixed adaptive adaptive+refine
@@ -192,22 +193,43 @@ def random_cases(args):
 
 #: planners of ``--planners`` (``random_planner_cases``): label -> plan() keyword arguments
 PLANNERS = {
-    "fixed": dict(gains=(0.08, 0.04)),
+    "fixed": dict(gains=(0.08, 0.04), step="fixed"),
     "adaptive": dict(gains=(0.08, 0.04), step="adaptive"),
     "adaptive+refine": dict(gains=(0.08, 0.04), step="adaptive", refine=30),
+    "priority": dict(gains=(0.08, 0.04), step="priority"),
 }
 
 
+def sampler_problems(args):
+    """The problems ``args.sampler_ids`` (``"START:STOP"``) of the Monte Carlo distribution
+    (``SamplerConfig()``, seed 2026; ``docs/montecarlo.md``), as :func:`random_problems` returns them
+    (``lam*`` is the distribution's ``lam0``: these targets are not end points of known controls)."""
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    lo, hi = (int(v) for v in args.sampler_ids.split(":"))
+    ps = sample_problems(SamplerConfig(), 2026, np.arange(lo, hi))
+    if not np.all(ps.T == ps.T[0]):
+        raise ValueError("--sampler-ids: the problems must share one horizon T")
+    variant, T, dt = args.random_variant, float(ps.T[0]), args.dt
+    ship = tp.ContainerShip(variant)
+    basis = tp.ShipBasis.for_horizon(T)
+    lam0 = torch.tensor(ps.lam0, dtype=torch.float64)
+    return (variant, T, dt, ship, basis, hi - lo, lam0, torch.tensor(ps.x0, dtype=torch.float64),
+            tp.Integrator(step_size=dt), torch.tensor(ps.target, dtype=torch.float64), lam0)
+
+
 def random_planner_cases(args):
-    """The problems of :func:`random_cases`, solved by every planner of ``args.planners``; IPOPT with the
-    thrust fixed to each plan's thrust (the problem the plan solves), from ``lam*`` and the plan."""
-    variant, T, dt, ship, basis, N, lam_star, x0, integ, y, lam0 = random_problems(args)
+    """The problems of :func:`random_cases` (or, with ``--sampler-ids``, of :func:`sampler_problems`), solved by
+    every planner of ``args.planners``; IPOPT with the thrust fixed to each plan's thrust (the problem the plan
+    solves), from ``lam*`` and the plan."""
+    sampled = bool(getattr(args, "sampler_ids", None))
+    variant, T, dt, ship, basis, N, lam_star, x0, integ, y, lam0 = (sampler_problems if sampled else random_problems)(args)
     tasks = [tp.EndpointTask(y), tp.ControlEnergyTask(PAPER["sigma"])]
     plans = {}
     for label in args.planners:
         t0 = time.perf_counter()
         res = tp.plan(ship, basis, tasks, x0, lam0, T, integrator=integ, max_iter=args.random_max_iter,
-                      **PLANNERS[label])
+                      discretisation_tol=float("inf") if sampled else None, **PLANNERS[label])
         wt = time.perf_counter() - t0
         plans[label] = (res, wt)
         print(f"{label}: {N} problems in {wt:.1f} s, converged {(res.status == 0).sum().item()}, evaluations median "
@@ -216,13 +238,14 @@ def random_planner_cases(args):
     scale = np.array([3e5, 0.1, 0.1, 0.1, 0.1])
     rows = []
     for i in range(N):
-        row = dict(case="random", index=i, variant=variant, T=T, target=y[i].tolist(), lam_star=lam_star[i].tolist(),
-                   plans={})
+        row = dict(case="sampler" if sampled else "random", index=i, variant=variant, T=T, target=y[i].tolist(),
+                   lam_star=lam_star[i].tolist(), plans={})
         for label, (res, wt) in plans.items():
             lam_tp = res.lam[i].numpy()
             ok = int(res.status[i]) == 0
             starts = [lam_star[i].numpy()] + ([lam_tp] if ok else [])
-            ipf = ipopt_min_energy(ship, basis, x0.tolist(), T, dt, y[i].tolist(), Q, starts, scale,
+            x0_i = (x0[i] if x0.dim() == 2 else x0).tolist()
+            ipf = ipopt_min_energy(ship, basis, x0_i, T, dt, y[i].tolist(), Q, starts, scale,
                                    fix_thrust=float(lam_tp[0]))
             E = float(0.5 * lam_tp @ Q @ lam_tp)
             Efix = ipf["best"]["energy"] if ipf["best"] else float("nan")
@@ -231,7 +254,8 @@ def random_planner_cases(args):
                 status=tp.Status(int(res.status[i])).name.lower(), iterations=int(res.iterations[i]),
                 evaluations=int(res.evaluations[i]), energy=E, thrust=float(lam_tp[0]), lam=lam_tp.tolist(),
                 stationarity=None if stat is None or not np.isfinite(float(stat[i])) else float(stat[i]),
-                refine_steps=None if stat is None else int(res.info["refine_steps"][i]), batch_wall_time=wt,
+                refine_steps=int(res.info["refine_steps"][i]) if "refine_steps" in res.info else None,
+                freed=bool(res.info["freed"][i]) if "freed" in res.info else None, batch_wall_time=wt,
                 ipopt_fixed_energy=Efix, ipopt_fixed_best=ipf["best"], ipopt_fixed_runs=ipf["runs"],
                 gap_fixed=(E - Efix) / Efix if ipf["best"] and ok else None)
         rows.append(row)
@@ -291,6 +315,10 @@ def main():
     ap.add_argument("--planners", nargs="+", choices=sorted(PLANNERS),
                     help="random problems only: compare these planners (results/<--name>.json, no figure)")
     ap.add_argument("--name", default="optimality_gap_planners", help="result file of --planners")
+    ap.add_argument("--sampler-ids", default=None, metavar="START:STOP",
+                    help="with --planners: problems START..STOP-1 of the Monte Carlo distribution (SamplerConfig(), "
+                         "seed 2026; the 1,000-problem studies use 0:1000, so 1000:1100 is held out) instead of the "
+                         "seed-7 problems near the paper case; dt --dt, no half-step check")
     ap.add_argument("--skip-paper", action="store_true")
     ap.add_argument("--fix-thrust", action="store_true", help="paper case: fix lam_1 to the paper's 3e5 N "
                     "(results/optimality_gap_paper_fixed.json)")
@@ -301,6 +329,7 @@ def main():
     if args.planners:
         for rows in random_planner_cases(args):
             write_json(args.name, dict(dt=args.dt, random_T=args.random_T, variant=args.random_variant,
+                                       sampler_ids=args.sampler_ids,
                                        max_iter=args.random_max_iter, planners={k: PLANNERS[k] for k in args.planners},
                                        summary=summarize_planner_gaps(rows), random=rows))
         print(json.dumps(summarize_planner_gaps(rows), indent=1))

@@ -25,8 +25,8 @@ STEP_RULES = {
     "priority": "torchplan.planner.rules.priority:PriorityStep",
 }
 
-#: ``step="auto"``: the priority rule where it applies (a primary and one secondary task, no ``refine``,
-#: no ``metric``), else the adaptive rule (:func:`torchplan.planner.rules.resolve_step`)
+#: ``step="auto"``: the priority rule where it applies (a primary and one secondary task with a positive
+#: gain, no ``refine``, no ``metric``), else the adaptive rule (:func:`torchplan.planner.rules.resolve_step`)
 AUTO_STEP = {"two_tasks": "priority", "otherwise": "adaptive"}
 
 #: the rule every layer uses unless told otherwise (``docs/step_rules.md`` measures the choice)

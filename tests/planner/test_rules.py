@@ -118,7 +118,7 @@ def test_auto_is_the_priority_rule_for_two_tasks_and_the_adaptive_rule_otherwise
     assert PLANNER["step"] == "auto"
     s = tp.PlannerSettings()
     assert isinstance(s.rule_for(2), PriorityStep) and isinstance(s.rule_for(1), AdaptiveStep)
-    assert isinstance(s.rule_for(3), AdaptiveStep)
+    assert isinstance(s.rule_for(3), AdaptiveStep) and isinstance(s.rule_for(2, secondary=False), AdaptiveStep)
     assert isinstance(tp.PlannerSettings(refine=5).rule_for(2), AdaptiveStep)
     assert isinstance(tp.PlannerSettings(metric=torch.eye(5, dtype=torch.float64)).rule_for(2), AdaptiveStep)
     assert isinstance(tp.PlannerSettings(step="fixed").rule_for(2), FixedStep)

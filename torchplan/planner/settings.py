@@ -66,8 +66,9 @@ class PlannerSettings:
     :class:`~torchplan.planner.rules.adaptive.AdaptiveStep`; ``"priority"``:
     the prioritised SQP step that converges both levels,
     :class:`~torchplan.planner.rules.priority.PriorityStep`), ``"auto"`` (the
-    default: ``"priority"`` for a primary and one secondary task without
-    ``refine`` or ``metric``, else ``"adaptive"``; ``docs/step_rules.md``)
+    default: ``"priority"`` for a primary and one secondary task with a
+    positive gain, without ``refine`` or ``metric``, else ``"adaptive"``;
+    ``docs/step_rules.md``)
     or a rule object with its own tuning, e.g. ``AdaptiveStep(kappa_primary=0.3)``.
     column_scaling (adaptive rule): compute the primary Newton step on the
     column-scaled Jacobian (``True``, unit invariant in ``lam``; what
@@ -136,9 +137,11 @@ class PlannerSettings:
         ``"auto"`` as for two tasks, see :meth:`rule_for`)."""
         return self.rule_for(2)
 
-    def rule_for(self, tasks: int) -> StepRule:
-        """The step rule a solve with ``tasks`` tasks runs (``"auto"``: :func:`~torchplan.planner.rules.resolve_step`)."""
-        return make_rule(resolve_step(self.step, tasks=tasks, refine=self.refine, metric=self.metric))
+    def rule_for(self, tasks: int, *, secondary: bool = True) -> StepRule:
+        """The step rule a solve with ``tasks`` tasks runs (``secondary``: the second task's gain is positive
+        for some sample; ``"auto"``: :func:`~torchplan.planner.rules.resolve_step`)."""
+        return make_rule(resolve_step(self.step, tasks=tasks, secondary=secondary, refine=self.refine,
+                                      metric=self.metric))
 
     def replace(self, **changes) -> "PlannerSettings":
         """A copy with ``changes`` (``dataclasses.replace``)."""

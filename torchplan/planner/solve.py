@@ -26,7 +26,8 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
     the manifold refinement of the converged samples."""
     t_start = time.perf_counter()
     loop = LoopState.create(problem)
-    rule = problem.settings.rule_for(len(problem.tasks))
+    two = len(problem.tasks) == 2
+    rule = problem.settings.rule_for(len(problem.tasks), secondary=two and bool((problem.gains[:, 1] > 0).any()))
     run(rule, problem, loop, progress=progress, callback=callback)
     info = dict(rule.info(problem, loop))
     if problem.settings.refine > 0 and len(problem.tasks) > 1 and rule.refinable:

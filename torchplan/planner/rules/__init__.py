@@ -87,11 +87,13 @@ def rule_class(name: str) -> type[StepRule]:
     return target
 
 
-def resolve_step(step, *, tasks: int, refine: int = 0, metric=None):
+def resolve_step(step, *, tasks: int, secondary: bool = True, refine: int = 0, metric=None):
     """``step``, with ``"auto"`` replaced by the rule it stands for (:data:`torchplan.defaults.AUTO_STEP`):
-    ``"priority"`` for a primary and one secondary task without ``refine`` or ``metric``, else ``"adaptive"``."""
+    ``"priority"`` for a primary and one secondary task (``secondary``: its gain is positive for some
+    sample) without ``refine`` or ``metric``, else ``"adaptive"``."""
     if isinstance(step, str) and step == "auto":
-        return AUTO_STEP["two_tasks"] if tasks == 2 and not refine and metric is None else AUTO_STEP["otherwise"]
+        two = tasks == 2 and secondary and not refine and metric is None
+        return AUTO_STEP["two_tasks"] if two else AUTO_STEP["otherwise"]
     return step
 
 
