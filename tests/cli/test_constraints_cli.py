@@ -20,7 +20,7 @@ def test_rudder_bound_alone_reaches_the_target_within_the_bound(capsys):
     assert r["fraction_outside_bound"] == 0.0
     assert 1e5 < r["thrust"] < 1.5e6 and abs(r["thrust"] - 3e5) > 1e3  # the thrust moved
     cfg = out["config"]
-    assert cfg["step"] == "adaptive" and cfg["thrust_range"] == [1e5, 1.5e6] and cfg["bound_method"] == "saturation"
+    assert cfg["step"] == "auto" and cfg["thrust_range"] == [1e5, 1.5e6] and cfg["bound_method"] == "saturation"
 
 
 def test_explicit_step_and_thrust_range_are_respected(capsys):

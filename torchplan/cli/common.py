@@ -247,8 +247,8 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                             "stationarity on the solution set, thrust held unless the end point needs it), the adaptive "
                             "rule in single mode or with --refine; fixed: the paper's fixed-gain update; adaptive: "
                             "restricted-step Gauss-Newton step on the end point, secondary part shrunk first; priority: "
-                            "the prioritised SQP step (docs/step_rules.md).  The default is the same in Python "
-                            "(PlannerSettings); `torchplan paper` always runs the paper's fixed rule")
+                            "the prioritised SQP step (docs/step_rules.md).  Python (PlannerSettings) has the same "
+                            "choice; `torchplan paper` always runs the paper's fixed rule")
         g.add_argument("--refine", type=int, default=D["refine"], metavar="N",
                        help="with --step adaptive: up to N steps lowering the energy on the solution manifold after "
                             "the end point is met (priority mode; docs/step_rules.md)")
