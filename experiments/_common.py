@@ -127,6 +127,7 @@ DOC_BLOCKS = {
         "priority_v2_variants": "priority_rule_proto.doc_priority_v2_variants",
         "priority_v2_summary": "priority_rule_proto.doc_priority_v2_summary",
         "priority_1000": "priority_rule_proto.doc_priority_1000",
+        "priority_heldout": "priority_rule_proto.doc_priority_heldout",
         # --- end of the priority rule's blocks ---
     },
     "docs/paper_reproduction.md": {

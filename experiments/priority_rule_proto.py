@@ -91,7 +91,8 @@ def run_rules(prob, integ, rule: PriorityRule, port: PriorityStep | None = None)
         extra = dict(status=[tp.Status(int(s)).name.lower() for s in res.status])
         if "freed" in (res.info or {}):
             extra.update(freed=res.info["freed"].tolist(), freed_at=res.info["freed_at"].tolist())
-        record(label, res.lam, res.status == int(tp.Status.CONVERGED), res.evaluations, wall, extra)
+        met = (res.status == int(tp.Status.CONVERGED)) | (res.status == int(tp.Status.SECONDARY_UNMET))  # the end point
+        record(label, res.lam, met, res.evaluations, wall, extra)
     return out
 
 
@@ -404,7 +405,8 @@ def doc_priority_1000():
     print(HEADER + " freed |")
     print("|" + "---|" * 9)
     for r in res:
-        for label, name in ((PORT, "priority"), ("fixed", "fixed (max_iter 1000)"), ("adaptive", "adaptive (the default)"),
+        for label, name in ((PORT, "priority (the default, `auto`)"), ("fixed", "fixed (max_iter 1000)"),
+                            ("adaptive", "adaptive"),
                             ("adaptive+refine30", "adaptive, refine 30"), ("single", "single task (adaptive)")):
             freed = r["rules"][label].get("freed")
             print(_table_row(r, label, name, [str(int(np.sum(freed))) if freed is not None else "—"]))
@@ -421,6 +423,42 @@ def doc_priority_1000():
               f"({ci(k_fx, s['ratio_to_fixed_n'])}; target 95 %), <= the single-task plan's on "
               f"{_pct(s['share_le_single'])} ({ci(s['share_le_single'] * n_sg, n_sg)}; target 95 %); wall "
               f"{s['wall']:.1f} s for the batch against the fixed rule's {r['summary']['fixed']['wall']:.1f} s.")
+
+
+HELDOUT = ("optimality_gap_heldout", "optimality_gap_heldout_paper")
+
+
+def doc_priority_heldout():
+    """The held-out problems (ids 1000..1099 of the distribution) against IPOPT at each plan's own thrust
+    (``experiments/optimality_gap.py --sampler-ids``), per variant and planner, with Wilson intervals."""
+    from torchplan.studies.summary import wilson_interval
+
+    names = {"priority": "priority (the default, `auto`)", "adaptive": "adaptive", "fixed": "fixed (max_iter 1000)"}
+    ci = lambda k, n: "[" + ", ".join(_pct(v) for v in wilson_interval(int(k), int(n))) + "]"
+    first = load_result(HELDOUT[0])
+    lo, hi = (int(v) for v in first["sampler_ids"].split(":"))
+    print(f"Held-out problems {lo}..{hi - 1} (ids after the 1,000 of the study; the same "
+          f"distribution, dt = {first['dt']:g} s, priority mode; `experiments/optimality_gap.py --planners priority "
+          "adaptive fixed --sampler-ids 1000:1100 --random-variant VARIANT --dt 5 --random-max-iter 1000`, "
+          "`experiments/results/optimality_gap_heldout.json` and `optimality_gap_heldout_paper.json`). IPOPT: the "
+          "same discrete map, min energy s.t. the end point with the thrust fixed to the plan's own, started from "
+          "the problem's `lam0` and the plan; ratio = plan energy / IPOPT's:\n")
+    print("| variant | rule | converged | evaluations median | within 1 % of IPOPT (n) | 95 % Wilson | ratio median / max |")
+    print("|---|---|---|---|---|---|---|")
+    for name in HELDOUT:
+        d = load_result(name)
+        rows = d["random"]
+        for label in rows[0]["plans"]:
+            p_ = [r["plans"][label] for r in rows]
+            conv = [x for x in p_ if x["status"] == "converged"]
+            rat = np.array([x["energy"] / x["ipopt_fixed_energy"] for x in conv
+                            if x["gap_fixed"] is not None and np.isfinite(x["ipopt_fixed_energy"])])
+            k = int((rat <= 1.01).sum())
+            ev = np.median([x["evaluations"] for x in conv]) if conv else float("nan")
+            print(f"| {d['variant']} | {names.get(label, label)} | {len(conv)}/{len(p_)} | {_ev(ev)} | "
+                  f"{_pct(k / rat.size) if rat.size else '—'} ({rat.size}) | {ci(k, rat.size) if rat.size else '—'} | "
+                  f"{np.median(rat):.4f} / {rat.max():.4g} |" if rat.size else
+                  f"| {d['variant']} | {names.get(label, label)} | {len(conv)}/{len(p_)} | {_ev(ev)} | — | — | — |")
 
 
 def doc_priority_table():
