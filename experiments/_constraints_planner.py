@@ -26,6 +26,13 @@ rollout, and for obstacles the distance of the route (rollout at dt = 1 s) to
 the disc on the 1 s grid, as ``experiments/constraints.py``'s ``verify`` does for
 IPOPT's plans.  The energy is that of the applied rudder,
 ``1/2 int delta^2 dt`` (trapezoid on 0.1 s).
+
+The study compares plans of the *discrete* problem (RK4 at dt = 5 s, the map IPOPT solves), so the
+planner's a-posteriori half-step check is off (``discretisation_tol=inf``; it was added after the
+committed runs and would turn every dt = 5 s plan into ``discretisation``).  ``step`` is a rule name
+or a :class:`~torchplan.planner.rules.StepRule` object; a group whose rule refuses the problem
+(``ValueError`` at the start, e.g. the priority rule's "no room in the primary's null space") gives
+rows with status ``"refused"`` and the message under ``error``.
 """
 from __future__ import annotations
 
@@ -95,13 +102,21 @@ def verify_plan(system, basis, x0, lam, T, target, dt, *, obstacle=None):
     return out
 
 
+RULE_INFO = ("stationarity", "freed", "freed_at", "held_drift")  # per-sample info of the priority rule, when present
+
+
+def _step_name(step) -> str:
+    return step if isinstance(step, str) else step.name
+
+
 def torchplan_cases(cases, *, method="saturation", mode="priority", step="adaptive", max_iter=500, refine=0,
                     progress=None) -> list[dict]:
     """Plan every case (grouped into batches); one dict per case, in order.
 
     Keys: ``method``, ``mode``, ``step``, ``status``, ``iterations``, ``evaluations``,
     ``wall_time`` (of the case's batch, divided by its size), ``lam``, ``constraint_violation``
-    (the planner's own check) and the independent checks of :func:`verify_plan`.
+    (the planner's own check), the rule's per-sample info of :data:`RULE_INFO` where it gives them,
+    and the independent checks of :func:`verify_plan`; a refused group: ``status="refused"`` and ``error``.
     """
     if method not in METHODS:
         raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
@@ -129,18 +144,28 @@ def torchplan_cases(cases, *, method="saturation", mode="priority", step="adapti
         lam_init = prob.initial_lam()
         gains = tuple(PAPER["gains"][: len(tasks)])
         t0 = time.perf_counter()
-        res = tp.plan(system, basis, tasks, x0, lam_init, prob.T, gains=gains, step=step, max_iter=max_iter,
-                      refine=refine if len(tasks) > 1 else 0,
-                      integrator=tp.Integrator(step_size=float(first["dt"])), constraints=prob.constraints() + extra,
-                      constraint_phase=CONSTRAINT_PHASE)
+        try:
+            res = tp.plan(system, basis, tasks, x0, lam_init, prob.T, gains=gains, step=step, max_iter=max_iter,
+                          refine=refine if len(tasks) > 1 else 0, discretisation_tol=float("inf"),
+                          integrator=tp.Integrator(step_size=float(first["dt"])), constraints=prob.constraints() + extra,
+                          constraint_phase=CONSTRAINT_PHASE)
+        except ValueError as exc:  # the rule refuses this problem (e.g. no room in the primary's null space)
+            for i in idx:
+                out[i] = dict(method=method, mode=mode, step=_step_name(step), refine=refine, status="refused",
+                              error=str(exc), batch_size=B)
+            if progress is not None:
+                progress(key, B, time.perf_counter() - t0, ["refused"] * B)
+            continue
         wall = time.perf_counter() - t0
         checks = verify_plan(system, basis, x0, res.lam, prob.T, targets, float(first["dt"]), obstacle=obstacle)
         labels = res.status_labels()
         for k, i in enumerate(idx):
             viol = None if res.constraint_violation is None else res.constraint_violation[k].tolist()
-            out[i] = dict(method=method, mode=mode, step=step, refine=refine, status=labels[k], iterations=int(res.iterations[k]),
-                          evaluations=int(res.evaluations[k]), wall_time=wall / B, batch_size=B,
-                          lam=res.lam[k].tolist(), constraint_violation=viol, **checks[k])
+            rule_info = {name: res.info[name][k].tolist() for name in RULE_INFO
+                         if isinstance(res.info.get(name), torch.Tensor)}
+            out[i] = dict(method=method, mode=mode, step=_step_name(step), refine=refine, status=labels[k],
+                          iterations=int(res.iterations[k]), evaluations=int(res.evaluations[k]), wall_time=wall / B,
+                          batch_size=B, lam=res.lam[k].tolist(), constraint_violation=viol, **rule_info, **checks[k])
         if progress is not None:
             progress(key, B, wall, labels)
     return out
@@ -148,7 +173,9 @@ def torchplan_cases(cases, *, method="saturation", mode="priority", step="adapti
 
 def respects(case, row, *, bound_tol=1e-9, clear_tol=0.0) -> bool:
     """Whether a torchplan row reached the target and respects the case's constraints (independent checks)."""
-    ok = row["status"] == "converged" and row["endpoint_error"] <= 1e-6
+    if row["status"] != "converged":
+        return False
+    ok = row["endpoint_error"] <= 1e-6
     if case.get("bound") is not None:
         ok = ok and row["max_abs_delta"] <= case["bound"] + bound_tol
     if case["thrust"] == "free":
