@@ -165,7 +165,8 @@ def torchplan_cases(cases, *, method="saturation", mode="priority", step="adapti
                          if isinstance(res.info.get(name), torch.Tensor)}
             out[i] = dict(method=method, mode=mode, step=_step_name(step), refine=refine, status=labels[k],
                           iterations=int(res.iterations[k]), evaluations=int(res.evaluations[k]), wall_time=wall / B,
-                          batch_size=B, lam=res.lam[k].tolist(), constraint_violation=viol, **rule_info, **checks[k])
+                          batch_size=B, backend=res.backend, lam=res.lam[k].tolist(), constraint_violation=viol,
+                          **rule_info, **checks[k])
         if progress is not None:
             progress(key, B, wall, labels)
     return out
