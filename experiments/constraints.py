@@ -37,6 +37,8 @@ Commands (``PYTHONPATH=$PWD OMP_NUM_THREADS=1 nice python experiments/constraint
     check       the CasADi model against torchplan's rollouts -> results/constraints_oracle_checks.json
     minimax     add the smallest reachable max |delta| per case to results/constraints_oracle.json (run by table)
     torchplan   fill the ``torchplan`` sub-dicts of the result files with :func:`torchplan_case`
+                (``--step priority``: the priority rule's runs, ``PRIORITY_RUNS``, into new files
+                results/<group>_priority.json; the oracle's files are not touched)
     choices     the planner's ways of imposing the constraints on the mc and obstacle cases
                 (saturation vs ControlBound rows, rows stacked from the start or after convergence)
                 -> results/constraints_choices.json
@@ -350,6 +352,32 @@ TORCHPLAN_RUNS = (("saturation", "priority", 100), ("saturation", "single", 0), 
                   ("constraint", "single", 0))
 
 
+#: the planner runs of ``torchplan --step priority`` (label, bound method, rule): the priority rule as committed,
+#: the same with the proposed active-rows patch (``experiments/_priority_rows.py``), and the patched rule with its
+#: option that lets the energy move a freed thrust (``secondary_free``, ``reg`` 0.01); no refinement (it follows
+#: the adaptive rule only)
+PRIORITY_RUNS = (("saturation/priority", "saturation", "priority"),
+                 ("constraint/priority", "constraint", "priority"),
+                 ("saturation/priority-rows", "saturation", "rows"),
+                 ("constraint/priority-rows", "constraint", "rows"),
+                 ("saturation/priority-rows-free", "saturation", "rows-free"))
+#: the result files of ``torchplan --step priority``: ``<source group>_priority``
+STEP_SUFFIX = "_priority"
+
+
+def priority_rule(kind):
+    """The rule of a :data:`PRIORITY_RUNS` entry."""
+    if kind == "priority":
+        return "priority"
+    from _priority_rows import PriorityActiveRows
+
+    if kind == "rows":
+        return PriorityActiveRows()
+    if kind == "rows-free":
+        return PriorityActiveRows(secondary_free=True, reg=0.01)
+    raise ValueError(kind)
+
+
 def torchplan_case(case) -> dict:
     """torchplan's plan for ``case``: the first of :data:`TORCHPLAN_RUNS` (see :func:`torchplan_rows`)."""
     return torchplan_rows([case])[0]
@@ -599,8 +627,10 @@ def cmd_check(args):
 
 
 def result_files():
+    """The oracle's result files (not the checks, not the ``--step priority`` files)."""
     return sorted(f[:-5] for f in os.listdir(RESULTS)
-                  if f.startswith("constraints_oracle") and f.endswith(".json") and "checks" not in f)
+                  if f.startswith("constraints_oracle") and f.endswith(".json") and "checks" not in f
+                  and not f[:-5].endswith(STEP_SUFFIX))
 
 
 load = _common.load_result
@@ -625,9 +655,74 @@ def load_groups(prefix):
     return out
 
 
+IPOPT_KEYS = ("verdict", "energy", "thrust", "max_abs_delta", "status", "best_origin", "unconstrained_clearance")
+
+
+def cases_as_generated(data) -> bool:
+    """Whether a result group's cases are exactly what the case generators give now (so the IPOPT verdicts
+    stored with them belong to the problems the planner is run on)."""
+    m, cases = data["meta"], [row["case"] for row in data["rows"]]
+    kind, first = cases[0]["kind"], cases[0]
+    if kind == "bound":
+        fresh = table_cases(m["dt"])
+    elif kind == "mc":
+        fresh = mc_cases(len(cases), basis=first["basis"], seed=m["sampler_seed"], bound=m["bound"], dt=m["dt"],
+                         thrust=first["thrust"])
+    else:
+        fresh = obstacle_cases(len(cases), basis=first["basis"], thrust=first["thrust"], seed=m["placement_seed"],
+                               dt=m["dt"])
+    import json
+
+    return [json.dumps(c, sort_keys=True) for c in cases] == [json.dumps(c, sort_keys=True) for c in fresh]
+
+
+def cmd_torchplan_priority(args):
+    """``torchplan --step priority``: the runs of :data:`PRIORITY_RUNS` on the cases of every oracle result
+    group (the parts ``_partLO-HI`` merged), written to ``<group>_priority.json``; the oracle's files are not
+    touched, and their IPOPT verdicts are copied (``IPOPT_KEYS``) with the case they belong to."""
+    import _constraints_planner as cp
+
+    groups = load_groups("constraints_oracle")
+    for base in args.files or sorted(groups):
+        data = groups[base]
+        if len(data["files"]) == 1:  # one file: its rows as they are (the paper-case table has no case index to merge by)
+            data = dict(load(base), files=[base])
+        cases = [row["case"] for row in data["rows"]]
+        t0 = time.perf_counter()
+        per_run, walls = {}, {}
+        for label, method, kind in PRIORITY_RUNS:
+            t1 = time.perf_counter()
+            per_run[label] = cp.torchplan_cases(cases, method=method, mode="priority", step=priority_rule(kind),
+                                                refine=0)
+            walls[label] = time.perf_counter() - t1
+            counts = {}
+            for r in per_run[label]:
+                counts[r["status"]] = counts.get(r["status"], 0) + 1
+            print(f"{base} {label}: {counts}, {walls[label]:.0f} s", flush=True)
+        rows = []
+        for k, row in enumerate(data["rows"]):
+            ip = {key: row["ipopt"].get(key) for key in IPOPT_KEYS if key in row["ipopt"]}
+            adaptive = (row.get("torchplan") or {}).get("runs", {}).get("saturation/priority")
+            if adaptive:  # the committed adaptive run (priority mode, refine 100) beside it
+                adaptive = {key: v for key, v in adaptive.items() if key != "lam"}
+            rows.append(dict(case=row["case"], ipopt=ip, adaptive=adaptive,
+                             torchplan={label: rs[k] for label, rs in per_run.items()}))
+        meta = dict(source=data["files"], cases_as_generated=cases_as_generated(data),
+                    runs=[list(r) for r in PRIORITY_RUNS], mode="priority", refine=0,
+                    max_iter=500, dt=data["meta"].get("dt"), wall_time=walls, discretisation_tol="inf",
+                    rules={label: (priority_rule(kind) if isinstance(priority_rule(kind), str)
+                                   else {"class": type(priority_rule(kind)).__name__, **priority_rule(kind).spec()})
+                           for label, _, kind in PRIORITY_RUNS},
+                    torch=torch.__version__, total_wall_time=time.perf_counter() - t0)
+        write_json(base + STEP_SUFFIX, dict(meta=meta, rows=rows))
+        print(f"{base}{STEP_SUFFIX}: {len(rows)} cases, {time.perf_counter() - t0:.0f} s", flush=True)
+
+
 def cmd_torchplan(args):
     """Fill the ``torchplan`` sub-dicts of existing result files (IPOPT is not rerun), all runs of
-    :data:`TORCHPLAN_RUNS`, every file's cases in batches."""
+    :data:`TORCHPLAN_RUNS`, every file's cases in batches; ``--step priority``: :func:`cmd_torchplan_priority`."""
+    if getattr(args, "step", "adaptive") == "priority":
+        return cmd_torchplan_priority(args)
     for name in args.files or result_files():
         data = load(name)
         t0 = time.perf_counter()
@@ -1001,6 +1096,172 @@ def section_versus():
             cell_g += f" ({len(gb)}/{len(fb)} blocking)" if block else ""
         ratio = "–" if not rat.size else f"{np.median(rat):.3f} ({rat.max():.3g})"
         print(f"| {label.format(n=len(R))} | {cell_f} | {cell_g} | {ratio} | {files} |")
+
+
+#: the case sets of the priority-rule table: (result group, label)
+PRIORITY_SETS = (("constraints_oracle", "paper case, 36 cases"),
+                 ("constraints_oracle_mc", "200 random targets, bound 0.1 rad, thrust free"),
+                 ("constraints_oracle_obstacles_fixed", "200 discs on the straight route, 300 kN"),
+                 ("constraints_oracle_obstacles", "200 discs on the straight route, thrust free"))
+PRIORITY_LABELS = {"adaptive": "adaptive, refine 100 (the runs above)",
+                   "saturation/priority": "priority, saturation",
+                   "constraint/priority": "priority, ControlBound rows",
+                   "saturation/priority-rows": "priority + active-rows patch, saturation",
+                   "constraint/priority-rows": "priority + active-rows patch, ControlBound rows",
+                   "saturation/priority-rows-free": "priority + patch, secondary moves a freed thrust (reg 0.01), saturation"}
+
+
+def _blocking(row) -> bool:
+    return row["case"].get("obstacle") is not None and (row["ipopt"].get("unconstrained_clearance") or 1.0) < CLEAR_TOL
+
+
+def priority_stats(rows, label) -> dict:
+    """The priority-rule table's numbers for one run (``label``; ``"adaptive"``: the committed adaptive run) over
+    the rows of one ``*_priority.json``: statuses, reached-and-respected (independent checks) among IPOPT's
+    feasible cases, evaluations and energy ratio over those plans, the share within 1 % of IPOPT's energy
+    counted over *all* IPOPT-feasible cases."""
+    import _constraints_planner as cp
+
+    get = (lambda r: r["adaptive"]) if label == "adaptive" else (lambda r: r["torchplan"][label])
+    statuses = {}
+    for r in rows:
+        statuses[get(r)["status"]] = statuses.get(get(r)["status"], 0) + 1
+    feas = [r for r in rows if r["ipopt"]["verdict"] == "feasible"]
+    good = [r for r in feas if cp.respects(r["case"], get(r))]
+    rat = np.array([get(r)["energy"] / r["ipopt"]["energy"] for r in good])
+    ev = [get(r)["evaluations"] for r in good]
+    fb = [r for r in feas if _blocking(r)]
+    return dict(n=len(rows), feasible=len(feas), statuses=statuses, good=len(good),
+                blocking=len(fb), good_blocking=sum(cp.respects(r["case"], get(r)) for r in fb),
+                ev_median=percentile(ev, 50), ev_p90=percentile(ev, 90),
+                ratio_median=float(np.median(rat)) if rat.size else None, within=int((rat <= 1.01).sum()),
+                worst=float(rat.max()) if rat.size else None,
+                thrust_median=percentile([get(r)["thrust"] for r in good], 50))
+
+
+def section_priority():
+    """The priority rule on the oracle's case sets (``results/constraints_oracle*_priority.json``)."""
+    print("| case set | run | statuses (all cases) | reached and respected (IPOPT feasible) | evaluations median / p90 "
+          "| energy / IPOPT median | within 1 % of IPOPT (of IPOPT feasible) | worst | thrust median [MN] |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    files = []
+    for base, set_label in PRIORITY_SETS:
+        data = load(base + STEP_SUFFIX)
+        if not data:
+            continue
+        files.append(base + STEP_SUFFIX)
+        for label in ("adaptive",) + tuple(r[0] for r in PRIORITY_RUNS):
+            if label != "adaptive" and label not in data["rows"][0]["torchplan"]:
+                continue
+            q = priority_stats(data["rows"], label)
+            st = ", ".join(f"{k} {v}" for k, v in sorted(q["statuses"].items()))
+            good = f"{q['good']}/{q['feasible']}" + (f" ({q['good_blocking']}/{q['blocking']} blocking)" if q["blocking"] else "")
+            ev = "–" if q["ev_median"] is None else f"{q['ev_median']:.0f} / {q['ev_p90']:.0f}"
+            th = "–" if q["thrust_median"] is None else f"{q['thrust_median'] / 1e6:.2f}"
+            print(f"| {set_label} | {PRIORITY_LABELS[label]} | {st} | {good} | {ev} | {fmt(q['ratio_median'], '.3f')} | "
+                  f"{q['within']}/{q['feasible']} ({100 * q['within'] / max(q['feasible'], 1):.0f} %) | {fmt(q['worst'], '.3g')} | {th} |")
+    print()
+    print("From the paper's `lam0` (embedded in the case's basis), priority mode (end point > rudder energy, gains "
+          "0.08, 0.04), dt = 5 s, no refinement (it follows the adaptive rule only), the discrete problem as IPOPT "
+          "solves it (`discretisation_tol=inf`); the cases and IPOPT's verdicts are those of the tables above "
+          "(regenerated cases identical). For the discs, \"saturation\" / \"ControlBound rows\" is how the thrust range "
+          "is kept (the 300 kN thrust is a saturation into 300 kN ± 1 N in both). A plan counts when it is `converged` "
+          "and the independent checks hold (`experiments/_constraints_planner.py`); the share within 1 % counts ratios "
+          "≤ 1.01 (a saturated plan is outside IPOPT's search space and can be lower) among all IPOPT-feasible cases ("
+          + ", ".join(f"`experiments/results/{f}.json`" for f in files) + ").")
+
+
+def section_priority_findings():
+    """The bullets under the priority-rule table (``results/constraints_oracle*_priority.json``)."""
+    import _constraints_planner as cp
+
+    mc, fx = load("constraints_oracle_mc" + STEP_SUFFIX), load("constraints_oracle_obstacles_fixed" + STEP_SUFFIX)
+    paper = load("constraints_oracle" + STEP_SUFFIX)
+    if not (mc and fx and paper):
+        return
+    R = mc["rows"]
+    feas = [r for r in R if r["ipopt"]["verdict"] == "feasible"]
+    q, qa, qf = (priority_stats(R, k) for k in ("saturation/priority", "adaptive", "saturation/priority-rows-free"))
+    at_max = sum(abs(r["ipopt"]["thrust"] - THRUST_RANGE[1]) < 1.0 for r in feas)
+    sat = [r["torchplan"]["saturation/priority"] for r in feas if cp.respects(r["case"], r["torchplan"]["saturation/priority"])]
+    held = sum(not t["freed"] for t in sat)
+    at_lim = sum(t["thrust"] >= THRUST_RANGE[1] - 1.0 for t in sat)
+    refused = {r["torchplan"]["constraint/priority"]["error"] for r in R if r["torchplan"]["constraint/priority"]["status"] == "refused"}
+    n_ref_paper = sum(r["torchplan"]["constraint/priority"]["status"] == "refused" for r in paper["rows"])
+    # ControlBound rows with the patch: converged plans on the bound, stationarity, the samples that never leave lam0
+    rows_c = [r["torchplan"]["constraint/priority-rows"] for r in R]
+    conv_c = [t for t in rows_c if t["status"] == "converged"]
+    on_bound = sum(t["max_abs_delta"] >= R[0]["case"]["bound"] - 2e-4 for t in conv_c)
+    zero_stat = sum(t["stationarity"] == 0.0 for t in conv_c)
+    rudder0 = list(PAPER["lam0"][1:])  # the paper basis: lam0's rudder coefficients
+    stuck = [t for t in rows_c if t["status"] != "converged" and t["lam"][1:] == rudder0]
+    qc = priority_stats(R, "constraint/priority-rows")
+    # discs at 300 kN with the patch: the blocking placements
+    F = fx["rows"]
+    blk = [r for r in F if _blocking(r) and r["ipopt"]["verdict"] == "feasible"]
+    tb = [r["torchplan"]["saturation/priority-rows"] for r in blk]
+    qx = priority_stats(F, "saturation/priority-rows")
+    nb = [r for r in F if not _blocking(r)]
+    nb_bad = [r for r in nb if r["torchplan"]["saturation/priority-rows"]["status"] != "converged"]
+    evs = sorted({t["evaluations"] for t in tb})
+    err_b = np.array([t["endpoint_error"] for t in tb])
+    rat_b = np.array([t["energy"] / r["ipopt"]["energy"] for t, r in zip(tb, blk)])
+    stat_b = np.array([t["stationarity"] for t in tb])
+    print("\n".join([
+        f"* **The issue's target is missed on the {len(R)} random targets.** Energy within 1 % of IPOPT's on "
+        f"{q['within']} of the {len(feas)} IPOPT-feasible",
+        f"  problems ({100 * q['within'] / len(feas):.0f} %; target ≥ 90 %), worst {q['worst']:.1f}x (target ≤ 1.5x), "
+        f"median {q['ratio_median']:.2f}x, although the rule reaches and respects {q['good']} of them in "
+        f"{q['ev_median']:.0f} / {q['ev_p90']:.0f} evaluations",
+        f"  (median / p90; the adaptive rule with the refinement: {qa['ev_median']:.0f} / {qa['ev_p90']:.0f}, "
+        f"{qa['within']} within 1 %). The gap is the thrust: IPOPT's optimum has it at "
+        f"{THRUST_RANGE[1] / 1e6:g} MN on {at_max} of the {len(feas)}, and",
+        "  the priority rule never moves it to lower the energy: the rudder energy does not weigh the thrust, so the "
+        "thrust is held",
+        f"  ({held} of the {q['good']} plans keep 300 kN) or, once freed, moves only as far as the primary step needs "
+        f"(median {q['thrust_median'] / 1e6:.2f} MN; {at_lim} plans at {THRUST_RANGE[1] / 1e6:g} MN).",
+        f"  Letting the energy move a freed thrust (`secondary_free`, `reg` 0.01) gives {qf['within']} within 1 % "
+        f"(median {qf['ratio_median']:.2f}x): the",
+        f"  regularisation towards `lam0`'s 300 kN holds the thrust at a median {qf['thrust_median'] / 1e6:.2f} MN.",
+        "* **Constraint rows are refused.** With `ControlBound` rows every random target is refused "
+        f"({'; '.join(sorted(refused))}),",
+        f"  so is every disc (phase 2: 3 end-point rows + 1 disc row against the 4 rudder coefficients), and "
+        f"{n_ref_paper} of the {len(paper['rows'])} paper cases. The rule counts every",
+        "  stacked row as one that takes a dimension of the null space; a set-based row is zero wherever its "
+        "constraint holds. Where",
+        "  it does not refuse, the same count makes the null space too small when a row is inactive (the rule keeps "
+        "`|S| − r`",
+        "  directions, `r` with the inactive rows), so it can call a non-stationary plan converged "
+        "(`tests/planner/test_priority_systems.py`). The",
+        "  *active-rows patch* (`experiments/_priority_rows.py`, a subclass; the rule is not changed) counts only "
+        "the end point's rows in the check and the",
+        "  non-zero rows in the null space.",
+        f"* **With the patch, ControlBound rows on the random targets:** {qc['good']} of {len(feas)} converge, "
+        f"{on_bound} of the {len(conv_c)} converged plans on the bound,",
+        f"  {zero_stat} with stationarity exactly 0: 3 end-point rows and the active bound row use up the 4 rudder "
+        "coefficients (the thrust",
+        "  held), so the second level is empty and the plan is the first point found on the bound "
+        f"(median {qc['ratio_median']:.1f}x IPOPT's energy). {len(stuck)} of the",
+        f"  {len(rows_c) - len(conv_c)} unconverged samples end with `lam0`'s rudder coefficients: its rudder "
+        "amplitude is the bound (0.1 rad), the row is",
+        "  active from the start, and every trial that moves the rudder fails the model test down to `alpha_min`, "
+        "held and freed.",
+        f"* **With the patch, discs at 300 kN:** {qx['good']} of {len(F) - 1} converge, all of them at IPOPT's energy; "
+        f"they are the placements that do not block the route (all but {len(nb_bad)} of the {len(nb)}).",
+        f"  None of the {len(blk)} blocking placements converges: each stops at the evaluation budget "
+        f"({'–'.join(str(e) for e in evs)} evaluations, both phases) with an end-point error of "
+        f"{np.median(err_b):.0e} (median, at most {err_b.max():.0e}; tol 1e-6),",
+        f"  the disc kept (clearance ≥ {min(t['min_clearance'] for t in tb):.1f} m; planning margin 5 m), energy "
+        f"{np.median(rat_b):.3f}x IPOPT's (median; at most {rat_b.max():.3f}x), but stationarity "
+        f"{stat_b.min():.0e} to {stat_b.max():.2f}:",
+        "  the disc row is active (4 rows for 4 rudder coefficients: no null space) or inactive (the tangent "
+        "step leads back into the",
+        "  disc). The two-level test is that of an equality-constrained problem: an inequality that binds at the "
+        "optimum passes it",
+        "  only from the violating side, with `ρ ≤ tol` and no null space left, and the rule has no multiplier sign "
+        "to stop it",
+        "  walking back in from the other side.",
+    ]).replace("e-0", "e-"))
 
 
 def section_obstacles_prose():
@@ -1415,7 +1676,11 @@ def main(argv=None):
     p = sub.add_parser("check", help="the CasADi model against torchplan's rollout")
     p.add_argument("--dt", type=float, default=5.0)
     p = sub.add_parser("torchplan")
-    p.add_argument("files", nargs="*", help="result names (default: every results/constraints_oracle*.json)")
+    p.add_argument("files", nargs="*", help="result names (default: every results/constraints_oracle*.json; "
+                                            "--step priority: the groups, parts merged)")
+    p.add_argument("--step", choices=("adaptive", "priority"), default="adaptive",
+                   help="adaptive: the runs of TORCHPLAN_RUNS, filled into the files; priority: the runs of "
+                        "PRIORITY_RUNS, written to <group>_priority.json")
     sub.add_parser("choices", help="saturation vs constraint rows, early vs late (results/constraints_choices.json)")
     sub.add_parser("figures")
     p = sub.add_parser("doc", help="rewrite the generated blocks of docs/constraints.md from the result files")
