@@ -172,6 +172,8 @@ DOC_BLOCKS = {
         "constraints_sat_rounding": "constraints.section_sat_rounding_paragraph",
         "oracle_saturated_plans": "constraints.section_saturated_plans_paragraph",
         "constraints_torchplan_caption": "constraints.section_torchplan_caption",
+        "oracle_priority": "constraints.section_priority",
+        "oracle_priority_findings": "constraints.section_priority_findings",
     },
     "docs/beyond_the_paper.md": {
         "rudder": "beyond_report.rudder",
@@ -195,6 +197,7 @@ DOC_BLOCKS = {
         "obstacle_intro": "beyond_report.obstacle_intro_paragraph",
         "bases_intro": "beyond_report.bases_intro",
         "gap_intro": "beyond_report.gap_intro_paragraph",
+        "priority_systems": "priority_systems.doc_priority_systems",
     },
 }
 
