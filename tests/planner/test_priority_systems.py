@@ -1,0 +1,204 @@
+"""The priority rule (``step="priority"``) on the unicycle and the hovercraft, without and with a control bound.
+
+Every plan is judged independently of the rule: the end point by a fresh rollout, the first-order
+stationarity of the energy on the end-point manifold from a central-difference Jacobian of the end-point
+map and its own SVD null space (not the rule's), and a bound on a fine grid in NumPy.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import torchplan as tp
+from torchplan.constraints import ControlBound
+from torchplan.planner.rules.priority import PriorityStep
+
+from ..helpers import central_fd_jacobian
+
+F64 = torch.float64
+UNI_T, UNI_INTEG = 1.0, tp.Integrator(step_size=0.05)
+HC_T, HC_INTEG = 5.0, tp.Integrator(step_size=0.1)
+NOT_CHECKED = dict(discretisation_tol=float("inf"))  # the discrete problem (the half-step check: planner/test_check.py)
+
+
+def unicycle_problems(B, seed):
+    """Reachable unicycle targets (end points of random controls), Fourier basis with 1 harmonic (d = 6)."""
+    gen = torch.Generator().manual_seed(seed)
+    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / UNI_T)
+    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=F64)
+    lam_star = torch.randn(B, basis.d, generator=gen, dtype=F64)
+    target = tp.rollout(tp.Unicycle(), basis, x0, lam_star, UNI_T, integrator=UNI_INTEG).x_T
+    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64).expand(B, -1).clone()
+    return tp.Unicycle(), basis, x0, target, lam0, UNI_T, UNI_INTEG
+
+
+def hovercraft_problems(B, seed, *, output="pose", lam_star=None):
+    """Reachable hovercraft targets as in ``experiments/hovercraft.py mc`` (moving start u = 0.5 m/s, lam0 = 0)."""
+    hc = tp.Hovercraft(output=output)
+    basis = tp.FourierBasis.for_horizon(2, 1, HC_T)
+    gen = torch.Generator().manual_seed(seed)
+    scale = torch.tensor([0.3 if o == 0 else 0.05 for o in basis.owner], dtype=F64)
+    if lam_star is None:
+        lam_star = torch.randn(B, basis.d, generator=gen, dtype=F64) * scale
+    x0 = torch.zeros(B, 6, dtype=F64)
+    x0[:, 3] = 0.5
+    target = tp.endpoint_map(hc, basis, x0, lam_star, HC_T, integrator=HC_INTEG)
+    return hc, basis, x0, target, torch.zeros(B, basis.d, dtype=F64), HC_T, HC_INTEG
+
+
+def fd_stationarity(system, basis, x0, lam, T, integrator, Q, weighted):
+    """``||Z^T g|| / ||g_W||`` per sample, ``Z`` the null space (SVD, 1e-8 relative cut) of a central-difference
+    end-point Jacobian over the weighted coefficients ``W`` (the others held), ``g = (Q lam)_W``."""
+    out = []
+    for b in range(lam.shape[0]):
+        def y(pts, b=b):
+            return tp.endpoint_map(system, basis, x0[b:b + 1].expand(pts.shape[0], -1), pts, T, integrator=integrator)
+
+        J = central_fd_jacobian(y, lam[b], rel=1e-6, abs_=1e-6)[:, weighted]
+        g = (Q @ lam[b])[weighted]
+        _, S, Vh = torch.linalg.svd(J, full_matrices=True)
+        Z = Vh[int((S > 1e-8 * S[0]).sum()):].T
+        out.append(float((Z.T @ g).norm() / g.norm()))
+    return np.array(out)
+
+
+def _plan(problem, step, *, sigma=(1.0, 1.0), gains=(0.3, 0.05), tol=1e-8, **kw):
+    system, basis, x0, target, lam0, T, integ = problem
+    return tp.plan(system, basis, [tp.EndpointTask(target), tp.ControlEnergyTask(list(sigma))], x0, lam0, T,
+                   gains=gains, step=step, integrator=integ, max_iter=300, tol=tol, **NOT_CHECKED, **kw)
+
+
+def _endpoint_error(problem, lam):
+    system, basis, x0, target, _, T, integ = problem
+    return (tp.endpoint_map(system, basis, x0, lam, T, integrator=integ) - target).norm(dim=1)
+
+
+@pytest.mark.parametrize("which", ["unicycle", "hovercraft"])
+def test_priority_rule_converges_both_levels_and_its_plans_are_stationary_by_finite_differences(which):
+    """On small unicycle / hovercraft batches (energy on both controls: nothing held) every sample converges both
+    levels; the end point holds in a fresh rollout and the stationarity recomputed from a finite-difference
+    Jacobian is below 1e-5 (the rule's tolerance 1e-6 plus the difference error) and agrees with the rule's
+    ``info["stationarity"]``.  The adaptive rule's plans of the same problems are not stationary by the same
+    measure (the check can tell)."""
+    problem = unicycle_problems(4, seed=11) if which == "unicycle" else hovercraft_problems(4, seed=5)
+    gains = (0.3, 0.05) if which == "unicycle" else (0.5, 0.02)
+    system, basis, x0, _, _, T, integ = problem
+    Q, W = basis.gram([1.0, 1.0], T), torch.ones(basis.d, dtype=torch.bool)
+    res = _plan(problem, "priority", gains=gains)
+    assert res.converged.all(), res.status_labels()
+    assert (_endpoint_error(problem, res.lam) <= 1e-8).all()
+    stat = fd_stationarity(system, basis, x0, res.lam, T, integ, Q, W)
+    assert (stat <= 1e-5).all(), stat
+    assert np.allclose(stat, res.info["stationarity"].numpy(), rtol=0, atol=1e-6)
+    other = _plan(problem, "adaptive", gains=gains)
+    assert other.converged.all()
+    assert (fd_stationarity(system, basis, x0, other.lam, T, integ, Q, W) > 1e-3).all()
+
+
+def test_hovercraft_position_output_holds_the_coefficients_the_energy_does_not_weigh():
+    """Position output (r = 2) with the energy on the yaw torque only (3 weighted coefficients > 2 rows): the
+    surge force's coefficients are held; where the held search converges they stay at ``lam0`` exactly
+    (``held_drift`` 0, not freed) and the plan is stationary over the yaw-torque coefficients with the surge
+    fixed (finite differences).  With the pose output (3 rows) the same energy is refused."""
+    basis = tp.FourierBasis.for_horizon(2, 1, HC_T)
+    lam0 = torch.zeros(3, basis.d, dtype=F64)
+    lam0[:, 0] = 0.1  # a constant surge force that keeps u = 0.5 m/s against the damping d11 = 0.2
+    gen = torch.Generator().manual_seed(2)
+    lam_star = lam0.clone()
+    lam_star[:, 3:] = 0.05 * torch.randn(3, 3, generator=gen, dtype=F64)  # the targets need no other surge force
+    system, basis, x0, target, _, T, integ = hovercraft_problems(3, 0, output="position", lam_star=lam_star)
+    problem = (system, basis, x0, target, lam0, T, integ)
+    res = _plan(problem, "priority", sigma=(0.0, 1.0), gains=(0.5, 0.02))
+    assert res.converged.all(), res.status_labels()
+    assert not res.info["freed"].any() and torch.equal(res.info["held_drift"], torch.zeros(3, 3, dtype=F64))
+    assert torch.equal(res.lam[:, :3], lam0[:, :3])
+    Q = basis.gram([0.0, 1.0], T)
+    W = Q.abs().sum(1) > 0
+    assert W.tolist() == [False] * 3 + [True] * 3
+    assert (fd_stationarity(system, basis, x0, res.lam, T, integ, Q, W) <= 1e-5).all()
+    pose = hovercraft_problems(1, 0)
+    with pytest.raises(ValueError, match="weighs 3 coefficients, not more than the primary task's 3 rows"):
+        _plan(pose, "priority", sigma=(0.0, 1.0))
+
+
+def _omega_numpy(basis, lam, t):
+    """The unicycle's omega of a Fourier plan (coefficients ``(c, s_1, c_1)`` per control), in NumPy."""
+    c = np.asarray(lam, float)[:, 3:]
+    w = basis.omega
+    return c[:, :1] + c[:, 1:2] * np.sin(w * t)[None, :] + c[:, 2:3] * np.cos(w * t)[None, :]
+
+
+BOUND = 1.0  # |omega| <= 1 rad/s; the unconstrained plans of these problems reach 0.67-1.94 (5 of 6 above)
+
+
+def _bounded(rule):
+    problem = unicycle_problems(6, seed=3)
+    res = _plan(problem, rule, constraints=[ControlBound("omega", -BOUND, BOUND)], tol=1e-6)
+    free = _plan(problem, "priority", tol=1e-6)
+    return problem, res, free
+
+
+def test_priority_rule_with_a_control_bound_row_keeps_the_bound_on_a_fine_grid():
+    """A ``ControlBound`` row on the unicycle's turn rate (the constraint method, 3 + 1 rows, 6 coefficients):
+    5 of the 6 unconstrained priority plans exceed the bound; the bounded plans that end ``converged`` (3 of 6,
+    one of them on the bound) meet the end point in a fresh rollout and keep |omega| <= bound + 1e-9 on a 1e-4 s
+    grid (NumPy); no sample ends ``converged`` outside the bound.  (Where the bound binds the rule converges
+    rarely: the other 3 end ``max_iter``; ``docs/constraints.md``, priority rule.)"""
+    problem, res, free = _bounded("priority")
+    basis = problem[1]
+    fine = np.linspace(0.0, UNI_T, 10001)
+    assert (np.abs(_omega_numpy(basis, free.lam.numpy(), fine)).max(1) > BOUND).sum() == 5
+    peak = np.abs(_omega_numpy(basis, res.lam.numpy(), fine)).max(1)
+    conv = res.converged.numpy()
+    assert conv.sum() >= 3, res.status_labels()
+    assert (conv & (peak >= BOUND - 2e-4)).any(), peak  # a converged plan on the bound (within the 1e-4 margin)
+    assert (peak[conv] <= BOUND + 1e-9).all(), peak
+    assert (_endpoint_error(problem, res.lam)[res.converged] <= 1e-6).all()
+
+
+def _rows_rule():
+    """The active-rows patch of ``experiments/_priority_rows.py`` (a subclass; the rule itself is not changed)."""
+    exp = str(Path(__file__).resolve().parents[2] / "experiments")
+    if exp not in sys.path:
+        sys.path.insert(0, exp)
+    from _priority_rows import PriorityActiveRows
+
+    return PriorityActiveRows()
+
+
+@pytest.mark.parametrize("which", [
+    pytest.param("committed", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
+        "PriorityStep keeps |S| - r null-space directions, r counting inactive (zero) constraint rows: with the bound "
+        "row inactive at the plan it misses one direction and calls non-stationary plans converged "
+        "(experiments/_priority_rows.py; the patch is the 'rows' rule)"))),
+    "rows"])
+def test_a_converged_plan_whose_bound_row_is_inactive_is_stationary_on_the_whole_null_space(which):
+    """Where the bound does not bind at a ``converged`` bounded plan (|omega| below the bound minus the margin:
+    the row is inactive, zero), the plan must be stationary on the end point's whole null space (finite
+    differences), as an unconstrained one is.  The committed rule reports 4e-8 / 9e-8 there while the
+    independent stationarity is 7e-2 / 6e-3 (samples 3 and 5); the active-rows patch gives the
+    unconstrained optimum."""
+    rule = PriorityStep() if which == "committed" else _rows_rule()
+    problem, res, _ = _bounded(rule)
+    system, basis, x0, _, _, T, integ = problem
+    fine = np.linspace(0.0, UNI_T, 10001)
+    peak = np.abs(_omega_numpy(basis, res.lam.numpy(), fine)).max(1)
+    inside = res.converged.numpy() & (peak < BOUND - 2e-4)
+    assert inside.sum() >= 2, (res.status_labels(), peak)
+    Q, W = basis.gram([1.0, 1.0], T), torch.ones(basis.d, dtype=torch.bool)
+    stat = fd_stationarity(system, basis, x0[inside], res.lam[inside], T, integ, Q, W)
+    assert (stat <= 1e-5).all(), stat
+
+
+def test_the_active_rows_patch_is_the_rule_itself_without_constraints():
+    """Without constraint rows every row is active: ``PriorityActiveRows`` takes the committed rule's steps (same
+    statuses and evaluation counts, plans to 1e-12)."""
+    problem = unicycle_problems(4, seed=11)
+    a, b = _plan(problem, "priority"), _plan(problem, _rows_rule())
+    assert a.status_labels() == b.status_labels() and torch.equal(a.evaluations, b.evaluations)
+    torch.testing.assert_close(a.lam, b.lam, rtol=0, atol=1e-12)
