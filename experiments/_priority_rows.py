@@ -1,6 +1,6 @@
 """The priority rule with set-based constraint rows counted as they act: a proposed patch of
 ``torchplan/planner/rules/priority.py``, measured here without touching that file (a helper module
-of ``experiments/constraints.py`` and ``experiments/priority_systems.py``, not a script).
+of ``experiments/constraints.py`` and ``tests/planner/test_priority_systems.py``, not a script).
 
 :class:`~torchplan.planner.rules.priority.PriorityStep` treats every row of the primary task as a
 constraint that takes one dimension of the null space:
