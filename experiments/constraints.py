@@ -352,8 +352,9 @@ TORCHPLAN_RUNS = (("saturation", "priority", 100), ("saturation", "single", 0), 
                   ("constraint", "single", 0))
 
 
-#: the planner runs of ``torchplan --step priority`` (label, bound method, rule): the priority rule as committed,
-#: the same with the proposed active-rows patch (``experiments/_priority_rows.py``), and the patched rule with its
+#: the planner runs of ``torchplan --step priority`` (label, bound method, rule): the priority rule before the
+#: active-rows change (the committed result files; ``"priority"`` now runs the changed rule), the rule with the
+#: change (``experiments/_priority_rows.py``, the same as ``PriorityStep`` now), and the changed rule with its
 #: option that lets the energy move a freed thrust (``secondary_free``, ``reg`` 0.01); no refinement (it follows
 #: the adaptive rule only)
 PRIORITY_RUNS = (("saturation/priority", "saturation", "priority"),
@@ -1223,7 +1224,8 @@ def section_priority_findings():
         f"  Letting the energy move a freed thrust (`secondary_free`, `reg` 0.01) gives {qf['within']} within 1 % "
         f"(median {qf['ratio_median']:.2f}x): the",
         f"  regularisation towards `lam0`'s 300 kN holds the thrust at a median {qf['thrust_median'] / 1e6:.2f} MN.",
-        "* **Constraint rows are refused.** With `ControlBound` rows every random target is refused "
+        "* **Constraint rows were refused** (the rows `.../priority`: the rule before the active-rows change). With "
+        "`ControlBound` rows every random target was refused "
         f"({'; '.join(sorted(refused))}),",
         f"  so is every disc (phase 2: 3 end-point rows + 1 disc row against the 4 rudder coefficients), and "
         f"{n_ref_paper} of the {len(paper['rows'])} paper cases. The rule counts every",
@@ -1233,9 +1235,9 @@ def section_priority_findings():
         "`|S| − r`",
         "  directions, `r` with the inactive rows), so it can call a non-stationary plan converged "
         "(`tests/planner/test_priority_systems.py`). The",
-        "  *active-rows patch* (`experiments/_priority_rows.py`, a subclass; the rule is not changed) counts only "
-        "the end point's rows in the check and the",
-        "  non-zero rows in the null space.",
+        "  *active-rows patch* (measured as a subclass, `experiments/_priority_rows.py`; now in the rule itself, "
+        "`torchplan/planner/rules/priority.py`) counts only the end point's rows in the check and the",
+        "  non-zero rows in the null space; the rows `.../priority-rows` are the rule as it is now.",
         f"* **With the patch, ControlBound rows on the random targets:** {qc['good']} of {len(feas)} converge, "
         f"{on_bound} of the {len(conv_c)} converged plans on the bound,",
         f"  {zero_stat} with stationarity exactly 0: 3 end-point rows and the active bound row use up the 4 rudder "

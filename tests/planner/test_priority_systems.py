@@ -7,8 +7,6 @@ map and its own SVD null space (not the rule's), and a bound on a fine grid in N
 from __future__ import annotations
 
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,29 +159,14 @@ def test_priority_rule_with_a_control_bound_row_keeps_the_bound_on_a_fine_grid()
     assert (_endpoint_error(problem, res.lam)[res.converged] <= 1e-6).all()
 
 
-def _rows_rule():
-    """The active-rows patch of ``experiments/_priority_rows.py`` (a subclass; the rule itself is not changed)."""
-    exp = str(Path(__file__).resolve().parents[2] / "experiments")
-    if exp not in sys.path:
-        sys.path.insert(0, exp)
-    from _priority_rows import PriorityActiveRows
-
-    return PriorityActiveRows()
-
-
-@pytest.mark.parametrize("which", [
-    pytest.param("committed", marks=pytest.mark.xfail(strict=True, raises=AssertionError, reason=(
-        "PriorityStep keeps |S| - r null-space directions, r counting inactive (zero) constraint rows: with the bound "
-        "row inactive at the plan it misses one direction and calls non-stationary plans converged "
-        "(experiments/_priority_rows.py; the patch is the 'rows' rule)"))),
-    "rows"])
-def test_a_converged_plan_whose_bound_row_is_inactive_is_stationary_on_the_whole_null_space(which):
+def test_a_converged_plan_whose_bound_row_is_inactive_is_stationary_on_the_whole_null_space():
     """Where the bound does not bind at a ``converged`` bounded plan (|omega| below the bound minus the margin:
     the row is inactive, zero), the plan must be stationary on the end point's whole null space (finite
-    differences), as an unconstrained one is.  The committed rule reports 4e-8 / 9e-8 there while the
-    independent stationarity is 7e-2 / 6e-3 (samples 3 and 5); the active-rows patch gives the
+    differences), as an unconstrained one is.  The rule that counted inactive rows in the null space reported 4e-8 / 9e-8 there while
+    the
+    independent stationarity was 7e-2 / 6e-3 (samples 3 and 5); counting the active rows gives the
     unconstrained optimum."""
-    rule = PriorityStep() if which == "committed" else _rows_rule()
+    rule = PriorityStep()
     problem, res, _ = _bounded(rule)
     system, basis, x0, _, _, T, integ = problem
     fine = np.linspace(0.0, UNI_T, 10001)
@@ -195,10 +178,13 @@ def test_a_converged_plan_whose_bound_row_is_inactive_is_stationary_on_the_whole
     assert (stat <= 1e-5).all(), stat
 
 
-def test_the_active_rows_patch_is_the_rule_itself_without_constraints():
-    """Without constraint rows every row is active: ``PriorityActiveRows`` takes the committed rule's steps (same
-    statuses and evaluation counts, plans to 1e-12)."""
-    problem = unicycle_problems(4, seed=11)
-    a, b = _plan(problem, "priority"), _plan(problem, _rows_rule())
-    assert a.status_labels() == b.status_labels() and torch.equal(a.evaluations, b.evaluations)
-    torch.testing.assert_close(a.lam, b.lam, rtol=0, atol=1e-12)
+def test_a_disc_row_that_holds_leaves_the_secondary_task_its_room():
+    """The paper ship case with a disc beside the route (phase 2: 3 end-point rows + 1 disc row against the 4
+    rudder coefficients): the disc row is zero where the disc is kept, so the rule is not refused and converges
+    both levels at the unconstrained plan's energy (the disc does not bind)."""
+    from torchplan.ship.problem import paper_problem
+
+    free = paper_problem("son-nomoto").solve("priority", step="priority")
+    disc = paper_problem("son-nomoto", obstacles=[(1000.0, -1500.0, 100.0)]).solve("priority", step="priority")
+    assert free.status_labels() == ["converged"] and disc.status_labels() == ["converged"], disc.message
+    torch.testing.assert_close(disc.lam, free.lam, rtol=1e-9, atol=1e-9)

@@ -153,9 +153,11 @@ class PriorityStep(StepRule):
         two = len(problem.tasks) == 2
         Wm = problem.tasks[1].weighted_coefficients(d, dev) if two else torch.ones(d, dtype=torch.bool, device=dev)
         r = problem.sizes[0]
-        if two and int(Wm.sum()) <= r:
+        own = getattr(problem.tasks[0], "primary", None)  # stacked constraint rows: zero where the constraint holds
+        r_own = own.size(problem.system, problem.basis) if own is not None else r
+        if two and int(Wm.sum()) <= r_own:
             raise ValueError(f"step='priority': the second task weighs {int(Wm.sum())} coefficients, not more than "
-                             f"the primary task's {r} rows: no room for it in the primary's null space")
+                             f"the primary task's {r_own} rows: no room for it in the primary's null space")
 
         def full(*shape, v=0.0):
             return torch.full(shape, v, dtype=dtype, device=dev)
@@ -231,10 +233,12 @@ class PriorityStep(StepRule):
         y, Ju = self._multipliers(st, J, g_u, idx)
         st.rho[idx] = 2.0 * y.norm(dim=1) + 1e-12
         A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
-        Z = torch.linalg.svd(A, full_matrices=True).Vh[:, r:, :].transpose(-1, -2)  # (n, d, d - r)
-        kmax = d - r
-        k_s = S.sum(1) - r
-        vm = (torch.arange(kmax, device=J.device)[None, :] >= (kmax - k_s)[:, None]).to(J.dtype)
+        # the null space of the active rows: a set-based constraint row is zero where it holds, and then
+        # leaves its dimension to the secondary task (the last k_s right singular vectors of A span it)
+        Z = torch.linalg.svd(A, full_matrices=True).Vh.transpose(-1, -2)  # (n, d, d)
+        r_act = (Ju.abs().amax(dim=2) > 0).sum(1)
+        k_s = (S.sum(1) - r_act).clamp_min(0)
+        vm = (torch.arange(d, device=J.device)[None, :] >= (d - k_s)[:, None]).to(J.dtype)
         Zg = (Z.transpose(-1, -2) @ g_u.unsqueeze(-1)).squeeze(-1) * vm
         st.stat[idx] = torch.where(sec, Zg.norm(dim=1) / (g_u * S).norm(dim=1).clamp_min(1e-300), torch.nan)
         Bk = st.Bh[idx]
