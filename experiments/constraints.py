@@ -1105,11 +1105,11 @@ PRIORITY_SETS = (("constraints_oracle", "paper case, 36 cases"),
                  ("constraints_oracle_obstacles_fixed", "200 discs on the straight route, 300 kN"),
                  ("constraints_oracle_obstacles", "200 discs on the straight route, thrust free"))
 PRIORITY_LABELS = {"adaptive": "adaptive, refine 100 (the runs above)",
-                   "saturation/priority": "priority, saturation",
-                   "constraint/priority": "priority, ControlBound rows",
-                   "saturation/priority-rows": "priority + active-rows patch, saturation",
-                   "constraint/priority-rows": "priority + active-rows patch, ControlBound rows",
-                   "saturation/priority-rows-free": "priority + patch, secondary moves a freed thrust (reg 0.01), saturation"}
+                   "saturation/priority": "priority before the active-rows change, saturation",
+                   "constraint/priority": "priority before the active-rows change, ControlBound rows",
+                   "saturation/priority-rows": "priority (with the active-rows change: the rule now), saturation",
+                   "constraint/priority-rows": "priority (with the active-rows change: the rule now), ControlBound rows",
+                   "saturation/priority-rows-free": "priority now, secondary moves a freed thrust (reg 0.01), saturation"}
 
 
 def _blocking(row) -> bool:
