@@ -1,4 +1,5 @@
 """The step-rule interface: a new rule is one module plus one registry entry (``docs/architecture.md``)."""
+import math
 from dataclasses import dataclass
 
 import pytest
@@ -129,3 +130,31 @@ def test_auto_is_the_priority_rule_for_two_tasks_and_the_adaptive_rule_otherwise
     assert two.converged.all() and one.converged.all()
     assert "freed" in two.info and float(two.info["stationarity"][0]) <= 1e-6
     assert "freed" not in one.info
+
+
+def test_auto_on_a_batch_of_both_modes_gives_each_mode_its_own_rule():
+    """Single-task rows (second gain 0) and priority rows in ONE ``step="auto"`` batch: each row gets what it gets
+    alone (the adaptive rule / the priority rule): same lam, status, evaluations and history rows, the per-sample
+    info scattered (the priority rule's stationarity on its rows, NaN on the others)."""
+    from torchplan.ship.problem import paper_problem
+
+    prob = paper_problem("son-nomoto")
+    tasks = prob.tasks("priority")
+    settings = dict(integrator=tp.Integrator(step_size=2.0), history=True)
+    gains = torch.tensor([[0.08, 0.04], [0.08, 0.0], [0.08, 0.04]], dtype=torch.float64)
+    both = tp.plan(prob.system, prob.basis, tasks, prob.x0, prob.initial_lam(), prob.T, gains=gains, **settings)
+    alone = {g: tp.plan(prob.system, prob.basis, tasks, prob.x0, prob.initial_lam(), prob.T, gains=gains[[i]],
+                        **settings) for i, g in enumerate(("p", "s"))}
+    for i, key in ((0, "p"), (1, "s"), (2, "p")):
+        a = alone[key]
+        torch.testing.assert_close(both.lam[i], a.lam[0], rtol=1e-12, atol=0)
+        assert int(both.status[i]) == int(a.status[0]) == int(Status.CONVERGED)
+        assert int(both.evaluations[i]) == int(a.evaluations[0])
+        rows = a.history.error_norm.shape[0]
+        torch.testing.assert_close(both.history.error_norm[:rows, i], a.history.error_norm[:, 0], rtol=1e-9, atol=1e-10)
+        assert torch.isnan(both.history.error_norm[rows:, i]).all()  # (batched vs single rounding near tol)
+    assert int(alone["p"].evaluations[0]) < 40 < int(alone["s"].evaluations[0]) or "freed" in alone["p"].info
+    assert "freed" not in alone["s"].info
+    st = both.info["stationarity"]
+    assert float(st[0]) <= 1e-6 and float(st[2]) <= 1e-6 and math.isnan(float(st[1]))
+    assert both.info["settings"].step == "auto" and len(both.info["x0"]) == 3

@@ -9,9 +9,10 @@ import torch
 
 from ..basis import ControlBasis
 from ..constraints import Constraint, StackedPrimary
-from ..result import PlanResult, Status
+from ..result import PlanResult, Status, join_results
 from ..systems.base import AffineSystem
 from ..tasks import Task
+from .rules import resolve_step
 from .loop import RUNNING, LoopState, run
 from .outcome import build_result, constraint_names
 from .problem import Problem, check_inputs
@@ -23,7 +24,13 @@ __all__ = ["plan", "solve"]
 
 def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanResult:
     """One batch with one step rule, then (``settings.refine > 0``, a refinable rule, a second task)
-    the manifold refinement of the converged samples."""
+    the manifold refinement of the converged samples.  ``step="auto"`` on a batch whose second gain is
+    positive on some samples only (single and priority mode in one batch): each part with its own rule
+    (:func:`solve_split`)."""
+    if problem.settings.step == "auto" and len(problem.tasks) == 2:
+        positive = problem.gains[:, 1] > 0
+        if bool(positive.any()) and not bool(positive.all()):
+            return solve_split(problem, positive, progress=progress, callback=callback)
     t_start = time.perf_counter()
     loop = LoopState.create(problem)
     two = len(problem.tasks) == 2
@@ -36,6 +43,32 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
         run(stage, problem, loop, progress=progress, callback=callback)
         info.update(stationarity=stage.stationarity, refine_steps=stage.steps)
     return build_result(problem, loop, t_start, info)
+
+
+def _part(problem: Problem, sel: torch.Tensor, **settings) -> Problem:
+    """The samples ``sel`` of ``problem`` as a problem of their own (``settings``: fields replaced)."""
+    return Problem(system=problem.system, basis=problem.basis, tasks=[_Rows(t, sel) for t in problem.tasks],
+                   x0=problem.x0[sel], lam0=problem.lam0[sel], T=problem.T, gains=problem.gains[sel],
+                   settings=problem.settings.replace(**settings))
+
+
+def solve_split(problem: Problem, positive: torch.Tensor, *, progress=False, callback=None) -> PlanResult:
+    """``step="auto"`` on a mixed batch: the samples with a positive second gain (``positive (B,)``) with the
+    rule ``auto`` gives two tasks, the others with the one it gives a single task, joined into one result
+    in the batch's order (history rows aligned by iteration)."""
+    t_start = time.perf_counter()
+    parts = []
+    for mask, secondary in ((positive, True), (~positive, False)):
+        sel = torch.nonzero(mask).flatten()
+        rule = resolve_step("auto", tasks=2, secondary=secondary, refine=problem.settings.refine,
+                            metric=problem.settings.metric)
+        res = solve(_part(problem, sel, step=rule), progress=progress,
+                    callback=None if callback is None else _shifted(callback, sel))
+        parts.append((sel, res))
+    out = join_results(parts, problem.B)
+    out.info["settings"] = problem.settings
+    out.wall_time = time.perf_counter() - t_start
+    return out
 
 
 class _Rows(Task):
