@@ -438,8 +438,9 @@ def doc_priority_heldout():
     first = load_result(HELDOUT[0])
     lo, hi = (int(v) for v in first["sampler_ids"].split(":"))
     print(f"Held-out problems {lo}..{hi - 1} (ids after the 1,000 of the study; the same "
-          f"distribution, dt = {first['dt']:g} s, priority mode; `experiments/optimality_gap.py --planners priority "
-          "adaptive fixed --sampler-ids 1000:1100 --random-variant VARIANT --dt 5 --random-max-iter 1000`, "
+          f"distribution, dt = {first['dt']:g} s, priority mode; `experiments/optimality_gap.py --planners "
+          + " | ".join(" ".join(load_result(n)["planners"]) for n in HELDOUT)
+          + f" --sampler-ids {lo}:{hi} --random-variant son-nomoto | paper --dt 5 --random-max-iter 1000`, "
           "`experiments/results/optimality_gap_heldout.json` and `optimality_gap_heldout_paper.json`). IPOPT: the "
           "same discrete map, min energy s.t. the end point with the thrust fixed to the plan's own, started from "
           "the problem's `lam0` and the plan; ratio = plan energy / IPOPT's:\n")
