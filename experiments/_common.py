@@ -142,6 +142,7 @@ DOC_BLOCKS = {
     "docs/montecarlo.md": {
         "montecarlo_steps_table": "step_rules.doc_montecarlo_steps_table",
         "montecarlo_steps_paired": "step_rules.doc_montecarlo_steps_paired",
+        "montecarlo_steps_vs_fixed": "step_rules.doc_montecarlo_steps_vs_fixed",
         "montecarlo_steps_findings": "step_rules.doc_montecarlo_steps_findings",
         "montecarlo_1000_table": "montecarlo_report.doc_summary_table",
         "montecarlo_1000_time": "montecarlo_report.doc_time",

@@ -20,12 +20,14 @@ Three studies, one subcommand each:
     :class:`torchplan.planner.PlannerSettings` (``column_scaling``, ``refine``; applied with
     ``dataclasses.replace``), passed to ``solve_batch(..., settings=...)``.
 ``montecarlo``
-    the 1,000 problems with ``fixed``, ``adaptive`` and ``adaptive+refine30``, both variants,
-    both modes in ONE planner batch per (variant, rule), the generated C++ kernel
-    (``results/montecarlo_steps.json`` + ``montecarlo_steps_results.parquet``, figures
-    ``docs/figures/montecarlo_steps_*.png``, ``docs/montecarlo.md``); adds the paired success
-    difference adaptive - fixed (Newcombe) and checks that the problems are bit-identical to
-    ``results/montecarlo_1000_results.parquet``.
+    the 1,000 problems with ``fixed``, ``adaptive``, ``adaptive+refine30`` and ``auto`` (the
+    default: the priority rule in priority mode, the adaptive rule in single mode), both variants,
+    both modes in ONE planner batch per (variant, rule) (``auto``: one per mode, see
+    :func:`solve_modes`), the generated C++ kernel (``results/montecarlo_steps.json`` +
+    ``montecarlo_steps_results.parquet``, figures ``docs/figures/montecarlo_steps_*.png``,
+    ``docs/montecarlo.md``); adds the paired success differences adaptive - fixed and auto - fixed
+    (Newcombe), the priority-mode energy of each rule's plan over the fixed rule's, and checks that
+    the problems are bit-identical to ``results/montecarlo_1000_results.parquet``.
 
 Each subcommand takes ``--table`` (print its markdown from the committed result file) and
 ``--plot-only`` where it draws a figure; ``--doc`` rewrites the generated blocks of
@@ -320,8 +322,13 @@ def versus_committed(d) -> dict | None:
     return out
 
 
+#: the rules whose success the paired table compares with the fixed rule's (``adaptive+refine30`` converges where ``adaptive`` does)
+PAIRED_STEPS = ("adaptive", "auto")
+
+
 def paired(runs, parts) -> dict:
-    """Per (variant, mode): success adaptive - fixed on the same problems (Newcombe paired interval)."""
+    """Per (variant, rule of :data:`PAIRED_STEPS`, mode): success rule - fixed on the same problems
+    (Newcombe paired interval); keys ``variant/rule/mode``."""
     status = {}
     for t in parts:
         d = t.to_pydict()
@@ -329,24 +336,74 @@ def paired(runs, parts) -> dict:
             status[(v, st, m, p)] = s == "converged"
     out = {}
     for variant in dict.fromkeys(r["variant"] for r in runs):
-        for mode in ("single", "priority"):
-            ids = sorted(p for (v, st, m, p) in status if (v, st, m) == (variant, "fixed", mode)
-                         and (variant, "adaptive", mode, p) in status)
-            if not ids:
+        for step in PAIRED_STEPS:
+            for mode in ("single", "priority"):
+                ids = sorted(p for (v, st, m, p) in status if (v, st, m) == (variant, "fixed", mode)
+                             and (variant, step, mode, p) in status)
+                if not ids:
+                    continue
+                a = np.array([status[(variant, step, mode, p)] for p in ids])
+                f = np.array([status[(variant, "fixed", mode, p)] for p in ids])
+                diff, lo, hi = paired_difference_interval(int((a & f).sum()), int((a & ~f).sum()), int((~a & f).sum()),
+                                                          int((~a & ~f).sum()))
+                out[f"{variant}/{step}/{mode}"] = dict(n=len(ids), rule_only=int((a & ~f).sum()), fixed_only=int((~a & f).sum()),
+                                                       difference=diff, low=lo, high=hi,
+                                                       interval="95 % Newcombe paired score (hybrid Wilson)")
+    return out
+
+
+def solve_modes(problems, cfg):
+    """``(table, wall s, cpu s, {mode: rule})``: both modes of ``cfg`` in ONE planner batch, except for
+    ``step="auto"``, whose rule depends on the batch's second gain (``resolve_step``: the priority rule
+    when some sample has a positive one): one batch per mode there, so that the single mode runs the
+    adaptive rule and the priority mode the priority rule, as ``auto`` means per mode."""
+    import pyarrow as pa
+
+    from torchplan.planner.rules import resolve_step
+
+    rules = {m: resolve_step(cfg.step, tasks=2, secondary=cfg.mode_gains(m)[1] > 0, refine=cfg.refine)
+             for m in cfg.modes}
+    if cfg.step != "auto":
+        _, table, wall, cpu = solve(problems, cfg)
+        return table, wall, cpu, rules
+    tables, wall, cpu = [], 0.0, 0.0
+    for m in cfg.modes:
+        _, t, w, c = solve(problems, dataclasses.replace(cfg, modes=(m,)))
+        tables.append(t)
+        wall, cpu = wall + w, cpu + c
+    table = pa.concat_tables(tables)
+    d = table.to_pydict()
+    order = sorted(range(table.num_rows), key=lambda i: (d["problem_id"][i], cfg.modes.index(d["mode"][i])))
+    return table.take(order), wall, cpu, rules
+
+
+def energy_vs_fixed(table) -> dict:
+    """Per variant and rule: the priority-mode rudder energy of the rule's plan over the fixed rule's plan of
+    the same problem, on the problems where both converge (``table``: the rows of the result parquet)."""
+    from torchplan.studies.summary import share_at_most
+
+    d = table.to_pydict()
+    out = {}
+    for variant in dict.fromkeys(d["variant"]):
+        sel = [i for i, (v, m) in enumerate(zip(d["variant"], d["mode"])) if v == variant and m == "priority"]
+        if "fixed" not in {d["step"][i] for i in sel}:
+            continue
+        for step in dict.fromkeys(d["step"][i] for i in sel):
+            if step == "fixed":
                 continue
-            a = np.array([status[(variant, "adaptive", mode, p)] for p in ids])
-            f = np.array([status[(variant, "fixed", mode, p)] for p in ids])
-            diff, lo, hi = paired_difference_interval(int((a & f).sum()), int((a & ~f).sum()), int((~a & f).sum()),
-                                                      int((~a & ~f).sum()))
-            out[f"{variant}/{mode}"] = dict(n=len(ids), adaptive_only=int((a & ~f).sum()), fixed_only=int((~a & f).sum()),
-                                            difference=diff, low=lo, high=hi,
-                                            interval="95 % Newcombe paired score (hybrid Wilson)")
+            rows = [i for i in sel if d["step"][i] in (step, "fixed")]
+            ids, ratio = paired_ratio([d["problem_id"][i] for i in rows], [d["step"][i] for i in rows],
+                                      [d["energy"][i] for i in rows], [d["status"][i] == "converged" for i in rows],
+                                      numerator=step, denominator="fixed")
+            out[f"{variant}/{step}"] = dict(n_both=int(ids.size), **ratio_summary(ratio),
+                                            fraction_le_1_01=share_at_most(ratio, 1.01))
     return out
 
 
 def cmd_montecarlo(args):
     if args.table:
-        return print(mc_table(load_result(args.name)) + "\n\n" + mc_paired_table(load_result(args.name)))
+        res = load_result(args.name)
+        return print("\n\n".join((mc_table(res), mc_vs_fixed_table(res), mc_paired_table(res))))
     if args.plot_only:
         return plot_montecarlo(args.name)
     import pyarrow as pa
@@ -367,10 +424,10 @@ def cmd_montecarlo(args):
             rule, _, refine = step.partition("+refine")  # "adaptive+refine30": the adaptive rule, 30 refinement steps
             cfg = SolveConfig(variant=variant, modes=("single", "priority"), step=rule, dt=args.dt, discretisation_tol=DISCRETE,
                               max_iter=args.max_iter, compile=True, refine=int(refine or 0))
-            _, table, wall, cpu = solve(problems, cfg)
+            table, wall, cpu, rules = solve_modes(problems, cfg)
             d = table.to_pydict()
             s = summarize(table)
-            run = dict(variant=variant, step=step, wall_s=wall, cpu_s=cpu, backend=sorted(set(d["backend"])),
+            run = dict(variant=variant, step=step, rules=rules, wall_s=wall, cpu_s=cpu, backend=sorted(set(d["backend"])),
                        sample_evaluations=int(sum(d["evaluations"])),
                        modes={m: {k: s[m][k] for k in ("n", "converged", "success_rate", "success_rate_wilson95",
                                                       "status_counts", "evaluations_converged", "iterations_converged",
@@ -383,18 +440,26 @@ def cmd_montecarlo(args):
             parts.append(pa.table({"variant": [variant] * table.num_rows, "step": [step] * table.num_rows,
                                    **{c: table[c] for c in MC_KEEP}}))
             print(f"{variant:10s} {step:8s} {wall:6.1f} s | " + " | ".join(
-                f"{m}: {s[m]['converged']}/{s[m]['n']} ev med {s[m]['evaluations_converged'].get('median')}"
+                f"{m}: {s[m]['converged']}/{s[m]['n']} ev med {s[m]['evaluations_converged'].get('median')} {s[m]['status_counts']}"
                 for m in ("single", "priority")) + f" | E ratio med {run['priority_over_single']['energy']['median']}",
                 flush=True)
-            write_json(args.name, dict(config=config, runs=runs, paired=paired(runs, parts)))
+            write_json(args.name, dict(config=config, runs=runs, paired=paired(runs, parts),
+                                       priority_energy_vs_fixed=energy_vs_fixed(pa.concat_tables(parts))))
     pq.write_table(pa.concat_tables(parts), os.path.join(RESULTS, args.name + "_results.parquet"))
     plot_montecarlo(args.name)
 
 
+def _step_cell(r, m) -> str:
+    """The rule column: the step setting, with the rule it ran where that differs (``auto``)."""
+    rule = r.get("rules", {}).get(m, r["step"].partition("+refine")[0])
+    return r["step"] if rule == r["step"].partition("+refine")[0] else f"{r['step']} ({rule})"
+
+
 def mc_table(res) -> str:
     """The per-(variant, step, mode) table of ``docs/montecarlo.md`` from ``results/montecarlo_steps.json``."""
-    lines = ["| variant | step | mode | converged | 95 % Wilson | max_iter / diverged / singular | evaluations median / p90 / max "
-             "| iterations median / p90 | E_prio / E_single median (p10-p90), share <= 1 | wall [s] |",
+    lines = ["| variant | step | mode | converged | 95 % Wilson | max_iter / diverged / singular / secondary_unmet "
+             "| evaluations median / p90 / max | iterations median / p90 | E_prio / E_single median (p10-p90), share <= 1 "
+             "| wall [s] |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     nan = float("nan")
     for r in res["runs"]:
@@ -407,34 +472,62 @@ def mc_table(res) -> str:
             ratio = (f"{e['median']:.4f} ({e['p10']:.3f}-{e['p90']:.3f}), {100 * e['fraction_le_1']:.1f} % of {ps['n_both']}"
                      if m == "priority" and ps["n_both"] else "")
             wall = f"{r['wall_s']:.0f}" if m == "single" else ""
-            lines.append(f"| {r['variant']} | {r['step']} | {m} | {x['converged']}/{x['n']} ({100 * x['success_rate']:.1f} %) "
+            other = set(c) - {"converged", "max_iter", "diverged", "singular", "secondary_unmet"}
+            assert not any(c[k] for k in other), f"unexpected statuses {other} in {r['variant']} {r['step']} {m}"
+            lines.append(f"| {r['variant']} | {_step_cell(r, m)} | {m} | {x['converged']}/{x['n']} ({100 * x['success_rate']:.1f} %) "
                          f"| {100 * lo:.1f}-{100 * hi:.1f} % | {c['max_iter']} / {c['diverged']} / {c['singular']} "
+                         f"/ {c.get('secondary_unmet', 0)} "
                          f"| {ev.get('median', nan):.0f} / {ev.get('p90', nan):.0f} / {ev.get('max', nan):.0f} "
                          f"| {it.get('median', nan):.0f} / {it.get('p90', nan):.0f} | {ratio} | {wall} |")
     return "\n".join(lines)
 
 
+def mc_vs_fixed_table(res) -> str:
+    """Priority-mode energy of each rule's plan over the fixed rule's plan of the same problem
+    (``priority_energy_vs_fixed`` of ``results/montecarlo_steps.json``)."""
+    lines = ["| variant | step | problems both converge | E / E_fixed median (p10-p90) | share <= 1 | share <= 1.01 |",
+             "|---|---|---|---|---|---|"]
+    run = {(r["variant"], r["step"]): r for r in res["runs"]}
+    for key, e in res["priority_energy_vs_fixed"].items():
+        v, st = key.split("/")
+        lines.append(f"| {v} | {_step_cell(run[(v, st)], 'priority')} | {e['n_both']} "
+                     f"| {e['median']:.4f} ({e['p10']:.3f}-{e['p90']:.3f}) | {100 * e['fraction_le_1']:.1f} % "
+                     f"| {100 * e['fraction_le_1_01']:.1f} % |")
+    return "\n".join(lines)
+
+
 def mc_paired_table(res) -> str:
-    """The paired success differences adaptive - fixed of ``docs/montecarlo.md``."""
-    lines = ["| variant | mode | success adaptive - fixed | 95 % Newcombe paired | only adaptive / only fixed converged |",
-             "|---|---|---|---|---|"]
+    """The paired success differences rule - fixed of ``docs/montecarlo.md``."""
+    lines = ["| variant | step | mode | success step - fixed | 95 % Newcombe paired | only step / only fixed converged |",
+             "|---|---|---|---|---|---|"]
+    run = {(r["variant"], r["step"]): r for r in res["runs"]}
     for key, p in res["paired"].items():
-        v, m = key.split("/")
-        lines.append(f"| {v} | {m} | {100 * p['difference']:+.1f} pp | [{100 * p['low']:+.1f}, {100 * p['high']:+.1f}] pp "
-                     f"| {p['adaptive_only']} / {p['fixed_only']} |")
+        v, st, m = key.split("/")
+        lines.append(f"| {v} | {_step_cell(run[(v, st)], m)} | {m} | {100 * p['difference']:+.1f} pp "
+                     f"| [{100 * p['low']:+.1f}, {100 * p['high']:+.1f}] pp | {p['rule_only']} / {p['fixed_only']} |")
     return "\n".join(lines)
 
 
 def readme_defaults(res) -> str:
-    """README's sentence on the default step rule: success of both rules on variant ``paper``."""
-    cell = {(r["variant"], r["step"], m): r["modes"][m]["success_rate"] for r in res["runs"] for m in ("single", "priority")}
+    """README's sentence on the default step rule (``auto``): success of it, the adaptive and the fixed rule
+    on both variants."""
+    run = {(r["variant"], r["step"]): r for r in res["runs"]}
+    variants = list(dict.fromkeys(r["variant"] for r in res["runs"]))
 
-    def a(m, s):
-        return f"{100 * cell[('paper', s, m)]:.1f} %"
+    def a(v, st, m):
+        return f"{100 * run[(v, st)]['modes'][m]['success_rate']:.1f} %"
 
-    return (f"({a('single', 'adaptive')} vs {a('single', 'fixed')} single and {a('priority', 'adaptive')} vs "
-            f"{a('priority', 'fixed')} priority on variant `paper`, `experiments/results/montecarlo_steps.json`; "
-            f"[docs/montecarlo.md](docs/montecarlo.md))")
+    def more(st):
+        return all(run[(v, st)]["modes"][m]["converged"] > run[(v, "fixed")]["modes"][m]["converged"]
+                   for v in variants for m in ("single", "priority"))
+
+    cells = "; ".join(f"`{v}` {a(v, 'auto', 'single')} / {a(v, 'auto', 'priority')} against "
+                      f"{a(v, 'adaptive', 'single')} / {a(v, 'adaptive', 'priority')} with the adaptive rule and "
+                      f"{a(v, 'fixed', 'single')} / {a(v, 'fixed', 'priority')} with the fixed rule" for v in variants)
+    head = ("on the 1,000-problem study `auto` converges on more problems than the fixed rule in both variants "
+            "and both modes" if more("auto") else "on the 1,000-problem study")
+    return (f"{head} (single / priority, a priority-mode sample counting only where both levels converged: "
+            f"{cells}; `experiments/results/montecarlo_steps.json`, [docs/montecarlo.md](docs/montecarlo.md))")
 
 
 def plot_montecarlo(name=MC_NAME):
@@ -508,6 +601,10 @@ def doc_montecarlo_steps_table():
 
 def doc_montecarlo_steps_paired():
     print(mc_paired_table(load_result(MC_NAME)))
+
+
+def doc_montecarlo_steps_vs_fixed():
+    print(mc_vs_fixed_table(load_result(MC_NAME)))
 
 
 def doc_readme_step_defaults():
@@ -1005,27 +1102,36 @@ def doc_step_rules_refine_thrust():
     print(refine_thrust_prose(load_result("adaptive_tuning"), load_result("step_rules")))
 
 
-def mc_findings(res, committed) -> str:
+def mc_findings(res, committed, thrust) -> str:
     """The bullets under the step-rule tables of ``docs/montecarlo.md`` (``results/montecarlo_steps.json``;
-    ``committed``: the 1,000-problem study's ``docs/figures/montecarlo/summary.json``)."""
+    ``committed``: the 1,000-problem study's ``docs/figures/montecarlo/summary.json``; ``thrust``:
+    :func:`median_thrust` of the result parquet)."""
+    vs = ("paper", "son-nomoto")
     run = {(r["variant"], r["step"]): r for r in res["runs"]}
     rate = lambda v, st, m: f"{100 * run[(v, st)]['modes'][m]['success_rate']:.1f} %"  # noqa: E731
     med = lambda v, st, m, q="median": run[(v, st)]["modes"][m]["evaluations_converged"][q]  # noqa: E731
     both = lambda v, st: f"{rate(v, st, 'single')} / {rate(v, st, 'priority')}"  # noqa: E731
-    fixed = [med(v, "fixed", m) for v in ("paper", "son-nomoto") for m in ("single", "priority")]
+    count = lambda v, st, s: run[(v, st)]["modes"]["priority"]["status_counts"].get(s, 0)  # noqa: E731
+    fixed = [med(v, "fixed", m) for v in vs for m in ("single", "priority")]
     new = [run[("paper", "fixed")]["modes"][m]["converged"] for m in ("single", "priority")]
     old = [committed["modes"][m]["converged"] for m in ("single", "priority")]
     er = lambda v, st: run[(v, st)]["priority_over_single"]["energy"]  # noqa: E731
     pair = lambda st, k, fmt: " / ".join(  # noqa: E731
         format(er(v, st)[k], fmt) if k != "share" else f"{100 * er(v, st)['fraction_le_1']:{fmt}} %"
-        for v in ("paper", "son-nomoto"))
-    share = {v: er(v, "adaptive+refine30")["fraction_le_1"] for v in ("paper", "son-nomoto")}
+        for v in vs)
+    vf = lambda v, st: res["priority_energy_vs_fixed"][f"{v}/{st}"]  # noqa: E731
+    energy_steps = [st for st in ("adaptive+refine30", "auto") if all((v, st) in run for v in vs)]
     verdict = []
-    for v in ("son-nomoto", "paper"):
-        verdict.append(f"met on `{v}`" if share[v] >= TARGET_ENERGY
-                       else f"missed by {100 * (TARGET_ENERGY - share[v]):.1f} points on `{v}`")
-    excl = all(p["low"] > 0 for p in res["paired"].values())
-    return "\n".join([
+    for st in energy_steps:
+        share = {v: er(v, st)["fraction_le_1"] for v in vs}
+        parts = [f"met on `{v}`" if share[v] >= TARGET_ENERGY
+                 else f"missed by {100 * (TARGET_ENERGY - share[v]):.1f} points on `{v}`" for v in ("son-nomoto", "paper")]
+        verdict.append(f"{parts[0]} and {parts[1]} with `{st}`")
+    excl = lambda st: all(p["low"] > 0 for k, p in res["paired"].items() if k.split("/")[1] == st)  # noqa: E731
+    auto = all((v, "auto") in run for v in vs)
+    rules = run[("paper", "auto")].get("rules", {}) if auto else {}
+    same_single = auto and all(run[(v, "auto")]["modes"]["single"] == run[(v, "adaptive")]["modes"]["single"] for v in vs)
+    out = [
         "- **The fixed rule** (variant `paper`) reproduces the committed study within",
         f"  rounding: {new[0]} / {new[1]} converged against {old[0]} / {old[1]} (`versus_committed_study` in",
         "  the result file; the committed table ran the compiled fused RK4, this one the",
@@ -1033,7 +1139,7 @@ def mc_findings(res, committed) -> str:
         f"  On `son-nomoto` at dt = {res['config']['dt']:g} s it converges on only {both('son-nomoto', 'fixed')}.",
         f"- **The adaptive rule** converges on {both('paper', 'adaptive')} (`paper`) and {both('son-nomoto', 'adaptive')}",
         "  (`son-nomoto`) of the problems, more than the fixed rule in every",
-        "  variant and mode" + (" (every paired interval above excludes zero)" if excl else "") + ", with medians of",
+        "  variant and mode" + (" (every paired interval above excludes zero)" if excl("adaptive") else "") + ", with medians of",
         f"  {med('paper', 'adaptive', 'single'):.0f} / {med('paper', 'adaptive', 'priority'):.0f} (`paper`) and "
         f"{med('son-nomoto', 'adaptive', 'single'):.0f} / {med('son-nomoto', 'adaptive', 'priority'):.0f} "
         "(`son-nomoto`) end-point evaluations against",
@@ -1043,15 +1149,56 @@ def mc_findings(res, committed) -> str:
         "  search stalls. Its solutions move the thrust (the fixed rule keeps 300 kN),",
         "  so a thrust range (`--thrust-range`, `docs/constraints.md`) is the way to",
         "  keep it physical.",
+    ]
+    if auto:
+        cnt = ", ".join(f"`{v}` {count(v, 'auto', 'converged')} / {count(v, 'auto', 'secondary_unmet')} / "
+                        f"{count(v, 'auto', 'max_iter')}" for v in vs)
+        other = [f"{k} {n} (`{v}`)" for v in vs for k, n in run[(v, "auto")]["modes"]["priority"]["status_counts"].items()
+                 if k not in ("converged", "secondary_unmet", "max_iter") and n]
+        vfs = lambda st, k: " / ".join(  # noqa: E731
+            f"{100 * vf(v, st)[k]:.1f} %" if k.startswith("fraction") else f"{vf(v, st)[k]:.3f}" for v in vs)
+        out += [
+            f"- **The default, `step=\"auto\"`** (`torchplan/defaults.py`), runs the `{rules.get('priority')}` rule",
+            f"  in priority mode and the `{rules.get('single')}` rule in single mode"
+            + ("" if same_single else "."),
+            *(["  (its single rows are the adaptive rule's)."] if same_single else []),
+            "  In priority mode `converged` means both levels: the end point met and the",
+            "  energy task's first-order stationarity on the solution set. Converged /",
+            "  `secondary_unmet` (end point met, stationarity not) / `max_iter` of the",
+            f"  1,000 priority-mode samples: {cnt}" + (f"; also {', '.join(other)}" if other else "") + ",",
+            f"  with medians of {med('paper', 'auto', 'priority'):.0f} (`paper`) and "
+            f"{med('son-nomoto', 'auto', 'priority'):.0f} (`son-nomoto`) end-point evaluations",
+            f"  (p90 {med('paper', 'auto', 'priority', 'p90'):.0f} / {med('son-nomoto', 'auto', 'priority', 'p90'):.0f}) "
+            f"against the adaptive rule's {med('paper', 'adaptive', 'priority'):.0f} / "
+            f"{med('son-nomoto', 'adaptive', 'priority'):.0f} and, with 30",
+            f"  refinement steps, {med('paper', 'adaptive+refine30', 'priority'):.0f} / "
+            f"{med('son-nomoto', 'adaptive+refine30', 'priority'):.0f} (which converge the end point only)"
+            + (";" if excl("auto") else "."),
+            *(["  it converges on more problems than the fixed rule in every variant and",
+               "  mode (every paired interval above excludes zero)."] if excl("auto") else []),
+            "  Against the fixed rule's priority plan, on the problems where both converge,",
+            f"  its rudder energy ratio has the median {vfs('auto', 'median')} and is <= 1.01 on",
+            f"  {vfs('auto', 'fraction_le_1_01')} of them (adaptive: {vfs('adaptive', 'median')}, "
+            f"{vfs('adaptive', 'fraction_le_1_01')}; with",
+            f"  30 refinement steps: {vfs('adaptive+refine30', 'median')}, {vfs('adaptive+refine30', 'fraction_le_1_01')}).",
+        ]
+    out += [
         "- **Energy**: the priority plan's rudder energy relative to the single-task",
-        "  plan of the same rule, on the problems converging in both modes (`paper` / `son-nomoto`): fixed",
+        "  plan of the same step setting, on the problems converging in both modes (`paper` / `son-nomoto`): fixed",
         f"  median {pair('fixed', 'median', '.3f')}, adaptive {pair('adaptive', 'median', '.3f')} "
         f"(<= 1 on {pair('adaptive', 'share', '.1f')}),",
         f"  adaptive with 30 refinement steps {pair('adaptive+refine30', 'median', '.3f')} "
-        f"(<= 1 on {pair('adaptive+refine30', 'share', '.1f')};",
-        "  `montecarlo_steps_energy.png`): the target \"<= the single plan's on >= 95 %\"",
-        f"  is {verdict[0]} and {verdict[1]}.",
-    ])
+        f"(<= 1 on {pair('adaptive+refine30', 'share', '.1f')})" + ("," if auto else ";"),
+        *([f"  auto {pair('auto', 'median', '.3f')} (<= 1 on {pair('auto', 'share', '.1f')}; its single plan",
+           "  is the adaptive rule's, whose median thrust is "
+           + " / ".join(f"{thrust[(v, 'auto', 'single')] / 1e3:.0f}" for v in vs) + " kN against the priority",
+           "  rule's " + " / ".join(f"{thrust[(v, 'auto', 'priority')] / 1e3:.0f}" for v in vs)
+           + " kN and the fixed rule's " + " / ".join(f"{thrust[(v, 'fixed', 'priority')] / 1e3:.0f}" for v in vs)
+           + " kN; medians over the converged plans);"] if auto else []),
+        "  `montecarlo_steps_energy.png`. The target \"<= the single plan's on >= 95 %\" is",
+        *[f"  {x}" + (";" if k < len(verdict) - 1 else ".") for k, x in enumerate(verdict)],
+    ]
+    return "\n".join(out)
 
 
 def doc_montecarlo_steps_findings():
@@ -1060,7 +1207,20 @@ def doc_montecarlo_steps_findings():
     with open(os.path.join(os.path.dirname(RESULTS), "..", "docs", "figures", "montecarlo", "summary.json"),
               encoding="utf-8") as fh:
         committed = json.load(fh)
-    print(mc_findings(load_result(MC_NAME), committed))
+    print(mc_findings(load_result(MC_NAME), committed, median_thrust()))
+
+
+def median_thrust(name=MC_NAME) -> dict:
+    """(variant, step, mode) -> median thrust [N] of the converged plans (``results/<name>_results.parquet``)."""
+    import pyarrow.parquet as pq
+
+    d = pq.read_table(os.path.join(RESULTS, name + "_results.parquet"),
+                      columns=["variant", "step", "mode", "status", "thrust"]).to_pydict()
+    groups = {}
+    for v, st, m, s, t in zip(d["variant"], d["step"], d["mode"], d["status"], d["thrust"]):
+        if s == "converged":
+            groups.setdefault((v, st, m), []).append(t)
+    return {k: percentile(np.array(x), 50) for k, x in groups.items()}
 
 
 def main(argv=None):
@@ -1094,10 +1254,11 @@ def main(argv=None):
     p.add_argument("--diagnose", action="store_true",
                    help="also record, for every unconverged sample, the column-scaled Jacobian's singular values, "
                         "the relative merit gradient ||Jt^T e1|| / (sigma_max ||e1||), thrust and error at its last lam")
-    p = sub.add_parser("montecarlo", help="the 1,000 problems, fixed / adaptive / adaptive+refine30 (montecarlo_steps.json)")
+    p = sub.add_parser("montecarlo", help="the 1,000 problems, fixed / adaptive / adaptive+refine30 / auto (montecarlo_steps.json)")
     common(p, 1000, MC_NAME)
-    p.add_argument("--steps", nargs="+", default=["fixed", "adaptive", "adaptive+refine30"],
-                   help="step rules; 'adaptive+refineN': the adaptive rule with N manifold refinement steps")
+    p.add_argument("--steps", nargs="+", default=["fixed", "adaptive", "adaptive+refine30", "auto"],
+                   help="step rules; 'adaptive+refineN': the adaptive rule with N manifold refinement steps; 'auto' "
+                        "(the default rule): the priority rule in priority mode, the adaptive rule in single mode")
     p.add_argument("--plot-only", action="store_true", help="redraw the figures from the result files and exit")
     args = ap.parse_args(argv)
     if args.doc:
