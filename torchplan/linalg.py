@@ -81,8 +81,8 @@ def singular_gram(gram: torch.Tensor, rcond: float) -> torch.Tensor:
         verdicts = _verdicts_small(gram.tolist(), rcond)
         if None not in verdicts:
             if not any(verdicts):
-                return torch.zeros(len(verdicts), dtype=torch.bool)
-            return torch.tensor(verdicts, dtype=torch.bool)
+                return torch.zeros(len(verdicts), dtype=torch.bool, device=gram.device)
+            return torch.tensor(verdicts, dtype=torch.bool, device=gram.device)
     if s == 1:
         g = gram[:, 0, 0]
         ok = (g > 0) & (g < float("inf"))  # finite and positive (NaN fails both)

@@ -206,7 +206,7 @@ class FunctionTask(Task):
         return self._size
 
     def _bind(self, system, basis, T, *, batch_size, dtype, device):
-        tgt = torch.zeros(self._size) if self.target is None else self.target
+        tgt = torch.zeros(self._size, dtype=dtype, device=device) if self.target is None else self.target
         self._target = as_batched(f"{self.name}.target", tgt, batch_size, dtype=dtype, device=device)
 
     def evaluate(self, ctx):

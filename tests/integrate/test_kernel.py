@@ -299,6 +299,22 @@ def test_triton_interpreter_matches_cpu_kernel():
         assert max(e) < TOL, (name, e)
 
 
+def test_cpu_kernel_refuses_other_devices():
+    """The C++ entry point checks that every tensor is on the CPU (a device pointer would crash the process)."""
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(20.0)
+    x0, lam = perturbed_ship_batch(2, seed=3)
+    lib = cpu.kernel_library(ship, basis.owner)
+    grid, phi, dts = cpu.step_tables(basis, 20.0, 2.0, f64, torch.device("cpu"))
+    e, s = torch.empty(0, dtype=torch.int64), torch.empty(0, dtype=f64)
+    xT, _, _ = cpu._kernel_rollout_impl(lib, x0, lam, phi, dts, e, e, s, False, 1)
+    assert rel(xT, rollout(ship, basis, x0, lam, 20.0, integrator=Integrator(step_size=2.0)).x_T) == 0
+    with pytest.raises(ValueError, match="CPU tensors only"):
+        cpu._kernel_rollout_impl(lib, x0, lam, phi.to("meta"), dts, e, e, s, False, 1)
+    with torch.device("meta"):  # outputs follow x0, not the default device
+        xT2, _, _ = cpu._kernel_rollout_impl(lib, x0, lam, phi, dts, e, e, s, False, 1)
+    assert xT2.is_cpu and torch.equal(xT2, xT)
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
 def test_kernel_cuda_matches_cpu():
     ship, basis = ContainerShip(), ShipBasis.for_horizon(100.0)

@@ -10,7 +10,7 @@ __all__ = ["priority_update", "metric_inverse"]
 
 def metric_inverse(W) -> torch.Tensor:
     """``W^{-1}`` of an SPD metric ``W (d, d)`` (Cholesky); ``ValueError`` otherwise."""
-    W = torch.as_tensor(W)
+    W = W if isinstance(W, torch.Tensor) else torch.as_tensor(W)  # as_tensor would copy W to the default device
     if W.dim() != 2 or W.shape[0] != W.shape[1]:
         raise ValueError(f"metric: expected a square (d, d) matrix, got shape {tuple(W.shape)}")
     if not torch.isfinite(W).all() or not ((W - W.T).abs().max() <= 1e-10 * W.abs().max()):

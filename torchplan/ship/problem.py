@@ -160,9 +160,17 @@ class ShipProblem:
         saturated thrust (``thrust_range``, ``bound_method="saturation"``) the
         thrust coefficient is mapped through the inverse saturation, so that
         the initial plan applies the guess' thrust (clipped into the range).
+        A ``lam0`` given as numbers is put on the device and dtype of a tensor
+        ``x0`` (or ``target``), else float64 on the CPU, so that
+        ``paper_problem(x0=x0.cuda())`` plans on the GPU.
         """
         basis = self.basis
-        lam0 = torch.as_tensor(self.lam0, dtype=torch.float64) if not isinstance(self.lam0, torch.Tensor) else self.lam0
+        lam0 = self.lam0
+        if not isinstance(lam0, torch.Tensor):  # on the device (and floating dtype) of a tensor x0 or target
+            like = next((v for v in (self.x0, self.target) if isinstance(v, torch.Tensor) and v.is_floating_point()),
+                        None)
+            lam0 = torch.as_tensor(lam0, dtype=torch.float64 if like is None else like.dtype,
+                                   device="cpu" if like is None else like.device)
         if lam0.shape[-1] == 5 and basis.d != 5:
             lam0 = basis.embed(lam0)
         if self.thrust_range is not None and self.bound_method == "saturation":

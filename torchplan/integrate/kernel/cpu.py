@@ -180,11 +180,16 @@ def _kernel_rollout_impl(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: tor
     B, n = x0.shape
     d = lam.shape[1]
     K = mode.shape[0]
-    xT = torch.empty(B, n, dtype=x0.dtype)
-    xiT = torch.empty(B, n, d, dtype=x0.dtype) if sensitivity else x0.new_empty(0)
-    traj = torch.empty(B, K, n, dtype=x0.dtype) if K else x0.new_empty(0)
+    cpu = dict(dtype=x0.dtype, device=x0.device)  # never the default device: the C++ code writes through these
+    xT = torch.empty(B, n, **cpu)
+    xiT = torch.empty(B, n, d, **cpu) if sensitivity else x0.new_empty(0)
+    traj = torch.empty(B, K, n, **cpu) if K else x0.new_empty(0)
     if K:
         traj[:, 0] = x0
+    args = (x0, lam, phi, dts, first, mode, slope, xT, xiT, traj)
+    if not all(t.is_cpu for t in args):  # the C++ code would write through a device pointer (~2 us check)
+        raise ValueError("kernel_rollout: the C++ kernel takes CPU tensors only, got "
+                         f"{sorted({str(t.device) for t in args})}")
     fn = _FUNCS[lib][0 if sensitivity else 1]
     fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), _ptr(xT), _ptr(xiT), K, _ptr(first), _ptr(mode),
        _ptr(slope), _ptr(traj), threads)
