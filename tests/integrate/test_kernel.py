@@ -299,6 +299,110 @@ def test_triton_interpreter_matches_cpu_kernel():
         assert max(e) < TOL, (name, e)
 
 
+_TRITON_PLAN = """
+import json, os, time, torch
+from torchplan import Integrator, plan
+from torchplan.integrate.kernel import cpu, triton as tk
+from torchplan.ship.problem import paper_problem
+f64 = torch.float64
+calls = {"triton": 0, "cpp": 0}
+_tr, _cpp = tk.triton_rollout, cpu._kernel_rollout_impl  # counted: which kernel really ran
+
+
+def tr(*a, **k):
+    calls["triton"] += 1
+    return _tr(*a, **k)
+
+
+def cpp(*a, **k):
+    calls["cpp"] += 1
+    return _cpp(*a, **k)
+
+
+tk.triton_rollout, cpu._kernel_rollout_impl = tr, cpp
+pp = paper_problem()
+I = Integrator(step_size=30.0, backend="kernel")
+x0 = torch.tensor(pp.x0, dtype=f64)
+gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)  # "single" and "priority" in one batch
+os.environ["TORCHPLAN_KERNEL_TRITON"] = "0"
+warm = plan(pp.system, pp.basis, pp.tasks("priority"), x0, pp.initial_lam(), pp.T, integrator=I, history_lam=True)
+err = warm.history.error_norm[:, 0]
+lam_w = warm.history.lam[int(torch.nonzero(err < 1.0)[0]), 0]  # the first accepted point within 1 m
+cases = dict(fixed=dict(lam0=pp.initial_lam(), step="fixed", max_iter=3),
+             adaptive=dict(lam0=lam_w, step="adaptive", discretisation_tol=100.0))
+out = {}
+for name, kw in cases.items():
+    for route in ("0", "1"):
+        os.environ["TORCHPLAN_KERNEL_TRITON"] = route
+        calls.update(triton=0, cpp=0)
+        t = time.perf_counter()
+        r = plan(pp.system, pp.basis, pp.tasks("priority"), x0, T=pp.T, integrator=I, gains=gains, **kw)
+        out[name + route] = dict(lam=r.lam.tolist(), status=r.status.tolist(), evaluations=r.evaluations.tolist(),
+                                 iterations=r.iterations.tolist(), backend=r.backend, calls=dict(calls),
+                                 disc=r.info["discretisation_error"].nan_to_num(-1.0).tolist(),
+                                 seconds=time.perf_counter() - t)
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.slow
+def test_planner_on_triton_interpreter_matches_cpu_kernel():
+    """A planner solve through the Triton kernel (the CUDA path) under TRITON_INTERPRET=1, against the C++ kernel.
+
+    The paper case (both modes in one batch) on a 30 s RK4 step (the interpreter takes ~40 ms per
+    step of the sensitivity kernel: ~30 s for one rollout at the paper's 2 s step): the fixed rule for
+    3 iterations from the paper's guess, and the adaptive rule to convergence (half-step check
+    included, so the state-only kernel runs too) from the first point within 1 m of the C++ solve.
+    ``TORCHPLAN_KERNEL_TRITON=1`` routes the CPU tensors of the ``"kernel"`` backend to the Triton
+    kernel; the counters show which kernel ran.  lam to 1e-12 relative (measured <= 7e-14), status,
+    iterations and evaluations equal.  ~25 s of CPU.
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from torchplan.integrate.kernel import triton as tk
+
+    if not tk.triton_importable():
+        pytest.skip("triton is not installed")
+    env = dict(os.environ, TRITON_INTERPRET="1", PYTHONPATH=os.pathsep.join(sys.path), OMP_NUM_THREADS="1")
+    p = subprocess.run([sys.executable, "-c", _TRITON_PLAN], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    for name in ("fixed", "adaptive"):
+        a, b = out[name + "1"], out[name + "0"]  # Triton, C++
+        assert b["calls"]["triton"] == 0 and b["calls"]["cpp"] > 0, (name, b["calls"])
+        assert a["calls"] == {"triton": b["calls"]["cpp"], "cpp": 0}, (name, a["calls"], b["calls"])
+        assert a["backend"] == b["backend"] == "kernel"
+        for key in ("status", "evaluations", "iterations"):
+            assert a[key] == b[key], (name, key, a[key], b[key])
+        la, lb = torch.tensor(a["lam"], dtype=f64), torch.tensor(b["lam"], dtype=f64)
+        assert ((la - lb).abs() <= 1e-12 * lb.abs()).all(), (name, ((la - lb).abs() / lb.abs()).max().item())
+        da, db = torch.tensor(a["disc"], dtype=f64), torch.tensor(b["disc"], dtype=f64)
+        assert ((da - db).abs() <= 1e-9 * db.abs()).all(), (name, a["disc"], b["disc"])
+    assert out["fixed0"]["status"] == [1, 1] and out["fixed0"]["iterations"] == [3, 3]  # max_iter
+    assert out["adaptive0"]["status"] == [0, 0] and max(out["adaptive0"]["evaluations"]) >= 4  # converged
+    assert min(out["adaptive0"]["disc"]) > 0  # the half-step check ran (on the state-only kernel)
+
+
+def test_triton_route_flag_is_checked(monkeypatch):
+    """``TORCHPLAN_KERNEL_TRITON``: 0/unset keeps the C++ kernel; other values, or 1 without the interpreter, raise."""
+    ship, basis = ContainerShip(), ShipBasis.for_horizon(20.0)
+    x0, lam = perturbed_ship_batch(2, seed=3)
+    I = Integrator(step_size=2.0, backend="kernel")
+    monkeypatch.setenv("TORCHPLAN_KERNEL_TRITON", "0")
+    assert not cpu.triton_on_cpu()
+    assert rollout(ship, basis, x0, lam, 20.0, integrator=I).backend == "kernel"
+    monkeypatch.setenv("TORCHPLAN_KERNEL_TRITON", "yes")
+    with pytest.raises(ValueError, match="expected 0 or 1"):
+        rollout(ship, basis, x0, lam, 20.0, integrator=I)
+    monkeypatch.setenv("TORCHPLAN_KERNEL_TRITON", "1")
+    monkeypatch.delenv("TRITON_INTERPRET", raising=False)
+    with pytest.raises(ValueError, match="TRITON_INTERPRET=1"):
+        rollout(ship, basis, x0, lam, 20.0, integrator=I)
+
+
 def test_cpu_kernel_refuses_other_devices():
     """The C++ entry point checks that every tensor is on the CPU (a device pointer would crash the process)."""
     ship, basis = ContainerShip(), ShipBasis.for_horizon(20.0)

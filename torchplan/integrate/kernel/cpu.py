@@ -19,6 +19,10 @@ it splits the batch over :func:`kernel_threads` workers.  Without a working comp
 and :func:`~torchplan.integrate.rollout` falls back to the reference
 ``"torchdiffeq"`` (which serves every request the kernel serves), with one
 warning and the reason in every :class:`~torchplan.integrate.Trajectory`.
+
+CUDA tensors go to the Triton kernel (:mod:`~torchplan.integrate.kernel.triton`);
+CPU tensors too when :func:`triton_on_cpu` (``TORCHPLAN_KERNEL_TRITON=1``
+under Triton's interpreter: the GPU path checked without a GPU).
 """
 from __future__ import annotations
 
@@ -32,7 +36,8 @@ from ..settings import Integrator, Trajectory, output_grid, time_grid
 from . import build as _build
 from .codegen import cpp_source, output_table
 
-__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads", "kernel_rollout"]
+__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads", "kernel_rollout",
+           "triton_on_cpu"]
 
 _SOURCES: dict = {}
 _FUNCS: dict[str, tuple] = {}  # library path -> (sens fn, state fn)
@@ -257,7 +262,7 @@ class KernelBackend(Backend):
                 _EMPTY[ekey] = (torch.empty(0, **i64), torch.empty(0, **i64), torch.empty(0, dtype=dtype, device=device))
             first, mode, slope = _EMPTY[ekey]
         x0c, lamc = x0.contiguous(), lam.contiguous()
-        if device.type == "cuda":
+        if device.type == "cuda" or triton_on_cpu():
             from .triton import triton_rollout
 
             xT, xiT, traj = triton_rollout(system, basis.owner, x0c, lamc, phi, dts, first, mode, slope,
@@ -274,6 +279,36 @@ class KernelBackend(Backend):
         if times is not None:
             out.times, out.x = times, traj
         return out
+
+
+def triton_on_cpu() -> bool:
+    """Whether the ``"kernel"`` backend runs CPU tensors through the Triton kernel (the CUDA code path).
+
+    ``$TORCHPLAN_KERNEL_TRITON=1`` asks for it: Triton's interpreter
+    (``TRITON_INTERPRET=1`` in the environment before triton is first
+    imported) runs the Triton kernel on CPU tensors with NumPy, so that the
+    GPU path of a rollout -- or of a whole planner solve -- can be checked
+    against the C++ kernel without a GPU (``tests/integrate/test_kernel.py``).
+    It is a check, not a speed-up: the interpreter takes ~40 us per
+    statement and step (~30 s for one sensitivity rollout of the paper case
+    at its 2 s step).  Unset or ``0``: the C++ kernel runs CPU tensors.
+    Read on every rollout; a value other than ``0``/``1``, or ``1`` without
+    the interpreter or without triton, raises ``ValueError``.
+    """
+    v = os.environ.get("TORCHPLAN_KERNEL_TRITON", "")
+    if v in ("", "0"):
+        return False
+    if v != "1":
+        raise ValueError(f"TORCHPLAN_KERNEL_TRITON: expected 0 or 1, got {v!r}")
+    if os.environ.get("TRITON_INTERPRET") != "1":
+        raise ValueError("TORCHPLAN_KERNEL_TRITON=1: the Triton kernel runs CPU tensors only under Triton's "
+                         "interpreter; set TRITON_INTERPRET=1 before triton is imported, or unset "
+                         "TORCHPLAN_KERNEL_TRITON")
+    from .triton import triton_importable
+
+    if not triton_importable():
+        raise ValueError("TORCHPLAN_KERNEL_TRITON=1: triton is not installed (pip install triton)")
+    return True
 
 
 def kernel_threads() -> int:
