@@ -6,6 +6,8 @@ import torch
 from torchplan.cli import main
 from torchplan.ship.problem import PAPER
 from torchplan.studies.bench import sample_problems
+from torchplan.studies.bench_timing import (BENCH_STEP, _timed_iterations, _timed_plan, kernel_workers, machine_info,
+                                            physical_cores, threads_used)
 
 
 def test_sample_problems_deterministic_annulus():
@@ -34,12 +36,16 @@ def test_bench_quick_cli_writes_json(tmp_path):
     first = data["compile"]["kernel/variational"]  # fresh processes: empty disk cache, then cached
     assert first["cold"]["compiles"] == 1 and first["cached"]["compiles"] == 0
     assert first["cold"]["backend"] == first["cached"]["backend"] == "kernel" and first["cached"]["wall"] > 0
-    assert data["config"]["fastest"] == "kernel/variational"
+    assert data["config"]["fastest"] == "kernel/variational" and data["config"]["step"] == "fixed"
     assert [r["section"] for r in data["load"]][0] == "start" and data["load"][-1]["section"] == "end"
     for r in data["w2"] + data["w1"]:  # every timed row says what integrated it
         name = r["setting"].split("/")[0]
         assert r["backend"] == {"fused+compile": "compiled"}.get(name, name), r
         assert r["compiled"] == (name in ("kernel", "fused+compile")) and r["fallback"] is None, r
+    m = data["machine"]  # the CPUs and threads of the run
+    assert m["cores"] >= 1 and m["torch_threads"] == 1 and m["torch_default_threads"] >= 1
+    for r in data["w2"] + data["w1"]:  # the kernel's workers where the C++ kernel ran, torch's threads everywhere
+        assert r["kernel_threads"] == (1 if r["backend"] == "kernel" else None) and r["torch_threads"] == 1, r
     for r in data["w2"]:
         assert r["sample_iterations"] == r["B"] and np.isfinite(r["rate_wall"]) and r["rate_wall"] > 0
     assert {r["mode"] for r in data["w1"]} == {"single", "priority"}
@@ -47,3 +53,48 @@ def test_bench_quick_cli_writes_json(tmp_path):
         assert data["baseline"]["w2"]["rate_wall"] > 0
         assert all("ratio_wall" in r for r in data["w2"])
     assert data["memory"] and data["memory"][0]["bytes_per_sample"] is not None
+
+
+def test_machine_info_records_cores_and_threads(monkeypatch):
+    """Logical, physical and allowed CPUs, torch's threads and the thread variables of the run."""
+    import os
+
+    monkeypatch.setenv("TORCHPLAN_KERNEL_THREADS", "3")
+    m = machine_info("cpu", torch_default_threads=7)
+    assert m["cores"] == os.cpu_count() and m["affinity_cpus"] == len(os.sched_getaffinity(0))
+    assert m["physical_cores"] == physical_cores() and 1 <= m["physical_cores"] <= m["cores"]
+    assert m["torch_threads"] == torch.get_num_threads() and m["torch_default_threads"] == 7
+    assert m["env_threads"]["TORCHPLAN_KERNEL_THREADS"] == "3"
+
+
+def test_rows_record_the_kernel_workers_of_their_setting(monkeypatch):
+    """``kernel_threads``: what the kernel reads inside the setting (1, or 2 for .../2threads), whatever the
+    caller's environment; ``None`` for other backends and on CUDA."""
+    monkeypatch.setenv("TORCHPLAN_KERNEL_THREADS", "5")
+
+    class R:
+        backend = "kernel"
+
+    assert kernel_workers("kernel/variational") == 1 and kernel_workers("kernel/variational/2threads") == 2
+    assert threads_used("kernel/variational/2threads", R, "cpu") == dict(kernel_threads=2,
+                                                                        torch_threads=torch.get_num_threads())
+    assert threads_used("kernel/variational", R, "cuda")["kernel_threads"] is None
+    R.backend = "fused"
+    assert threads_used("fused/variational", R, "cpu")["kernel_threads"] is None
+    import os
+
+    assert os.environ["TORCHPLAN_KERNEL_THREADS"] == "5"  # restored after each lookup
+
+
+def test_timed_solves_run_the_baselines_rule():
+    """W1/W2 time the paper's fixed rule (the CasADi baseline's algorithm), not the planner's default rule:
+    one evaluation per update, so ``k`` updates are ``k + 1`` evaluations."""
+    assert BENCH_STEP == "fixed"
+    prob = sample_problems(2, seed=1)
+    res, wall, cpu = _timed_plan(prob, "priority", name="kernel/variational", dt=30.0, device="cpu", max_iter=2)
+    assert res.info["settings"].step == "fixed" and res.iterations.tolist() == [2, 2]
+    assert res.evaluations.tolist() == [3, 3] and wall > 0 and cpu > 0
+    res, *_ = _timed_iterations(prob, "priority", name="kernel/variational", dt=30.0, device="cpu", iters=2,
+                                tol=1e-300)
+    assert res.info["settings"].step == "fixed" and res.evaluations.tolist() == [3, 3]
+

@@ -35,6 +35,15 @@ Workloads (docs/benchmarks.md):
 
 Timings record wall and process-CPU seconds (the machine may be shared;
 CPU time is the steadier figure when other processes compete).
+
+Threads: torch runs one thread (``torch.set_num_threads(1)``) and the C++
+kernel the workers of its setting (:data:`THREADS`, else one), so that a row
+is a per-core figure unless its name says otherwise.  Every W1, W2,
+breakdown and convergence row records ``kernel_threads`` (``None`` where no
+C++ kernel ran) and ``torch_threads``; ``machine`` records the logical
+(``cores``), physical (``physical_cores``) and allowed (``affinity_cpus``)
+CPUs and torch's thread count before the bench pinned it
+(``torch_default_threads``: the kernel's default outside the bench).
 """
 from __future__ import annotations
 
@@ -44,9 +53,10 @@ import time
 from ..atomic import atomic_write_json
 from .bench_baseline import _baseline, _baseline_converge
 # the torchplan side (torchplan/studies/bench_timing.py); every name stays importable from here
-from .bench_timing import (_KERNEL_FIRST_CALL, AUTOGRAD_MAX_B, SETTINGS, THREADS, _integrator,  # noqa: F401
+from .bench_timing import (_KERNEL_FIRST_CALL, AUTOGRAD_MAX_B, BENCH_STEP, SETTINGS, THREADS, _integrator,  # noqa: F401
                            _kernel_first_calls, _kernel_threads, _memory, _rollout_time, _sync, _timed_iterations,
-                           _timed_plan, _to, _uptime, _warm, machine_info, memory_probe, ran, sample_problems)
+                           _timed_plan, _to, _uptime, _warm, machine_info, memory_probe, ran, sample_problems,
+                           threads_used)
 
 __all__ = ["run_bench", "sample_problems", "SETTINGS", "THREADS", "machine_info"]
 
@@ -65,6 +75,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
 
     from ..ship.problem import paper_problem
 
+    default_threads = torch.get_num_threads()  # the kernel's workers outside the bench (kernel_threads)
     torch.set_num_threads(1)
     cuda = device.startswith("cuda")
     if sizes is None:
@@ -83,8 +94,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
     iters = iters or (1 if quick else 3)
     fastest = next((s for s in ("kernel/variational", "fused+compile/variational", "fused/variational") if s in settings),
                    settings[0])
-    out = dict(machine=machine_info(device), config=dict(quick=quick, device=device, sizes=list(sizes), settings=settings,
-                                                         dt=dt, iters=iters, fastest=fastest), compile={},
+    out = dict(machine=machine_info(device, torch_default_threads=default_threads), config=dict(quick=quick, device=device, sizes=list(sizes), settings=settings,
+                                                         dt=dt, iters=iters, fastest=fastest, step=BENCH_STEP), compile={},
                w1=[], w2=[], converge=[], memory=[], breakdown=[], load=[], baseline=None)
     t_all = time.perf_counter()
 
@@ -125,7 +136,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             res, wall, cpu = _timed_plan(pp, mode, name=s, dt=dt, device=device, **kw)
             it = int(res.iterations[0])
             row = dict(setting=s, mode=mode, measured_iterations=it, wall=wall, cpu=cpu, **ran(res),
-                       error_norm=float(res.error_norm[0]), status=res.status_labels()[0])
+                       **threads_used(s, res, device), error_norm=float(res.error_norm[0]), status=res.status_labels()[0])
             if full:
                 w1_iters[mode] = it
                 row.update(iterations=it, extrapolated=False)
@@ -159,7 +170,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             si = int(res.iterations.sum())
             row = dict(setting=s, B=B, sample_iterations=si, wall=wall, cpu=cpu, iter_wall=iw, iter_cpu=ic,
                        rate_wall=si / iw, rate_cpu=si / ic, rate_wall_whole=si / wall, rate_cpu_whole=si / cpu,
-                       **ran(res))
+                       **ran(res), **threads_used(s, res, device))
             if out["baseline"]:
                 for clock in ("wall", "cpu"):
                     base = out["baseline"]["w2"][f"rate_{clock}"]
@@ -184,7 +195,8 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
                 rw, rc = _rollout_time(s, B, dt, device, reps)
                 per_it_w, per_it_c = it["iter_wall"] / iters, it["iter_cpu"] / iters  # evaluation + update
                 row = dict(setting=s, B=B, rollout_wall=rw, rollout_cpu=rc, iteration_wall=per_it_w,
-                           iteration_cpu=per_it_c, rollout_share_cpu=rc / per_it_c)
+                           iteration_cpu=per_it_c, rollout_share_cpu=rc / per_it_c,
+                           kernel_threads=it["kernel_threads"], torch_threads=it["torch_threads"])
                 out["breakdown"].append(row)
                 log(f"breakdown {s:<27} B={B:<6} rollout {rc * 1e3:9.2f} ms cpu of {per_it_c * 1e3:9.2f} ms per iteration "
                     f"({row['rollout_share_cpu']:.0%})")
@@ -199,6 +211,7 @@ def run_bench(*, quick: bool = False, device: str = "cpu", sizes=None, settings=
             res, wall, cpu = _timed_plan(prob, "priority", name=fastest, dt=dt, device=device, max_iter=converge_iter)
             labels = res.status_labels()
             row = dict(setting=fastest, B=B, wall=wall, cpu=cpu, converged_fraction=labels.count("converged") / B, **ran(res),
+                       **threads_used(fastest, res, device),
                        iterations_mean=float(res.iterations.double().mean()), iterations_max=int(res.iterations.max()))
             if base_c:
                 row["baseline_wall_estimate"] = base_c["wall_per_problem"] * B

@@ -12,7 +12,8 @@ import subprocess
 import sys
 import time
 
-__all__ = ["sample_problems", "SETTINGS", "THREADS", "AUTOGRAD_MAX_B", "machine_info", "ran", "memory_probe"]
+__all__ = ["sample_problems", "SETTINGS", "THREADS", "BENCH_STEP", "AUTOGRAD_MAX_B", "machine_info", "ran",
+           "memory_probe", "physical_cores", "kernel_workers", "threads_used"]
 
 #: name -> (jacobian, integrator keyword arguments)
 SETTINGS = {
@@ -24,6 +25,11 @@ SETTINGS = {
     "torchdiffeq/autograd": ("autograd", dict(backend="torchdiffeq")),
     "fused/autograd": ("autograd", dict(backend="fused")),
 }
+#: the step rule every timed solve uses: the paper's fixed-gain update, the algorithm the CasADi
+#: baseline implements (one evaluation per update, so a sample-iteration is one rollout + Jacobian +
+#: update).  Pinned because the planner's default is the adaptive rule, whose rejected trial points
+#: would make an "iteration" several evaluations and W1 a different algorithm than the baseline's.
+BENCH_STEP = "fixed"
 #: kernel workers of a setting (``TORCHPLAN_KERNEL_THREADS``; torch itself stays on one thread)
 THREADS = {"kernel/variational/2threads": 2}
 #: the autograd Jacobian keeps the whole RK graph (O(B * steps) memory) and
@@ -54,7 +60,63 @@ def sample_problems(B: int, *, seed: int = 0, r_min: float = 100.0, r_max: float
                        lam0=torch.tensor(PAPER["lam0"], dtype=torch.float64).repeat(B, 1))
 
 
-def machine_info(device: str = "cpu") -> dict:
+def physical_cores() -> int | None:
+    """Physical cores of the machine (Linux: distinct ``core_cpus_list`` in ``/sys``, else distinct
+    ``(physical id, core id)`` of ``/proc/cpuinfo``); ``None`` where neither can be read.
+
+    The count torch's default thread pool takes (``c10``'s ``defaultNumThreads``: cpuinfo's cores when
+    fewer than the logical processors); whole machine, not this process's affinity mask.
+    """
+    import glob
+
+    sets = set()
+    for f in glob.glob("/sys/devices/system/cpu/cpu[0-9]*/topology/core_cpus_list") or glob.glob(
+            "/sys/devices/system/cpu/cpu[0-9]*/topology/thread_siblings_list"):
+        try:
+            with open(f, encoding="utf-8") as fh:
+                sets.add(fh.read().strip())
+        except OSError:
+            pass
+    if sets:
+        return len(sets)
+    try:
+        pairs, phys = set(), None
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                key, _, val = line.partition(":")
+                key = key.strip()
+                if key == "physical id":
+                    phys = val.strip()
+                elif key == "core id":
+                    pairs.add((phys, val.strip()))
+        return len(pairs) or None
+    except OSError:
+        return None
+
+
+def kernel_workers(name: str) -> int:
+    """Workers of the C++ kernel in setting ``name``: what :func:`~torchplan.integrate.kernel.cpu.kernel_threads`
+    reads inside the setting's ``TORCHPLAN_KERNEL_THREADS`` (:data:`THREADS`, else 1)."""
+    from ..integrate.kernel.cpu import kernel_threads
+
+    with _kernel_threads(name):
+        return kernel_threads()
+
+
+def threads_used(name: str, res, device: str) -> dict:
+    """Threads of one timed row: ``kernel_threads`` (the C++ kernel's workers; ``None`` where no C++ kernel
+    ran: another backend, or CUDA) and ``torch_threads`` (torch's intra-op threads while timing)."""
+    import torch
+
+    cpp = "kernel" in res.backend.split("+") and not str(device).startswith("cuda")
+    return dict(kernel_threads=kernel_workers(name) if cpp else None, torch_threads=torch.get_num_threads())
+
+
+def machine_info(device: str = "cpu", *, torch_default_threads: int | None = None) -> dict:
+    """The machine of a run: CPU model, ``cores`` (logical CPUs, ``os.cpu_count()``), ``physical_cores``,
+    ``affinity_cpus`` (CPUs this process may run on), torch's threads now (``torch_threads``) and before the
+    bench pinned them (``torch_default_threads``: what the kernel's workers default to outside the bench),
+    the thread environment variables, software versions, the GPU and the load average."""
     import torch
 
     cpu = platform.processor() or "unknown"
@@ -66,7 +128,15 @@ def machine_info(device: str = "cpu") -> dict:
                     break
     except OSError:
         pass
-    info = dict(cpu=cpu, cores=os.cpu_count(), torch=torch.__version__, torch_threads=torch.get_num_threads(),
+    try:
+        affinity = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        affinity = None
+    info = dict(cpu=cpu, cores=os.cpu_count(), physical_cores=physical_cores(), affinity_cpus=affinity,
+                torch=torch.__version__, torch_threads=torch.get_num_threads(),
+                torch_default_threads=torch_default_threads,
+                env_threads={k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS",
+                                                            "TORCHPLAN_KERNEL_THREADS")},
                 python=platform.python_version(), platform=platform.platform(), device=device)
     try:
         import casadi
@@ -103,8 +173,9 @@ def ran(res) -> dict:
 
 
 def _timed_plan(problem, mode, *, name, dt, device, **overrides):
-    """Run ``problem.solve`` with setting ``name``; returns (result, wall, cpu)."""
-
+    """Run ``problem.solve`` with setting ``name`` (rule :data:`BENCH_STEP` unless ``overrides`` name one);
+    returns (result, wall, cpu)."""
+    overrides.setdefault("step", BENCH_STEP)
     jac, integ = _integrator(name, dt)
     with _kernel_threads(name):
         _sync(device)
@@ -122,10 +193,11 @@ def _timed_iterations(problem, mode, *, name, dt, device, iters, **overrides):
     start of its last evaluation (taken in the planner's callback), i.e.
     exactly ``iters`` evaluations + updates, the unit the baseline's rate
     counts (its ``k`` updates take ``k + 1`` evaluations too, so its rate
-    is, if anything, slightly low).
+    is, if anything, slightly low).  Rule :data:`BENCH_STEP` unless ``overrides`` name one.
     """
     from dataclasses import replace
 
+    overrides.setdefault("step", BENCH_STEP)
     from ..planner import plan
 
     jac, integ = _integrator(name, dt)

@@ -314,8 +314,14 @@ def triton_on_cpu() -> bool:
 def kernel_threads() -> int:
     """Workers of the C++ kernel: ``$TORCHPLAN_KERNEL_THREADS`` if set, else ``torch.get_num_threads()``.
 
-    The variable lets the kernel use several cores while torch (the planner's
-    small linear algebra) stays on one thread.
+    By default that is every physical core: torch's intra-op pool defaults to
+    the number of physical cores (c10's ``defaultNumThreads``, from cpuinfo)
+    unless ``OMP_NUM_THREADS``/``MKL_NUM_THREADS`` or ``torch.set_num_threads``
+    say otherwise, and the kernel follows those too (a process pinned to one
+    thread is not oversubscribed).  The variable lets the kernel use several
+    cores while torch (the planner's small linear algebra) stays on one
+    thread.  ``torchplan bench`` pins both and records them per row
+    (:mod:`torchplan.studies.bench`).
     """
     v = os.environ.get("TORCHPLAN_KERNEL_THREADS")
     if v:
