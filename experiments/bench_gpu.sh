@@ -4,15 +4,30 @@
 # memory bandwidth and flop rate against the device's peak (experiments/bench_gpu_kernel.py).
 # Budget: < 8 min (Triton compiles the kernel in ~10-60 s; inductor ~1 min; ~3 iterations per size and
 # setting; no autograd, no convergence runs).  Writes $OUT/bench_gpu.json and $OUT/bench_gpu_kernel.json
-# (or ./ when OUT is unset).
+# (or ./ when OUT is unset); copy them to experiments/results/ (docs/benchmarks.md, "GPU").
+#
+# When a device is lent:   OUT=/some/dir bash experiments/bench_gpu.sh
+# Without one, a dry run of the same commands and flags on the CPU (tiny sizes, 30 s RK4 step, no
+# baseline; ~2-3 min, mostly inductor compiling fused+compile; no figure to quote):
+#                          DRY_RUN=1 OUT=/tmp/gpu bash experiments/bench_gpu.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PYTHONPATH=$PWD
 OUTDIR=${OUT:-.}
-nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.mem --format=csv || true
-python -c "import triton; print('triton', triton.__version__)" || pip install -q triton || true
-# the kernel alone first (the number the issue asks for), then the planner-level table
-timeout 200 python experiments/bench_gpu_kernel.py --batch 65536 --json "$OUTDIR/bench_gpu_kernel.json"
-timeout 280 python -m torchplan bench --device cuda --no-converge --no-memory --iters 3 \
-    --sizes 1 256 4096 65536 --settings kernel/variational fused/variational fused+compile/variational \
+mkdir -p "$OUTDIR"
+if [ "${DRY_RUN:-0}" = 1 ]; then
+    DEVICE=cpu; BATCH=256; SIZES="1 4"; EXTRA="--dt 30 --no-baseline"; KEXTRA="--dt 30 --reps 2"
+else
+    DEVICE=cuda; BATCH=65536; SIZES="1 256 4096 65536"; EXTRA=""; KEXTRA=""
+    nvidia-smi --query-gpu=name,memory.total,clocks.max.sm,clocks.max.mem --format=csv || true
+    python -c "import triton; print('triton', triton.__version__)" || pip install -q triton || true
+fi
+# the kernel alone first (the number the issue asks for), then the planner-level table; a failure of the
+# first does not cost the second
+# shellcheck disable=SC2086
+timeout 200 python experiments/bench_gpu_kernel.py --device "$DEVICE" --batch "$BATCH" $KEXTRA \
+    --json "$OUTDIR/bench_gpu_kernel.json" || echo "bench_gpu.sh: bench_gpu_kernel.py failed (exit $?)" >&2
+# shellcheck disable=SC2086
+timeout 280 python -m torchplan bench --device "$DEVICE" --no-converge --no-memory --iters 3 $EXTRA \
+    --sizes $SIZES --settings kernel/variational fused/variational fused+compile/variational \
     --json "$OUTDIR/bench_gpu.json"

@@ -2,6 +2,10 @@
 
     PYTHONPATH=$PWD python experiments/bench_gpu_kernel.py --batch 65536 --json bench_gpu_kernel.json
 
+Without a GPU the same script runs as a dry run of its own code (no figure to quote):
+``--device cpu`` times the C++ kernel; with ``TORCHPLAN_KERNEL_TRITON=1 TRITON_INTERPRET=1`` it times
+the Triton kernel under Triton's interpreter (e.g. ``--device cpu --batch 70 --reps 1 --dt 30``, ~10 s).
+
 Reports seconds per rollout, sample-iterations/s (one sample-iteration needs one rollout + sensitivity),
 and the achieved DRAM traffic and float64 flop rate against the device's peak.  Traffic is counted from
 what the kernel must move (x0, lam in; x_T, xi_T out; the feature table once per program); flops are
@@ -34,52 +38,80 @@ def count_flops(source: str, kernel: str = "tp_sens") -> int:
     return ops - body.count("tl.load(") * 2  # address arithmetic of the feature loads
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batch", type=int, default=65536)
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--json")
-    args = ap.parse_args(argv)
+    ap.add_argument("--device", default="cuda", choices=("cuda", "cpu"),
+                    help="cuda (the measurement) or cpu (a dry run, see above)")
+    ap.add_argument("--dt", type=float, default=2.0, help="RK4 step [s] (default: the paper's 2 s, 750 steps)")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    import math
+
     import torch
 
     from torchplan import Integrator, rollout
-    from torchplan.integrate.kernel import triton as tk
+    from torchplan.integrate.kernel import cpu as kcpu, triton as tk
     from torchplan.ship.problem import paper_problem
     from torchplan.studies.bench import sample_problems
     from torchplan.systems.symbolic import trace
 
-    if not torch.cuda.is_available():
-        print("no CUDA device")
+    from torchplan.studies.bench_timing import machine_info
+
+    cuda = args.device.startswith("cuda")
+    if cuda and not torch.cuda.is_available():
+        print("no CUDA device (a dry run without one: --device cpu)")
         return 2
+
+    def sync():
+        if cuda:
+            torch.cuda.synchronize()
+
     pp = paper_problem()
     prob = sample_problems(args.batch, seed=0)
-    x0, lam = prob.x0.cuda(), prob.lam0.cuda()
+    x0, lam = prob.x0.to(args.device), prob.lam0.to(args.device)
     lam = lam + 1e-3 * torch.randn_like(lam) * lam.abs()
-    integ = Integrator(step_size=2.0, backend="kernel")
+    integ = Integrator(step_size=args.dt, backend="kernel")
     t0 = time.perf_counter()
     tr = rollout(pp.system, pp.basis, x0, lam, pp.T, integrator=integ, sensitivity=True)
-    torch.cuda.synchronize()
+    sync()
     first = time.perf_counter() - t0
     ts = []
     for _ in range(args.reps):
-        torch.cuda.synchronize()
+        sync()
         t0 = time.perf_counter()
         tr = rollout(pp.system, pp.basis, x0, lam, pp.T, integrator=integ, sensitivity=True)
-        torch.cuda.synchronize()
+        sync()
         ts.append(time.perf_counter() - t0)
     sec = min(ts)
-    ref = rollout(pp.system, pp.basis, x0[:256].cpu(), lam[:256].cpu(), pp.T, integrator=integ, sensitivity=True)
+    route = "triton" if cuda or kcpu.triton_on_cpu() else "c++"
+    saved = os.environ.get("TORCHPLAN_KERNEL_TRITON")
+    os.environ["TORCHPLAN_KERNEL_TRITON"] = "0"  # the reference: the C++ kernel
+    try:
+        ref = rollout(pp.system, pp.basis, x0[:256].cpu(), lam[:256].cpu(), pp.T, integrator=integ, sensitivity=True)
+    finally:
+        if saved is None:
+            os.environ.pop("TORCHPLAN_KERNEL_TRITON")
+        else:
+            os.environ["TORCHPLAN_KERNEL_TRITON"] = saved
     rel = max(((tr.x_T[:256].cpu() - ref.x_T).abs().max() / ref.x_T.abs().max()).item(),
               ((tr.xi_T[:256].cpu() - ref.xi_T).abs().max() / ref.xi_T.abs().max()).item())
     B, n, d = args.batch, pp.system.n, pp.basis.d
-    steps = 750
+    steps = math.ceil(pp.T / args.dt)  # torchdiffeq's grid, last step clamped (750 at the paper's 2 s)
     src = tk.triton_source(trace(pp.system), pp.basis.owner)
     flops = count_flops(src) * steps * B
     programs = (B + tk.BLOCK - 1) // tk.BLOCK
     traffic = 8 * B * (n + d + n + n * d) + 8 * programs * steps * (4 * d + 1)
-    name = torch.cuda.get_device_name(0)
+    name = torch.cuda.get_device_name(0) if cuda else "cpu"
     peak = next((v for k, v in PEAKS.items() if k in name), (None, None))
-    out = dict(device=name, batch=B, first_call_s=first, seconds=sec, all_seconds=ts,
+    out = dict(device=name, kernel=route, dry_run=not cuda, machine=machine_info(args.device),
+               kernel_threads=None if route == "triton" else kcpu.kernel_threads(), dt=args.dt, steps=steps,
+               batch=B, first_call_s=first, seconds=sec, all_seconds=ts,
                sample_iterations_per_s=B / sec, flops=flops, flop_rate=flops / sec, bytes=traffic,
                bandwidth=traffic / sec, peak_flop_rate=peak[0], peak_bandwidth=peak[1],
                flop_fraction=(flops / sec / peak[0]) if peak[0] else None,

@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 from torchplan.cli import main
 from torchplan.ship.problem import PAPER
@@ -98,3 +99,44 @@ def test_timed_solves_run_the_baselines_rule():
                                 tol=1e-300)
     assert res.info["settings"].step == "fixed" and res.evaluations.tolist() == [3, 3]
 
+
+@pytest.mark.parametrize("dry_run", ["0", "1"])
+def test_bench_gpu_script_commands_parse(dry_run, tmp_path):
+    """experiments/bench_gpu.sh: both of its commands, as the shell expands them (GPU run and CPU dry run), are
+    accepted by their parsers and name existing settings; the commands themselves are recorded by a ``timeout``
+    stand-in, not run.  (Running them: ``DRY_RUN=1 OUT=/tmp/gpu bash experiments/bench_gpu.sh``.)"""
+    import importlib.util
+    import os
+    import shlex
+    import subprocess
+    from pathlib import Path
+
+    from torchplan.cli import build_parser
+    from torchplan.studies.bench import SETTINGS
+
+    root = Path(__file__).resolve().parents[2]
+    shim = tmp_path / "bin"
+    shim.mkdir()
+    log = tmp_path / "calls"
+    (shim / "timeout").write_text(f'#!/bin/sh\nprintf "%s\\n" "$*" >> {shlex.quote(str(log))}\n')
+    (shim / "timeout").chmod(0o755)
+    for tool in ("nvidia-smi", "pip"):  # no GPU to query, nothing to install
+        (shim / tool).write_text("#!/bin/sh\nexit 1\n")
+        (shim / tool).chmod(0o755)
+    env = dict(os.environ, PATH=f"{shim}{os.pathsep}{os.environ['PATH']}", OUT=str(tmp_path / "out"), DRY_RUN=dry_run)
+    p = subprocess.run(["bash", str(root / "experiments" / "bench_gpu.sh")], env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert p.returncode == 0, p.stderr
+    calls = [shlex.split(line) for line in log.read_text().splitlines()]
+    assert [c[2] for c in calls] == ["experiments/bench_gpu_kernel.py", "-m"], calls
+    device = "cpu" if dry_run == "1" else "cuda"
+    spec = importlib.util.spec_from_file_location("bench_gpu_kernel", root / "experiments" / "bench_gpu_kernel.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    k = mod.build_parser().parse_args(calls[0][3:])
+    assert k.device == device and k.json == str(tmp_path / "out" / "bench_gpu_kernel.json")
+    assert k.batch == (256 if dry_run == "1" else 65536)
+    assert calls[1][1:4] == ["python", "-m", "torchplan"]
+    b = build_parser().parse_args(calls[1][4:])
+    assert b.device == device and b.json == str(tmp_path / "out" / "bench_gpu.json") and set(b.settings) <= set(SETTINGS)
+    assert b.sizes == ([1, 4] if dry_run == "1" else [1, 256, 4096, 65536])
