@@ -74,7 +74,7 @@ def _dec(d: dict, device=None) -> torch.Tensor:
         data = walk(d["data"])
     else:
         data = d["data"]
-    t = torch.tensor(data, dtype=dtype, device=device)
+    t = torch.tensor(data, dtype=dtype, device="cpu" if device is None else device)  # the documented default
     return t.reshape(d["shape"])
 
 
@@ -123,7 +123,7 @@ def _enc_info(info: dict, dtype) -> dict:
         elif k == "settings" and (dataclasses.is_dataclass(v) or isinstance(v, dict)):
             out[k] = {"__settings__": _enc_settings(v)}
         elif k == "target" and v is not None and not isinstance(v, torch.Tensor):
-            out[k] = _enc(torch.as_tensor(v, dtype=dtype))
+            out[k] = _enc(torch.as_tensor(v, dtype=dtype, device="cpu"))  # encoded on the CPU anyway
         elif isinstance(v, torch.Tensor):
             out[k] = _enc(v)
         else:

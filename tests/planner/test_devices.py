@@ -83,3 +83,14 @@ def test_ship_problem_puts_its_guess_on_the_device_of_x0():
     assert lam.is_cpu and lam.dtype == f64
     assert paper_problem(x0=X0.float()).initial_lam().dtype == torch.float32
     assert paper_problem().initial_lam().dtype == f64
+
+
+def test_a_result_saves_and_loads_under_another_default_device(tmp_path):
+    """``PlanResult.save``/``load`` keep to the CPU (the target given as numbers included)."""
+    from torchplan import PlanResult
+
+    res = paper_problem(x0=X0).solve("priority", integrator=Integrator(step_size=DT), max_iter=3)
+    with torch.device("meta"):
+        res.save(tmp_path / "r.json")
+        back = PlanResult.load(tmp_path / "r.json")
+    assert back.lam.is_cpu and torch.equal(back.lam, res.lam) and torch.equal(back.status, res.status)
