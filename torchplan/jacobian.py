@@ -14,10 +14,10 @@ from dataclasses import dataclass
 import torch
 
 from .basis import ControlBasis
-from .integrate import Integrator, Trajectory, rollout
+from .integrate import Integrator, PreparedRollout, Trajectory, rollout
 from .systems.base import AffineSystem, batch_jacobian
 
-__all__ = ["EndpointEval", "endpoint_jacobian", "endpoint_map", "JACOBIAN_METHODS"]
+__all__ = ["EndpointEval", "endpoint_jacobian", "endpoint_map", "endpoint_evaluator", "JACOBIAN_METHODS"]
 
 JACOBIAN_METHODS = ("variational", "autograd")
 
@@ -65,3 +65,22 @@ def endpoint_jacobian(
         tr.x_T = tr.x_T.detach()
         return EndpointEval(y=y.detach(), J=J, x_T=tr.x_T, trajectory=tr)
     raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {method!r}")
+
+
+def endpoint_evaluator(system: AffineSystem, basis: ControlBasis, T: float, *, method: str = "variational",
+                       integrator: Integrator = Integrator()):
+    """``(x0, lam) -> EndpointEval``: :func:`endpoint_jacobian` for repeated calls of one kind (the
+    planner's loop), the same results to the bit; the variational method's rollouts go through one
+    :class:`~torchplan.integrate.PreparedRollout`."""
+    if method != "variational":
+        if method not in JACOBIAN_METHODS:
+            raise ValueError(f"jacobian: expected one of {JACOBIAN_METHODS}, got {method!r}")
+        return lambda x0, lam: endpoint_jacobian(system, basis, x0, lam, T, method=method, integrator=integrator)
+    roll = PreparedRollout(system, basis, T, integrator=integrator, sensitivity=True)
+
+    def evaluate(x0: torch.Tensor, lam: torch.Tensor) -> EndpointEval:
+        tr = roll(x0, lam)
+        C = system.output_jacobian(tr.x_T)
+        return EndpointEval(y=system.h(tr.x_T), J=C @ tr.xi_T, x_T=tr.x_T, trajectory=tr)
+
+    return evaluate

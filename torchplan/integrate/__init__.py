@@ -19,8 +19,8 @@ The right-hand sides they share are in :mod:`torchplan.integrate.rhs`.
 """
 from . import compiled, fused, kernel, reference  # noqa: F401  (register the built-in backends)
 from .backend import Backend, BackendUnavailable, RolloutRequest, backend_names, get_backend, register_backend
-from .dispatch import auto_order, rollout
+from .dispatch import PreparedRollout, auto_order, rollout
 from .settings import DEFAULT_STEPS, FIXED_STEP_METHODS, Integrator, Trajectory, time_grid
 
 __all__ = ["Integrator", "Trajectory", "rollout", "time_grid", "FIXED_STEP_METHODS", "DEFAULT_STEPS", "Backend", "BackendUnavailable",
-           "RolloutRequest", "register_backend", "get_backend", "backend_names", "auto_order"]
+           "RolloutRequest", "register_backend", "get_backend", "backend_names", "auto_order", "PreparedRollout"]

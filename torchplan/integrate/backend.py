@@ -69,6 +69,14 @@ class Backend:
         """Integrate ``request``; returns a :class:`~torchplan.integrate.settings.Trajectory`."""
         raise NotImplementedError
 
+    def prepare(self, request: RolloutRequest):
+        """A function ``(x0, lam) -> Trajectory`` that integrates requests like ``request`` (the same system,
+        basis, horizon, settings, dtype and device; other ``x0 (B, n)`` and ``lam (B, d)``) with the same
+        results as :meth:`run`, the work that does not depend on ``x0`` and ``lam`` done once; ``None``
+        (the default) where the backend has nothing to save (:class:`~torchplan.integrate.PreparedRollout`
+        then calls :func:`~torchplan.integrate.rollout`)."""
+        return None
+
     def reset(self) -> None:
         """Forget a recorded failure, so the next call tries this backend again."""
         self.failure = None

@@ -11,7 +11,7 @@ from ..defaults import AUTO_ORDER, AUTO_ORDER_COMPILE
 from .backend import Backend, BackendUnavailable, RolloutRequest, get_backend
 from .settings import Integrator, Trajectory
 
-__all__ = ["auto_order", "rollout"]
+__all__ = ["auto_order", "rollout", "PreparedRollout"]
 
 
 def auto_order(integrator: Integrator) -> tuple[str, ...]:
@@ -92,3 +92,35 @@ def rollout(system, basis, x0: torch.Tensor, lam: torch.Tensor, T: float, *, int
         reasons.append(f"{cand}: {why}")
     raise ValueError("backend: no backend can serve this rollout (" + "; ".join(reasons) + ")")
 
+
+
+class PreparedRollout:
+    """Repeated :func:`rollout` calls of one kind (the planner's: one per iteration), with what does not
+    depend on ``x0`` and ``lam`` resolved once.
+
+    ``PreparedRollout(system, basis, T, integrator=..., sensitivity=...)(x0, lam)`` returns what
+    ``rollout(system, basis, x0, lam, T, integrator=..., sensitivity=...)`` returns, to the bit.  The
+    first call goes through :func:`rollout` (backend choice, fallback, warnings); where the backend
+    that ran was the first choice and offers :meth:`~torchplan.integrate.backend.Backend.prepare`, the
+    later calls with the same dtype and device, no autograd, go straight to its prepared function (the
+    generated kernel: one library call, ~20 us less per call than :func:`rollout`).
+    """
+
+    def __init__(self, system, basis, T: float, *, integrator: Integrator = Integrator(), sensitivity: bool = False):
+        self.system, self.basis, self.T = system, basis, float(T)
+        self.integrator, self.sensitivity = integrator.resolved(T), sensitivity
+        self._fast = None
+        self._key = None  # (dtype, device) the prepared function serves
+
+    def __call__(self, x0: torch.Tensor, lam: torch.Tensor) -> Trajectory:
+        fast = self._fast
+        if fast is not None and not (x0.requires_grad or lam.requires_grad) and (x0.dtype, x0.device) == self._key \
+                and lam.dtype == x0.dtype:
+            return fast(x0, lam)
+        tr = rollout(self.system, self.basis, x0, lam, self.T, integrator=self.integrator, sensitivity=self.sensitivity)
+        if self._key is None and tr.fallback is None and not (x0.requires_grad or lam.requires_grad):
+            self._key = (x0.dtype, x0.device)
+            request = RolloutRequest(system=self.system, basis=self.basis, x0=x0, lam=lam, T=self.T,
+                                     integrator=self.integrator, times=None, sensitivity=self.sensitivity)
+            self._fast = get_backend(tr.backend).prepare(request)
+        return tr

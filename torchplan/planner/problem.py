@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import torch
 
 from ..basis import ControlBasis
-from ..jacobian import endpoint_jacobian
+from ..jacobian import endpoint_evaluator
 from ..systems.base import AffineSystem
 from ..tasks import Task, TaskContext, TaskEval
 from ..validation import as_batched, batch_size_of, check_positive, infer_dtype_device
@@ -47,15 +47,21 @@ class Problem:
         """
         s = self.settings
         x0 = self.x0 if index.numel() == self.B else self.x0[index]
-        ep = endpoint_jacobian(self.system, self.basis, x0, lam, self.T, method=s.jacobian, integrator=s.integrator)
-        ran.setdefault((ep.trajectory.backend, ep.trajectory.compiled, ep.trajectory.fallback), None)
+        endpoint = self.__dict__.get("_endpoint")
+        if endpoint is None:  # one per problem: the rollouts of the loop resolved once
+            endpoint = self._endpoint = endpoint_evaluator(self.system, self.basis, self.T, method=s.jacobian,
+                                                           integrator=s.integrator)
+        ep = endpoint(x0, lam)
+        tr = ep.trajectory
+        ran.setdefault((tr.backend, tr.compiled, tr.fallback), None)
         ctx = TaskContext(system=self.system, basis=self.basis, T=self.T, integrator=s.integrator, index=index,
                           lam=lam, x0=x0, y=ep.y, J_endpoint=ep.J, x_T=ep.x_T)
         evals = [t.evaluate(ctx) for t in self.tasks]
         e1 = evals[0].error.norm(dim=1)
-        finite = torch.isfinite(e1) & torch.isfinite(lam).all(dim=1)
+        parts = [e1[:, None], lam]
         for ev in evals:
-            finite &= torch.isfinite(ev.value).all(dim=1) & torch.isfinite(ev.jacobian).flatten(1).all(dim=1)
+            parts += [ev.value, ev.jacobian.flatten(1)]
+        finite = torch.isfinite(torch.cat(parts, dim=1)).all(dim=1)  # every value, Jacobian and lam finite
         return Evaluation(y=ep.y, x_T=ep.x_T, tasks=evals, e1=e1, finite=finite)
 
 

@@ -271,6 +271,39 @@ class KernelBackend(Backend):
         return out
 
 
+    def prepare(self, req: RolloutRequest):
+        """End points (and sensitivities) on the CPU: the library, its function, the step tables and the
+        worker count looked up once; each call is one library call on fresh output tensors (the very
+        call :meth:`run` makes, so the results are the same to the bit)."""
+        if req.times is not None or req.x0.device.type != "cpu" or self.unsupported(req):
+            return None
+        system, basis, sens = req.system, req.basis, req.sensitivity
+        dtype = req.x0.dtype
+        _, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, req.x0.device)
+        try:
+            lib = kernel_library(system, basis.owner)
+        except ValueError:
+            return None
+        fn = _FUNCS[lib][0 if sens else 1]
+        steps, p_dts, p_phi, threads = dts.shape[0], _ptr(dts), _ptr(phi), kernel_threads()
+        n, d, name = system.n, basis.d, self.name
+        tables = (phi, dts)  # kept alive with the pointers
+
+        def run(x0: torch.Tensor, lam: torch.Tensor) -> Trajectory:
+            if torch.compiler.is_compiling():  # pragma: no cover - the custom op traces, a ctypes call does not
+                return self.run(RolloutRequest(system=system, basis=basis, x0=x0, lam=lam, T=req.T,
+                                               integrator=req.integrator, times=None, sensitivity=sens))
+            x0c, lamc = x0.contiguous(), lam.contiguous()
+            B = x0c.shape[0]
+            xT = torch.empty(B, n, dtype=dtype)
+            xiT = torch.empty(B, n, d, dtype=dtype) if sens else None
+            fn(B, steps, p_dts, p_phi, _ptr(x0c), _ptr(lamc), _ptr(xT), _ptr(xiT), 0, None, None, None, None, threads)
+            return Trajectory(x_T=xT, xi_T=xiT, backend=name, compiled=True)
+
+        run.tables = tables
+        return run
+
+
 def kernel_threads() -> int:
     """Workers of the C++ kernel: ``$TORCHPLAN_KERNEL_THREADS`` if set, else ``torch.get_num_threads()``.
 
