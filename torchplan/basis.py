@@ -102,6 +102,16 @@ class ControlBasis(ABC):
             sigma = torch.diag(sigma)
         if sigma.shape != (self.m, self.m):
             raise ValueError(f"sigma: expected shape ({self.m}, {self.m}) or ({self.m},), got {tuple(sigma.shape)}")
+        # bases are immutable: the last few Gram matrices are kept (every plan with an energy task binds one)
+        key = (tuple(sigma.flatten().tolist()), float(T), dtype, str(device))
+        memo = self.__dict__.setdefault("_grams", {})
+        if key not in memo:
+            if len(memo) >= 8:
+                memo.clear()
+            memo[key] = self._gram(sigma, T, dtype=dtype, device=device)
+        return memo[key].clone()
+
+    def _gram(self, sigma, T, *, dtype, device):
         t, w = gauss_legendre_panels(float(T), self.quadrature_panels(float(T)), dtype=dtype, device=device)
         phi = self.features(t)  # (K, d)
         F = (phi * w[:, None]).T @ phi  # (d, d)

@@ -15,6 +15,7 @@ from ..tasks import Task
 from .loop import RUNNING, LoopState, run
 from .outcome import build_result, constraint_names
 from .problem import Problem, check_inputs
+from . import small
 from .refine import RefinementStage
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
 
@@ -25,9 +26,12 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
     """One batch with one step rule, then (``settings.refine > 0``, a refinable rule, a second task)
     the manifold refinement of the converged samples."""
     t_start = time.perf_counter()
-    loop = LoopState.create(problem)
     rule = problem.settings.rule
-    run(rule, problem, loop, progress=progress, callback=callback)
+    if small.eligible(problem, rule, progress):  # a few samples: the rule per sample (planner/small.py)
+        loop = small.small_batch_loop(problem, rule, callback=callback)
+    else:
+        loop = LoopState.create(problem)
+        run(rule, problem, loop, progress=progress, callback=callback)
     info = dict(rule.info(problem, loop))
     if problem.settings.refine > 0 and len(problem.tasks) > 1 and rule.refinable:
         loop.status[loop.status == RUNNING] = int(Status.MAX_ITER)

@@ -117,11 +117,19 @@ class ShipProblem:
 
     @property
     def system(self):
-        ship = ContainerShip(self.variant)
         bounds = self._bounds()
-        if bounds and self.bound_method == "saturation":
-            return BoundedInputs(ship, bounds)
-        return ship
+        key = (self.variant, tuple(bounds.items()), self.bound_method)
+        return self._cached("_system", key, lambda: BoundedInputs(ContainerShip(self.variant), bounds)
+                            if bounds and self.bound_method == "saturation" else ContainerShip(self.variant))
+
+    def _cached(self, name, key, make):
+        """The object ``make()`` built for these field values (one per problem: the caches of the kernel
+        library and its step tables know a system and a basis by identity, so every solve of this
+        problem finds them)."""
+        hit = self.__dict__.get(name)
+        if hit is None or hit[0] != key:
+            hit = self.__dict__[name] = (key, make())
+        return hit[1]
 
     def constraints(self) -> list:
         """The hard constraints given to the planner (set-based bounds and obstacles)."""
@@ -136,8 +144,8 @@ class ShipProblem:
     @property
     def basis(self) -> ShipBasis:
         check_positive("T", self.T)
-        return ShipBasis(omega=self.omega if self.omega is not None else 2.0 * math.pi / self.T,
-                         harmonics=self.harmonics)
+        omega = self.omega if self.omega is not None else 2.0 * math.pi / self.T
+        return self._cached("_basis", (omega, self.harmonics), lambda: ShipBasis(omega=omega, harmonics=self.harmonics))
 
     def tasks(self, mode: str):
         if mode not in MODES:

@@ -130,6 +130,19 @@ class AffineSystem(ABC):
     def h(self, x: torch.Tensor) -> torch.Tensor:
         """Output ``(B, n) -> (B, r)``."""
 
+    def output_selection(self) -> tuple[int, ...] | None:
+        """The state components the output selects, ``h(x) = x[:, idx]`` (so ``dh/dx`` is the constant
+        selection matrix), or ``None`` (the default: any ``h``).  The planner's small-batch path then
+        takes the end point and its Jacobian from the rollout without calling :meth:`h` and
+        :meth:`output_jacobian`."""
+        return None
+
+    def _own_selection(self, cls, idx) -> tuple[int, ...] | None:
+        """``idx`` where ``h`` and ``output_jacobian`` are those of ``cls`` (a subclass that overrides
+        either has an output of its own), else ``None``."""
+        t = type(self)
+        return tuple(idx) if t.h is cls.h and t.output_jacobian is cls.output_jacobian else None
+
     # ------------------------------------------------------------------
     def dynamics(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """``f(x) + G(x) u`` for ``x (B, n)``, ``u (B, m)``; returns ``(B, n)``."""

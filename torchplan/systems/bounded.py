@@ -184,6 +184,10 @@ class BoundedInputs(AffineSystem):
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         return self.system.output_jacobian(x)
 
+    def output_selection(self):
+        own = self._own_selection(BoundedInputs, ())
+        return None if own is None else self.system.output_selection()
+
     def check_state(self, x: torch.Tensor, name: str = "x0") -> None:
         self.system.check_state(x, name)
 

@@ -102,6 +102,9 @@ class Hovercraft(AffineSystem):
     def h(self, x: torch.Tensor) -> torch.Tensor:
         return x[:, self._out]
 
+    def output_selection(self):
+        return self._own_selection(Hovercraft, self._out)
+
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         C = torch.zeros(x.shape[0], self.r, 6, dtype=x.dtype, device=x.device)
         for i, j in enumerate(self._out):

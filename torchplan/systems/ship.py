@@ -146,6 +146,9 @@ class ContainerShip(AffineSystem):
     def h(self, x: torch.Tensor) -> torch.Tensor:
         return x[:, :3]
 
+    def output_selection(self):
+        return self._own_selection(ContainerShip, (0, 1, 2))
+
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         C = torch.zeros(x.shape[0], 3, 6, dtype=x.dtype, device=x.device)
         C[:, 0, 0] = 1.0

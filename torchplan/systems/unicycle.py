@@ -31,5 +31,8 @@ class Unicycle(AffineSystem):
     def h(self, x: torch.Tensor) -> torch.Tensor:
         return x
 
+    def output_selection(self):
+        return self._own_selection(Unicycle, (0, 1, 2))
+
     def output_jacobian(self, x: torch.Tensor) -> torch.Tensor:
         return torch.eye(3, dtype=x.dtype, device=x.device).expand(x.shape[0], 3, 3).clone()

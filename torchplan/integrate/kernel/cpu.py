@@ -295,9 +295,13 @@ class KernelBackend(Backend):
                                                integrator=req.integrator, times=None, sensitivity=sens))
             x0c, lamc = x0.contiguous(), lam.contiguous()
             B = x0c.shape[0]
+            if B == 0:
+                return Trajectory(x_T=x0c.new_empty(0, n), xi_T=x0c.new_empty(0, n, d) if sens else None,
+                                  backend=name, compiled=True)
             xT = torch.empty(B, n, dtype=dtype)
             xiT = torch.empty(B, n, d, dtype=dtype) if sens else None
-            fn(B, steps, p_dts, p_phi, _ptr(x0c), _ptr(lamc), _ptr(xT), _ptr(xiT), 0, None, None, None, None, threads)
+            fn(B, steps, p_dts, p_phi, x0c.data_ptr(), lamc.data_ptr(), xT.data_ptr(),
+               xiT.data_ptr() if sens else None, 0, None, None, None, None, threads)
             return Trajectory(x_T=xT, xi_T=xiT, backend=name, compiled=True)
 
         run.tables = tables
