@@ -39,9 +39,10 @@ from .settings import IterationState
 
 __all__ = ["SMALL_BATCH", "small_batch_loop", "eligible"]
 
-#: batches of at most this many samples take the small-batch path (0: never); above it the batched
-#: rules are cheaper (their cost per evaluation hardly grows with ``B``, this path's grows linearly)
-SMALL_BATCH = 4
+#: batches of at most this many samples take the small-batch path (0: never).  Its cost per pass grows
+#: with the active samples, the batched rules' hardly does: on the ship (one core) the fixed rule breaks
+#: even near B = 16, the adaptive rule (whose slowest sample keeps a batch iterating) later still
+SMALL_BATCH = 8
 
 _CONVERGED, _MAX_ITER, _DIVERGED, _SINGULAR = (int(Status.CONVERGED), int(Status.MAX_ITER), int(Status.DIVERGED),
                                                int(Status.SINGULAR))
