@@ -41,9 +41,13 @@ def _plan(basis, x0, target, lam0, **kw):
                    max_iter=200, discretisation_tol=float("inf"), **kw)
 
 
-def test_a_registered_rule_runs_in_the_planner_loop(registered):
+def test_a_registered_rule_runs_in_the_planner_loop(registered, monkeypatch):
     """The trivial rule is the paper's single-task update with gain 0.5: the same plan to the last bit, the
-    same counters, every sample converged; the callback sees one pass per iteration."""
+    same counters, every sample converged; the callback sees one pass per iteration.  (The fixed rule on
+    the batched path, as the registered rule runs: the small-batch path agrees to rounding only.)"""
+    from torchplan.planner import small
+
+    monkeypatch.setattr(small, "SMALL_BATCH", 0)
     basis, x0, target, lam0 = uni_setup(5, seed=3)
     seen = []
     mine = _plan(basis, x0, target, lam0, step="half-newton", gains=(1.0,), callback=lambda s: seen.append(s.iteration))
