@@ -75,7 +75,8 @@ def main(argv=None) -> int:
     integ = prob.settings.integrator
     x0 = torch.tensor(prob.x0, dtype=torch.float64)[None]
     lam0 = prob.initial_lam()[None]
-    kcpu, kwall, _ = _best(lambda: rollout(prob.system, prob.basis, x0, lam0, prob.T, integrator=integ, sensitivity=True),
+    system, basis = prob.system, prob.basis  # one object each (the kernel's step tables are kept per basis object)
+    kcpu, kwall, _ = _best(lambda: rollout(system, basis, x0, lam0, prob.T, integrator=integ, sensitivity=True),
                            5 * args.reps)
     rec["kernel_us"] = dict(cpu=kcpu * 1e6, wall=kwall * 1e6)
     for rule in ("adaptive", "fixed"):
