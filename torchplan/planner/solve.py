@@ -16,6 +16,7 @@ from .rules import resolve_step
 from .loop import RUNNING, LoopState, run
 from .outcome import build_result, constraint_names
 from .problem import Problem, check_inputs
+from . import small
 from .refine import RefinementStage
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
 
@@ -32,10 +33,13 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
         if bool(positive.any()) and not bool(positive.all()):
             return solve_split(problem, positive, progress=progress, callback=callback)
     t_start = time.perf_counter()
-    loop = LoopState.create(problem)
     two = len(problem.tasks) == 2
     rule = problem.settings.rule_for(len(problem.tasks), secondary=two and bool((problem.gains[:, 1] > 0).any()))
-    run(rule, problem, loop, progress=progress, callback=callback)
+    if small.eligible(problem, rule, progress):  # a few samples: the rule per sample (planner/small.py)
+        loop = small.small_batch_loop(problem, rule, callback=callback)
+    else:
+        loop = LoopState.create(problem)
+        run(rule, problem, loop, progress=progress, callback=callback)
     info = dict(rule.info(problem, loop))
     if problem.settings.refine > 0 and len(problem.tasks) > 1 and rule.refinable:
         loop.status[loop.status == RUNNING] = int(Status.MAX_ITER)
