@@ -88,7 +88,8 @@ def test_the_callback_sees_each_pass_with_copies(monkeypatch):
             if path == "batched":
                 m.setattr(small, "SMALL_BATCH", 0)
             res = tp.plan(prob.system, prob.basis, prob.tasks("priority"), prob.x0, prob.initial_lam(), prob.T,
-                          settings=prob.settings, gains=prob.gains, callback=states.append, history_lam=True)
+                          settings=prob.settings.replace(step="adaptive"), gains=prob.gains, callback=states.append,
+                          history_lam=True)
         assert [s.iteration for s in states] == list(range(int(res.evaluations[0])))
         assert all(s.index.tolist() == [0] for s in states)
         torch.testing.assert_close(states[0].lam, prob.initial_lam()[None])
@@ -105,8 +106,9 @@ def test_the_small_path_serves_only_what_it_implements(monkeypatch):
     real = small.small_batch_loop
     monkeypatch.setattr(small, "small_batch_loop", lambda *a, **k: taken.append(1) or real(*a, **k))
     prob = paper_problem("son-nomoto")
-    prob.solve("priority")
+    prob.solve("priority", step="adaptive")
     assert taken == [1]
+    prob.solve("priority")  # the default, auto: the priority rule here
     prob.solve("priority", step="priority")
     paper_problem("son-nomoto", rudder_bound=0.2, bound_method="constraint").solve("priority")
     prob.solve("priority", metric=torch.eye(prob.basis.d, dtype=torch.float64))

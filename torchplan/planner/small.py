@@ -223,7 +223,7 @@ class _Small:
     def loop_state(self) -> LoopState:
         """The batched :class:`LoopState` of the finished search."""
         t = torch.from_numpy
-        long = dict(dtype=torch.long)
+        long = dict(dtype=torch.long, device="cpu")  # the small path serves CPU inputs only (not the default device)
         hist = self.history
         if hist is not None:
             hist = dict(error=[t(r) for r in hist["error"]], values=[[t(r) for r in hv] for hv in hist["values"]],
@@ -231,9 +231,9 @@ class _Small:
         return LoopState(lam=t(self.lam), trial=t(self.trial), status=torch.tensor(self.status, **long),
                          iterations=torch.tensor(self.iterations, **long),
                          evaluations=torch.tensor(self.evaluations, **long),
-                         error_norm=torch.tensor(self.error_norm, dtype=torch.float64),
+                         error_norm=torch.tensor(self.error_norm, dtype=torch.float64, device="cpu"),
                          values=[t(v) for v in self.values], y_T=t(self.y_T), x_T=t(self.x_T),
-                         started=torch.tensor(self.started, dtype=torch.bool),
+                         started=torch.tensor(self.started, dtype=torch.bool, device="cpu"),
                          first_conv=torch.tensor(self.first_conv, **long), ran=self.ran, history=hist)
 
 
@@ -447,7 +447,7 @@ def _run(problem, rule, callback) -> LoopState:
             break
         Z = st.trial[active]  # a copy: the rule writes the next trials into st.trial
         if callback is not None:
-            callback(IterationState(iteration=p, index=torch.tensor(active), lam=torch.from_numpy(Z.copy())))
+            callback(IterationState(iteration=p, index=torch.tensor(active, device="cpu"), lam=torch.from_numpy(Z.copy())))
         evs = st.evaluate(active, Z)
         running = []
         for k, b in enumerate(active):
