@@ -444,6 +444,7 @@ def doc_priority_heldout():
           "`experiments/results/optimality_gap_heldout.json` and `optimality_gap_heldout_paper.json`). IPOPT: the "
           "same discrete map, min energy s.t. the end point with the thrust fixed to the plan's own, started from "
           "the problem's `lam0` and the plan; ratio = plan energy / IPOPT's:\n")
+    verdicts = []
     print("| variant | rule | converged | evaluations median | within 1 % of IPOPT (n) | 95 % Wilson | ratio median / max |")
     print("|---|---|---|---|---|---|---|")
     for name in HELDOUT:
@@ -456,10 +457,16 @@ def doc_priority_heldout():
                             if x["gap_fixed"] is not None and np.isfinite(x["ipopt_fixed_energy"])])
             k = int((rat <= 1.01).sum())
             ev = np.median([x["evaluations"] for x in conv]) if conv else float("nan")
+            if label == "priority" and rat.size:
+                verdicts.append(f"`{d['variant']}` {_pct(k / rat.size)} ({'met' if k / rat.size >= 0.95 else 'missed'})")
             print(f"| {d['variant']} | {names.get(label, label)} | {len(conv)}/{len(p_)} | {_ev(ev)} | "
                   f"{_pct(k / rat.size) if rat.size else '—'} ({rat.size}) | {ci(k, rat.size) if rat.size else '—'} | "
                   f"{np.median(rat):.4f} / {rat.max():.4g} |" if rat.size else
                   f"| {d['variant']} | {names.get(label, label)} | {len(conv)}/{len(p_)} | {_ev(ev)} | — | — | — |")
+
+
+    print("\nAgainst the target (the default within 1 % of IPOPT's minimum at the plan's own thrust on >= 95 % of "
+          "its converged plans): " + "; ".join(verdicts) + ".")
 
 
 def doc_priority_table():
