@@ -1107,9 +1107,9 @@ PRIORITY_SETS = (("constraints_oracle", "paper case, 36 cases"),
 PRIORITY_LABELS = {"adaptive": "adaptive, refine 100 (the runs above)",
                    "saturation/priority": "priority before the active-rows change, saturation",
                    "constraint/priority": "priority before the active-rows change, ControlBound rows",
-                   "saturation/priority-rows": "priority (with the active-rows change: the rule now), saturation",
-                   "constraint/priority-rows": "priority (with the active-rows change: the rule now), ControlBound rows",
-                   "saturation/priority-rows-free": "priority now, secondary moves a freed thrust (reg 0.01), saturation"}
+                   "saturation/priority-rows": "priority with the active-rows change, saturation",
+                   "constraint/priority-rows": "priority with the active-rows change, ControlBound rows",
+                   "saturation/priority-rows-free": "priority with the change, secondary moves a freed thrust (reg 0.01), saturation"}
 
 
 def _blocking(row) -> bool:
@@ -1237,7 +1237,8 @@ def section_priority_findings():
         "(`tests/planner/test_priority_systems.py`). The",
         "  *active-rows patch* (measured as a subclass, `experiments/_priority_rows.py`; now in the rule itself, "
         "`torchplan/planner/rules/priority.py`) counts only the end point's rows in the check and the",
-        "  non-zero rows in the null space; the rows `.../priority-rows` are the rule as it is now.",
+        "  non-zero rows in the null space (all these runs predate the rule's restarts of a stalled freed search, "
+        "`fallback`).",
         f"* **With the patch, ControlBound rows on the random targets:** {qc['good']} of {len(feas)} converge, "
         f"{on_bound} of the {len(conv_c)} converged plans on the bound,",
         f"  {zero_stat} with stationarity exactly 0: 3 end-point rows and the active bound row use up the 4 rudder "
