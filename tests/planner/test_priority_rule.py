@@ -202,3 +202,20 @@ def test_a_stalled_freed_search_restarts_before_it_gives_up():
     assert int(res.info["fallbacks"][0]) >= 1 and float(res.info["stationarity"][0]) <= 1e-6
     with pytest.raises(ValueError, match="fallback"):
         PriorityStep(fallback=("again",))
+
+
+def test_the_same_batch_gives_the_same_bits_twice():
+    """32 Monte Carlo ship problems (son-nomoto, dt = 5 s) solved three times in one process: identical ``lam``
+    (the default least-squares driver of the multipliers, ``gelsy``, varied in the last bits run to run)."""
+    import numpy as np
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    ps = sample_problems(SamplerConfig(), 2026, np.arange(32))
+    prob = ShipProblem(variant="son-nomoto", T=float(ps.T[0]), x0=torch.tensor(ps.x0), target=torch.tensor(ps.target),
+                       lam0=torch.tensor(ps.lam0),
+                       settings=tp.PlannerSettings(integrator=tp.Integrator(step_size=5.0), discretisation_tol=math.inf))
+    runs = [prob.solve("priority", step="priority") for _ in range(3)]
+    for r in runs[1:]:
+        assert torch.equal(r.lam, runs[0].lam) and torch.equal(r.evaluations, runs[0].evaluations)

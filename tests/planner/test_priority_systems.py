@@ -143,20 +143,22 @@ def _bounded(rule):
 
 def test_priority_rule_with_a_control_bound_row_keeps_the_bound_on_a_fine_grid():
     """A ``ControlBound`` row on the unicycle's turn rate (the constraint method, 3 + 1 rows, 6 coefficients):
-    5 of the 6 unconstrained priority plans exceed the bound; the bounded plans that end ``converged`` (3 of 6,
-    one of them on the bound) meet the end point in a fresh rollout and keep |omega| <= bound + 1e-9 on a 1e-4 s
-    grid (NumPy); no sample ends ``converged`` outside the bound.  (Where the bound binds the rule converges
-    rarely: the other 3 end ``max_iter``; ``docs/constraints.md``, priority rule.)"""
+    5 of the 6 unconstrained priority plans exceed the bound.  The bounded plans that meet the end point
+    (``converged``, or ``secondary_unmet`` where the bound binds: the set-based row is zero on the bound, so the
+    tangent step is not held back by it and the two-level test, one for equality constraints, is not met) meet
+    it in a fresh rollout and keep |omega| <= bound + 1e-9 on a 1e-4 s grid (NumPy); at least one of them is on
+    the bound; no sample ends ``converged`` outside the bound."""
     problem, res, free = _bounded("priority")
     basis = problem[1]
     fine = np.linspace(0.0, UNI_T, 10001)
     assert (np.abs(_omega_numpy(basis, free.lam.numpy(), fine)).max(1) > BOUND).sum() == 5
     peak = np.abs(_omega_numpy(basis, res.lam.numpy(), fine)).max(1)
-    conv = res.converged.numpy()
-    assert conv.sum() >= 3, res.status_labels()
-    assert (conv & (peak >= BOUND - 2e-4)).any(), peak  # a converged plan on the bound (within the 1e-4 margin)
-    assert (peak[conv] <= BOUND + 1e-9).all(), peak
-    assert (_endpoint_error(problem, res.lam)[res.converged] <= 1e-6).all()
+    labels = np.array(res.status_labels())
+    met = np.isin(labels, ["converged", "secondary_unmet"])
+    assert met.sum() >= 4 and (labels == "converged").sum() >= 2, labels
+    assert (met & (peak >= BOUND - 2e-4)).any(), peak  # a plan on the bound (within the 1e-4 margin)
+    assert (peak[met] <= BOUND + 1e-9).all(), peak
+    assert (_endpoint_error(problem, res.lam)[torch.from_numpy(met)] <= 1e-6).all()
 
 
 def test_a_converged_plan_whose_bound_row_is_inactive_is_stationary_on_the_whole_null_space():

@@ -215,7 +215,11 @@ class PriorityStep(StepRule):
     def _multipliers(self, st, J, g_u, idx):
         S = self._secondary_set(st, idx)
         Ju = st.R[idx][:, :, None] * J * st.D[idx][:, None, :] * S[:, None, :]
-        return torch.linalg.lstsq(Ju.transpose(-1, -2), (g_u * S).unsqueeze(-1)).solution.squeeze(-1), Ju
+        # on the CPU the driver "gelsd" (SVD): the default "gelsy" gives run-to-run different last bits on
+        # identical inputs (CUDA has "gels" only)
+        driver = "gelsd" if Ju.device.type == "cpu" else None
+        y = torch.linalg.lstsq(Ju.transpose(-1, -2), (g_u * S).unsqueeze(-1), driver=driver).solution.squeeze(-1)
+        return y, Ju
 
     def _model(self, problem, st, idx):
         """Normal and tangent steps, stationarity and penalty at the accepted points of ``idx``."""
