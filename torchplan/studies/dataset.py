@@ -64,14 +64,20 @@ __all__ = ["DatasetSpec", "build", "verify", "shard_paths", "shard_name", "Datas
 def solve_shard(sampler: SamplerConfig, solver: SolveConfig, *, seed: int, n: int, shard_size: int,
                 shard_index: int, threads: int | None = 1, on_batch=None, progress: bool = False):
     """The table of shard ``shard_index``: a pure function of its arguments
-    (``batch_wall_time`` aside).  ``threads``: torch intra-op threads (None: leave)."""
-    if threads is not None:
-        import torch
+    (``batch_wall_time`` aside).  ``threads``: torch intra-op threads while it solves (None: leave;
+    the caller's setting is restored afterwards)."""
+    import torch
 
+    before = torch.get_num_threads()
+    if threads is not None:
         torch.set_num_threads(threads)
-    ids = problem_ids_of_shard(shard_index, shard_size, n)
-    return solve_batch(sample_problems(sampler, seed, ids), solver, seed=seed, on_batch=on_batch,
-                       progress=progress).table
+    try:
+        ids = problem_ids_of_shard(shard_index, shard_size, n)
+        return solve_batch(sample_problems(sampler, seed, ids), solver, seed=seed, on_batch=on_batch,
+                           progress=progress).table
+    finally:
+        if threads is not None:
+            torch.set_num_threads(before)
 
 
 # ----------------------------------------------------------------------------- executors
