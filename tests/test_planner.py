@@ -329,7 +329,7 @@ def test_adaptive_column_scaling_moves_the_thrust_on_the_ship():
     P = sample_problems(SamplerConfig(), 2026, np.array([0, 5]))
     pr = ShipProblem(variant="son-nomoto", T=1500.0, x0=torch.tensor(P.x0), target=torch.tensor(P.target),
                      lam0=torch.tensor(P.lam0))
-    kw = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0, backend="fused"), max_iter=150,
+    kw = dict(gains=(0.08,), step="adaptive", integrator=tp.Integrator(step_size=5.0), max_iter=150,
               discretisation_tol=float("inf"))
     scaled = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, **kw)
     plain = tp.plan(pr.system, pr.basis, pr.tasks("single"), pr.x0, pr.lam0, pr.T, column_scaling=False, **kw)
