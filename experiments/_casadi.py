@@ -15,47 +15,10 @@ import numpy as np
 import torch
 
 import torchplan as tp
-from torchplan.ship.baseline import rk4_38_step
-
-
-def casadi_ship_rhs(ship: tp.ContainerShip):
-    """``x' = f(x) + G(x) u`` as a CasADi function of ``(x, u)``, from the ship's one definition (``ship.rhs``)."""
-    import casadi as ca
-
-    from torchplan.systems.symbolic import casadi_ops
-
-    x = ca.SX.sym("x", ship.n)
-    u = ca.SX.sym("u", ship.m)
-    dx = ca.vertcat(*ship.rhs([x[i] for i in range(ship.n)], [u[k] for k in range(ship.m)], casadi_ops()))
-    return ca.Function("rhs", [x, u], [dx])
-
-
-def stage_psi(basis: tp.ControlBasis, T: float, dt: float) -> np.ndarray:
-    """``Psi`` at the RK4 (3/8 rule) stage times ``t0, t0+dt/3, t0+2dt/3, t1`` of each step: ``(N, 4, m, d)``.
-
-    The grid is torchdiffeq's: ``t_k = k dt``, last point ``T``.
-    """
-    N = int(round(T / dt))
-    if abs(N * dt - T) > 1e-9 * T:
-        raise ValueError(f"dt: T / dt must be an integer, got T={T}, dt={dt}")
-    t0 = torch.arange(N, dtype=torch.float64) * dt
-    t1 = torch.cat([t0[1:], torch.tensor([T], dtype=torch.float64)])
-    h = t1 - t0
-    ts = torch.stack([t0, t0 + h / 3.0, t0 + h * (2.0 / 3.0), t1], dim=1)  # (N, 4)
-    return basis.psi(ts).numpy(), h.numpy()
-
-
-def _rk4_step(rhs, n: int, m: int):
-    """One 3/8-rule RK4 step (:func:`torchplan.ship.baseline.rk4_38_step`) ``(x, [u at the 4 stages; h]) -> (x_next, k1)``
-    as an SX function."""
-    import casadi as ca
-
-    xk = ca.SX.sym("x", n)
-    uk = ca.SX.sym("u", 4 * m)
-    hk = ca.SX.sym("h")
-    U = [uk[m * j: m * (j + 1)] for j in range(4)]
-    x_next, k1 = rk4_38_step(lambda j, x: rhs(x, U[j]), xk, hk)
-    return ca.Function("step", [xk, ca.vertcat(uk, hk)], [x_next, k1])
+# the step, the right-hand side and the stage controls live in the package (the time-to-solution benchmark's
+# multiple-shooting IPOPT, torchplan/ship/ipopt.py, builds the same model); the old names stay importable here
+from torchplan.ship.ipopt import casadi_ship_rhs, stage_psi  # noqa: F401
+from torchplan.ship.ipopt import rk4_step_function as _rk4_step
 
 
 def casadi_route(ship, basis, x0, T, dt):
