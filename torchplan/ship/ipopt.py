@@ -177,11 +177,15 @@ class MultipleShootingIpopt:
             self.jit_dir = tempfile.mkdtemp(prefix="torchplan_ipopt_")
             jopts = dict(opts, jit=True, compiler="shell",
                          jit_options={"flags": ["-O2"], "verbose": False, "directory": self.jit_dir + os.sep})
-            try:
+            cwd = os.getcwd()
+            try:  # nlpsol writes its generated C file into the working directory whatever "directory" says
+                os.chdir(self.jit_dir)
                 self.solver = ca.nlpsol("ipopt_min_energy", "ipopt", nlp, jopts)
                 self.compiled = True
             except Exception as exc:  # no working C compiler: CasADi's VM
                 self.jit_error = f"{type(exc).__name__}: {exc}"
+            finally:
+                os.chdir(cwd)  # CasADi removes its files when the solver is freed; the (then empty) directory stays
         if not self.compiled:
             self.solver = ca.nlpsol("ipopt_min_energy", "ipopt", nlp, opts)
         self.build_time = time.perf_counter() - t_build
