@@ -99,6 +99,11 @@ DOC_BLOCKS = {
         "bench_time_goes": "bench.doc_time_goes",
         "bench_perf_dev_w1": "bench.doc_perf_dev_w1",
         "bench_perf_dev_kernel": "bench.doc_perf_dev_kernel",
+        # --- time to solution (experiments/bench_tts.py, experiments/results/bench_tts.json) ---
+        "bench_tts_setup": "bench_tts.doc_tts_setup",
+        "bench_tts": "bench_tts.doc_tts_table",
+        "bench_tts_at_plan_thrust": "bench_tts.doc_tts_at_plan_thrust",
+        "bench_tts_reading": "bench_tts.doc_tts_reading",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",
