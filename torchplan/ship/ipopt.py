@@ -126,8 +126,8 @@ class MultipleShootingIpopt:
     lam_scale ``(d,)``: IPOPT works on ``lam / lam_scale`` (default: 3e5 for the held coefficients,
         0.1 for the others, the paper's magnitudes).
     x_scale ``(n,)``: node states and continuity rows are divided by it (default ones: on the Monte Carlo
-        problems ``(1e3, 1e3, 1, 1, 1, 1e-2)`` for the ship's ``(n, e, phi, u, v, r)`` solved fewer of them, 3 of
-        the first 9 against 4, measured while building this).
+        problems 0, 1, 3-8, ``(1e3, 1e3, 1, 1, 1, 1e-2)`` for the ship's ``(n, e, phi, u, v, r)`` solved 2, ones 3,
+        in a check while building this).
     ipopt_options: replace entries of :data:`IPOPT_OPTIONS`.
     """
 
