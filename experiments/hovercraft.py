@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from _common import pyplot, save_figure, setup, write_json
+from _hovercraft import hovercraft_mc_problems
 import torchplan as tp
 
 F64 = torch.float64
@@ -36,15 +37,7 @@ F64 = torch.float64
 def run_mc(args):
     setup()
     N, T = args.N, args.T
-    hc = tp.Hovercraft()
-    basis = tp.FourierBasis.for_horizon(2, 1, T)
-    integ = tp.Integrator(step_size=args.dt)
-    g = torch.Generator().manual_seed(2024)
-    scale = torch.tensor([0.3 if o == 0 else 0.05 for o in basis.owner], dtype=F64)
-    lam_star = torch.randn(N, basis.d, dtype=F64, generator=g) * scale
-    x0 = torch.zeros(N, 6, dtype=F64)
-    x0[:, 3] = 0.5
-    y = tp.endpoint_map(hc, basis, x0, lam_star, T, integrator=integ)
+    hc, basis, integ, x0, lam_star, y = hovercraft_mc_problems(N, T, args.dt)
     gains = torch.cat([torch.tensor([[0.5, 0.0]], dtype=F64).expand(N, 2), torch.tensor([[0.5, 0.02]], dtype=F64).expand(N, 2)])
     t0 = time.perf_counter()
     res = tp.plan(hc, basis, [tp.EndpointTask(y.repeat(2, 1)), tp.ControlEnergyTask([1.0, 1.0])], x0.repeat(2, 1),

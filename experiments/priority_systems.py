@@ -34,6 +34,7 @@ import torch
 
 import _common
 from _common import load_result, setup, write_json
+from _hovercraft import hovercraft_mc_problems
 import torchplan as tp
 from torchplan.studies.summary import percentile
 
@@ -45,15 +46,7 @@ MAX_ITER = 300
 
 def hovercraft_case(output="pose", sigma=(1.0, 1.0), N=64, T=5.0, dt=0.1):
     """The problems of ``experiments/hovercraft.py mc`` (same seed, scales and start)."""
-    hc = tp.Hovercraft(output=output)
-    basis = tp.FourierBasis.for_horizon(2, 1, T)
-    integ = tp.Integrator(step_size=dt)
-    g = torch.Generator().manual_seed(2024)
-    scale = torch.tensor([0.3 if o == 0 else 0.05 for o in basis.owner], dtype=F64)
-    lam_star = torch.randn(N, basis.d, dtype=F64, generator=g) * scale
-    x0 = torch.zeros(N, 6, dtype=F64)
-    x0[:, 3] = 0.5
-    y = tp.endpoint_map(hc, basis, x0, lam_star, T, integrator=integ)
+    hc, basis, integ, x0, lam_star, y = hovercraft_mc_problems(N, T, dt, output=output)
     return dict(system=hc, basis=basis, integrator=integ, T=T, x0=x0, target=y, lam_star=lam_star,
                 lam0=torch.zeros(N, basis.d, dtype=F64), gains=(0.5, 0.02), sigma=sigma)
 

@@ -28,13 +28,13 @@ def solve(problem: Problem, *, progress: bool = False, callback=None) -> PlanRes
     the manifold refinement of the converged samples.  ``step="auto"`` on a batch whose second gain is
     positive on some samples only (single and priority mode in one batch): each part with its own rule
     (:func:`solve_split`)."""
-    if problem.settings.step == "auto" and len(problem.tasks) == 2:
-        positive = problem.gains[:, 1] > 0
-        if bool(positive.any()) and not bool(positive.all()):
-            return solve_split(problem, positive, progress=progress, callback=callback)
-    t_start = time.perf_counter()
     two = len(problem.tasks) == 2
-    rule = problem.settings.rule_for(len(problem.tasks), secondary=two and bool((problem.gains[:, 1] > 0).any()))
+    positive = problem.gains[:, 1] > 0 if two else None
+    secondary = two and bool(positive.any())
+    if problem.settings.step == "auto" and secondary and not bool(positive.all()):
+        return solve_split(problem, positive, progress=progress, callback=callback)
+    t_start = time.perf_counter()
+    rule = problem.settings.rule_for(len(problem.tasks), secondary=secondary)
     if small.eligible(problem, rule, progress):  # a few samples: the rule per sample (planner/small.py)
         loop = small.small_batch_loop(problem, rule, callback=callback)
     else:

@@ -286,14 +286,20 @@ class PriorityStep(StepRule):
         st.reg_on[idx] = st.Hm[None, :] & (self.secondary_free or self.secondary_always)
         st.th_check[idx] = float("inf")
         if self.restart_on_free:
-            st.alpha[idx], st.beta[idx] = 1.0, 1.0
-            st.soc[idx] = False
-            st.need_hessian[idx] = True
-            loop.started[idx] = False
-            loop.lam[idx] = problem.lam0[idx]
-            loop.trial[idx] = problem.lam0[idx]
+            self._restart(st, loop, idx, problem.lam0[idx])
         else:
             self._fresh(problem, st, loop, idx)
+
+    def _restart(self, st, loop, idx, start):
+        """The samples ``idx`` start a new search at ``start (k, d)``: its first point is accepted as it is, the
+        step lengths are full and the Hessian is that of the objective there."""
+        st.alpha[idx], st.beta[idx], st.mu[idx] = 1.0, 1.0, 0.0
+        st.soc[idx] = False
+        st.need_hessian[idx] = True
+        st.th_check[idx] = float("inf")
+        loop.started[idx] = False
+        loop.lam[idx] = start
+        loop.trial[idx] = start
 
     def _fall_back(self, problem, st, loop, idx):
         """A freed search of the samples ``idx`` stalled: the next restart of ``fallback`` (``"continue"``: from the
@@ -304,15 +310,8 @@ class PriorityStep(StepRule):
             sub = idx[k == i]
             if sub.numel() == 0:
                 continue
-            start = st.lam_freed[sub] if kind == "continue" else problem.lam0[sub]
             st.merit[sub] = st.merit[sub] | (kind == "merit")
-            st.alpha[sub], st.beta[sub], st.mu[sub] = 1.0, 1.0, 0.0
-            st.soc[sub] = False
-            st.need_hessian[sub] = True
-            st.th_check[sub] = float("inf")
-            loop.started[sub] = False
-            loop.lam[sub] = start
-            loop.trial[sub] = start
+            self._restart(st, loop, sub, st.lam_freed[sub] if kind == "continue" else problem.lam0[sub])
 
     def _fresh(self, problem, st, loop, idx):
         """A fresh step (full length) from the accepted points of the samples ``idx``."""
