@@ -1,4 +1,5 @@
-"""Overhead of the planner around the kernel: the paper case at B = 1 (both rules) and the fixed rule at B = 1024.
+"""Overhead of the planner around the kernel: the paper case at B = 1 (the default rule and the adaptive and fixed
+rules) and the fixed rule at B = 1024.
 
 Measures the torchplan that Python imports (run it with ``PYTHONPATH=<tree>``) and records the numbers
 under ``--label`` in ``results/overhead_b1.json`` (other labels in the file are kept), with the tree's
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
     kcpu, kwall, _ = _best(lambda: rollout(system, basis, x0, lam0, prob.T, integrator=integ, sensitivity=True),
                            5 * args.reps)
     rec["kernel_us"] = dict(cpu=kcpu * 1e6, wall=kwall * 1e6)
-    for rule in ("adaptive", "fixed"):
+    for rule in ("auto", "adaptive", "fixed"):  # auto: the default, the priority rule on this problem
         cpu, wall, res = _best(lambda: prob.solve("priority", step=rule), args.reps)
         ev = int(res.evaluations.sum())
         rec["rules"][rule] = dict(ms=cpu * 1e3, wall_ms=wall * 1e3, evaluations=ev, us_per_evaluation=cpu / ev * 1e6,

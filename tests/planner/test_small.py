@@ -3,7 +3,7 @@ import pytest
 import torch
 import torchplan as tp
 from torchplan.integrate import PreparedRollout, rollout
-from torchplan.planner import small
+from torchplan.planner import PriorityStep, small
 from torchplan.ship.problem import paper_problem
 from torchplan.studies.bench_timing import sample_problems
 
@@ -34,15 +34,79 @@ def _same_plan(a, b, *, lam_rtol=1e-12):
                                        equal_nan=True)
 
 
-@pytest.mark.parametrize("step", ["adaptive", "fixed"])
+@pytest.mark.parametrize("step", ["adaptive", "fixed", "priority"])
 @pytest.mark.parametrize("mode", ["priority", "single"])
 def test_the_paper_case_plans_as_in_the_batched_rules(monkeypatch, step, mode):
-    """B = 1, both rules, both modes: the same decisions (statuses, updates, evaluations, history rows), the
-    same plan to rounding."""
+    """B = 1, the three rules, both modes: the same decisions (statuses, updates, evaluations, history rows),
+    the same plan to rounding (the priority rule: the same stationarity and held drift too)."""
     prob = paper_problem("son-nomoto")
     a, b = _both(monkeypatch, lambda: prob.solve(mode, step=step, history=True))
-    assert a.converged.all()
+    # the priority rule with the end point alone (no weighted set, so no held thrust: its Euclidean step mixes
+    # newtons and radians) does not reach this target in either path: it stalls, restarts and ends max_iter
+    assert a.status_labels() == (["max_iter"] if (step, mode) == ("priority", "single") else ["converged"])
     _same_plan(a, b)
+    if step == "priority":
+        _same_priority_info(a, b)
+
+
+def _same_priority_info(a, b):
+    for k in ("freed", "freed_at", "fallbacks"):
+        assert torch.equal(a.info[k], b.info[k]), k
+    torch.testing.assert_close(a.info["stationarity"], b.info["stationarity"], rtol=1e-6, atol=1e-12, equal_nan=True)
+    torch.testing.assert_close(a.info["held_drift"], b.info["held_drift"], rtol=1e-6, atol=1e-6)
+
+
+def _mc_problem(variant, n, lo=0):
+    """The first ``n`` Monte Carlo problems (ids ``lo``...) that share the horizon of problem ``lo``."""
+    import numpy as np
+    from torchplan.ship.batch import SolveConfig
+    from torchplan.studies.sampling import SamplerConfig, sample_problems as draw
+
+    cfg = SolveConfig(variant=variant)
+    ps = draw(SamplerConfig(), 2026, np.arange(lo, lo + 3 * n))
+    ps = ps.subset(ps.T == ps.T[0])
+
+    def rows(a, lam0_ulp=False):
+        t = torch.tensor(a[:n], dtype=torch.float64)
+        return torch.nextafter(t, 2 * t) if lam0_ulp else t
+
+    return lambda ulp=False: cfg.problem(T=float(ps.T[0]), x0=rows(ps.x0), target=rows(ps.target),
+                                         lam0=rows(ps.lam0, ulp), settings=cfg.settings())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rule", [
+    dict(),  # the default: 7 of the 8 problems free the thrust
+    dict(alpha_min=0.3),  # stalls: freed, then both restarts of the fallback, some end max_iter
+    dict(alpha_min=0.3, fallback=("merit",)),
+    dict(restart_on_free=False, kappa=None),
+    dict(hold=False, quasi_newton=False, second_order_correction=False),
+    dict(max_evaluations=25),  # budgets spent
+    dict(free_after=8, window=0),  # freed by the clock, not by the progress test
+])
+def test_the_priority_rule_frees_and_restarts_as_in_the_batch(monkeypatch, rule):
+    """Son-nomoto Monte Carlo problems (B = 8) under the priority rule and variants that exercise its
+    branches: per sample the same decisions (statuses, updates, evaluations, freeing, restarts).  A freed
+    search is sensitive to rounding (a 1-ulp change of ``lam0`` moves a plan by up to 5e-7 relative in the
+    batched rule itself), so each plan is held to ten times that spread of the batched rule on its own sample
+    (and 1e-12 at least)."""
+    make = _mc_problem("son-nomoto", 8)
+    step = PriorityStep(**rule)
+    a, b = _both(monkeypatch, lambda: make().solve("priority", step=step, max_iter=500))
+    assert a.status.tolist() == b.status.tolist()
+    assert a.iterations.tolist() == b.iterations.tolist() and a.evaluations.tolist() == b.evaluations.tolist()
+    _same_priority_info(a, b)
+    with monkeypatch.context() as m:
+        m.setattr(small, "SMALL_BATCH", 0)
+        c = make(ulp=True).solve("priority", step=step, max_iter=500)
+    scale = b.lam.abs().clamp_min(1e-300)
+    spread = ((c.lam - b.lam).abs() / scale).amax(1).nan_to_num(0.0)
+    got = ((a.lam - b.lam).abs() / scale).amax(1).nan_to_num(0.0)
+    assert (got <= 10 * spread + 1e-12).all(), (got, spread)
+    if not rule:
+        assert int(b.info["freed"].sum()) >= 6
+    if rule.get("alpha_min"):
+        assert int(b.info["fallbacks"].max()) == len(step.fallback)
 
 
 @pytest.mark.parametrize("step", ["adaptive", "fixed"])
@@ -110,12 +174,14 @@ def test_the_small_path_serves_only_what_it_implements(monkeypatch):
     assert taken == [1]
     prob.solve("priority")  # the default, auto: the priority rule here
     prob.solve("priority", step="priority")
+    assert taken == [1, 1, 1]
+    prob.solve("priority", step=PriorityStep(levenberg=True))  # a studied option: the batched rule only
     paper_problem("son-nomoto", rudder_bound=0.2, bound_method="constraint").solve("priority")
     prob.solve("priority", metric=torch.eye(prob.basis.d, dtype=torch.float64))
     sample_problems(small.SMALL_BATCH + 1, seed=1).solve("priority", max_iter=2)
-    assert taken == [1]
+    assert taken == [1, 1, 1]
     ref = prob.solve("priority", refine=3)
-    assert taken == [1, 1] and ref.converged.all() and torch.isfinite(ref.info["stationarity"]).all()
+    assert taken == [1, 1, 1, 1] and ref.converged.all() and torch.isfinite(ref.info["stationarity"]).all()
 
 
 def test_prepared_rollouts_are_the_rollouts():

@@ -41,9 +41,10 @@ from .refine import Refinement
 from .rules import StepRule, make_rule, register
 from .rules.adaptive import AdaptiveStep
 from .rules.fixed import FixedStep
+from .rules.priority import PriorityStep
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
 from .solve import plan
 from .update import metric_inverse, priority_update
 
 __all__ = ["PlannerSettings", "IterationState", "plan", "priority_update", "metric_inverse", "STEP_RULES",
-           "StepRule", "FixedStep", "AdaptiveStep", "Refinement", "register", "make_rule", "CONSTRAINT_PHASES"]
+           "StepRule", "FixedStep", "AdaptiveStep", "PriorityStep", "Refinement", "register", "make_rule", "CONSTRAINT_PHASES"]

@@ -35,6 +35,7 @@ from ..tasks import ControlEnergyTask, EndpointTask
 from .loop import RUNNING, LoopState
 from .rules.adaptive import AdaptiveStep
 from .rules.fixed import FixedStep
+from . import small_priority
 from .settings import IterationState
 
 __all__ = ["SMALL_BATCH", "small_batch_loop", "eligible"]
@@ -54,7 +55,8 @@ def eligible(problem, rule, progress: bool = False) -> bool:
     """Whether :func:`small_batch_loop` serves this solve (module docstring)."""
     s = problem.settings
     tasks = problem.tasks
-    return (0 < problem.B <= SMALL_BATCH and not progress and type(rule) in (FixedStep, AdaptiveStep)
+    return (0 < problem.B <= SMALL_BATCH and not progress
+            and (type(rule) in (FixedStep, AdaptiveStep) or small_priority.serves(rule))
             and problem.x0.device.type == "cpu" and problem.x0.dtype == torch.float64
             and problem.lam0.dtype == torch.float64 and s.metric is None and s.jacobian == "variational"
             and type(tasks[0]) is EndpointTask and all(type(t) is ControlEnergyTask for t in tasks[1:])
@@ -439,7 +441,13 @@ def small_batch_loop(problem, rule, *, callback=None) -> LoopState:
 
 def _run(problem, rule, callback) -> LoopState:
     st = _Small(problem)
-    observe = (lambda b, z, ev: _observe_fixed(st, b, z, ev)) if type(rule) is FixedStep else _Adaptive(rule, st).observe
+    prio = small_priority.SmallPriority(rule, st) if small_priority.serves(rule) else None
+    if prio is not None:
+        observe = prio.observe
+    elif type(rule) is FixedStep:
+        observe = lambda b, z, ev: _observe_fixed(st, b, z, ev)  # noqa: E731
+    else:
+        observe = _Adaptive(rule, st).observe
     record = st.history is not None
     active = list(range(st.B))
     for p in range(rule.max_passes(problem.settings)):
@@ -456,4 +464,7 @@ def _run(problem, rule, callback) -> LoopState:
         if record:
             st.record(active)
         active = [b for b, go in zip(active, running) if go]
-    return st.loop_state()
+    loop = st.loop_state()
+    if prio is not None:
+        loop.rule_state = prio.rule_state()
+    return loop

@@ -143,10 +143,10 @@ class PriorityStep(StepRule):
         return self.max_evaluations
 
     # ------------------------------------------------------------------ set-up
-    def start(self, problem, loop):
-        B, d = problem.B, problem.basis.d
-        lam0 = problem.lam0
-        dtype, dev = lam0.dtype, lam0.device
+    def coefficient_sets(self, problem):
+        """``(Wm (d,) bool, two)``: the coefficients the second task weighs (all without one) and whether
+        there is a second task; ``ValueError`` where the rule cannot serve the tasks."""
+        d, dev = problem.basis.d, problem.lam0.device
         if len(problem.tasks) > 2:
             raise ValueError("step='priority': handles a primary task and at most one secondary task; "
                              "use step='fixed' or 'adaptive' for more")
@@ -158,6 +158,14 @@ class PriorityStep(StepRule):
         if two and int(Wm.sum()) <= r_own:
             raise ValueError(f"step='priority': the second task weighs {int(Wm.sum())} coefficients, not more than "
                              f"the primary task's {r_own} rows: no room for it in the primary's null space")
+        return Wm, two
+
+    def start(self, problem, loop):
+        B, d = problem.B, problem.basis.d
+        lam0 = problem.lam0
+        dtype, dev = lam0.dtype, lam0.device
+        Wm, two = self.coefficient_sets(problem)
+        r = problem.sizes[0]
 
         def full(*shape, v=0.0):
             return torch.full(shape, v, dtype=dtype, device=dev)
@@ -235,7 +243,7 @@ class PriorityStep(StepRule):
         S = self._secondary_set(st, idx)
         g_u = st.g[idx]
         y, Ju = self._multipliers(st, J, g_u, idx)
-        st.rho[idx] = 2.0 * y.norm(dim=1) + 1e-12
+        st.rho[idx] = torch.where(sec, 2.0 * y.norm(dim=1) + 1e-12, 0.0)  # per sample, whatever its batch mates
         A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
         # the null space of the active rows: a set-based constraint row is zero where it holds, and then
         # leaves its dimension to the secondary task (the last k_s right singular vectors of A span it)
