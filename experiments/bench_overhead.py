@@ -29,7 +29,7 @@ import time
 import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import RESULTS, load_result, setup, write_json  # noqa: E402
+from _common import RESULTS, fill_docs, load_result, setup, write_json  # noqa: E402
 
 
 def _commit(path: str) -> str | None:
@@ -55,14 +55,61 @@ def fingerprint(res) -> dict:
                 iterations=res.iterations.tolist(), evaluations=res.evaluations.tolist())
 
 
+#: the labels of ``results/overhead_b1.json`` the docs table shows, in order, with what each tree was
+DOC_LABELS = {"before": "before the small-batch path", "after": "the small-batch path (fixed, adaptive)",
+              "before_priority": "the priority rule on the batched path", "after_priority": "the priority rule on the small path"}
+
+
+def b1_table(data: dict) -> str:
+    """The B = 1 table of docs/benchmarks.md: per tree and rule the paper case's CPU time and evaluations."""
+    lines = ["| tree | commit | rule | evaluations | CPU [ms] | per evaluation [us] | kernel [us] | load |",
+             "|---|---|---|---|---|---|---|---|"]
+    for label, what in DOC_LABELS.items():
+        rec = data.get(label)
+        if rec is None:
+            continue
+        for rule, r in rec["rules"].items():
+            name = "auto (priority)" if rule == "auto" else rule
+            lines.append(f"| {what} | `{rec['commit'][:7]}` | {name} | {r['evaluations']} | {r['ms']:.1f} | "
+                         f"{r['us_per_evaluation']:.0f} | {rec['kernel_us']['cpu']:.0f} | {rec['load_average'][0]:.1f} |")
+    return "\n".join(lines)
+
+
+def b1_sentence(data: dict) -> str:
+    """The targets of the B = 1 section against the last tree measured."""
+    last = data[[k for k in DOC_LABELS if k in data][-1]]
+    auto, fixed = last["rules"]["auto"], last["rules"]["fixed"]
+    met = lambda v, t: "met" if v <= t else "missed"  # noqa: E731
+    return (f"The default rule (`auto`, here the priority rule) takes {auto['ms']:.1f} ms of CPU for the paper case "
+            f"({auto['evaluations']} evaluations; target <= 10 ms: {met(auto['ms'], 10)}); the paper's fixed rule "
+            f"{fixed['ms']:.1f} ms ({fixed['evaluations']} evaluations; target <= 60 ms: {met(fixed['ms'], 60)}), of which "
+            f"the kernel alone is {fixed['evaluations'] * last['kernel_us']['cpu'] / 1e3:.1f} ms.  The fixed rule on "
+            f"{last['batch']['B']} problems ({last['batch']['max_iter']} updates each) in the same run: "
+            f"{last['batch']['sample_iterations_per_s']:,.0f} sample-iterations/s.")
+
+
+def doc_b1_table():
+    print(b1_table(load_result("overhead_b1")))
+
+
+def doc_b1_sentence():
+    print(b1_sentence(load_result("overhead_b1")))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--label", required=True, help="key of this tree's numbers in the result file (e.g. before, after)")
+    ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of docs/benchmarks.md and exit")
+    ap.add_argument("--label", help="key of this tree's numbers in the result file (e.g. before, after)")
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--iters", type=int, default=20, help="fixed-rule updates at the large batch")
     ap.add_argument("--out", default="overhead_b1")
     args = ap.parse_args(argv)
+    if args.doc:
+        print(", ".join(fill_docs("bench_overhead", globals())))
+        return 0
+    if not args.label:
+        ap.error("--label: required unless --doc")
     setup(1)
     import torchplan
     from torchplan.integrate import rollout

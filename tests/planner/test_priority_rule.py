@@ -143,6 +143,31 @@ def test_a_zero_second_gain_asks_the_primary_only():
     assert float(E[1]) < float(E[0])  # only the second sample lowered its energy
 
 
+@pytest.mark.parametrize("small_batch", [0, 8])
+def test_a_sample_with_a_zero_second_gain_plans_as_alone_whatever_its_batch_mates(monkeypatch, small_batch):
+    """A sample asking the primary only (second gain 0) has the merit theta, alone or next to samples that ask
+    for the secondary task (before, its merit was the energy alone, and it took the penalty of its batch mates
+    where it had some: alone it ended max_iter after 91 evaluations, next to one it converged in 20).  The same
+    bits alone and in the batch; the single-task solve converges too."""
+    from torchplan.planner import small
+    from torchplan.ship.problem import paper_problem
+
+    monkeypatch.setattr(small, "SMALL_BATCH", small_batch)
+    prob = paper_problem("son-nomoto")
+    g1, g2 = prob.gains[:2]
+
+    def run(gains):
+        B = len(gains)
+        return tp.plan(prob.system, prob.basis, prob.tasks("priority"), torch.as_tensor(prob.x0, dtype=torch.float64).expand(B, -1),
+                       prob.initial_lam().expand(B, -1), prob.T, settings=prob.settings.replace(step="priority"),
+                       gains=torch.tensor(gains, dtype=torch.float64))
+
+    mixed, alone = run([[g1, 0.0], [g1, g2]]), run([[g1, 0.0]])
+    assert alone.status_labels() == ["converged"] and mixed.status_labels() == ["converged", "converged"]
+    assert torch.equal(mixed.lam[:1], alone.lam) and mixed.evaluations[0] == alone.evaluations[0] == 20
+    assert prob.solve("single", step="priority").status_labels() == ["converged"]
+
+
 def test_more_than_two_tasks_are_refused():
     system = Linear(a=1.0, c=0.5)
     tasks = [tp.EndpointTask([1.0, 0.5]), tp.ControlEnergyTask(SIGMA), tp.ControlEnergyTask((1.0, 0.0))]

@@ -41,9 +41,7 @@ def test_the_paper_case_plans_as_in_the_batched_rules(monkeypatch, step, mode):
     the same plan to rounding (the priority rule: the same stationarity and held drift too)."""
     prob = paper_problem("son-nomoto")
     a, b = _both(monkeypatch, lambda: prob.solve(mode, step=step, history=True))
-    # the priority rule with the end point alone (no weighted set, so no held thrust: its Euclidean step mixes
-    # newtons and radians) does not reach this target in either path: it stalls, restarts and ends max_iter
-    assert a.status_labels() == (["max_iter"] if (step, mode) == ("priority", "single") else ["converged"])
+    assert a.converged.all()
     _same_plan(a, b)
     if step == "priority":
         _same_priority_info(a, b)

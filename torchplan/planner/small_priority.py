@@ -128,7 +128,7 @@ class SmallPriority:
         self.pn[b] = -m * _min_norm(R[:, None] * J * m[None, :], R * e)
         if not self.secondary[b]:
             self.pt[b] = 0.0
-            self.rho[b] = 0.0
+            self.rho[b] = 1.0  # the primary only: the merit is theta
             return
         g_u = self.g[b]
         y, Ju = self._multipliers(b, J, g_u) if multipliers is None else multipliers
@@ -212,7 +212,7 @@ class SmallPriority:
             rn = np.sqrt((J * J).sum(axis=1))
             self.R[b] = 1.0 / np.where(np.isfinite(rn) & (rn > 0), rn, 1.0)
             self.weights_set[b] = True
-        if self.two:  # the control energy: phi = K, g = Q lam (in u: D g), H = Q
+        if self.secondary[b]:  # the control energy: phi = K, g = Q lam (in u: D g), H = Q
             F, g_u = float(ev.tasks[1][0][0]), self.D[b] * ev.tasks[1][2][0]
         else:
             F, g_u = 0.0, np.zeros(st.d)
@@ -236,7 +236,7 @@ class SmallPriority:
             self.e[b], self.J[b], self.F[b], self.th[b], self.g[b] = e, J, F, th, g_u
             if self.need_hessian[b]:  # the Hessian of the objective in u at the first point
                 D = self.D[b]
-                self.Bh[b] = D[:, None] * (self.Q if self.two else 0.0) * D[None, :]
+                self.Bh[b] = D[:, None] * (self.Q if self.secondary[b] else 0.0) * D[None, :]
                 self.need_hessian[b] = False
             self.alpha[b] = 1.0 if new else min(2 * self.alpha[b], 1.0)
             self.beta[b] = 1.0 if new else min(max(4 * self.beta[b], r.beta_min), 1.0)

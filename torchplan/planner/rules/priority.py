@@ -60,7 +60,8 @@ restarts are spent ends ``max_iter`` (``result.info["fallbacks"]``: how many it 
 Converged means both levels: ``||e1|| <= tol`` and the first-order stationarity
 ``||Z^T g|| <= stationarity_tol ||g_S||`` (``g`` in ``u``, ``S`` the secondary's free set;
 ``result.info["stationarity"]``) at an accepted point.  A sample whose second gain is 0, or a
-single-task solve, needs the primary only (no tangent step).  Samples whose budget runs out
+single-task solve, needs the primary only: no tangent step, no objective, and its merit is ``theta``
+(``rho = 1``).  Samples whose budget runs out
 (``max_evaluations`` evaluations, ``max_iter`` accepted updates) or whose freed search stalls end
 ``max_iter``, or ``secondary_unmet`` where their accepted point meets the end point (``||e1|| <= tol``)
 but not the stationarity; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
@@ -203,7 +204,11 @@ class PriorityStep(StepRule):
             return z, torch.zeros_like(lam), torch.zeros(n, d, d, dtype=lam.dtype, device=lam.device)
         phi, g, H = problem.tasks[1].quadratic_model(ev_tasks[1])
         dev_ = torch.where(st.reg_on[idx], (lam - problem.lam0[idx]) / st.D[idx], torch.zeros_like(lam))
-        return phi + 0.5 * self.reg * dev_.pow(2).sum(1), st.D[idx] * g + self.reg * dev_, H
+        F, g_u = phi + 0.5 * self.reg * dev_.pow(2).sum(1), st.D[idx] * g + self.reg * dev_
+        sec = st.secondary[idx]
+        if not bool(sec.all()):  # a sample that asks the primary only has no objective: its merit is theta
+            F, g_u, H = torch.where(sec, F, 0.0), torch.where(sec[:, None], g_u, 0.0), torch.where(sec[:, None, None], H, 0.0)
+        return F, g_u, H
 
     def _secondary_set(self, st, idx):
         if self.secondary_always:
@@ -238,12 +243,12 @@ class PriorityStep(StepRule):
         sec = st.secondary[idx]
         if not st.two or not bool(sec.any()):
             st.pt[idx] = 0.0
-            st.rho[idx] = 0.0
+            st.rho[idx] = 1.0  # the primary only: the merit is theta
             return
         S = self._secondary_set(st, idx)
         g_u = st.g[idx]
         y, Ju = self._multipliers(st, J, g_u, idx)
-        st.rho[idx] = torch.where(sec, 2.0 * y.norm(dim=1) + 1e-12, 0.0)  # per sample, whatever its batch mates
+        st.rho[idx] = torch.where(sec, 2.0 * y.norm(dim=1) + 1e-12, 1.0)  # per sample, whatever its batch mates
         A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
         # the null space of the active rows: a set-based constraint row is zero where it holds, and then
         # leaves its dimension to the secondary task (the last k_s right singular vectors of A span it)
@@ -255,6 +260,8 @@ class PriorityStep(StepRule):
         st.stat[idx] = torch.where(sec, Zg.norm(dim=1) / (g_u * S).norm(dim=1).clamp_min(1e-300), torch.nan)
         Bk = st.Bh[idx]
         Hr = (Z.transpose(-1, -2) @ Bk @ Z) * vm[:, :, None] * vm[:, None, :] + torch.diag_embed(1.0 - vm)
+        if not bool(sec.all()):  # a sample asking the primary only has no Hessian (its tangent step is dropped below)
+            Hr = torch.where(sec[:, None, None], Hr, torch.eye(d, dtype=Hr.dtype, device=Hr.device))
         rhs = g_u + (Bk @ (st.pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
         c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
         w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
