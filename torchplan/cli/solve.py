@@ -132,7 +132,7 @@ def cmd_solve(args) -> int:
         wall = time.perf_counter() - t0
     except ValueError as exc:
         raise CLIError(flag_message(exc)) from None
-    table = solution.table.to_pydict()
+    table = solution.columns  # plain lists: no pyarrow (nor pandas) to import
     logger.debug(f"{config}; {len(solution.groups)} planner batch(es), {wall:.2f} s")
     omega_of_T = {g.T: g.problem.basis.omega for g in solution.groups}  # the frequency each batch used
     rows = [dict({k: (json.loads(table[k][i]) if k in _JSON_KEYS and table[k][i] is not None else table[k][i])

@@ -7,7 +7,9 @@ per-sample gains from :data:`~torchplan.ship.problem.MODE_GAINS` (single
 task: the energy task gets zero gain, which is exactly the single-task
 algorithm).  It returns a :class:`BatchSolution` whose ``table`` is a
 ``pyarrow.Table`` with :data:`COLUMNS` (the Parquet schema of Monte Carlo
-results and datasets), rows ordered by ``(problem_id, mode order)``.
+results and datasets), rows ordered by ``(problem_id, mode order)``; its
+``columns`` are the same values as plain Python lists, and pyarrow (which
+pulls in pandas) is imported only when ``table`` is first read.
 
 ``torchplan solve``, ``paper``, ``montecarlo``, ``dataset`` and
 ``warmstart eval`` all solve through it.
@@ -268,12 +270,48 @@ class GroupSolution:
     wall_time: float
 
 
+#: columns of :data:`COLUMNS` by type: float64, int64, list of float64 (the rest: strings or null)
+_FLOAT_COLUMNS = ("T", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "batch_wall_time")
+_INT_COLUMNS = ("problem_id", "seed", "iterations", "evaluations")
+_VECTOR_COLUMNS = ("x0", "target", "lam0", "lam", "y_T")
+
+
+def _typed(name: str, values: list) -> list:
+    """``values`` of column ``name`` as the Python objects that :func:`table_schema`'s type reads back as
+    (``pyarrow.Table.to_pydict()``): floats, ints, lists of floats, strings or ``None``."""
+    if name in _FLOAT_COLUMNS:
+        return [None if v is None else float(v) for v in values]
+    if name in _INT_COLUMNS:
+        return [None if v is None else int(v) for v in values]
+    if name in _VECTOR_COLUMNS:
+        return [None if v is None else [None if x is None else float(x) for x in v] for v in values]
+    return list(values)
+
+
 @dataclass
 class BatchSolution:
-    """``table``: the results (:data:`COLUMNS`); ``groups``: the planner batches behind it."""
+    """The results of :func:`solve_batch`.
 
-    table: object
+    columns: :data:`COLUMNS` -> one list per column of plain Python values (floats, ints, lists of
+    floats, strings, ``None``), rows ordered by ``(problem_id, mode order)``; exactly what
+    ``table.to_pydict()`` gives.  groups: the planner batches behind them.  ``table``: the same rows as
+    a ``pyarrow.Table`` with :func:`table_schema`, built on first access (reading only ``columns``
+    imports no pyarrow, which pulls in pandas: ``torchplan solve`` starts faster).
+    """
+
+    columns: dict
     groups: list[GroupSolution] = field(default_factory=list)
+
+    @property
+    def table(self):
+        """The results as a ``pyarrow.Table`` (:data:`COLUMNS`, :func:`table_schema`), built once."""
+        cached = self.__dict__.get("_table")
+        if cached is None:
+            import pyarrow as pa
+
+            cached = pa.table({c: self.columns[c] for c in COLUMNS}, schema=table_schema())
+            self.__dict__["_table"] = cached
+        return cached
 
 
 def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, progress: bool = False,
@@ -289,8 +327,6 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
     settings: planner settings to use instead of ``config.settings()`` (e.g. a
     step rule with its own tuning, ``step=AdaptiveStep(kappa_primary=0.3)``).
     """
-    import pyarrow as pa
-
     modes, M = config.modes, len(config.modes)
     dtype, device = config.torch_dtype, config.device
     settings = dataclasses.replace(settings or config.settings(), history=history, history_lam=history_lam)
@@ -332,5 +368,4 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
         if on_batch is not None:
             on_batch(n, int(res.converged.sum()))
     perm = sorted(range(len(order)), key=order.__getitem__)
-    table = pa.table({c: [cols[c][i] for i in perm] for c in COLUMNS}, schema=table_schema())
-    return BatchSolution(table=table, groups=groups)
+    return BatchSolution(columns={c: _typed(c, [cols[c][i] for i in perm]) for c in COLUMNS}, groups=groups)
