@@ -12,6 +12,7 @@ error from its command instead of a missing subcommand.
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -50,6 +51,22 @@ def _prog(args) -> str:
 
 
 def main(argv=None) -> int:
+    """Run one command; returns its exit status (see the module docstring).
+
+    argv: the arguments (``None``: ``sys.argv[1:]``, the process's own command line, as the console
+    script and ``python -m torchplan`` call it).  With ``argv=None`` the process exits right after,
+    so the objects alive at the end are moved to the collector's permanent generation
+    (:func:`gc.freeze`): the interpreter's exit then does not traverse the ~10^5 objects of torch
+    once more (about 0.5 s of CPU, as long as a short solve).  A call with an explicit ``argv``
+    (tests, scripts) leaves the collector alone.
+    """
+    code = _run(argv)
+    if argv is None:
+        gc.freeze()
+    return code
+
+
+def _run(argv) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     prog = _prog(args)
