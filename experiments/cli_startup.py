@@ -1,10 +1,13 @@
 """Start-up of one solve from the shell (docs/benchmarks.md, "Start-up: one solve from the shell").
 
-Times, alternating ``--repeat`` times (the order rotated each round), the wall time of four fresh
+Times, alternating ``--repeat`` times (the order rotated each round), the wall time of five fresh
 processes, each measured by ``time.perf_counter`` around ``subprocess.run`` (and the child's CPU time,
 user + system, from ``getrusage(RUSAGE_CHILDREN)``: less stretched than wall time by other jobs):
 
 * ``import_torch``: ``python -c "import torch"`` (the floor: every solve imports torch);
+* ``import_torch_freeze``: ``python -c "import torch, gc; gc.freeze()"`` (the floor with the exit that the
+  command's own process has since it ends with ``gc.freeze()``: ``solve`` minus this is torchplan's import
+  and the solve alone);
 * ``import_torchplan``: ``python -c "import torchplan"`` (imports no torch: the public names are lazy);
 * ``solve``: ``python -m torchplan solve --variant son-nomoto -q`` (the command the target is about);
 * ``solve_json``: the same with ``--json``, whose ``config.wall_time`` is the solve's own wall time inside
@@ -46,6 +49,7 @@ TARGET_S = 0.3
 SOLVE = ["-m", "torchplan", "solve", "--variant", "son-nomoto", "-q"]
 COMMANDS = {
     "import_torch": ["-c", "import torch"],
+    "import_torch_freeze": ["-c", "import torch, gc; gc.freeze()"],
     "import_torchplan": ["-c", "import torchplan"],
     "solve": SOLVE,
     "solve_json": [*SOLVE, "--json"],
@@ -136,6 +140,8 @@ def measure(root: str, repeat: int, keep_env: bool, baseline: str | None = None,
         wall=out, cpu={n: _stats(v) for n, v in cpus.items()}, first_solve_wall=_stats(inner), load_average=load,
         solve_minus_import_torch=diff, paired_diff=_stats(paired),
         cpu_solve_minus_import_torch=statistics.median(cpus["solve"]) - statistics.median(cpus["import_torch"]),
+        solve_minus_import_torch_freeze=out["solve"]["median"] - out["import_torch_freeze"]["median"],
+        paired_diff_freeze=_stats([s - t for s, t in zip(walls["solve"], walls["import_torch_freeze"])]),
         target_s=TARGET_S, target_met=diff <= TARGET_S)
 
 
@@ -160,7 +166,11 @@ def startup_paragraph(data: dict) -> str:
             f"{w['import_torchplan']['median']:.3f} s (no torch).  The solve costs "
             f"{data['solve_minus_import_torch']:+.2f} s over importing torch (per-round differences: median "
             f"{data['paired_diff']['median']:+.2f} s; CPU {data['cpu_solve_minus_import_torch']:+.2f} s), {met} the "
-            f"{data['target_s']:g} s target; the solve's own wall time inside the process (`--json`, "
+            f"{data['target_s']:g} s target.  Against `python -c \"import torch, gc; gc.freeze()\"` (the same "
+            f"exit as the command's; {w['import_torch_freeze']['median']:.2f} s, {c['import_torch_freeze']['median']:.2f} s CPU), "
+            f"what the command adds, torchplan's modules and the solve, is "
+            f"{data['solve_minus_import_torch_freeze']:+.2f} s (per-round median "
+            f"{data['paired_diff_freeze']['median']:+.2f} s); the solve's own wall time inside the process (`--json`, "
             f"`config.wall_time`) is {data['first_solve_wall']['median']:.3f} s.")
     if "solve_baseline" in w:
         b = data["baseline"]
@@ -181,7 +191,7 @@ def doc_cli_startup():
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", "-n", type=int, default=7, help="rounds of the four commands (default: 7)")
+    ap.add_argument("--repeat", "-n", type=int, default=7, help="rounds of the commands (default: 7)")
     ap.add_argument("--root", default=ROOT, help="the tree to measure (PYTHONPATH and working directory; default: this one)")
     ap.add_argument("--out", default=NAME, help=f"result file results/<OUT>.json (default: {NAME})")
     ap.add_argument("--baseline", metavar="DIR", help="also time the solve command on this tree (solve_baseline)")
