@@ -16,7 +16,8 @@ user + system, from ``getrusage(RUSAGE_CHILDREN)``: less stretched than wall tim
 One warm-up run of each command comes first (the kernel cache is warm, and the ``.pyc`` files of the
 measured tree are written).  The target: ``median(solve) - median(import_torch) <= 0.3 s``; the
 per-round difference (``paired_diff``: each round's solve minus the same round's import torch) is
-recorded beside it, as the machine is shared and its load drifts.  Runs use ``--root`` (default: this
+recorded beside it (``paired_vs_import_torch``: the same for every command), as the machine is shared and
+its load drifts.  Runs use ``--root`` (default: this
 tree) as ``PYTHONPATH`` and working directory; ``PYTHONDONTWRITEBYTECODE`` is dropped from the children's
 environment (an installed package has its bytecode; ``--keep-env`` keeps the environment as it is).
 ``--baseline DIR`` adds ``solve_baseline``: the ``solve`` command run on another tree (e.g. the commit
@@ -142,6 +143,7 @@ def measure(root: str, repeat: int, keep_env: bool, baseline: str | None = None,
         cpu_solve_minus_import_torch=statistics.median(cpus["solve"]) - statistics.median(cpus["import_torch"]),
         solve_minus_import_torch_freeze=out["solve"]["median"] - out["import_torch_freeze"]["median"],
         paired_diff_freeze=_stats([s - t for s, t in zip(walls["solve"], walls["import_torch_freeze"])]),
+        paired_vs_import_torch={n: _stats([s - t for s, t in zip(v, walls["import_torch"])]) for n, v in walls.items()},
         target_s=TARGET_S, target_met=diff <= TARGET_S)
 
 
@@ -154,34 +156,36 @@ def result() -> dict:
 
 def startup_paragraph(data: dict) -> str:
     """The measured medians against the target, from the result file."""
-    w, c = data["wall"], data["cpu"]
+    w, c, p = data["wall"], data["cpu"], data["paired_vs_import_torch"]
     la = [x[0] for x in data["load_average"]]
     met = "within" if data["target_met"] else "over"
-    text = (f"Medians of {data['repeat']} runs of each command, alternating (`experiments/results/{NAME}.json`, "
+
+    def row(name, label):
+        return (f"{label} {w[name]['median']:.2f} s wall (min {w[name]['min']:.2f}; {c[name]['median']:.2f} s CPU), "
+                f"{p[name]['median']:+.2f} s against import torch in the same round (median)")
+
+    text = (f"Medians of {data['repeat']} rounds, the commands alternating (`experiments/results/{NAME}.json`, "
             f"commit `{(data['commit'] or 'unknown')[:7]}`, torch {data['torch']}, {data['cores']} cores shared with "
             f"other jobs, load average {min(la):.1f}-{max(la):.1f}, warm kernel cache): "
-            f"`torchplan solve --variant son-nomoto -q` {w['solve']['median']:.2f} s wall "
-            f"({c['solve']['median']:.2f} s CPU), `python -c \"import torch\"` {w['import_torch']['median']:.2f} s "
-            f"({c['import_torch']['median']:.2f} s CPU), `python -c \"import torchplan\"` "
-            f"{w['import_torchplan']['median']:.3f} s (no torch).  The solve costs "
-            f"{data['solve_minus_import_torch']:+.2f} s over importing torch (per-round differences: median "
-            f"{data['paired_diff']['median']:+.2f} s; CPU {data['cpu_solve_minus_import_torch']:+.2f} s), {met} the "
-            f"{data['target_s']:g} s target.  Against `python -c \"import torch, gc; gc.freeze()\"` (the same "
-            f"exit as the command's; {w['import_torch_freeze']['median']:.2f} s, {c['import_torch_freeze']['median']:.2f} s CPU), "
-            f"what the command adds, torchplan's modules and the solve, is "
-            f"{data['solve_minus_import_torch_freeze']:+.2f} s (per-round median "
-            f"{data['paired_diff_freeze']['median']:+.2f} s); the solve's own wall time inside the process (`--json`, "
-            f"`config.wall_time`) is {data['first_solve_wall']['median']:.3f} s.")
+            f"`python -c \"import torch\"` {w['import_torch']['median']:.2f} s wall (min {w['import_torch']['min']:.2f}; "
+            f"{c['import_torch']['median']:.2f} s CPU); `python -c \"import torchplan\"` "
+            f"{w['import_torchplan']['median']:.3f} s (no torch); "
+            + row("solve", "`torchplan solve --variant son-nomoto -q`") + ".  "
+            f"Median(solve) - median(import torch) = {data['solve_minus_import_torch']:+.2f} s "
+            f"(CPU {data['cpu_solve_minus_import_torch']:+.2f} s), {met} the {data['target_s']:g} s target: the "
+            f"command's exit skips the collection that costs `import torch` its last ~0.5 s.  Against "
+            f"`python -c \"import torch, gc; gc.freeze()\"` (the same exit; {w['import_torch_freeze']['median']:.2f} s, "
+            f"{c['import_torch_freeze']['median']:.2f} s CPU) what the command adds, torchplan's modules and the solve, "
+            f"is {data['paired_diff_freeze']['median']:+.2f} s per round (median; "
+            f"{data['solve_minus_import_torch_freeze']:+.2f} s between the medians); the solve's own wall time inside "
+            f"the process (`--json`, `config.wall_time`) is {data['first_solve_wall']['median']:.3f} s.")
     if "solve_baseline" in w:
         b = data["baseline"]
-        text += (f"  The same command on commit `{(b['commit'] or 'unknown')[:7]}` (before these changes), in the same "
-                 f"rounds: {w['solve_baseline']['median']:.2f} s wall ({c['solve_baseline']['median']:.2f} s CPU), "
-                 f"{w['solve_baseline']['median'] - w['import_torch']['median']:+.2f} s over importing torch.")
+        text += "  " + row("solve_baseline", f"The same command on commit `{(b['commit'] or 'unknown')[:7]}` "
+                                             "(before these changes), in the same rounds:") + "."
     if "solve_1thread" in w:
-        text += (f"  With `OMP_NUM_THREADS=1` (torch's ops in one thread: on a loaded machine each op that torch splits "
-                 f"over two threads waits for the busy second core): {w['solve_1thread']['median']:.2f} s wall "
-                 f"({c['solve_1thread']['median']:.2f} s CPU), "
-                 f"{w['solve_1thread']['median'] - w['import_torch']['median']:+.2f} s over importing torch.")
+        text += "  " + row("solve_1thread", "With `OMP_NUM_THREADS=1` (on a loaded machine each op that torch splits "
+                                            "over two threads waits for the busy second core):") + "."
     return text
 
 
