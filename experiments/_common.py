@@ -104,6 +104,8 @@ DOC_BLOCKS = {
         "bench_tts": "bench_tts.doc_tts_table",
         "bench_tts_at_plan_thrust": "bench_tts.doc_tts_at_plan_thrust",
         "bench_tts_reading": "bench_tts.doc_tts_reading",
+        # --- start-up of one solve from the shell (experiments/cli_startup.py, experiments/results/cli_startup.json) ---
+        "cli_startup": "cli_startup.doc_cli_startup",
     },
     "docs/step_rules.md": {
         "step_rules_table": "step_rules.doc_step_rules_table",

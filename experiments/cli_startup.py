@@ -173,7 +173,7 @@ def startup_paragraph(data: dict) -> str:
             + row("solve", "`torchplan solve --variant son-nomoto -q`") + ".  "
             f"Median(solve) - median(import torch) = {data['solve_minus_import_torch']:+.2f} s "
             f"(CPU {data['cpu_solve_minus_import_torch']:+.2f} s), {met} the {data['target_s']:g} s target: the "
-            f"command's exit skips the collection that costs `import torch` its last ~0.5 s.  Against "
+            f"command's exit skips the collector's pass over torch's objects that `import torch` still pays.  Against "
             f"`python -c \"import torch, gc; gc.freeze()\"` (the same exit; {w['import_torch_freeze']['median']:.2f} s, "
             f"{c['import_torch_freeze']['median']:.2f} s CPU) what the command adds, torchplan's modules and the solve, "
             f"is {data['paired_diff_freeze']['median']:+.2f} s per round (median; "
@@ -190,7 +190,9 @@ def startup_paragraph(data: dict) -> str:
 
 
 def doc_cli_startup():
-    print(startup_paragraph(result()))
+    import textwrap
+
+    print(textwrap.fill(startup_paragraph(result()), 100, break_on_hyphens=False))
 
 
 def main(argv=None) -> int:
