@@ -54,7 +54,7 @@ _PRELUDE = r"""
 #include <cstdint>
 #include <thread>
 #include <vector>
-#if defined(TP_MVEC) && defined(__x86_64__)
+#if defined(__x86_64__)
 #include <immintrin.h>
 #endif
 
@@ -88,10 +88,29 @@ static inline vw vconst_w(double c) { vw r; for (int l = 0; l < W; ++l) r[l] = c
 static inline v1 vconst_1(double c) { v1 r; r[0] = c; return r; }
 static inline v1 vsin(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::sin(a[0]) : vsin(vconst_w(a[0]))[0]; return r; }
 static inline v1 vcos(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::cos(a[0]) : vcos(vconst_w(a[0]))[0]; return r; }
-template <class V, int L> static inline V vsqrt(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
-template <class V, int L> static inline V vabs(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_fabs(a[l]); return r; }
+// sqrt, |.| and sign on whole vectors, each lane exactly the scalar operation (IEEE sqrt; the sign bit
+// cleared; sign(x) = 1.0, -1.0, +0.0 for x > 0, x < 0, else).  Written lane by lane, gcc split sqrt into
+// 256-bit halves and sign into a branch per lane.
+typedef int64_t vwi __attribute__((vector_size(W * sizeof(double))));  // a lane's bits, a comparison's result
+typedef int64_t v1i __attribute__((vector_size(sizeof(double))));
+template <class V> struct vint_of;
+template <> struct vint_of<vw> { typedef vwi type; };
+template <> struct vint_of<v1> { typedef v1i type; };
+template <class V, int L> static inline V vsqrt(V a) {
+#if defined(__x86_64__) && defined(__AVX512F__)
+    if constexpr (L %% 8 == 0) { V r; for (int h = 0; h < L; h += 8) { __m512d p; __builtin_memcpy(&p, (double*)&a + h, 64);
+        p = _mm512_sqrt_pd(p); __builtin_memcpy((double*)&r + h, &p, 64); } return r; }
+#endif
+#if defined(__x86_64__) && defined(__AVX__)
+    if constexpr (L %% 4 == 0) { V r; for (int h = 0; h < L; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
+        p = _mm256_sqrt_pd(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
+#endif
+    V r; for (int l = 0; l < L; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
+template <class V, int L> static inline V vabs(V a) {
+    typedef typename vint_of<V>::type I; return (V)((I)a & 0x7fffffffffffffffL); }
 template <class V, int L> static inline V vsign(V a) {
-    V r; for (int l = 0; l < L; ++l) r[l] = a[l] > 0.0 ? 1.0 : (a[l] < 0.0 ? -1.0 : 0.0); return r; }
+    typedef typename vint_of<V>::type I; const I pos = a > 0.0, neg = a < 0.0;
+    return (V)((pos & 0x3ff0000000000000L) | (neg & (long)0xbff0000000000000UL)); }
 template <class V, int L> static inline V vpow(V a, double e) { V r; for (int l = 0; l < L; ++l) r[l] = std::pow(a[l], e); return r; }
 static constexpr double ONE_THIRD = 1.0 / 3.0;
 static constexpr double TWO_THIRDS = 2.0 / 3.0;
