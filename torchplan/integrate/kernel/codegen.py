@@ -118,6 +118,10 @@ template <class V, int L> static inline V vsign(V a) {
     typedef typename vint_of<V>::type I; const I pos = a > 0.0, neg = a < 0.0;
     return (V)((pos & 0x3ff0000000000000L) | (neg & (long)0xbff0000000000000UL)); }
 template <class V, int L> static inline V vpow(V a, double e) { V r; for (int l = 0; l < L; ++l) r[l] = std::pow(a[l], e); return r; }
+// Column type of the one-sample tp_sens: CL columns of xi side by side (vbc: a one-lane value in every lane).
+constexpr int CL = %(cl)d;
+typedef double vc __attribute__((vector_size(CL * sizeof(double))));
+static inline vc vbc(v1 a) { vc r; for (int l = 0; l < CL; ++l) r[l] = a[0]; return r; }
 static constexpr double ONE_THIRD = 1.0 / 3.0;
 static constexpr double TWO_THIRDS = 2.0 / 3.0;
 
@@ -397,7 +401,49 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
 """
 
 
-def _rk4_block_split(name: str, model, owner) -> str:
+CL = 4  #: lanes of the column type vc (columns side by side in the one-sample version of tp_sens)
+
+
+def _column_chunks(model, js, xi_terms, slot, combos, combo) -> str | None:
+    """The columns ``js`` (one owner) of the one-sample ``tp_sens``, ``CL`` at a time in the lanes of ``vc``;
+    ``None`` where a row's expression would not be a lane-wise copy of the wide version's (see
+    :func:`_rk4_block_split`)."""
+    n = model.n
+    y2, y3, y4, final = combos
+    probe = [xi_terms(i, js[0], lambda l: "Y", lambda a: "AG", lambda jj: "PH") for i in range(n)]
+    if any("VCONST" in e or e.count("PH") != e.count("AG*PH") for e in probe):
+        return None
+
+    def stage(s, dst, src):
+        return "\n                ".join(
+            f"{dst}[{i}] = " + xi_terms(i, js[0], lambda l: f"{src}[{l}]", lambda a: f"vbc(ag[{s} * Q + {slot[a]}])",
+                                        lambda jj: f"phc[{s}]") + ";" for i in range(n))
+
+    def cmb(dst, expr, y0):
+        return combo(dst, expr, n, y0).replace("\n        ", "\n                ")
+
+    out = []
+    for c in range(0, len(js), CL):
+        part = js[c:c + CL]
+        cols = part + [part[-1]] * (CL - len(part))  # a short chunk repeats its last column (not stored)
+        stmts = "\n                ".join([
+            f"constexpr int J[CL] = {{{', '.join(map(str, cols))}}};",
+            "vc c0[N_X], c1[N_X], k1[N_X], k2[N_X], k3[N_X], k4[N_X], yy[N_X], phc[4];",
+            "for (int l = 0; l < CL; ++l) {",
+            "    for (int i = 0; i < N_X; ++i) c0[i][l] = y0[N_X + i * D + J[l]][0];",
+            "    for (int s = 0; s < 4; ++s) phc[s][l] = ph_[s * D + J[l]];",
+            "}",
+            stage(0, "k1", "c0"), cmb("yy", y2, "c0"),
+            stage(1, "k2", "yy"), cmb("yy", y3, "c0"),
+            stage(2, "k3", "yy"), cmb("yy", y4, "c0"),
+            stage(3, "k4", "yy"), cmb("c1", final, "c0"),
+            f"for (int l = 0; l < {len(part)}; ++l)",
+            "    for (int i = 0; i < N_X; ++i) y0[N_X + i * D + J[l]][0] = c1[i][l];"])
+        out.append(f"{{  // coefficients {', '.join(map(str, part))}, side by side\n                {stmts}\n            }}")
+    return "\n        ".join(out)
+
+
+def _rk4_block_split(name: str, model, owner, lanes: str = "w") -> str:
     """:func:`_rk4_block` of ``tp_sens`` with the state and the sensitivities integrated one after the other.
 
     The state ``x`` does not depend on ``xi``, and ``xi``'s columns (one per coefficient) do not depend on
@@ -405,6 +451,12 @@ def _rk4_block_split(name: str, model, owner) -> str:
     the four stages of one column of ``xi`` (``n`` numbers) after the other.  Every number is computed by
     the same expression as in :func:`_rk4_block` (the same bits); what changes is the order, and with it
     how many values are live at once (``n`` per column instead of ``n + n d``): far fewer spills.
+
+    ``lanes="1"`` (the one-sample version): the columns of one control (whose expressions are the same)
+    run side by side, ``CL`` (4) of them in the lanes of the column type ``vc`` (``A``, ``G`` broadcast,
+    each lane its own column's feature), where none of their rows has a constant ``G`` or no term at all
+    (a product of two doubles, or a ``VCONST``, that the wide version does not have); the same
+    operations lane by lane, so again the same bits (tested).
     """
     n, d = model.n, len(owner)
     N = n + n * d
@@ -436,6 +488,11 @@ def _rk4_block_split(name: str, model, owner) -> str:
     cols = []
     for o, js in groups.items():
         j0 = js[0]  # the expressions of a column depend on its owner only: written for the group's first one
+        if lanes == "1" and len(js) > 1:
+            chunk = _column_chunks(model, js, xi_terms, slot, (y2, y3, y4, final), combo)
+            if chunk is not None:
+                cols.append(chunk)
+                continue
         stmts = "\n            ".join([
             f"for (int i = 0; i < N_X; ++i) c0[i] = y0[N_X + i * D + j];",
             col_stage(0, "k1", "c0", j0),
@@ -507,9 +564,12 @@ def _typed(text: str, lanes: str) -> str:
 
 
 def _entry(name: str, *, sensitivity: bool, model, owner) -> str:
-    block = (_rk4_block_split("BLOCK", model, owner) if sensitivity
-             else _rk4_block("BLOCK", model, owner, sensitivity=False))
-    wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
+    if sensitivity:
+        wide = _typed(_rk4_block_split(f"{name}_w", model, owner, "w"), "w")
+        one = _typed(_rk4_block_split(f"{name}_1", model, owner, "1"), "1")
+    else:
+        block = _rk4_block("BLOCK", model, owner, sensitivity=False)
+        wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
     return wide + one + f"""
 // All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.
 extern "C" int {name}(int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
@@ -544,7 +604,7 @@ def cpp_source(model, owner, *, width: int = 8) -> str:
     owner = tuple(int(o) for o in owner)
     if any(not 0 <= o < model.m for o in owner):
         raise ValueError(f"owner: coefficient owners must be controls 0..{model.m - 1}, got {owner}")
-    head = _PRELUDE % dict(width=width)
+    head = _PRELUDE % dict(width=width, cl=CL)
     body = (_entry("tp_sens", sensitivity=True, model=model, owner=owner)
             + _entry("tp_state", sensitivity=False, model=model, owner=owner))
     return f"// torchplan kernel ABI {KERNEL_ABI}; n={model.n} m={model.m} d={len(owner)} owner={owner}\n" + head + body
