@@ -15,7 +15,13 @@ bits for a power-of-two step, else within rounding), for a block of ``W``
 samples at a time held in GCC vector types (``W`` lanes of ``double``; the compiler maps them to SIMD registers),
 so every per-sample number (``n + n d`` of them, 36 for the ship) lives in
 local variables for the whole horizon: no memory traffic besides reading the
-shared feature table and writing the results.  The ``B mod W`` samples
+shared feature table and writing the results (and the register spills).
+``tp_sens`` runs a step as the four stages of the state ``x`` (keeping each
+stage's ``A`` and ``G``), then the four stages of each column of ``xi`` (one
+per coefficient, ``n`` numbers; the columns do not depend on each other), one
+column after the other: the same expressions as the stages of the whole
+``(x, xi)`` and so the same bits, with ``n`` instead of ``n + n d`` values
+live at once (fewer spills: 25-30% faster for the ship).  The ``B mod W`` samples
 left after the full blocks run one at a time through the same statements on
 a one-lane type (``sin``/``cos`` through the same SIMD routine), so a
 sample's result is bit-identical whatever the batch size or its position
@@ -54,7 +60,7 @@ _PRELUDE = r"""
 #include <cstdint>
 #include <thread>
 #include <vector>
-#if defined(TP_MVEC) && defined(__x86_64__)
+#if defined(__x86_64__)
 #include <immintrin.h>
 #endif
 
@@ -86,13 +92,47 @@ static inline vw vcos(vw a) { vw r; for (int l = 0; l < W; ++l) r[l] = std::cos(
 #endif
 static inline vw vconst_w(double c) { vw r; for (int l = 0; l < W; ++l) r[l] = c; return r; }
 static inline v1 vconst_1(double c) { v1 r; r[0] = c; return r; }
+// A product of two doubles added to a vector (a constant G times a feature): the wide type adds it as a broadcast,
+// rounded on its own; the one-lane type is scalar code, where -ffp-contract=fast would fuse it into the sum (one
+// rounding instead of two, other bits).  vkeep_1 hides the product from the fusion.
+static inline double vkeep_w(double a) { return a; }
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+static inline double vkeep_1(double a) { __asm__("" : "+x"(a)); return a; }
+#elif defined(__GNUC__) && defined(__aarch64__)
+static inline double vkeep_1(double a) { __asm__("" : "+w"(a)); return a; }
+#else
+static inline double vkeep_1(double a) { volatile double t = a; return t; }
+#endif
 static inline v1 vsin(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::sin(a[0]) : vsin(vconst_w(a[0]))[0]; return r; }
 static inline v1 vcos(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::cos(a[0]) : vcos(vconst_w(a[0]))[0]; return r; }
-template <class V, int L> static inline V vsqrt(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
-template <class V, int L> static inline V vabs(V a) { V r; for (int l = 0; l < L; ++l) r[l] = __builtin_fabs(a[l]); return r; }
+// sqrt, |.| and sign on whole vectors, each lane exactly the scalar operation (IEEE sqrt; the sign bit
+// cleared; sign(x) = 1.0, -1.0, +0.0 for x > 0, x < 0, else).  Written lane by lane, gcc split sqrt into
+// 256-bit halves and sign into a branch per lane.
+typedef int64_t vwi __attribute__((vector_size(W * sizeof(double))));  // a lane's bits, a comparison's result
+typedef int64_t v1i __attribute__((vector_size(sizeof(double))));
+template <class V> struct vint_of;
+template <> struct vint_of<vw> { typedef vwi type; };
+template <> struct vint_of<v1> { typedef v1i type; };
+template <class V, int L> static inline V vsqrt(V a) {
+#if defined(__x86_64__) && defined(__AVX512F__)
+    if constexpr (L %% 8 == 0) { V r; for (int h = 0; h < L; h += 8) { __m512d p; __builtin_memcpy(&p, (double*)&a + h, 64);
+        p = _mm512_sqrt_pd(p); __builtin_memcpy((double*)&r + h, &p, 64); } return r; }
+#endif
+#if defined(__x86_64__) && defined(__AVX__)
+    if constexpr (L %% 4 == 0) { V r; for (int h = 0; h < L; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
+        p = _mm256_sqrt_pd(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
+#endif
+    V r; for (int l = 0; l < L; ++l) r[l] = __builtin_sqrt(a[l]); return r; }
+template <class V, int L> static inline V vabs(V a) {
+    typedef typename vint_of<V>::type I; return (V)((I)a & 0x7fffffffffffffffL); }
 template <class V, int L> static inline V vsign(V a) {
-    V r; for (int l = 0; l < L; ++l) r[l] = a[l] > 0.0 ? 1.0 : (a[l] < 0.0 ? -1.0 : 0.0); return r; }
+    typedef typename vint_of<V>::type I; const I pos = a > 0.0, neg = a < 0.0;
+    return (V)((pos & 0x3ff0000000000000L) | (neg & (long)0xbff0000000000000UL)); }
 template <class V, int L> static inline V vpow(V a, double e) { V r; for (int l = 0; l < L; ++l) r[l] = std::pow(a[l], e); return r; }
+// Column type of the one-sample tp_sens: CL columns of xi side by side (vbc: a one-lane value in every lane).
+constexpr int CL = %(cl)d;
+typedef double vc __attribute__((vector_size(CL * sizeof(double))));
+static inline vc vbc(v1 a) { vc r; for (int l = 0; l < CL; ++l) r[l] = a[0]; return r; }
 static constexpr double ONE_THIRD = 1.0 / 3.0;
 static constexpr double TWO_THIRDS = 2.0 / 3.0;
 
@@ -241,6 +281,64 @@ def _rhs_body(model, owner, *, sensitivity: bool, num=repr) -> list[str]:
     return lines
 
 
+def _split_parts(model, owner, num=repr):
+    """The statements of :func:`_rhs_body` (``sensitivity=True``) cut in two: the state part and the
+    sensitivity rows by column.
+
+    Returns ``(state_lines, ag_names, xi_terms)``: ``state_lines`` compute ``k[0:n]`` and define the
+    non-constant ``A_i_l``/``G_i_k`` (the very statements of :func:`_rhs_body`), ``ag_names`` are those
+    names in order, and ``xi_terms(i, j, yc, ag, ph)`` is the expression of ``k[n + i d + j]`` of
+    :func:`_rhs_body` (the same terms in the same order) with the column's sensitivities ``yc(l)``, the
+    stage's ``A``/``G`` values ``ag(name)`` and the stage feature ``ph(j)`` named by the callers.
+    """
+    import re
+
+    full = _rhs_body(model, owner, sensitivity=True, num=num)
+    n, d = model.n, len(owner)
+    state = [ln for ln in full if not ln.startswith(f"k[") or int(ln[2:ln.index("]")]) < n]
+    ag_names = [ln.split()[2] for ln in state if ln.startswith(("const VEC_T A_", "const VEC_T G_"))]
+    import sympy
+
+    p = _printer(num)
+    a_nz = model.nonzeros(model.A)
+    g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)]
+    exprs = list(model.F) + [model.A[i][j] for i, j in a_nz] + [model.G[i][k] for i, k in g_nz]
+    _, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c_"), optimizations="basic")
+    na = len(a_nz)
+    A = {ij: reduced[n + q] for q, ij in enumerate(a_nz)}
+    G = {ik: reduced[n + na + q] for q, ik in enumerate(g_nz)}
+
+    def xi_terms(i, j, yc, ag, ph):
+        terms = []
+        for (ii, l), e in A.items():
+            if ii != i:
+                continue
+            if e.is_Number:
+                v = float(e)
+                terms.append(yc(l) if v == 1.0 else f"{num(v)}*{yc(l)}")
+            else:
+                terms.append(f"{ag(f'A_{i}_{l}')}*{yc(l)}")
+        k = owner[j]
+        scalar = None
+        if (i, k) in G:
+            e = G[(i, k)]
+            if e.is_Number:
+                scalar = f"VKEEP({num(float(e))}*{ph(j)})"  # see vkeep_1 in the prelude
+            else:
+                terms.append(f"{ag(f'G_{i}_{k}')}*{ph(j)}")
+        if scalar is not None:
+            terms.append(scalar if terms else f"VCONST({scalar})")
+        return _vec(" + ".join(terms)) if terms else "VCONST(0.0)"
+
+    # the same statements as _rhs_body's sensitivity rows (checked: the split must not change an operation)
+    for i in range(n):
+        for j in range(d):
+            line = f"k[{n + i * d + j}] = " + xi_terms(i, j, lambda l, j=j: f"y[{n + l * d + j}]", lambda a: a,
+                                                        lambda jj: f"ph[{jj}]") + ";"
+            assert re.sub(r"VKEEP\(([^()]*)\)", r"\1", line) in full, (line, full)
+    return state, ag_names, xi_terms
+
+
 def _vec(s: str) -> str:
     """Make sure a printed expression has the vector type (a bare constant becomes a broadcast)."""
     try:
@@ -316,18 +414,176 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
 """
 
 
+CL = 4  #: lanes of the column type vc (columns side by side in the one-sample version of tp_sens)
+
+
+def _column_chunks(model, js, xi_terms, slot, combos, combo) -> str | None:
+    """The columns ``js`` (one owner) of the one-sample ``tp_sens``, ``CL`` at a time in the lanes of ``vc``;
+    ``None`` where a row's expression would not be a lane-wise copy of the wide version's (see
+    :func:`_rk4_block_split`)."""
+    n = model.n
+    y2, y3, y4, final = combos
+    probe = [xi_terms(i, js[0], lambda l: "Y", lambda a: "AG", lambda jj: "PH") for i in range(n)]
+    if any("VCONST" in e or e.count("PH") != e.count("AG*PH") for e in probe):
+        return None
+
+    def stage(s, dst, src):
+        return "\n                ".join(
+            f"{dst}[{i}] = " + xi_terms(i, js[0], lambda l: f"{src}[{l}]", lambda a: f"vbc(ag[{s} * Q + {slot[a]}])",
+                                        lambda jj: f"phc[{s}]") + ";" for i in range(n))
+
+    def cmb(dst, expr, y0):
+        return combo(dst, expr, n, y0).replace("\n        ", "\n                ")
+
+    out = []
+    for c in range(0, len(js), CL):
+        part = js[c:c + CL]
+        cols = part + [part[-1]] * (CL - len(part))  # a short chunk repeats its last column (not stored)
+        stmts = "\n                ".join([
+            f"constexpr int J[CL] = {{{', '.join(map(str, cols))}}};",
+            "vc c0[N_X], c1[N_X], k1[N_X], k2[N_X], k3[N_X], k4[N_X], yy[N_X], phc[4];",
+            "for (int l = 0; l < CL; ++l) {",
+            "    for (int i = 0; i < N_X; ++i) c0[i][l] = y0[N_X + i * D + J[l]][0];",
+            "    for (int s = 0; s < 4; ++s) phc[s][l] = ph_[s * D + J[l]];",
+            "}",
+            stage(0, "k1", "c0"), cmb("yy", y2, "c0"),
+            stage(1, "k2", "yy"), cmb("yy", y3, "c0"),
+            stage(2, "k3", "yy"), cmb("yy", y4, "c0"),
+            stage(3, "k4", "yy"), cmb("c1", final, "c0"),
+            f"for (int l = 0; l < {len(part)}; ++l)",
+            "    for (int i = 0; i < N_X; ++i) y0[N_X + i * D + J[l]][0] = c1[i][l];"])
+        out.append(f"{{  // coefficients {', '.join(map(str, part))}, side by side\n                {stmts}\n            }}")
+    return "\n        ".join(out)
+
+
+def _rk4_block_split(name: str, model, owner, lanes: str = "w") -> str:
+    """:func:`_rk4_block` of ``tp_sens`` with the state and the sensitivities integrated one after the other.
+
+    The state ``x`` does not depend on ``xi``, and ``xi``'s columns (one per coefficient) do not depend on
+    each other: each step first runs the four stages of ``x`` (keeping every stage's ``A`` and ``G``), then
+    the four stages of one column of ``xi`` (``n`` numbers) after the other.  Every number is computed by
+    the same expression as in :func:`_rk4_block` (the same bits); what changes is the order, and with it
+    how many values are live at once (``n`` per column instead of ``n + n d``): far fewer spills.
+
+    ``lanes="1"`` (the one-sample version): the columns of one control (whose expressions are the same)
+    run side by side, ``CL`` (4) of them in the lanes of the column type ``vc`` (``A``, ``G`` broadcast,
+    each lane its own column's feature), where none of their rows has a constant ``G`` or no term at all
+    (a product of two doubles, or a ``VCONST``, that the wide version does not have); the same
+    operations lane by lane, so again the same bits (tested).
+    """
+    n, d = model.n, len(owner)
+    N = n + n * d
+    state, ag_names, xi_terms = _split_parts(model, owner)
+    Q = len(ag_names)
+    slot = {a: q for q, a in enumerate(ag_names)}
+    state_txt = "\n        ".join(state)
+    save = "\n        ".join(f"ag[AGS * Q + {q}] = {a};" for q, a in enumerate(ag_names))
+
+    def stage(s, dst, src):
+        body = state_txt + "\n        " + save.replace("AGS", str(s))
+        return (f"{{ const VEC_T* y = {src}; VEC_T* k = {dst}; const double* ph = ph_ + {s} * D;\n        {body}\n    }}")
+
+    def combo(dst, expr, count, y0="y0"):
+        return "\n        ".join(f"{dst}[{i}] = " + expr.replace("[i]", f"[{i}]").replace("Y0", y0) + ";"
+                               for i in range(count))
+
+    y2, y3, y4 = "Y0[i] + k1[i] * dt3", "Y0[i] + dt * (k2[i] - k1[i] * ONE_THIRD)", "Y0[i] + dt * (k1[i] - k2[i] + k3[i])"
+    final = "Y0[i] + (k1[i] + 3.0 * (k2[i] + k3[i]) + k4[i]) * dt8"
+
+    def col_stage(s, dst, src, j):
+        lines = [f"{dst}[{i}] = " + xi_terms(i, j, lambda l: f"{src}[{l}]", lambda a: f"ag[{s} * Q + {slot[a]}]",
+                                             lambda jj: f"ph_[{s} * D + j]") + ";" for i in range(n)]
+        return "\n            ".join(lines)
+
+    groups = {}
+    for j, o in enumerate(owner):
+        groups.setdefault(o, []).append(j)
+    cols = []
+    for o, js in groups.items():
+        j0 = js[0]  # the expressions of a column depend on its owner only: written for the group's first one
+        if lanes == "1" and len(js) > 1:
+            chunk = _column_chunks(model, js, xi_terms, slot, (y2, y3, y4, final), combo)
+            if chunk is not None:
+                cols.append(chunk)
+                continue
+        stmts = "\n            ".join([
+            f"for (int i = 0; i < N_X; ++i) c0[i] = y0[N_X + i * D + j];",
+            col_stage(0, "k1", "c0", j0),
+            combo("yy", y2, n, "c0").replace("\n        ", "\n            "),
+            col_stage(1, "k2", "yy", j0),
+            combo("yy", y3, n, "c0").replace("\n        ", "\n            "),
+            col_stage(2, "k3", "yy", j0),
+            combo("yy", y4, n, "c0").replace("\n        ", "\n            "),
+            col_stage(3, "k4", "yy", j0),
+            combo("c1", final, n, "c0").replace("\n        ", "\n            "),
+            "for (int i = 0; i < N_X; ++i) y0[N_X + i * D + j] = c1[i];"])
+        cols.append(f"for (int j : {{{', '.join(map(str, js))}}}) {{  // coefficients of control {o}\n"
+                    f"            {stmts}\n        }}")
+    cols_txt = "\n        ".join(cols)
+    return f"""
+static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
+                   const double* lamv, double* xT, double* xiT, const Outputs& out) {{
+    constexpr int N_X = {n}, NN = {N}, D = {d}, Q = {max(Q, 1)};
+    VEC_T y0[NN], y1[N_X], k1[N_X], k2[N_X], k3[N_X], k4[N_X], yy[N_X], lam[D], ag[4 * Q];
+    for (int l = 0; l < LANES; ++l) {{
+        const int64_t s = base + l < B ? base + l : B - 1;  // pad a partial block with the last sample
+        for (int i = 0; i < N_X; ++i) y0[i][l] = x0[s * N_X + i];
+        for (int i = N_X; i < NN; ++i) y0[i][l] = 0.0;
+        for (int j = 0; j < D; ++j) lam[j][l] = lamv[s * D + j];
+    }}
+    for (int64_t st = 0; st < steps; ++st) {{
+        const double dt = dts[st], dt3 = dt * ONE_THIRD, dt8 = dt * 0.125;
+        const double* ph_ = phi + st * 4 * D;
+        {stage(0, "k1", "y0")}
+        {combo("yy", y2, n)}
+        {stage(1, "k2", "yy")}
+        {combo("yy", y3, n)}
+        {stage(2, "k3", "yy")}
+        {combo("yy", y4, n)}
+        {stage(3, "k4", "yy")}
+        {combo("y1", final, n)}
+        {{
+        VEC_T c0[N_X], c1[N_X];
+        {cols_txt}
+        }}
+        if (out.K) {{
+            for (int64_t j = out.first[st]; j < out.first[st + 1]; ++j) {{
+                for (int l = 0; l < LANES && base + l < B; ++l) {{
+                    double* o = out.traj + ((base + l) * out.K + j) * N_X;
+                    for (int i = 0; i < N_X; ++i)
+                        o[i] = out.mode[j] == 0 ? y0[i][l] : out.mode[j] == 1 ? y1[i][l]
+                               : y0[i][l] + out.slope[j] * (y1[i][l] - y0[i][l]);
+                }}
+            }}
+        }}
+        for (int i = 0; i < N_X; ++i) y0[i] = y1[i];
+    }}
+    for (int l = 0; l < LANES && base + l < B; ++l) {{
+        const int64_t s = base + l;
+        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
+        for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = y0[N_X + q][l];
+    }}
+}}
+"""
+
+
 def _typed(text: str, lanes: str) -> str:
     """Instantiate the placeholders for ``lanes`` = ``"w"`` (W-wide blocks) or ``"1"`` (one sample)."""
     L = "W" if lanes == "w" else "1"
     V = "vw" if lanes == "w" else "v1"
     for fn in ("VSQRT", "VABS", "VSIGN", "VPOW"):
         text = text.replace(fn + "(", f"{fn.lower()}<{V}, {L}>(")
-    return text.replace("VEC_T", V).replace("VCONST(", f"vconst_{lanes}(").replace("LANES", L)
+    return (text.replace("VEC_T", V).replace("VCONST(", f"vconst_{lanes}(").replace("VKEEP(", f"vkeep_{lanes}(")
+            .replace("LANES", L))
 
 
 def _entry(name: str, *, sensitivity: bool, model, owner) -> str:
-    block = _rk4_block("BLOCK", model, owner, sensitivity=sensitivity)
-    wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
+    if sensitivity:
+        wide = _typed(_rk4_block_split(f"{name}_w", model, owner, "w"), "w")
+        one = _typed(_rk4_block_split(f"{name}_1", model, owner, "1"), "1")
+    else:
+        block = _rk4_block("BLOCK", model, owner, sensitivity=False)
+        wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
     return wide + one + f"""
 // All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.
 extern "C" int {name}(int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
@@ -362,7 +618,7 @@ def cpp_source(model, owner, *, width: int = 8) -> str:
     owner = tuple(int(o) for o in owner)
     if any(not 0 <= o < model.m for o in owner):
         raise ValueError(f"owner: coefficient owners must be controls 0..{model.m - 1}, got {owner}")
-    head = _PRELUDE % dict(width=width)
+    head = _PRELUDE % dict(width=width, cl=CL)
     body = (_entry("tp_sens", sensitivity=True, model=model, owner=owner)
             + _entry("tp_state", sensitivity=False, model=model, owner=owner))
     return f"// torchplan kernel ABI {KERNEL_ABI}; n={model.n} m={model.m} d={len(owner)} owner={owner}\n" + head + body
