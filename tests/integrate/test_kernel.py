@@ -459,3 +459,51 @@ def test_a_warm_start_reuses_the_generated_source_without_tracing(tmp_path):
     ships = [ContainerShip(variant=v) for v in ("paper", "son-nomoto")]
     keys = [cpu._source_fingerprint(s, (s.symbolic_key(), (0, 1, 1, 1, 1))) for s in ships]
     assert None not in keys and keys[0] != keys[1]
+
+
+def test_inline_sin_cos_are_within_two_ulp_and_lane_independent():
+    """The kernel's tp_sincos (codegen's prelude) against libm's sin/cos (< 1 ulp): within 2 ulp of them
+    on |x| <= 1e5 (the routine: 1.6 ulp), the wide and the one-lane type bit-identical, and libm's
+    values exactly beyond 1e5 and for inf/NaN (the fallback)."""
+    import ctypes
+
+    import numpy as np
+
+    from torchplan.integrate.kernel import codegen
+
+    src = codegen._PRELUDE % dict(width=8, cl=codegen.CL) + r'''
+extern "C" void tp_sincos_w(int64_t n, const double* x, double* s, double* c) {
+    for (int64_t i = 0; i + W <= n; i += W) {
+        vw a, so, co; for (int l = 0; l < W; ++l) a[l] = x[i + l];
+        tp_sincos<vw, vwi, W>(a, so, co);
+        for (int l = 0; l < W; ++l) { s[i + l] = so[l]; c[i + l] = co[l]; }
+    }
+}
+extern "C" void tp_sincos_1(int64_t n, const double* x, double* s, double* c) {
+    for (int64_t i = 0; i < n; ++i) { v1 a, so, co; a[0] = x[i]; tp_sincos<v1, v1i, 1>(a, so, co); s[i] = so[0]; c[i] = co[0]; }
+}
+'''
+    lib = build.build(src).lib
+    rng = np.random.default_rng(7)
+    x = np.concatenate([rng.uniform(-r, r, 40000) for r in (0.8, 4.0, 40.0, 1e3, 1e5)]
+                       + [np.array([0.0, -0.0, 1e-300, np.pi / 4, np.pi / 2, np.pi, 3e5, -1e7, 1e300, np.inf, -np.inf,
+                                    np.nan, 1e5, -1e5, 7.0, 8.0])])
+    x = np.ascontiguousarray(x[: len(x) // 8 * 8])
+    out = {}
+    for name in ("tp_sincos_w", "tp_sincos_1"):
+        fn = getattr(lib, name)
+        fn.argtypes = [ctypes.c_int64] + [ctypes.c_void_p] * 3
+        s, c = np.empty_like(x), np.empty_like(x)
+        fn(len(x), x.ctypes.data, s.ctypes.data, c.ctypes.data)
+        out[name] = (s, c)
+    s, c = out["tp_sincos_w"]
+    assert np.array_equal(s.view(np.int64), out["tp_sincos_1"][0].view(np.int64))
+    assert np.array_equal(c.view(np.int64), out["tp_sincos_1"][1].view(np.int64))
+    small = np.abs(x) <= 1e5
+    with np.errstate(invalid="ignore"):
+        for got, ref in ((s, np.array([math.sin(v) if np.isfinite(v) else np.nan for v in x])),
+                         (c, np.array([math.cos(v) if np.isfinite(v) else np.nan for v in x]))):
+            ulp = np.spacing(np.abs(ref[small]))
+            assert (np.abs(got[small] - ref[small]) <= 2 * ulp).all()
+            big = ~small
+            assert np.array_equal(got[big], ref[big], equal_nan=True)

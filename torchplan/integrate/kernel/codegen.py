@@ -65,35 +65,14 @@ _PRELUDE = r"""
 #endif
 
 // Two lane types: vw (W samples, the SIMD blocks) and v1 (one sample, the rest of a batch).  Both run the
-// same statements lane by lane (sin and cos of v1 go through the same SIMD routine), so a sample's result
-// does not depend on which of them computed it.
+// same statements lane by lane (sin and cos too: tp_sincos below, inline), so a sample's result does not
+// depend on which of them computed it.
 constexpr int W = %(width)d;
 typedef double vw __attribute__((vector_size(W * sizeof(double))));
 typedef double v1 __attribute__((vector_size(sizeof(double))));
 
-#if defined(TP_MVEC) && defined(__x86_64__) && defined(__AVX512F__) && %(width)d == 8
-extern "C" __m512d _ZGVeN8v_sin(__m512d);
-extern "C" __m512d _ZGVeN8v_cos(__m512d);
-static inline vw vsin(vw a) { return (vw)_ZGVeN8v_sin((__m512d)a); }
-static inline vw vcos(vw a) { return (vw)_ZGVeN8v_cos((__m512d)a); }
-#define TP_LANEWISE_SINCOS 0
-#elif defined(TP_MVEC) && defined(__x86_64__) && defined(__AVX2__) && %(width)d %% 4 == 0
-extern "C" __m256d _ZGVdN4v_sin(__m256d);
-extern "C" __m256d _ZGVdN4v_cos(__m256d);
-static inline vw vsin(vw a) { vw r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
-    p = _ZGVdN4v_sin(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
-static inline vw vcos(vw a) { vw r; for (int h = 0; h < W; h += 4) { __m256d p; __builtin_memcpy(&p, (double*)&a + h, 32);
-    p = _ZGVdN4v_cos(p); __builtin_memcpy((double*)&r + h, &p, 32); } return r; }
-#define TP_LANEWISE_SINCOS 0
-#else
-static inline vw vsin(vw a) { vw r; for (int l = 0; l < W; ++l) r[l] = std::sin(a[l]); return r; }
-static inline vw vcos(vw a) { vw r; for (int l = 0; l < W; ++l) r[l] = std::cos(a[l]); return r; }
-#define TP_LANEWISE_SINCOS 1
-#endif
 static inline vw vconst_w(double c) { vw r; for (int l = 0; l < W; ++l) r[l] = c; return r; }
 static inline v1 vconst_1(double c) { v1 r; r[0] = c; return r; }
-static inline v1 vsin(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::sin(a[0]) : vsin(vconst_w(a[0]))[0]; return r; }
-static inline v1 vcos(v1 a) { v1 r; r[0] = TP_LANEWISE_SINCOS ? std::cos(a[0]) : vcos(vconst_w(a[0]))[0]; return r; }
 // sqrt, |.| and sign on whole vectors, each lane exactly the scalar operation (IEEE sqrt; the sign bit
 // cleared; sign(x) = 1.0, -1.0, +0.0 for x > 0, x < 0, else).  Written lane by lane, gcc split sqrt into
 // 256-bit halves and sign into a branch per lane.
@@ -102,6 +81,52 @@ typedef int64_t v1i __attribute__((vector_size(sizeof(double))));
 template <class V> struct vint_of;
 template <> struct vint_of<vw> { typedef vwi type; };
 template <> struct vint_of<v1> { typedef v1i type; };
+// sin and cos, inline, both from one reduction: x = k pi/2 + r (k the nearest integer of x 2/pi, r by
+// Cody-Waite with pi/2 in three doubles, |r| <= pi/4), Taylor polynomials in r^2 to r^17 (sin) and r^18
+// (cos; the first omitted terms are below 1e-19 on |r| <= pi/4), the quadrant k mod 4 picking and
+// negating them.  Within 1.6 ulp of the exact values on |x| <= 1e5 (tests/integrate/test_kernel.py);
+// lanes with |x| > 1e5, inf or NaN take std::sin, std::cos.  Replaces glibc's libmvec calls: a call
+// clobbers every vector register, and a one-sample rollout paid a whole SIMD call per value.
+template <class V, class I, int L> static inline void tp_sincos(V x, V& s_out, V& c_out) {
+    const V t = x * 0x1.45f306dc9c883p-1 + 0x1.8p52;  // k in the low bits of t's mantissa
+    const V k = t - 0x1.8p52;
+    V r = x - k * 0x1.921fb54442d18p+0;
+    r = r - k * 0x1.1a62633145c07p-54;
+    r = r - k * -0x1.f1976b7ed8fbcp-110;
+    const I q = (I)t;
+    const V r2 = r * r;
+    V ps = r2 * 2.8114572543455206e-15 + -7.647163731819816e-13;  // (-1)^i / (2i + 1)!, i = 8 .. 1
+    ps = ps * r2 + 1.6059043836821613e-10;
+    ps = ps * r2 + -2.505210838544172e-08;
+    ps = ps * r2 + 2.7557319223985893e-06;
+    ps = ps * r2 + -0.0001984126984126984;
+    ps = ps * r2 + 0.008333333333333333;
+    ps = ps * r2 + -0.16666666666666666;
+    const V sr = r + (r * r2) * ps;
+    V pc = r2 * -1.5619206968586225e-16 + 4.779477332387385e-14;  // (-1)^i / (2i)!, i = 9 .. 2
+    pc = pc * r2 + -1.1470745597729725e-11;
+    pc = pc * r2 + 2.08767569878681e-09;
+    pc = pc * r2 + -2.755731922398589e-07;
+    pc = pc * r2 + 2.48015873015873e-05;
+    pc = pc * r2 + -0.001388888888888889;
+    pc = pc * r2 + 0.041666666666666664;
+    const V cr = (1.0 - 0.5 * r2) + (r2 * r2) * pc;
+    const I swap = (q & 1) != 0;
+    V s = (V)((swap & (I)cr) | (~swap & (I)sr)), c = (V)((swap & (I)sr) | (~swap & (I)cr));
+    s = (V)((I)s ^ ((q & 2) << 62));        // sin < 0 in quadrants 2, 3
+    c = (V)((I)c ^ (((q + 1) & 2) << 62));  // cos < 0 in quadrants 1, 2
+    const I big = ((I)x & 0x7fffffffffffffffL) > 0x40f86a0000000000L;  // |x| > 1e5, inf, NaN
+    bool any = false;
+    for (int l = 0; l < L; ++l) any |= big[l] != 0;
+    if (__builtin_expect(any, 0))
+        for (int l = 0; l < L; ++l)
+            if (big[l]) { s[l] = std::sin(x[l]); c[l] = std::cos(x[l]); }
+    s_out = s; c_out = c;
+}
+static inline vw vsin(vw a) { vw s, c; tp_sincos<vw, vwi, W>(a, s, c); return s; }
+static inline vw vcos(vw a) { vw s, c; tp_sincos<vw, vwi, W>(a, s, c); return c; }
+static inline v1 vsin(v1 a) { v1 s, c; tp_sincos<v1, v1i, 1>(a, s, c); return s; }
+static inline v1 vcos(v1 a) { v1 s, c; tp_sincos<v1, v1i, 1>(a, s, c); return c; }
 template <class V, int L> static inline V vsqrt(V a) {
 #if defined(__x86_64__) && defined(__AVX512F__)
     if constexpr (L %% 8 == 0) { V r; for (int h = 0; h < L; h += 8) { __m512d p; __builtin_memcpy(&p, (double*)&a + h, 64);
