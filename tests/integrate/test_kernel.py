@@ -112,6 +112,24 @@ def test_kernel_batch_size_independent_bit_for_bit():
     assert torch.equal(shuf.x_T, big.x_T[perm]) and torch.equal(shuf.xi_T, big.xi_T[perm])
 
 
+@pytest.mark.parametrize("case", ["ship-legendre", "hovercraft-fourier", "unicycle-piecewise"])
+def test_kernel_batch_size_independent_bit_for_bit_other_systems(case):
+    """The same for other systems and bases (a constant G times a feature: hovercraft-fourier, ship-legendre;
+    several coefficients per control: the one-lane kernel's columns side by side): every sample of B = 19
+    (two SIMD blocks and a rest of 3) alone gives the same bits."""
+    system, basis, x0, lam, T, dt = CASES[case]()
+    g = torch.Generator().manual_seed(1)
+    idx = torch.randint(0, x0.shape[0], (19,), generator=g)
+    x0 = x0[idx] * (1 + 1e-3 * torch.randn(19, x0.shape[1], generator=g, dtype=f64))
+    lam = lam[idx] * (1 + 1e-2 * torch.randn(19, lam.shape[1], generator=g, dtype=f64))
+    integ = Integrator(step_size=dt, backend="kernel")
+    big = rollout(system, basis, x0, lam, T, integrator=integ, sensitivity=True)
+    assert big.backend == "kernel"
+    for i in range(19):
+        one = rollout(system, basis, x0[i:i + 1], lam[i:i + 1], T, integrator=integ, sensitivity=True)
+        assert torch.equal(one.x_T[0], big.x_T[i]) and torch.equal(one.xi_T[0], big.xi_T[i]), i
+
+
 def test_kernel_threads_give_the_same_bits():
     ship, basis = ContainerShip(), ShipBasis.for_horizon(60.0)
     x0, lam = perturbed_ship_batch(40, seed=9)

@@ -73,6 +73,17 @@ typedef double v1 __attribute__((vector_size(sizeof(double))));
 
 static inline vw vconst_w(double c) { vw r; for (int l = 0; l < W; ++l) r[l] = c; return r; }
 static inline v1 vconst_1(double c) { v1 r; r[0] = c; return r; }
+// A product of two doubles added to a vector (a constant G times a feature): the wide type adds it as a broadcast,
+// rounded on its own; the one-lane type is scalar code, where -ffp-contract=fast would fuse it into the sum (one
+// rounding instead of two, other bits).  vkeep_1 hides the product from the fusion.
+static inline double vkeep_w(double a) { return a; }
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+static inline double vkeep_1(double a) { __asm__("" : "+x"(a)); return a; }
+#elif defined(__GNUC__) && defined(__aarch64__)
+static inline double vkeep_1(double a) { __asm__("" : "+w"(a)); return a; }
+#else
+static inline double vkeep_1(double a) { volatile double t = a; return t; }
+#endif
 // sqrt, |.| and sign on whole vectors, each lane exactly the scalar operation (IEEE sqrt; the sign bit
 // cleared; sign(x) = 1.0, -1.0, +0.0 for x > 0, x < 0, else).  Written lane by lane, gcc split sqrt into
 // 256-bit halves and sign into a branch per lane.
@@ -305,6 +316,8 @@ def _split_parts(model, owner, num=repr):
     :func:`_rhs_body` (the same terms in the same order) with the column's sensitivities ``yc(l)``, the
     stage's ``A``/``G`` values ``ag(name)`` and the stage feature ``ph(j)`` named by the callers.
     """
+    import re
+
     full = _rhs_body(model, owner, sensitivity=True, num=num)
     n, d = model.n, len(owner)
     state = [ln for ln in full if not ln.startswith(f"k[") or int(ln[2:ln.index("]")]) < n]
@@ -335,7 +348,7 @@ def _split_parts(model, owner, num=repr):
         if (i, k) in G:
             e = G[(i, k)]
             if e.is_Number:
-                scalar = f"{num(float(e))}*{ph(j)}"
+                scalar = f"VKEEP({num(float(e))}*{ph(j)})"  # see vkeep_1 in the prelude
             else:
                 terms.append(f"{ag(f'G_{i}_{k}')}*{ph(j)}")
         if scalar is not None:
@@ -347,7 +360,7 @@ def _split_parts(model, owner, num=repr):
         for j in range(d):
             line = f"k[{n + i * d + j}] = " + xi_terms(i, j, lambda l, j=j: f"y[{n + l * d + j}]", lambda a: a,
                                                         lambda jj: f"ph[{jj}]") + ";"
-            assert line in full, (line, full)
+            assert re.sub(r"VKEEP\(([^()]*)\)", r"\1", line) in full, (line, full)
     return state, ag_names, xi_terms
 
 
@@ -585,7 +598,8 @@ def _typed(text: str, lanes: str) -> str:
     V = "vw" if lanes == "w" else "v1"
     for fn in ("VSQRT", "VABS", "VSIGN", "VPOW"):
         text = text.replace(fn + "(", f"{fn.lower()}<{V}, {L}>(")
-    return text.replace("VEC_T", V).replace("VCONST(", f"vconst_{lanes}(").replace("LANES", L)
+    return (text.replace("VEC_T", V).replace("VCONST(", f"vconst_{lanes}(").replace("VKEEP(", f"vkeep_{lanes}(")
+            .replace("LANES", L))
 
 
 def _entry(name: str, *, sensitivity: bool, model, owner) -> str:
