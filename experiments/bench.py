@@ -161,6 +161,21 @@ def doc_w1():
     print(table_w1(main_run()))
 
 
+#: the short run after the kernel's last changes (the kernel setting at B = 1024 and 4096, to convergence)
+AFTER_KERNEL_RUN = "bench_cpu_after_kernel"
+
+
+def doc_after_kernel():
+    data = other_run(AFTER_KERNEL_RUN)
+    c = data["config"]
+    print(f"`torchplan bench --settings {' '.join(c['settings'])} --sizes {' '.join(map(str, c['sizes']))} "
+          f"--converge-max-b {max(c['sizes'])} --no-memory` (`experiments/results/{AFTER_KERNEL_RUN}.json`, "
+          f"{data['total_time'] / 60:.0f} min):\n")
+    print(table_w2(data))
+    print()
+    print(table_converge(data))
+
+
 def doc_w2():
     print(table_w2(main_run()))
 

@@ -89,8 +89,36 @@ def child(args) -> int:
     return 0
 
 
+def kernel_table(rec: dict) -> str:
+    """The docs/benchmarks.md table of ``results/kernel_speed.json``: per B the two trees' minimum CPU time per
+    call, the rate, whether the bits agree and each tree's largest difference against torchdiffeq."""
+    t = rec["trees"]
+    lines = [f"Trees: before `{t['before'].get('commit', '?')[:7]}`, after `{t['after'].get('commit', '?')[:7]}`; "
+             f"{rec['rows'][0]['rounds']} alternating rounds per B, one worker, load average "
+             f"{min(r['load_average'][0] for r in rec['rows']):.1f}-{max(r['load_average'][0] for r in rec['rows']):.1f}.",
+             "",
+             "| B | before: min CPU per call [ms] | after [ms] | sample-iterations/s per core | speed-up | same bits | "
+             "max rel. diff. vs torchdiffeq (x_T, xi_T; before / after) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rec["rows"]:
+        b, a = r["before"], r["after"]
+        fmt = lambda v: f"{v:.3f}" if v < 1 else f"{v:.1f}"  # noqa: E731
+        ref = lambda x: f"{x['max_rel_vs_torchdiffeq']['x_T']:.1e}, {x['max_rel_vs_torchdiffeq']['xi_T']:.1e}"  # noqa: E731
+        same = "yes" if r["bit_identical"] else f"no ({r['max_rel_after_vs_before']['x_T']:.1e} in x_T)"
+        lines.append(f"| {r['batch']} | {fmt(b['min_cpu_ms'])} | {fmt(a['min_cpu_ms'])} | "
+                     f"{b['sample_iterations_per_s']:,.0f} -> {a['sample_iterations_per_s']:,.0f} | "
+                     f"{r['speedup_min']:.2f}x | {same} | {ref(b)} / {ref(a)} |")
+    return "\n".join(lines)
+
+
+def doc_kernel_table():
+    with open(os.path.join(HERE, "results", "kernel_speed.json"), encoding="utf-8") as fh:
+        print(kernel_table(json.load(fh)))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of docs/benchmarks.md and exit")
     ap.add_argument("--before", default="/work/main", help="tree measured as 'before'")
     ap.add_argument("--after", default=os.path.dirname(HERE), help="tree measured as 'after' (default: this one)")
     ap.add_argument("--batches", type=int, nargs="+", default=[4096, 1])
@@ -103,6 +131,12 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, help=argparse.SUPPRESS)
     ap.add_argument("--save", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.doc:
+        sys.path.insert(0, HERE)
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("bench_kernel_speed", globals())))
+        return 0
     if args.child:
         return child(args)
     import torch

@@ -4,8 +4,8 @@ The compiler is ``$TORCHPLAN_CXX``, else ``$CXX``, else ``c++`` (then ``g++``,
 ``clang++``) on ``PATH``.  Flags: :data:`FLAGS` (``-O3 -march=native``,
 ``-ffp-contract=fast`` lets the compiler fuse multiply-adds; the results stay
 within rounding of torchdiffeq's, see ``tests/integrate/test_kernel.py``).
-When the system's ``libmvec`` links, ``sin``/``cos`` are its SIMD versions
-(``-DTP_MVEC -lmvec``), else one scalar call per lane.
+``sin``/``cos`` are the kernel's own inline routines (``codegen.py``), so no
+maths library beyond libm is linked.
 
 Cache: ``$TORCHPLAN_CACHE_DIR``, else ``$XDG_CACHE_HOME/torchplan``, else
 ``~/.cache/torchplan``; a library is ``kernel-<key>.so`` with ``key`` the
@@ -35,12 +35,10 @@ from ..backend import BackendUnavailable
 __all__ = ["FLAGS", "cache_dir", "compiler", "build", "BuiltLibrary", "STATS"]
 
 FLAGS = ("-O3", "-march=native", "-ffp-contract=fast", "-fno-math-errno", "-std=c++17", "-fPIC", "-shared", "-pthread")
-MVEC = ("-DTP_MVEC", "-lmvec")
 
 #: counters for tests and benchmarks: compiler invocations and the seconds they took
 STATS = {"compiles": 0, "compile_seconds": 0.0, "loads": 0}
 _LOADED: dict[str, "BuiltLibrary"] = {}
-_MVEC_OK: dict[str, bool] = {}
 
 
 @dataclass(frozen=True)
@@ -85,7 +83,7 @@ def _cpu_model() -> str:
 
 
 def _compile(cxx: str, src_path: str, out_path: str, flags) -> None:
-    cmd = [cxx, *[f for f in flags if f != "-lmvec"], src_path, "-o", out_path] + (["-lmvec"] if "-lmvec" in flags else [])
+    cmd = [cxx, *flags, src_path, "-o", out_path]
     try:
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     except OSError as exc:
@@ -97,31 +95,6 @@ def _compile(cxx: str, src_path: str, out_path: str, flags) -> None:
         raise BackendUnavailable(f"C++ compile with {os.path.basename(cxx)} failed: {first[:300]}")
 
 
-def _mvec_works(cxx: str, folder: str) -> bool:
-    """Whether ``-lmvec`` links (probed once per compiler and cache folder; the answer is kept there)."""
-    if (cxx, folder) in _MVEC_OK:
-        return _MVEC_OK[cxx, folder]
-    key = hashlib.sha256(f"{cxx}|{os.path.getsize(cxx)}|{os.path.getmtime(cxx)}|mvec".encode()).hexdigest()[:16]
-    marker = os.path.join(folder, f"mvec-{key}")
-    if os.path.exists(marker + ".yes") or os.path.exists(marker + ".no"):
-        ok = os.path.exists(marker + ".yes")
-    else:
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            src = os.path.join(tmp, "probe.cpp")
-            with open(src, "w") as fh:
-                fh.write('#include <immintrin.h>\nextern "C" __m256d _ZGVdN4v_sin(__m256d);\n'
-                         'extern "C" double probe(double a){__m256d v=_mm256_set1_pd(a);v=_ZGVdN4v_sin(v);'
-                         'return _mm256_cvtsd_f64(v);}\n')
-            try:
-                _compile(cxx, src, os.path.join(tmp, "probe.so"), FLAGS + MVEC)
-                ok = True
-            except BackendUnavailable:
-                ok = False
-        open(marker + (".yes" if ok else ".no"), "w").close()
-    _MVEC_OK[cxx, folder] = ok
-    return ok
-
-
 def build(source: str) -> BuiltLibrary:
     """The loaded shared library of ``source`` (built on first use, then from the disk cache)."""
     cxx = compiler()
@@ -130,7 +103,7 @@ def build(source: str) -> BuiltLibrary:
         os.makedirs(folder, exist_ok=True)
     except OSError as exc:
         raise BackendUnavailable(f"cache folder {folder!r} cannot be created ({exc}); set TORCHPLAN_CACHE_DIR") from exc
-    flags = FLAGS + (MVEC if _mvec_works(cxx, folder) else ())
+    flags = FLAGS
     ident = "\n".join([source, cxx, str(os.path.getsize(cxx)), str(os.path.getmtime(cxx)), " ".join(flags), _cpu_model()])
     key = hashlib.sha256(ident.encode()).hexdigest()[:24]
     if key in _LOADED:
@@ -166,4 +139,3 @@ def build(source: str) -> BuiltLibrary:
 def forget_loaded() -> None:
     """Drop the in-process table of loaded libraries (the next :func:`build` goes to the disk cache)."""
     _LOADED.clear()
-    _MVEC_OK.clear()

@@ -373,6 +373,21 @@ def _vec(s: str) -> str:
     return f"VCONST({s})"
 
 
+#: the trajectory outputs produced by step ``st`` (``y0``: its start, ``y1``: its end), shared by both templates
+_TRAJECTORY_OUT = r"""
+        if (out.K) {
+            for (int64_t j = out.first[st]; j < out.first[st + 1]; ++j) {
+                for (int l = 0; l < LANES && base + l < B; ++l) {
+                    double* o = out.traj + ((base + l) * out.K + j) * N_X;
+                    for (int i = 0; i < N_X; ++i)
+                        o[i] = out.mode[j] == 0 ? y0[i][l] : out.mode[j] == 1 ? y1[i][l]
+                               : y0[i][l] + out.slope[j] * (y1[i][l] - y0[i][l]);
+                }
+            }
+        }
+""".lstrip("\n")
+
+
 def _rk4_block(name: str, model, owner, *, sensitivity: bool) -> str:
     """The block function ``name`` on placeholder types (``VEC_T``, ``LANES``; see :func:`_typed`)."""
     n, d = model.n, len(owner)
@@ -418,17 +433,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
         ph_ += D;
         {stage("k4", "yy")}
         {final}
-        if (out.K) {{
-            for (int64_t j = out.first[st]; j < out.first[st + 1]; ++j) {{
-                for (int l = 0; l < LANES && base + l < B; ++l) {{
-                    double* o = out.traj + ((base + l) * out.K + j) * N_X;
-                    for (int i = 0; i < N_X; ++i)
-                        o[i] = out.mode[j] == 0 ? y0[i][l] : out.mode[j] == 1 ? y1[i][l]
-                               : y0[i][l] + out.slope[j] * (y1[i][l] - y0[i][l]);
-                }}
-            }}
-        }}
-        for (int i = 0; i < NN; ++i) y0[i] = y1[i];
+{_TRAJECTORY_OUT}        for (int i = 0; i < NN; ++i) y0[i] = y1[i];
     }}
     for (int l = 0; l < LANES && base + l < B; ++l) {{
         const int64_t s = base + l;
@@ -571,17 +576,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
         VEC_T c0[N_X], c1[N_X];
         {cols_txt}
         }}
-        if (out.K) {{
-            for (int64_t j = out.first[st]; j < out.first[st + 1]; ++j) {{
-                for (int l = 0; l < LANES && base + l < B; ++l) {{
-                    double* o = out.traj + ((base + l) * out.K + j) * N_X;
-                    for (int i = 0; i < N_X; ++i)
-                        o[i] = out.mode[j] == 0 ? y0[i][l] : out.mode[j] == 1 ? y1[i][l]
-                               : y0[i][l] + out.slope[j] * (y1[i][l] - y0[i][l]);
-                }}
-            }}
-        }}
-        for (int i = 0; i < N_X; ++i) y0[i] = y1[i];
+{_TRAJECTORY_OUT}        for (int i = 0; i < N_X; ++i) y0[i] = y1[i];
     }}
     for (int l = 0; l < LANES && base + l < B; ++l) {{
         const int64_t s = base + l;
