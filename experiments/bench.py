@@ -153,8 +153,28 @@ def main_run() -> dict:
         return json.load(fh)
 
 
+def readme_speed_now(b1: dict, after: dict, tts: dict) -> str:
+    """The README's speed paragraph: the paper case at B = 1 (``overhead_b1.json``, the last tree), the batch to
+    convergence against CasADi (``bench_cpu_after_kernel.json``) and the time to solution against IPOPT
+    (``bench_tts.json``)."""
+    last = b1["after_priority"]["rules"]
+    conv = next(r for r in after["converge"] if r["B"] == 1024)
+    rows = {r["solver"]: r for r in tts["rows"]}
+    pr, ip = rows["torchplan priority"], next(r for k, r in rows.items() if k.startswith("IPOPT"))
+    return (f"On a 2-core CPU (one thread) the paper problem (son-nomoto variant) takes {last['auto']['ms']:.1f} ms of CPU with the default "
+            f"rule ({last['auto']['evaluations']} evaluations; the paper's fixed rule: {last['fixed']['ms']:.1f} ms for "
+            f"its {last['fixed']['evaluations']}), `experiments/results/overhead_b1.json`;\n"
+            f"1,024 random problems converge with the fixed rule {conv['speedup_cpu']:.1f}x faster per core than a "
+            f"JIT-compiled CasADi loop of the same algorithm (`experiments/results/bench_cpu_after_kernel.json`); and on "
+            f"{pr['problems']:,} Monte Carlo problems\nthe default rule solves {pr['share']:.0%} at "
+            f"{pr['problems_per_cpu_s']:.0f} problems per CPU second, {pr['rate_ratio_cpu']:,.0f}x the rate of CasADi + "
+            f"IPOPT (which solves {ip['solved']} of {ip['problems']}), its rudder energy within 1% of IPOPT's on "
+            f"{pr['energy_share_within_1pct']:.0%} of the {pr['energy_n']} plans compared\n"
+            f"(`experiments/results/bench_tts.json`; all in [docs/benchmarks.md](docs/benchmarks.md)).")
+
+
 def doc_readme_speed():
-    print(readme_speed(main_run()))
+    print(readme_speed_now(other_run("overhead_b1"), other_run(AFTER_KERNEL_RUN), other_run("bench_tts")))
 
 
 def doc_w1():
@@ -168,9 +188,10 @@ AFTER_KERNEL_RUN = "bench_cpu_after_kernel"
 def doc_after_kernel():
     data = other_run(AFTER_KERNEL_RUN)
     c = data["config"]
+    conv = max(r["B"] for r in data["converge"])
     print(f"`torchplan bench --settings {' '.join(c['settings'])} --sizes {' '.join(map(str, c['sizes']))} "
-          f"--converge-max-b {max(c['sizes'])} --no-memory` (`experiments/results/{AFTER_KERNEL_RUN}.json`, "
-          f"{data['total_time'] / 60:.0f} min):\n")
+          f"--converge-max-b {conv} --no-memory` (`experiments/results/{AFTER_KERNEL_RUN}.json`, "
+          f"{data['total_time']:.0f} s, the paper's `{c.get('step', 'fixed')}` rule):\n")
     print(table_w2(data))
     print()
     print(table_converge(data))

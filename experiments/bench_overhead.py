@@ -57,7 +57,8 @@ def fingerprint(res) -> dict:
 
 #: the labels of ``results/overhead_b1.json`` the docs table shows, in order, with what each tree was
 DOC_LABELS = {"before": "before the small-batch path", "after": "the small-batch path (fixed, adaptive)",
-              "before_priority": "the priority rule on the batched path", "after_priority": "the priority rule on the small path"}
+              "before_priority": "the priority rule on the batched path",
+              "after_priority": "the priority rule on the small path, the faster kernel"}
 
 
 def b1_table(data: dict) -> str:
