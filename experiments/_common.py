@@ -83,6 +83,7 @@ DOC_BLOCKS = {
         "bench_b1_targets": "bench_overhead.doc_b1_sentence",
         "bench_kernel_speed": "bench_kernel_speed.doc_kernel_table",
         "bench_after_kernel": "bench.doc_after_kernel",
+        "bench_speed_targets": "bench.doc_speed_targets",
         "bench_w2": "bench.doc_w2",
         "bench_converge": "bench.doc_converge",
         "bench_breakdown": "bench.doc_breakdown",

@@ -173,6 +173,39 @@ def readme_speed_now(b1: dict, after: dict, tts: dict) -> str:
             f"(`experiments/results/bench_tts.json`; all in [docs/benchmarks.md](docs/benchmarks.md)).")
 
 
+def speed_targets(b1: dict, after: dict, kernel: dict, cli: dict, tts: dict) -> str:
+    """The speed targets (section "Targets", second table) against the files that measure them."""
+    last, conv = b1["after_priority"]["rules"], next(r for r in after["converge"] if r["B"] == 1024)
+    k4096 = next(r for r in kernel["rows"] if r["batch"] == 4096)["after"]
+    pr = next(r for r in tts["rows"] if r["solver"] == "torchplan priority")
+    met = lambda ok: "**met**" if ok else "missed"  # noqa: E731
+    rows = [
+        ("paper case, default rule, B = 1, in process, warm: <= 10 ms CPU", f"{last['auto']['ms']:.1f} ms",
+         last["auto"]["ms"] <= 10, "overhead_b1.json"),
+        ("the same, the paper's fixed rule: <= 60 ms", f"{last['fixed']['ms']:.1f} ms", last["fixed"]["ms"] <= 60,
+         "overhead_b1.json"),
+        ("`torchplan solve` from the shell, warm cache: <= import torch + 0.3 s",
+         f"{cli['solve_minus_import_torch']:+.2f} s (against `import torch` + `gc.freeze()`: "
+         f"{cli['solve_minus_import_torch_freeze']:+.2f} s)", cli["solve_minus_import_torch"] <= cli["target_s"],
+         "cli_startup.json"),
+        ("fixed rule, B = 1,024 to convergence: >= 25x CasADi per core", f"{conv['speedup_cpu']:.1f}x",
+         conv["speedup_cpu"] >= 25, "bench_cpu_after_kernel.json"),
+        ("kernel alone, B = 4096: >= 40,000 sample-iterations/s per core", f"{k4096['sample_iterations_per_s']:,.0f}",
+         k4096["sample_iterations_per_s"] >= 40000, "kernel_speed.json"),
+        ("default rule against IPOPT, B >= 1,024: >= 100x problems/s per core",
+         f"{pr['rate_ratio_cpu']:,.0f}x, {pr['share']:.1%} solved, energy within 1% of IPOPT's on "
+         f"{pr['energy_share_within_1pct']:.0%} of {pr['energy_n']}", pr["rate_ratio_cpu"] >= 100, "bench_tts.json"),
+    ]
+    out = ["| target | measured | status | file (`experiments/results/`) |", "|---|---|---|---|"]
+    out += [f"| {t} | {m} | {met(ok)} | `{f}` |" for t, m, ok, f in rows]
+    return "\n".join(out)
+
+
+def doc_speed_targets():
+    print(speed_targets(other_run("overhead_b1"), other_run(AFTER_KERNEL_RUN), other_run("kernel_speed"),
+                        other_run("cli_startup"), other_run("bench_tts")))
+
+
 def doc_readme_speed():
     print(readme_speed_now(other_run("overhead_b1"), other_run(AFTER_KERNEL_RUN), other_run("bench_tts")))
 
