@@ -525,3 +525,32 @@ extern "C" void tp_sincos_1(int64_t n, const double* x, double* s, double* c) {
             assert (np.abs(got[small] - ref[small]) <= 2 * ulp).all()
             big = ~small
             assert np.array_equal(got[big], ref[big], equal_nan=True)
+
+
+def test_the_stage_table_is_computed_on_one_thread_and_matches_libm():
+    """``stage_features`` (the kernel's feature table, reused by every rollout of a process): the basis at the RK4
+    stage times to 1 ulp of NumPy's libm, computed on one torch thread (with two, torch's sin of the table
+    came back wrong by ~7e-9 on its second worker's half in about one process in 30), the caller's thread
+    count restored."""
+    import numpy as np
+
+    from torchplan.integrate.settings import time_grid
+
+    basis = ShipBasis.for_horizon(1500.0)
+    grid = time_grid(1500.0, 2.0, dtype=torch.float64, device="cpu")
+    seen = []
+    real = torch.set_num_threads
+    n = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        with pytest.MonkeyPatch.context() as m:
+            m.setattr(torch, "set_num_threads", lambda k: seen.append(k) or real(k))
+            phi = cpu.stage_features(basis, grid)
+        assert seen == [1, 2] and torch.get_num_threads() == 2
+    finally:
+        real(n)
+    t0, t1 = grid[:-1].numpy(), grid[1:].numpy()
+    ts = np.stack([t0, t0 + (t1 - t0) * (1.0 / 3.0), t0 + (t1 - t0) * (2.0 / 3.0), t1], axis=1) * basis.omega
+    ref = np.stack([np.ones_like(ts), np.ones_like(ts), np.sin(ts), np.cos(ts), np.sin(2.0 * ts)], axis=-1)
+    assert phi.shape == (750, 4, 5)
+    np.testing.assert_allclose(phi.numpy(), ref, rtol=0, atol=2.3e-16)

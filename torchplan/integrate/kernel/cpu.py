@@ -143,11 +143,23 @@ def _remember(system, owner, env, path):
 
 
 def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
-    """``phi (steps, 4, d)`` at torchdiffeq's RK4 stage times ``t0, t0 + dt/3, t0 + 2 dt/3, t1`` of every step."""
+    """``phi (steps, 4, d)`` at torchdiffeq's RK4 stage times ``t0, t0 + dt/3, t0 + 2 dt/3, t1`` of every step.
+
+    Computed on one torch thread: with two, torch's ``sin`` of the table (3,000 values for the paper case)
+    came back wrong by up to 7e-9 on the half that its second worker computed, in about one process in 30
+    (the first such call of the process; measured with torch 2.13.0+cpu, not understood), and the table is
+    reused by every rollout of the process.  One thread gives the values of the good runs, bit for bit."""
     t0, t1 = grid[:-1], grid[1:]
     dt = t1 - t0
     ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
-    return basis.features(ts).contiguous()
+    n = torch.get_num_threads()
+    if n == 1 or ts.device.type != "cpu":
+        return basis.features(ts).contiguous()
+    torch.set_num_threads(1)
+    try:
+        return basis.features(ts).contiguous()
+    finally:
+        torch.set_num_threads(n)
 
 
 def step_tables(basis, T: float, step_size: float, dtype, device):
