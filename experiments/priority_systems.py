@@ -26,7 +26,6 @@ control, 3 coefficients against 3 rows).
 from __future__ import annotations
 
 import argparse
-import math
 import time
 
 import numpy as np
@@ -36,6 +35,7 @@ import _common
 from _common import load_result, setup, write_json
 from _hovercraft import hovercraft_mc_problems
 import torchplan as tp
+from torchplan.testing.problems import UNICYCLE_LAM0, reachable_unicycle
 from torchplan.studies.summary import percentile
 
 F64 = torch.float64
@@ -52,14 +52,10 @@ def hovercraft_case(output="pose", sigma=(1.0, 1.0), N=64, T=5.0, dt=0.1):
 
 
 def unicycle_case(N=64, T=1.0, dt=0.05, seed=7):
-    """Reachable unicycle problems (the generator of ``tests/helpers.py``, ``reachable_unicycle_problem``)."""
+    """Reachable unicycle problems (:func:`torchplan.testing.problems.reachable_unicycle`)."""
     integ = tp.Integrator(step_size=dt)
-    gen = torch.Generator().manual_seed(seed)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / T)
-    x0 = 0.1 * torch.randn(N, 3, generator=gen, dtype=F64)
-    lam_star = torch.randn(N, basis.d, generator=gen, dtype=F64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, lam_star, T, integrator=integ).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64).expand(N, -1).clone()
+    basis, x0, lam_star, target = reachable_unicycle(N, seed, T=T, integrator=integ)
+    lam0 = torch.tensor(UNICYCLE_LAM0, dtype=F64).expand(N, -1).clone()
     return dict(system=tp.Unicycle(), basis=basis, integrator=integ, T=T, x0=x0, target=target, lam_star=lam_star,
                 lam0=lam0, gains=(0.3, 0.05), sigma=(1.0, 1.0))
 

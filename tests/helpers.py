@@ -60,15 +60,10 @@ def perturbed_ship_batch(B=3, seed=0, dtype=torch.float64):
 
 def reachable_unicycle_problem(B, seed, *, T, integrator):
     """``(basis, x0, target, lam0)``: unicycle problems whose targets are end points of random controls."""
-    import torchplan as tp
+    from torchplan.testing.problems import UNICYCLE_LAM0, reachable_unicycle
 
-    gen = torch.Generator().manual_seed(seed)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / T)
-    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=torch.float64)
-    lam_true = torch.randn(B, basis.d, generator=gen, dtype=torch.float64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, lam_true, T, integrator=integrator).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=torch.float64)
-    return basis, x0, target, lam0
+    basis, x0, _, target = reachable_unicycle(B, seed, T=T, integrator=integrator)
+    return basis, x0, target, torch.tensor(UNICYCLE_LAM0, dtype=torch.float64)
 
 
 def small_sampler():

@@ -6,13 +6,13 @@ map and its own SVD null space (not the rule's), and a bound on a fine grid in N
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest
 import torch
 
 import torchplan as tp
+from torchplan.testing.problems import UNICYCLE_LAM0, reachable_unicycle
 from torchplan.constraints import ControlBound
 from torchplan.planner.rules.priority import PriorityStep
 
@@ -26,12 +26,8 @@ NOT_CHECKED = dict(discretisation_tol=float("inf"))  # the discrete problem (the
 
 def unicycle_problems(B, seed):
     """Reachable unicycle targets (end points of random controls), Fourier basis with 1 harmonic (d = 6)."""
-    gen = torch.Generator().manual_seed(seed)
-    basis = tp.FourierBasis(2, 1, omega=2 * math.pi / UNI_T)
-    x0 = 0.1 * torch.randn(B, 3, generator=gen, dtype=F64)
-    lam_star = torch.randn(B, basis.d, generator=gen, dtype=F64)
-    target = tp.rollout(tp.Unicycle(), basis, x0, lam_star, UNI_T, integrator=UNI_INTEG).x_T
-    lam0 = torch.tensor([0.5, 0.0, 0.0, 0.1, 0.0, 0.0], dtype=F64).expand(B, -1).clone()
+    basis, x0, _, target = reachable_unicycle(B, seed, T=UNI_T, integrator=UNI_INTEG)
+    lam0 = torch.tensor(UNICYCLE_LAM0, dtype=F64).expand(B, -1).clone()
     return tp.Unicycle(), basis, x0, target, lam0, UNI_T, UNI_INTEG
 
 

@@ -1,1 +1,1 @@
-"""Test support: fault injection for the reliability tests (``faults``)."""
+"""Test support: fault injection for the reliability tests (``faults``), problems with known solutions (``problems``)."""
