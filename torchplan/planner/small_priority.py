@@ -17,6 +17,7 @@ control energy).  Anything else takes the batched rule.
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import torch
@@ -68,13 +69,6 @@ def _damped_bfgs(Bk: np.ndarray, s: np.ndarray, v: np.ndarray) -> np.ndarray:
     return 0.5 * (upd + upd.T)
 
 
-class _Info:
-    """What :meth:`PriorityStep.info` reads from ``loop.rule_state``."""
-
-    def __init__(self, **kw):
-        self.__dict__.update(kw)
-
-
 class SmallPriority:
     """:class:`PriorityStep` per sample on the small-batch state ``st`` (a ``planner.small._Small``)."""
 
@@ -116,8 +110,12 @@ class SmallPriority:
         live = cn > 1e-10 * cn.max()
         return np.where(self.Hm, np.where(live, w * ref / np.maximum(cn, 1e-300), 0.0), 1.0)
 
+    def _weighted(self, b: int, J: np.ndarray) -> np.ndarray:
+        """``R J D`` on the secondary's free columns (the rows of the multipliers' least squares)."""
+        return self.R[b][:, None] * J * self.D[b][None, :] * self.S[None, :]
+
     def _multipliers(self, b: int, J: np.ndarray, g_u: np.ndarray):
-        Ju = self.R[b][:, None] * J * self.D[b][None, :] * self.S[None, :]
+        Ju = self._weighted(b, J)
         y = np.linalg.lstsq(Ju.T, g_u * self.S, rcond=None)[0]  # gelsd, rcond eps * max(m, n): torch's on the CPU
         return y, Ju
 
@@ -195,7 +193,7 @@ class SmallPriority:
         s = (z - st.lam[b]) / self.D[b]
         g_old = self.g[b]
         y, Ju_new = new = self._multipliers(b, J, g_u)
-        Ju_old = self.R[b][:, None] * self.J[b] * self.D[b][None, :] * self.S[None, :]  # as in _multipliers
+        Ju_old = self._weighted(b, self.J[b])
         v = (g_u - g_old) - (Ju_new - Ju_old).T @ y
         self.Bh[b] = _damped_bfgs(self.Bh[b], s, v)
         return new
@@ -289,10 +287,10 @@ class SmallPriority:
             st.status[b] = _UNMET
         return st.status[b] == RUNNING
 
-    def rule_state(self) -> _Info:
-        """The fields :meth:`PriorityStep.info` reads, as tensors."""
+    def rule_state(self) -> SimpleNamespace:
+        """The fields :meth:`PriorityStep.info` reads from ``loop.rule_state``, as tensors."""
         long = dict(dtype=torch.long, device="cpu")
-        return _Info(stat=torch.tensor(self.stat, dtype=torch.float64, device="cpu"),
+        return SimpleNamespace(stat=torch.tensor(self.stat, dtype=torch.float64, device="cpu"),
                      freed=torch.tensor(self.freed, dtype=torch.bool, device="cpu"),
                      freed_at=torch.tensor(self.freed_at, **long), fallbacks=torch.tensor(self.fallbacks, **long),
                      Hm=torch.from_numpy(self.Hm))

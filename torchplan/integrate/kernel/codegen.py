@@ -373,6 +373,21 @@ def _vec(s: str) -> str:
     return f"VCONST({s})"
 
 
+#: a block's start, shared by both templates: the samples' states and coefficients into the lanes (``xi(0) = 0``),
+#: then the step loop's head (the step, its thirds and eighths, the step's row of the feature table)
+_BLOCK_START = r"""
+    for (int l = 0; l < LANES; ++l) {
+        const int64_t s = base + l < B ? base + l : B - 1;  // pad a partial block with the last sample
+        for (int i = 0; i < N_X; ++i) y0[i][l] = x0[s * N_X + i];
+        for (int i = N_X; i < NN; ++i) y0[i][l] = 0.0;
+        for (int j = 0; j < D; ++j) lam[j][l] = lamv[s * D + j];
+    }
+    for (int64_t st = 0; st < steps; ++st) {
+        const double dt = dts[st], dt3 = dt * ONE_THIRD, dt8 = dt * 0.125;
+        const double* ph_ = phi + st * 4 * D;
+""".lstrip("\n")
+
+
 #: the trajectory outputs produced by step ``st`` (``y0``: its start, ``y1``: its end), shared by both templates
 _TRAJECTORY_OUT = r"""
         if (out.K) {
@@ -413,16 +428,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
                    const double* lamv, double* xT, double* xiT, const Outputs& out) {{
     constexpr int N_X = {n}, NN = {N}, D = {d};
     VEC_T y0[NN], y1[NN], k1[NN], k2[NN], k3[NN], k4[NN], yy[NN], lam[D];
-    for (int l = 0; l < LANES; ++l) {{
-        const int64_t s = base + l < B ? base + l : B - 1;  // pad a partial block with the last sample
-        for (int i = 0; i < N_X; ++i) y0[i][l] = x0[s * N_X + i];
-        for (int i = N_X; i < NN; ++i) y0[i][l] = 0.0;
-        for (int j = 0; j < D; ++j) lam[j][l] = lamv[s * D + j];
-    }}
-    for (int64_t st = 0; st < steps; ++st) {{
-        const double dt = dts[st], dt3 = dt * ONE_THIRD, dt8 = dt * 0.125;
-        const double* ph_ = phi + st * 4 * D;
-        {stage("k1", "y0")}
+{_BLOCK_START}        {stage("k1", "y0")}
         {y2}
         ph_ += D;
         {stage("k2", "yy")}
@@ -555,16 +561,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
                    const double* lamv, double* xT, double* xiT, const Outputs& out) {{
     constexpr int N_X = {n}, NN = {N}, D = {d}, Q = {max(Q, 1)};
     VEC_T y0[NN], y1[N_X], k1[N_X], k2[N_X], k3[N_X], k4[N_X], yy[N_X], lam[D], ag[4 * Q];
-    for (int l = 0; l < LANES; ++l) {{
-        const int64_t s = base + l < B ? base + l : B - 1;  // pad a partial block with the last sample
-        for (int i = 0; i < N_X; ++i) y0[i][l] = x0[s * N_X + i];
-        for (int i = N_X; i < NN; ++i) y0[i][l] = 0.0;
-        for (int j = 0; j < D; ++j) lam[j][l] = lamv[s * D + j];
-    }}
-    for (int64_t st = 0; st < steps; ++st) {{
-        const double dt = dts[st], dt3 = dt * ONE_THIRD, dt8 = dt * 0.125;
-        const double* ph_ = phi + st * 4 * D;
-        {stage(0, "k1", "y0")}
+{_BLOCK_START}        {stage(0, "k1", "y0")}
         {combo("yy", y2, n)}
         {stage(1, "k2", "yy")}
         {combo("yy", y3, n)}
