@@ -54,8 +54,9 @@ PLANNER = dict(
 #: ``backend="auto"`` with ``compile=True``: the generated kernel, the compiled and the eager fused RK4, torchdiffeq
 AUTO_ORDER_COMPILE = ("kernel", "compiled", "fused", "torchdiffeq")
 
-#: ``backend="auto"`` otherwise: the generated kernel, then torchdiffeq (the reference, which serves every request)
-AUTO_ORDER = ("kernel", "torchdiffeq")
+#: ``backend="auto"`` otherwise: the generated kernel, then torchdiffeq (the reference, which serves every request
+#: of a torchdiffeq method), then the eager fused backend (the fixed-step ``"dop853"``, which torchdiffeq lacks)
+AUTO_ORDER = ("kernel", "torchdiffeq", "fused")
 
 #: every built-in backend (each is tried by ``"auto"`` with ``compile=True``)
 BUILTIN_BACKENDS = AUTO_ORDER_COMPILE

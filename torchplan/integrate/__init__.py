@@ -7,20 +7,23 @@ one module registered in the table of :mod:`torchplan.integrate.backend`
 
 * :mod:`~torchplan.integrate.reference` -- ``"torchdiffeq"``, the reference
   integrator (every method, time grids);
-* :mod:`~torchplan.integrate.fused` -- ``"fused"``, torchdiffeq's RK4 written
-  out eagerly (end points, any system);
+* :mod:`~torchplan.integrate.fused` -- ``"fused"``, torchdiffeq's RK4 and the
+  fixed-step DOP853 written out eagerly (any system; the reference of ``"dop853"``);
 * :mod:`~torchplan.integrate.compiled` -- ``"compiled"``, the fused step
   through ``torch.compile``;
 * :mod:`~torchplan.integrate.kernel` -- ``"kernel"``, a C++ (CPU) or Triton
   (CUDA) kernel generated from the system's symbolic trace that runs the
   whole fixed-step rollout in one call (the first choice of ``"auto"``).
 
-The right-hand sides they share are in :mod:`torchplan.integrate.rhs`.
+The right-hand sides they share are in :mod:`torchplan.integrate.rhs`, the Butcher tableaus of the
+fixed-step methods in :mod:`torchplan.integrate.tableau`.
 """
 from . import compiled, fused, kernel, reference  # noqa: F401  (register the built-in backends)
 from .backend import Backend, BackendUnavailable, RolloutRequest, backend_names, get_backend, register_backend
 from .dispatch import PreparedRollout, auto_order, rollout
-from .settings import DEFAULT_STEPS, FIXED_STEP_METHODS, Integrator, Trajectory, time_grid
+from .settings import AUTO_STEPS, DEFAULT_STEPS, FIXED_STEP_METHODS, Integrator, Trajectory, time_grid, union_grid
+from .tableau import TABLEAUS, Tableau
 
-__all__ = ["Integrator", "Trajectory", "rollout", "time_grid", "FIXED_STEP_METHODS", "DEFAULT_STEPS", "Backend", "BackendUnavailable",
+__all__ = ["Integrator", "Trajectory", "rollout", "time_grid", "union_grid", "FIXED_STEP_METHODS", "DEFAULT_STEPS",
+           "AUTO_STEPS", "Tableau", "TABLEAUS", "Backend", "BackendUnavailable",
            "RolloutRequest", "register_backend", "get_backend", "backend_names", "auto_order", "PreparedRollout"]

@@ -17,7 +17,19 @@ from dataclasses import dataclass
 import torch
 
 __all__ = ["Backend", "BackendUnavailable", "RolloutRequest", "register_backend", "get_backend", "backend_names",
-           "rk4_only"]
+           "rk4_only", "tableau_only", "TABLEAU_METHODS"]
+
+#: the fixed-step methods the generated kernel and the fused backend integrate (:mod:`torchplan.integrate.tableau`)
+TABLEAU_METHODS = ("rk4", "dop853")
+
+
+def tableau_only(integrator) -> str | None:
+    """Why a backend that implements the methods of :data:`TABLEAU_METHODS` cannot serve ``integrator``, or ``None``."""
+    if integrator.method not in TABLEAU_METHODS:
+        return f"implements method in {TABLEAU_METHODS} only, got method={integrator.method!r}"
+    if integrator.options:
+        return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
+    return None
 
 
 def rk4_only(integrator) -> str | None:

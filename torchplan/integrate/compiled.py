@@ -21,7 +21,7 @@ from __future__ import annotations
 import torch
 
 from .fused import FusedBackend, fixed_steps
-from .backend import BackendUnavailable, RolloutRequest, register_backend
+from .backend import BackendUnavailable, RolloutRequest, register_backend, rk4_only
 from .rhs import pointwise_variational_rhs, rk38_step, variational_rhs
 from .settings import Trajectory
 
@@ -66,6 +66,9 @@ class CompiledBackend(FusedBackend):
     def __init__(self):
         super().__init__()
         self._compiled: dict = {}
+
+    def check_settings(self, integrator) -> str | None:
+        return rk4_only(integrator)
 
     def unsupported(self, req: RolloutRequest) -> str | None:
         if not req.sensitivity:

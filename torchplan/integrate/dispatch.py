@@ -41,10 +41,15 @@ def _run_with_fallback(backend: Backend, request: RolloutRequest, reasons: list[
         reasons.append(f"{backend.name}: {backend.failure}")
         if backend.fallback is None or backend.fallback in seen:
             raise RuntimeError(f"backend: {backend.name!r} is unavailable ({backend.failure}) and has no fallback")
-        backend = get_backend(backend.fallback)
+        failed, backend = backend, get_backend(backend.fallback)
         why = backend.unsupported(request)
-        if why:
-            raise ValueError(f"backend: fallback {backend.name!r} {why}")
+        if why:  # e.g. the kernel's fallback torchdiffeq has no dop853: the next of the auto order that can serve it
+            later = [get_backend(n) for n in AUTO_ORDER_COMPILE if n not in seen and n != backend.name]
+            able = [b for b in later if b.failure is None and b.unsupported(request) is None]
+            if not able:
+                raise ValueError(f"backend: fallback {backend.name!r} of {failed.name!r} {why}")
+            reasons.append(f"{backend.name}: {why}")
+            backend = able[0]
     if reasons:
         tr.fallback = "; ".join(reasons)
     return tr

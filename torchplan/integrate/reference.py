@@ -17,6 +17,11 @@ __all__ = ["TorchdiffeqBackend"]
 class TorchdiffeqBackend(Backend):
     name = "torchdiffeq"
 
+    def check_settings(self, integrator) -> str | None:
+        if integrator.method == "dop853":
+            return "has no fixed-step dop853 (the generated kernel and backend='fused' integrate it)"
+        return None
+
     def run(self, req: RolloutRequest) -> Trajectory:
         from torchdiffeq import odeint  # imported on first use: it pulls in scipy (~0.5 s of a CLI start)
 

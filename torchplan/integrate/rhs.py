@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["controls", "state_rhs", "variational_rhs", "pointwise_variational_rhs", "rk38_step"]
+__all__ = ["controls", "state_rhs", "variational_rhs", "pointwise_variational_rhs", "rk38_step", "erk_step"]
 
 _ONE_THIRD = 1.0 / 3.0
 _TWO_THIRDS = 2.0 / 3.0
@@ -80,3 +80,34 @@ def rk38_step(rhs, t0, dt, t1, y0):
     k3 = rhs(t0 + dt * _TWO_THIRDS, tuple(y + dt * (b - a * _ONE_THIRD) for y, a, b in zip(y0, k1, k2)))
     k4 = rhs(t1, tuple(y + dt * (a - b + c) for y, a, b, c in zip(y0, k1, k2, k3)))
     return tuple(y + (a + 3 * (b + c) + e) * dt * 0.125 for y, a, b, c, e in zip(y0, k1, k2, k3, k4))
+
+
+def _lincomb(coeffs, ks):
+    """``sum_j coeffs[j] ks[j]`` over the non-zero coefficients, left to right (the kernels' order)."""
+    acc = None
+    for a, k in zip(coeffs, ks):
+        if a == 0.0:
+            continue
+        acc = k * a if acc is None else acc + k * a
+    return acc
+
+
+def erk_step(rhs, tab, t0, dt, y0):
+    """One step of the explicit Runge-Kutta method ``tab`` (:class:`~torchplan.integrate.tableau.Tableau`).
+
+    Stage ``i`` is evaluated at ``t0 + c_i dt`` on ``y0 + dt * (sum_j a_ij k_j)`` and the step ends at
+    ``y0 + dt * (sum_i b_i k_i)``, the sums left to right over the non-zero coefficients: the operation
+    order of the generated kernels.  ``y0`` is a tensor or a tuple of tensors (element by element).
+    """
+    single = isinstance(y0, torch.Tensor)
+    ys = (y0,) if single else tuple(y0)
+    f = (lambda t, y: (rhs(t, y[0]),)) if single else (lambda t, y: tuple(rhs(t, y)))
+    ks = []
+    for i in range(tab.stages):
+        if i == 0:
+            yi = ys
+        else:
+            yi = tuple(y + dt * _lincomb(tab.a[i], [k[q] for k in ks]) for q, y in enumerate(ys))
+        ks.append(f(t0 + dt * tab.c[i], yi))
+    out = tuple(y + dt * _lincomb(tab.b, [k[q] for k in ks]) for q, y in enumerate(ys))
+    return out[0] if single else out
