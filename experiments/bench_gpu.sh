@@ -3,7 +3,8 @@
 # Triton kernel (backend "kernel" on CUDA tensors), then the kernel alone at B = 65,536 with its achieved
 # memory bandwidth and flop rate against the device's peak (experiments/bench_gpu_kernel.py).
 # Budget: < 8 min (Triton compiles the kernel in ~10-60 s; inductor ~1 min; ~3 iterations per size and
-# setting; no autograd, no convergence runs).  Writes $OUT/bench_gpu.json and $OUT/bench_gpu_kernel.json
+# setting; no autograd, no convergence runs).  Writes $OUT/bench_gpu.json, $OUT/bench_gpu_kernel.json and
+# $OUT/bench_gpu_kernel_dop853.json
 # (or ./ when OUT is unset); copy them to experiments/results/ (docs/benchmarks.md, "GPU").
 #
 # When a device is lent:   OUT=/some/dir bash experiments/bench_gpu.sh
@@ -27,6 +28,10 @@ fi
 # shellcheck disable=SC2086
 timeout 200 python experiments/bench_gpu_kernel.py --device "$DEVICE" --batch "$BATCH" $KEXTRA \
     --json "$OUTDIR/bench_gpu_kernel.json" || echo "bench_gpu.sh: bench_gpu_kernel.py failed (exit $?)" >&2
+# the same with the planner's automatic method: the 12-stage dop853 at 15 s (100 steps)
+# shellcheck disable=SC2086
+timeout 200 python experiments/bench_gpu_kernel.py --device "$DEVICE" --batch "$BATCH" $KEXTRA --method dop853 --dt 15 \
+    --json "$OUTDIR/bench_gpu_kernel_dop853.json" || echo "bench_gpu.sh: bench_gpu_kernel.py (dop853) failed (exit $?)" >&2
 # shellcheck disable=SC2086
 timeout 280 python -m torchplan bench --device "$DEVICE" --no-converge --no-memory --iters 3 $EXTRA \
     --sizes $SIZES --settings kernel/variational fused/variational fused+compile/variational \

@@ -9,7 +9,7 @@ the Triton kernel under Triton's interpreter (e.g. ``--device cpu --batch 70 --r
 Reports seconds per rollout, sample-iterations/s (one sample-iteration needs one rollout + sensitivity),
 and the achieved DRAM traffic and float64 flop rate against the device's peak.  Traffic is counted from
 what the kernel must move (x0, lam in; x_T, xi_T out; the feature table once per program); flops are
-counted from the generated source (operators per RK4 stage, x 4 stages x steps x B).  Peaks: from a
+counted from the generated source (operators per step, x steps x B).  Peaks: from a
 table of known devices (H100 SXM/PCIe, H200, A100), else left empty.  Checks the result against the CPU
 kernel on the first 256 samples (1e-12 relative).
 """
@@ -45,7 +45,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--json")
     ap.add_argument("--device", default="cuda", choices=("cuda", "cpu"),
                     help="cuda (the measurement) or cpu (a dry run, see above)")
-    ap.add_argument("--dt", type=float, default=2.0, help="RK4 step [s] (default: the paper's 2 s, 750 steps)")
+    ap.add_argument("--dt", type=float, default=2.0, help="step [s] (default: the paper's 2 s, 750 RK4 steps)")
+    ap.add_argument("--method", default="rk4", choices=("rk4", "dop853"),
+                    help="fixed-step method (dop853: the planner's automatic choice, e.g. at --dt 15)")
     return ap
 
 
@@ -76,7 +78,7 @@ def main(argv=None) -> int:
     prob = sample_problems(args.batch, seed=0)
     x0, lam = prob.x0.to(args.device), prob.lam0.to(args.device)
     lam = lam + 1e-3 * torch.randn_like(lam) * lam.abs()
-    integ = Integrator(step_size=args.dt, backend="kernel")
+    integ = Integrator(method=args.method, step_size=args.dt, backend="kernel")
     t0 = time.perf_counter()
     tr = rollout(pp.system, pp.basis, x0, lam, pp.T, integrator=integ, sensitivity=True)
     sync()
@@ -103,14 +105,15 @@ def main(argv=None) -> int:
               ((tr.xi_T[:256].cpu() - ref.xi_T).abs().max() / ref.xi_T.abs().max()).item())
     B, n, d = args.batch, pp.system.n, pp.basis.d
     steps = math.ceil(pp.T / args.dt)  # torchdiffeq's grid, last step clamped (750 at the paper's 2 s)
-    src = tk.triton_source(trace(pp.system), pp.basis.owner)
+    src = tk.triton_source(trace(pp.system), pp.basis.owner, method=args.method)
     flops = count_flops(src) * steps * B
     programs = (B + tk.BLOCK - 1) // tk.BLOCK
-    traffic = 8 * B * (n + d + n + n * d) + 8 * programs * steps * (4 * d + 1)
+    traffic = 8 * B * (n + d + n + n * d) + 8 * programs * steps * (tk.stages(args.method) * d + 1)
     name = torch.cuda.get_device_name(0) if cuda else "cpu"
     peak = next((v for k, v in PEAKS.items() if k in name), (None, None))
     out = dict(device=name, kernel=route, dry_run=not cuda, machine=machine_info(args.device),
-               kernel_threads=None if route == "triton" else kcpu.kernel_threads(), dt=args.dt, steps=steps,
+               kernel_threads=None if route == "triton" else kcpu.kernel_threads(), method=args.method, dt=args.dt,
+               steps=steps,
                batch=B, first_call_s=first, seconds=sec, all_seconds=ts,
                sample_iterations_per_s=B / sec, flops=flops, flop_rate=flops / sec, bytes=traffic,
                bandwidth=traffic / sec, peak_flop_rate=peak[0], peak_bandwidth=peak[1],

@@ -128,15 +128,18 @@ def test_bench_gpu_script_commands_parse(dry_run, tmp_path):
                        timeout=120)
     assert p.returncode == 0, p.stderr
     calls = [shlex.split(line) for line in log.read_text().splitlines()]
-    assert [c[2] for c in calls] == ["experiments/bench_gpu_kernel.py", "-m"], calls
+    assert [c[2] for c in calls] == ["experiments/bench_gpu_kernel.py"] * 2 + ["-m"], calls
     device = "cpu" if dry_run == "1" else "cuda"
     spec = importlib.util.spec_from_file_location("bench_gpu_kernel", root / "experiments" / "bench_gpu_kernel.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     k = mod.build_parser().parse_args(calls[0][3:])
-    assert k.device == device and k.json == str(tmp_path / "out" / "bench_gpu_kernel.json")
+    assert k.device == device and k.json == str(tmp_path / "out" / "bench_gpu_kernel.json") and k.method == "rk4"
     assert k.batch == (256 if dry_run == "1" else 65536)
-    assert calls[1][1:4] == ["python", "-m", "torchplan"]
-    b = build_parser().parse_args(calls[1][4:])
+    k = mod.build_parser().parse_args(calls[1][3:])  # the planner's automatic method
+    assert (k.method, k.dt, k.device) == ("dop853", 15.0, device)
+    assert k.json == str(tmp_path / "out" / "bench_gpu_kernel_dop853.json")
+    assert calls[2][1:4] == ["python", "-m", "torchplan"]
+    b = build_parser().parse_args(calls[2][4:])
     assert b.device == device and b.json == str(tmp_path / "out" / "bench_gpu.json") and set(b.settings) <= set(SETTINGS)
     assert b.sizes == ([1, 4] if dry_run == "1" else [1, 256, 4096, 65536])

@@ -318,12 +318,12 @@ def _split_parts(model, owner, num=repr):
     """
     import re
 
+    import sympy
+
     full = _rhs_body(model, owner, sensitivity=True, num=num)
     n, d = model.n, len(owner)
     state = [ln for ln in full if not ln.startswith(f"k[") or int(ln[2:ln.index("]")]) < n]
     ag_names = [ln.split()[2] for ln in state if ln.startswith(("const VEC_T A_", "const VEC_T G_"))]
-    import sympy
-
     p = _printer(num)
     a_nz = model.nonzeros(model.A)
     g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)]
@@ -544,14 +544,10 @@ def _rk4_block_split(name: str, model, owner, lanes: str = "w") -> str:
                 continue
         stmts = "\n            ".join([
             f"for (int i = 0; i < N_X; ++i) c0[i] = y0[N_X + i * D + j];",
-            col_stage(0, "k1", "c0", j0),
-            combo("yy", y2, n, "c0").replace("\n        ", "\n            "),
-            col_stage(1, "k2", "yy", j0),
-            combo("yy", y3, n, "c0").replace("\n        ", "\n            "),
-            col_stage(2, "k3", "yy", j0),
-            combo("yy", y4, n, "c0").replace("\n        ", "\n            "),
-            col_stage(3, "k4", "yy", j0),
-            combo("c1", final, n, "c0").replace("\n        ", "\n            "),
+            col_stage(0, "k1", "c0", j0), combo("yy", y2, n, "c0").replace("\n        ", "\n            "),
+            col_stage(1, "k2", "yy", j0), combo("yy", y3, n, "c0").replace("\n        ", "\n            "),
+            col_stage(2, "k3", "yy", j0), combo("yy", y4, n, "c0").replace("\n        ", "\n            "),
+            col_stage(3, "k4", "yy", j0), combo("c1", final, n, "c0").replace("\n        ", "\n            "),
             "for (int i = 0; i < N_X; ++i) y0[N_X + i * D + j] = c1[i];"])
         cols.append(f"for (int j : {{{', '.join(map(str, js))}}}) {{  // coefficients of control {o}\n"
                     f"            {stmts}\n        }}")
@@ -594,12 +590,12 @@ def _typed(text: str, lanes: str) -> str:
             .replace("LANES", L))
 
 
-def _entry(name: str, *, sensitivity: bool, model, owner) -> str:
-    if sensitivity:
-        wide = _typed(_rk4_block_split(f"{name}_w", model, owner, "w"), "w")
-        one = _typed(_rk4_block_split(f"{name}_1", model, owner, "1"), "1")
+def _entry(name: str, *, sensitivity: bool, model, owner, split=_rk4_block_split, block=_rk4_block) -> str:
+    if sensitivity:  # split, block: the block writers (codegen_erk passes its own)
+        wide = _typed(split(f"{name}_w", model, owner, "w"), "w")
+        one = _typed(split(f"{name}_1", model, owner, "1"), "1")
     else:
-        block = _rk4_block("BLOCK", model, owner, sensitivity=False)
+        block = block("BLOCK", model, owner, sensitivity=False)
         wide, one = _typed(block.replace("BLOCK", f"{name}_w"), "w"), _typed(block.replace("BLOCK", f"{name}_1"), "1")
     return wide + one + f"""
 // All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.
@@ -628,9 +624,10 @@ extern "C" int {name}(int64_t B, int64_t steps, const double* dts, const double*
 
 
 def cpp_source(model, owner, *, width: int = 8) -> str:
-    """The C++ translation unit for ``model`` (a ``SymbolicModel``) and a basis ownership ``owner`` (d,).
+    """The RK4 C++ translation unit for ``model`` (a ``SymbolicModel``) and a basis ownership ``owner`` (d,).
 
-    ``owner[j]`` is the control that coefficient ``j`` drives.
+    ``owner[j]`` is the control that coefficient ``j`` drives.  Other methods:
+    :func:`~torchplan.integrate.kernel.codegen_erk.kernel_source`.
     """
     owner = tuple(int(o) for o in owner)
     if any(not 0 <= o < model.m for o in owner):

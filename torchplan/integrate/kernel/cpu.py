@@ -1,12 +1,15 @@
 """The ``"kernel"`` backend: a generated C++ (CPU) or Triton (CUDA) kernel runs the whole rollout in one call.
 
 Serves fixed-step ``method="rk4"`` (torchdiffeq's 3/8 rule on
-:func:`~torchplan.integrate.settings.time_grid`, last step clamped) for
+:func:`~torchplan.integrate.settings.time_grid`, last step clamped) and
+``method="dop853"`` (the 12-stage 8th-order tableau of :mod:`~torchplan.integrate.tableau`
+on the same grid, :mod:`~torchplan.integrate.kernel.codegen_erk`) for
 pointwise systems (those with ``rhs`` that do not override ``dynamics``,
 ``linearize``, ``variational_pointwise``, ``f`` or ``G``: the kernel
 integrates the traced ``rhs``), float64, state-only and sensitivity
-rollouts, end points and trajectories on a time grid (torchdiffeq's linear
-interpolation off the step grid), any basis (the features are evaluated in
+rollouts, end points and trajectories on a time grid (RK4: torchdiffeq's linear
+interpolation off the step grid; dop853: on :func:`~torchplan.integrate.settings.union_grid`, every output time a
+step node), any basis (the features are evaluated in
 torch at the stage times, see :mod:`~torchplan.integrate.kernel.codegen`).
 It is not differentiable by autograd: a request whose ``x0`` or ``lam``
 requires grad is left to another backend (the autograd Jacobian
@@ -31,13 +34,17 @@ import os
 
 import torch
 
-from ..backend import Backend, BackendUnavailable, RolloutRequest, register_backend, rk4_only
-from ..settings import Integrator, Trajectory, output_grid, time_grid
+from ..backend import Backend, BackendUnavailable, RolloutRequest, register_backend
+from ..settings import Integrator, Trajectory, output_grid, time_grid, union_grid
 from . import build as _build
 from .codegen import cpp_source, output_table
+from .codegen_erk import kernel_source
 
-__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads", "kernel_rollout",
-           "triton_on_cpu"]
+__all__ = ["KernelBackend", "kernel_library", "stage_features", "step_tables", "kernel_threads",
+           "kernel_rollout", "triton_on_cpu", "KERNEL_METHODS"]
+
+#: the fixed-step methods the kernel integrates (:mod:`~torchplan.integrate.tableau`)
+KERNEL_METHODS = ("rk4", "dop853")
 
 _SOURCES: dict = {}
 _FUNCS: dict[str, tuple] = {}  # library path -> (sens fn, state fn)
@@ -49,21 +56,24 @@ _ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 6 + [ctypes.c
     ctypes.c_int64]
 
 
-def kernel_library(system, owner) -> str:
-    """Key of the built library for ``system`` and the basis ownership ``owner`` (builds or loads it)."""
+def kernel_library(system, owner, method: str = "rk4") -> str:
+    """Key of the built library for ``system``, the basis ownership ``owner`` and the fixed-step ``method``
+    (:data:`KERNEL_METHODS`; builds or loads it)."""
     from ...systems.symbolic import trace
 
-    env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME"))
-    for sys_, own, e, path in _RECENT:  # the planner asks for the same system every iteration
-        if sys_ is system and own == owner and e == env:
+    env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME",
+                                            "TORCHPLAN_KERNEL_MARCH"))
+    for sys_, own, meth, e, path in _RECENT:  # the planner asks for the same system every iteration
+        if sys_ is system and own == owner and meth == method and e == env:
             return path
-    skey = (system.symbolic_key(), tuple(owner))
+    skey = (system.symbolic_key(), tuple(owner)) + (() if method == "rk4" else (method,))  # rk4: the keys of before
     memo = skey + env
     if memo in _LIBS:
-        return _remember(system, owner, env, _LIBS[memo])
+        return _remember(system, owner, method, env, _LIBS[memo])
     src = _SOURCES.get(skey)
     if src is None:
-        src = _SOURCES[skey] = _stored_source(system, skey) or _store_source(system, skey, cpp_source(trace(system), owner))
+        src = _SOURCES[skey] = _stored_source(system, skey) or _store_source(
+            system, skey, kernel_source(trace(system), owner, method=method))
     built = _build.build(src)
     if built.path not in _FUNCS:
         fns = []
@@ -73,13 +83,13 @@ def kernel_library(system, owner) -> str:
             fns.append(fn)
         _FUNCS[built.path] = tuple(fns)
     _LIBS[memo] = built.path
-    return _remember(system, owner, env, built.path)
+    return _remember(system, owner, method, env, built.path)
 
 
 def _source_fingerprint(system, skey) -> str | None:
-    """Key of the generated source on disk: the symbolic key, the source files of the code generator and
-    of every class the system (and a system it wraps) is made of.  Editing any of those files changes
-    it; ``None`` where a file cannot be read (no disk index then)."""
+    """Key of the generated source on disk: the symbolic key (with the method, other than rk4), the source
+    files of the code generator and of every class the system (and a system it wraps) is made of.  Editing
+    any of those files changes it; ``None`` where a file cannot be read (no disk index then)."""
     import hashlib
     import inspect
 
@@ -87,6 +97,11 @@ def _source_fingerprint(system, skey) -> str | None:
     from . import codegen
 
     files, todo, seen = {inspect.getsourcefile(symbolic), inspect.getsourcefile(codegen), __file__}, [system], set()
+    if len(skey) > 2:  # a tableau method: its generator and the coefficients
+        from .. import tableau
+        from . import codegen_erk
+
+        files |= {inspect.getsourcefile(codegen_erk), inspect.getsourcefile(tableau)}
     while todo:
         obj = todo.pop()
         if id(obj) in seen:
@@ -136,14 +151,16 @@ def _store_source(system, skey, src: str) -> str:
     return src
 
 
-def _remember(system, owner, env, path):
-    _RECENT.insert(0, (system, owner, env, path))
+def _remember(system, owner, method, env, path):
+    _RECENT.insert(0, (system, owner, method, env, path))
     del _RECENT[4:]
     return path
 
 
-def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
-    """``phi (steps, 4, d)`` at torchdiffeq's RK4 stage times ``t0, t0 + dt/3, t0 + 2 dt/3, t1`` of every step.
+def stage_features(basis, grid: torch.Tensor, method: str = "rk4") -> torch.Tensor:
+    """``phi (steps, S, d)`` at the stage times of every step of ``grid``: for ``"rk4"`` (``S = 4``) torchdiffeq's
+    ``t0, t0 + dt/3, t0 + 2 dt/3, t1``; for a tableau (``"dop853"``, ``S = 12``) ``t0 + dt c_i``, exactly
+    ``t0`` where ``c_i = 0`` and ``t1`` where ``c_i = 1``.
 
     Computed on one torch thread: with two, torch's ``sin`` of the table (3,000 values for the paper case)
     came back wrong by up to 7e-9 on the half that its second worker computed, in about one process in 30
@@ -151,7 +168,12 @@ def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
     reused by every rollout of the process.  One thread gives the values of the good runs, bit for bit."""
     t0, t1 = grid[:-1], grid[1:]
     dt = t1 - t0
-    ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
+    if method == "rk4":
+        ts = torch.stack([t0, t0 + dt * (1.0 / 3.0), t0 + dt * (2.0 / 3.0), t1], dim=1)
+    else:
+        from ..tableau import tableau
+
+        ts = torch.stack([t0 if c == 0.0 else t1 if c == 1.0 else t0 + dt * c for c in tableau(method).c], dim=1)
     n = torch.get_num_threads()
     if n == 1 or ts.device.type != "cpu":
         return basis.features(ts).contiguous()
@@ -162,17 +184,22 @@ def stage_features(basis, grid: torch.Tensor) -> torch.Tensor:
         torch.set_num_threads(n)
 
 
-def step_tables(basis, T: float, step_size: float, dtype, device):
+def step_tables(basis, T: float, step_size: float, dtype, device, method: str = "rk4", times=None):
     """``(grid, phi, dts)`` of a request (kept for the last few bases: the planner asks the same every iteration).
 
-    Bases are immutable; a cached entry is used only for the very same basis object.
+    ``grid`` is :func:`~torchplan.integrate.settings.time_grid`, with ``times`` (an output grid) given:
+    :func:`~torchplan.integrate.settings.union_grid` of it and ``times``; ``phi (steps, S, d)`` the features at the stage times of
+    ``method`` (:func:`stage_features`).  Bases are immutable; a cached entry is used only for the very
+    same basis object.
     """
-    key = (T, step_size, dtype, str(device))
+    key = (T, step_size, dtype, str(device), method, None if times is None else tuple(times.tolist()))
     for k, b, val in _GRIDS:
         if k == key and b is basis:
             return val
     grid = time_grid(T, step_size, dtype=dtype, device=device)
-    val = (grid, stage_features(basis, grid), (grid[1:] - grid[:-1]).contiguous())
+    if times is not None:
+        grid = union_grid(grid, times, float(grid[-1] - grid[0]))
+    val = (grid, stage_features(basis, grid, method), (grid[1:] - grid[:-1]).contiguous())
     _GRIDS.insert(0, (key, basis, val))
     del _GRIDS[8:]
     return val
@@ -190,7 +217,7 @@ def _kernel_rollout_impl(lib: str, x0: torch.Tensor, lam: torch.Tensor, phi: tor
                          threads: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(x_T (B, n), xi_T (B, n, d) or (0,), x (B, K, n) or (0,))`` from the generated library ``lib``.
 
-    ``phi (steps, 4, d)`` stage features, ``dts (steps,)`` step lengths;
+    ``phi (steps, S, d)`` stage features (``S`` those of ``lib``'s method), ``dts (steps,)`` step lengths;
     ``first/mode/slope`` the output table of :func:`~torchplan.integrate.kernel.codegen.output_table`
     (``mode`` empty: no trajectory).  All float64 CPU tensors, contiguous.
     """
@@ -231,7 +258,11 @@ class KernelBackend(Backend):
     fallback = "torchdiffeq"
 
     def check_settings(self, integrator: Integrator) -> str | None:
-        return rk4_only(integrator)
+        if integrator.method not in KERNEL_METHODS:
+            return f"implements method='rk4' only, or method='dop853', got method={integrator.method!r}"
+        if integrator.options:
+            return f"takes no torchdiffeq options, got {sorted(integrator.options)}"
+        return None
 
     def unsupported(self, req: RolloutRequest) -> str | None:
         why = self.check_settings(req.integrator)
@@ -259,12 +290,13 @@ class KernelBackend(Backend):
 
     def run(self, req: RolloutRequest) -> Trajectory:
         system, basis, x0, lam = req.system, req.basis, req.x0, req.lam
-        dtype, device = x0.dtype, x0.device
-        grid, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, device)
-        times = None
+        dtype, device, method = x0.dtype, x0.device, req.integrator.method
+        times = None if req.times is None else output_grid(req.times, req.T)
+        # rk4: torchdiffeq's grid (linear interpolation off it); a tableau: every output time a step node
+        grid, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, device, method,
+                                     None if method == "rk4" else times)
         i64 = dict(dtype=torch.int64, device=device)
-        if req.times is not None:
-            times = output_grid(req.times, req.T)
+        if times is not None:
             first, mode, slope = output_table(grid.tolist(), times.tolist())
             first, mode, slope = (torch.tensor(first, **i64), torch.tensor(mode, **i64),
                                   torch.tensor(slope, dtype=dtype, device=device))
@@ -278,10 +310,10 @@ class KernelBackend(Backend):
             from .triton import triton_rollout
 
             xT, xiT, traj = triton_rollout(system, basis.owner, x0c, lamc, phi, dts, first, mode, slope,
-                                           req.sensitivity)
+                                           req.sensitivity, method=method)
         else:
             try:
-                lib = kernel_library(system, basis.owner)
+                lib = kernel_library(system, basis.owner, method)
             except ValueError as exc:  # an expression the emitter cannot write
                 raise BackendUnavailable(str(exc)) from exc
             # eager calls skip the dispatcher (~20 us); under torch.compile the custom op is traced
@@ -300,10 +332,10 @@ class KernelBackend(Backend):
         if req.times is not None or req.x0.device.type != "cpu" or self.unsupported(req) or triton_on_cpu():
             return None
         system, basis, sens = req.system, req.basis, req.sensitivity
-        dtype = req.x0.dtype
-        _, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, req.x0.device)
+        dtype, method = req.x0.dtype, req.integrator.method
+        _, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), dtype, req.x0.device, method)
         try:
-            lib = kernel_library(system, basis.owner)
+            lib = kernel_library(system, basis.owner, method)
         except ValueError:
             return None
         fn = _FUNCS[lib][0 if sens else 1]

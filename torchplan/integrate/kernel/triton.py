@@ -1,5 +1,12 @@
 """The same rollout as a Triton kernel for CUDA tensors (one program per block of samples).
 
+Two fixed-step methods: ``"rk4"`` (torchdiffeq's 3/8 rule in its operation order, as the C++
+kernel) and ``"dop853"`` (the 12-stage tableau of :mod:`~torchplan.integrate.tableau`, the step of
+:func:`~torchplan.integrate.rhs.erk_step` in its operation order: each stage on
+``y0 + dt * (k_j0 * a_j0 + k_j1 * a_j1 + ...)`` and the end on ``y0 + dt * (k_1 * b_1 + ...)``, left
+to right over the non-zero coefficients, every coefficient a float64 constant).  ``phi`` holds the
+features at the method's stage times (``(steps, S, d)``, ``S`` = 4 or 12).
+
 The statements are those of the C++ kernel (``torchplan.integrate.kernel.codegen._rhs_body``:
 the system's sympy ``F``, ``A``, ``G`` after ``cse``), written as Triton
 Python: every per-sample number is a ``(BLOCK,)`` float64 value carried
@@ -24,10 +31,11 @@ import re
 
 import torch
 
+from ..tableau import tableau
 from .build import cache_dir
 from .codegen import _rhs_body
 
-__all__ = ["triton_importable", "triton_available", "triton_source", "triton_rollout"]
+__all__ = ["triton_importable", "triton_available", "triton_source", "triton_rollout", "stages"]
 
 BLOCK = 64
 _MODULES: dict = {}
@@ -83,7 +91,41 @@ def _inline_sign(ln: str) -> str:
     return ln
 
 
-def _kernel(name, model, owner, *, sensitivity, consts) -> str:
+def _lincomb(coeffs, names, i) -> str:
+    """``k{j}_{i} * C_j + ...`` over the non-zero coefficients, left to right (:func:`~torchplan.integrate.rhs.erk_step`'s
+    order: Python evaluates ``a * x + b * y + c * z`` as ``((a*x) + (b*y)) + (c*z)``)."""
+    terms = [f"k{j + 1}_{i} * {names[j]}" for j, a in enumerate(coeffs) if a != 0.0]
+    if not terms:
+        raise ValueError("tableau: a stage or the step end with no non-zero coefficient")
+    return " + ".join(terms)
+
+
+def _erk_body(model, owner, tab, *, sensitivity, consts, N, d, I) -> tuple[list[str], list[str]]:
+    """``(constants, step body)`` of a step of the explicit Runge-Kutta tableau ``tab``: stage ``s`` on
+    ``y0 + dt * (sum_j a_sj k_j)``, the step end ``y1 = y0 + dt * (sum_s b_s k_s)``, the sums left to right
+    over the non-zero coefficients; the coefficients as float64 tensors ``A{s}_{j}``, ``B{s}``."""
+    S = tab.stages
+    head = []
+    a_names = []
+    for s in range(S):
+        a_names.append([f"A{s}_{j}" for j in range(s)])
+        head += [f"    A{s}_{j} = tl.full([BLOCK], {float(a)!r}, tl.float64)" for j, a in enumerate(tab.a[s]) if a != 0.0]
+    b_names = [f"B{s}" for s in range(S)]
+    head += [f"    B{s} = tl.full([BLOCK], {float(b)!r}, tl.float64)" for s, b in enumerate(tab.b) if b != 0.0]
+    body = []
+    for s in range(S):
+        src = "y0"
+        if s:
+            body += [I + f"yy_{i} = y0_{i} + dt * ({_lincomb(tab.a[s], a_names[s], i)})" for i in range(N)]
+            src = "yy"
+        body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {S * d} + {s * d + j})" for j in range(d)]
+        body += [I + ln for ln in _lines(model, owner, sensitivity=sensitivity, dst=f"k{s + 1}", src=src,
+                                         ph=f"ph{s}", consts=consts)]
+    body += [I + f"y1_{i} = y0_{i} + dt * ({_lincomb(tab.b, b_names, i)})" for i in range(N)]
+    return head, body
+
+
+def _kernel(name, model, owner, *, sensitivity, consts, method="rk4") -> str:
     n, d = model.n, len(owner)
     N = n + n * d if sensitivity else n
     I = "        "
@@ -92,17 +134,25 @@ def _kernel(name, model, owner, *, sensitivity, consts) -> str:
         return [I + f"{dst}_{i} = " + fmt.format(i=i) for i in range(N)]
 
     body = []
-    for s, (dst, src) in enumerate((("k1", "y0"), ("k2", "yy"), ("k3", "yy"), ("k4", "yy"))):
-        body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {4 * d} + {s * d + j})" for j in range(d)]
-        body += [I + ln for ln in _lines(model, owner, sensitivity=sensitivity, dst=dst, src=src, ph=f"ph{s}",
-                                         consts=consts)]
-        if s == 0:
-            body += combo("yy", "y0_{i} + dt * k1_{i} * ONE_THIRD")
-        elif s == 1:
-            body += combo("yy", "y0_{i} + dt * (k2_{i} - k1_{i} * ONE_THIRD)")
-        elif s == 2:
-            body += combo("yy", "y0_{i} + dt * (k1_{i} - k2_{i} + k3_{i})")
-    body += combo("y1", "y0_{i} + (k1_{i} + THREE * (k2_{i} + k3_{i}) + k4_{i}) * dt * EIGHTH")
+    if method == "rk4":  # torchdiffeq's operation order (rhs.rk38_step), not the generic tableau sums
+        tab_head = [
+            "    ONE_THIRD = tl.full([BLOCK], 1.0 / 3.0, tl.float64)",
+            "    THREE = tl.full([BLOCK], 3.0, tl.float64)",
+            "    EIGHTH = tl.full([BLOCK], 0.125, tl.float64)",
+        ]
+        for s, (dst, src) in enumerate((("k1", "y0"), ("k2", "yy"), ("k3", "yy"), ("k4", "yy"))):
+            body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {4 * d} + {s * d + j})" for j in range(d)]
+            body += [I + ln for ln in _lines(model, owner, sensitivity=sensitivity, dst=dst, src=src, ph=f"ph{s}",
+                                             consts=consts)]
+            if s == 0:
+                body += combo("yy", "y0_{i} + dt * k1_{i} * ONE_THIRD")
+            elif s == 1:
+                body += combo("yy", "y0_{i} + dt * (k2_{i} - k1_{i} * ONE_THIRD)")
+            elif s == 2:
+                body += combo("yy", "y0_{i} + dt * (k1_{i} - k2_{i} + k3_{i})")
+        body += combo("y1", "y0_{i} + (k1_{i} + THREE * (k2_{i} + k3_{i}) + k4_{i}) * dt * EIGHTH")
+    else:
+        tab_head, body = _erk_body(model, owner, tableau(method), sensitivity=sensitivity, consts=consts, N=N, d=d, I=I)
     body += [I + "jlo = tl.load(first_ptr + st)", I + "jhi = tl.load(first_ptr + st + 1)",
              I + "for j in range(jlo, jhi):", I + "    md = tl.load(mode_ptr + j)", I + "    sl = tl.load(slope_ptr + j)"]
     body += [I + f"    tl.store(traj_ptr + (offs * K + j) * {n} + {i}, tl.where(md == 0, y0_{i}, tl.where(md == 1, "
@@ -116,9 +166,7 @@ def _kernel(name, model, owner, *, sensitivity, consts) -> str:
         "    live = offs < B",
         "    src = tl.where(live, offs, B - 1)",
         "    zero = tl.full([BLOCK], 0.0, tl.float64)",
-        "    ONE_THIRD = tl.full([BLOCK], 1.0 / 3.0, tl.float64)",
-        "    THREE = tl.full([BLOCK], 3.0, tl.float64)",
-        "    EIGHTH = tl.full([BLOCK], 0.125, tl.float64)",
+        *tab_head,
         "    CONSTS",
     ]
     head += [f"    y0_{i} = tl.load(x0_ptr + src * {n} + {i})" for i in range(n)]
@@ -131,28 +179,40 @@ def _kernel(name, model, owner, *, sensitivity, consts) -> str:
     return "\n".join(head + body + tail) + "\n"
 
 
-def triton_source(model, owner) -> str:
-    """Python source of a module with ``tp_sens`` and ``tp_state`` Triton kernels."""
+def stages(method: str) -> int:
+    """Stages of ``method`` (the second axis of ``phi``): 4 for ``"rk4"``, 12 for ``"dop853"``."""
+    return tableau(method).stages
+
+
+def triton_source(model, owner, method: str = "rk4") -> str:
+    """Python source of a module with ``tp_sens`` and ``tp_state`` Triton kernels for the fixed-step ``method``.
+
+    ``"rk4"``: torchdiffeq's 3/8 rule in its operation order; another method of
+    :func:`~torchplan.integrate.tableau.tableau` (``"dop853"``): the generic explicit Runge-Kutta step of
+    :func:`~torchplan.integrate.rhs.erk_step`, in its operation order.
+    """
     owner = tuple(int(o) for o in owner)
+    tableau(method)  # an unknown method raises ValueError here
     ks = []
     for name, sens in (("tp_sens", True), ("tp_state", False)):
         consts: dict = {}
-        k = _kernel(name, model, owner, sensitivity=sens, consts=consts)
+        k = _kernel(name, model, owner, sensitivity=sens, consts=consts, method=method)
         ks.append(k.replace("    CONSTS", "\n".join(f"    {v} = tl.full([BLOCK], {c!r}, tl.float64)"
                                                    for c, v in consts.items()) or "    pass"))
     return ("# Generated by torchplan.integrate.kernel.triton -- do not edit.\n"
             f"# n={model.n} m={model.m} d={len(owner)} owner={owner}\n"
-            "import triton\nimport triton.language as tl\n\n\n"
+            + ("" if method == "rk4" else f"# method={method} stages={tableau(method).stages}\n")
+            + "import triton\nimport triton.language as tl\n\n\n"
             + "\n\n".join(ks))
 
 
-def _module(system, owner):
+def _module(system, owner, method="rk4"):
     from ...systems.symbolic import trace
 
-    key = (system.symbolic_key(), tuple(owner))
+    key = (system.symbolic_key(), tuple(owner), method)
     if key in _MODULES:
         return _MODULES[key]
-    src = triton_source(trace(system), owner)
+    src = triton_source(trace(system), owner, method)
     h = hashlib.sha256(src.encode()).hexdigest()[:20]
     folder = cache_dir()
     os.makedirs(folder, exist_ok=True)
@@ -170,17 +230,23 @@ def _module(system, owner):
     return mod
 
 
-def triton_rollout(system, owner, x0, lam, phi, dts, first, mode, slope, sensitivity: bool):
+def triton_rollout(system, owner, x0, lam, phi, dts, first, mode, slope, sensitivity: bool, method: str = "rk4"):
     """``(x_T, xi_T or (0,), x (B, K, n) or (0,))`` on ``x0``'s device (see :func:`~torchplan.integrate.kernel.cpu.kernel_rollout`).
 
+    ``phi (steps, S, d)``: the features at the stage times ``t0 + c_i dt`` of every step, ``S`` the stages of
+    ``method`` (:func:`stages`: 4 for ``"rk4"``, 12 for ``"dop853"``).
     CUDA tensors; CPU tensors only under Triton's interpreter (``TRITON_INTERPRET=1`` set before triton
     is first imported: Triton's own library functions are decorated at import).
     """
-    mod = _module(system, owner)
+    S = stages(method)
     B, n = x0.shape
     d = lam.shape[1]
-    dev, dtype = x0.device, x0.dtype
     steps, K = dts.shape[0], mode.shape[0]
+    if tuple(phi.shape) != (steps, S, d):
+        raise ValueError(f"triton_rollout: method={method!r} needs phi of shape (steps, {S}, d) = "
+                         f"{(steps, S, d)}, got {tuple(phi.shape)}")
+    mod = _module(system, owner, method)
+    dev, dtype = x0.device, x0.dtype
     xT = torch.empty(B, n, dtype=dtype, device=dev)
     xiT = torch.empty(B, n, d, dtype=dtype, device=dev) if sensitivity else torch.empty(0, dtype=dtype, device=dev)
     if K:
