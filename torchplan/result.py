@@ -141,10 +141,13 @@ class PlanResult:
                 out.append(f"constraint_violated: {e} met tol, but a hard constraint fails on its check grid {after}"
                            + self._violated_names(len(out)))
             elif s == Status.DISCRETISATION:
+                limit = self.info.get("discretisation_limit")
+                fix = (f"the automatic step stopped at its limit, {limit}" if limit else
+                       "use a smaller Integrator(step_size=...), or Integrator(method='auto') to let the planner "
+                       "refine the step")
                 out.append(f"discretisation: {e} met tol on the integration grid {after}, but the end point moves by "
                            f"{self._discretisation_error(len(out))} when re-integrated at half the step (more than "
-                           f"discretisation_tol): the continuous system misses the target; use a smaller "
-                           f"Integrator(step_size=...)")
+                           f"discretisation_tol): the continuous system misses the target; {fix}")
             elif s == Status.SECONDARY_UNMET:
                 st = self.info.get("stationarity")
                 st = f"{float(st[len(out)]):.2g}" if isinstance(st, torch.Tensor) else "unknown"
@@ -192,6 +195,7 @@ class PlanResult:
 
     #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
     MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace",
+                   "step_size": "replace", "discretisation_levels": "replace",
                    "freed": "replace", "freed_at": "replace", "held_drift": "replace", "fallbacks": "add"}
 
     def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
@@ -277,10 +281,14 @@ class PlanResult:
 
         times: increasing grid in ``[0, T]`` (``0`` and ``T`` are added when
         missing); ``None``: the integrator's step grid (501 points for an
-        adaptive method).  integrator: default the plan's
-        (``info["settings"].integrator``); a backend that gives end points
-        only is replaced by ``"auto"`` (same method and step, so the last
-        state equals ``x_T`` to rounding).  Returns the
+        adaptive method, at least 1001 for ``"dop853"``, whose steps are long).
+        integrator: default the plan's (``info["settings"].integrator``, at the
+        finest step of ``info["step_size"]`` where the planner refined the step
+        of some samples); a backend that gives end points only is replaced by
+        ``"auto"``.  ``"rk4"`` interpolates off its grid linearly (torchdiffeq's
+        rule); ``"dop853"`` integrates on the step grid with every output time
+        added as a node (:func:`~torchplan.integrate.union_grid`), so the states
+        are the method's, not interpolated.  Returns the
         :class:`~torchplan.integrate.Trajectory` of
         :func:`~torchplan.integrate.rollout`: ``times (K,)``, ``x (B, K, n)``.
         """
@@ -288,10 +296,16 @@ class PlanResult:
         if integrator is None:
             settings = self.info.get("settings")
             integrator = _setting(settings, "integrator") or Integrator()
+            steps = self.info.get("step_size")
+            if isinstance(steps, torch.Tensor) and steps.numel() and integrator.fixed_step:
+                integrator = integrator.with_step(integrator.method, float(steps.min()))
         if integrator.backend in ("fused", "compiled"):
             integrator = dataclasses.replace(integrator, backend="auto")
         if times is None:
-            if integrator.fixed_step:
+            if integrator.fixed_step and integrator.method == "dop853":
+                k = max(1001, round(T / integrator.step_for(T)) + 1)
+                times = torch.linspace(0.0, T, k, dtype=self.lam.dtype, device=self.lam.device)
+            elif integrator.fixed_step:
                 times = time_grid(T, integrator.step_for(T), dtype=self.lam.dtype, device=self.lam.device)
             else:
                 times = torch.linspace(0.0, T, 501, dtype=self.lam.dtype, device=self.lam.device)

@@ -35,7 +35,7 @@ def test_update_and_solve_match_the_planner(short, gains):
     y0, _ = cp.endpoint_jacobian(pp.x0, pp.lam0)
     target = y0 + np.array([5.0, 3.0, 0.02])  # reachable: a few metres off the initial end point
     res = plan(pp.system, pp.basis, [EndpointTask(target), ControlEnergyTask(pp.sigma)], pp.x0, pp.lam0, pp.T,
-               gains=gains, max_iter=3, tol=1e-300, step="fixed")
+               gains=gains, max_iter=3, tol=1e-300, step="fixed", integrator=Integrator(step_size=2.0))  # the baseline's RK4
     run = cp.solve(pp.x0, target, pp.lam0, gains, tol=1e-300, max_iter=3)
     assert run.iterations == 3 and int(res.iterations[0]) == 3
     assert np.abs(run.lam - res.lam[0].numpy()).max() / np.abs(run.lam).max() < 1e-9

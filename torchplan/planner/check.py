@@ -1,6 +1,6 @@
 """A-posteriori check of the discretisation of every converged plan.
 
-The planner meets ``||e_1|| <= tol`` for the *discrete* end-point map (the RK4 grid of
+The planner meets ``||e_1|| <= tol`` for the *discrete* end-point map (the fixed-step grid of
 ``settings.integrator``).  Whether the continuous system lands there too is checked once per
 converged sample, in one batched rollout: the end point is re-integrated at half the step and,
 with ``p`` the method's order, Richardson's estimate of the grid's end-point error is
@@ -21,7 +21,8 @@ from ..result import Status
 __all__ = ["discretisation_check", "ORDERS"]
 
 #: convergence order of the fixed-step methods (1: the safe guess for the multistep ones)
-ORDERS = {"euler": 1, "midpoint": 2, "heun2": 2, "heun3": 3, "rk4": 4, "explicit_adams": 1, "implicit_adams": 1}
+ORDERS = {"euler": 1, "midpoint": 2, "heun2": 2, "heun3": 3, "rk4": 4, "explicit_adams": 1, "implicit_adams": 1,
+          "dop853": 8}
 
 
 def discretisation_check(problem, lam: torch.Tensor, y_T: torch.Tensor, status: torch.Tensor):

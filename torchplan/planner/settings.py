@@ -45,7 +45,10 @@ class PlannerSettings:
     tol: primary-task tolerance on ``||e_1||``.  max_iter: update budget
     (accepted updates of the primary search).
     jacobian: ``"variational"`` or ``"autograd"``.  integrator: the
-    integration settings (:class:`~torchplan.integrate.Integrator`).
+    integration settings (:class:`~torchplan.integrate.Integrator`; default
+    ``method="auto"``: the planner chooses the method and a step that meets
+    ``discretisation_tol``, and refines it per sample,
+    :mod:`~torchplan.planner.discretisation`).
     damping: ``mu`` of the damped pseudo-inverse (0: plain).
     rcond: singularity threshold of the Gram matrices (default per dtype).
     history: record ``||e_1||`` and task values per pass;
@@ -92,7 +95,7 @@ class PlannerSettings:
     tol: float = PLANNER["tol"]
     max_iter: int = PLANNER["max_iter"]
     jacobian: str = PLANNER["jacobian"]
-    integrator: Integrator = field(default_factory=Integrator)
+    integrator: Integrator = field(default_factory=lambda: Integrator(method="auto"))
     damping: float = 0.0
     rcond: float | None = None
     history: bool = False

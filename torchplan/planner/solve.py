@@ -12,6 +12,7 @@ from ..constraints import Constraint, StackedPrimary
 from ..result import PlanResult, Status, join_results
 from ..systems.base import AffineSystem
 from ..tasks import Task
+from .discretisation import choose_integrator, refine_discretisation, split_tolerance, tolerance
 from .rules import resolve_step
 from .loop import RUNNING, LoopState, run
 from .outcome import build_result, constraint_names
@@ -218,22 +219,48 @@ def plan(
     if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
         raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
     x0, lam, T, gains, dtype, device, B = check_inputs(system, basis, tasks, x0, lam0, T, gains)
-    settings = dataclasses.replace(settings, integrator=settings.integrator.resolved(T))  # the step made explicit
     if settings.metric is not None and tuple(torch.as_tensor(settings.metric).shape) != (basis.d, basis.d):
         raise ValueError(f"metric: expected shape ({basis.d}, {basis.d}) for a basis with d = {basis.d}, "
                          f"got {tuple(torch.as_tensor(settings.metric).shape)}")
     tasks = [t.bind(system, basis, T, batch_size=B, dtype=dtype, device=device) for t in tasks]
-    problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings)
     constraints = list(constraints)
-    if not constraints:
-        return solve(problem, progress=progress, callback=callback)
-    if not all(isinstance(c, Constraint) for c in constraints):
+    if constraints and not all(isinstance(c, Constraint) for c in constraints):
         raise ValueError("constraints: expected a list of torchplan.constraints.Constraint objects "
                          "(ControlBound, ObstacleAvoidance)")
     if constraint_phase is not None and constraint_phase not in CONSTRAINT_PHASES:
         raise ValueError(f"constraint_phase: expected one of {CONSTRAINT_PHASES} or None, got {constraint_phase!r}")
     bound = [c.bind(system, basis, T, batch_size=B, dtype=dtype, device=device) for c in constraints]
     later = [(constraint_phase or c.phase) == "after" for c in constraints]
+    automatic = settings.integrator.automatic
+    if automatic:  # the planner chooses the method and the step (planner/discretisation.py), inputs checked
+        shown, settings = split_tolerance(settings)
+        chosen, _ = choose_integrator(system, basis, x0, lam, T, settings.integrator, tolerance(settings))
+        shown, settings = shown.replace(integrator=chosen), settings.replace(integrator=chosen)
+    else:
+        settings = dataclasses.replace(settings, integrator=settings.integrator.resolved(T))  # the step made explicit
+    problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings)
+    result = _solve_with(problem, bound, later, progress=progress, callback=callback)
+    if not automatic:
+        return result
+
+    def resolve(sel, lam_sel, integrator):  # the samples sel from their plans at a finer step: one batched solve
+        part = Problem(system=system, basis=basis, tasks=[_Rows(t, sel) for t in tasks], x0=x0[sel], lam0=lam_sel,
+                       T=T, gains=gains[sel], settings=settings.replace(integrator=integrator))
+        return _solve_with(part, [_ConstraintRows(c, sel) for c in bound], later, progress=progress,
+                           callback=None if callback is None else _shifted(callback, sel))
+
+    t_start = time.perf_counter()
+    result = refine_discretisation(result, T=T, integrator=settings.integrator, tol=tolerance(settings), basis=basis,
+                                   resolve=resolve)
+    result.wall_time += time.perf_counter() - t_start
+    result.info["settings"] = shown  # the user's tolerances, the chosen integrator
+    return result
+
+
+def _solve_with(problem: Problem, bound, later, *, progress=False, callback=None) -> PlanResult:
+    """:func:`solve` with the bound constraints ``bound`` stacked when their phase (``later``) says so."""
+    if not bound:
+        return solve(problem, progress=progress, callback=callback)
     if any(later):
         return solve_in_phases(problem, bound, later, progress=progress, callback=callback)
     return solve(_with_constraints(problem, bound), progress=progress, callback=callback)
