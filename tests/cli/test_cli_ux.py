@@ -180,13 +180,17 @@ def test_progress_default_follows_the_terminal(progress, quiet, tty, expected):
 
 
 def _stop_solve(monkeypatch, seen):
-    """Replace solve_batch by one that records its arguments, runs the callback once and stops."""
+    """Replace solve_batch by one that records its arguments, runs the callback once, runs the kernel build's
+    compile hooks as a build would right before the compiler (``kernel.build.on_compile``) and stops."""
     import torchplan.ship.batch as batch
+    from torchplan.integrate.kernel import build
 
     def fake(problems, config, **kw):
         seen.update(kw, config=config)
         if kw.get("callback") is not None:
             kw["callback"](None)
+        for hook in list(build._ON_COMPILE):
+            hook("// the source")
         raise ValueError("stop: not solving in this test")
 
     monkeypatch.setattr(batch, "solve_batch", fake)

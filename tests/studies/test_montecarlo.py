@@ -139,14 +139,16 @@ def test_summarize_counts_statuses_separately():
                 iterations=[10, 30, 100, 3, 7, 20, 100, 100], error_norm=[1e-7, 2e-7, 1.0, math.nan, 5.0, 1e-7, 2.0, 3.0],
                 max_abs_rudder=[0.1, 0.2, 0.5, math.nan, 1.0, 0.15, 0.3, 0.3], energy=[1.0] * 8)
     s = summarize(pa.table(rows))
-    assert s["single"]["status_counts"] == dict(converged=2, max_iter=1, diverged=1, singular=1)
+    assert s["single"]["status_counts"] == dict(converged=2, max_iter=1, diverged=1, singular=1, discretisation=0)
     assert s["single"]["success_rate"] == pytest.approx(0.4)
     assert s["single"]["iterations_converged"]["median"] == 20.0 and s["single"]["iterations_converged"]["max"] == 30.0
     assert s["single"]["within_rudder_bound_converged"] == 0.5
-    # a status outside the four (the half-step check, a hard constraint) is counted, not dropped
+    # the half-step check's status has its own column; one outside the five (a hard constraint) is counted too
     rows["status"][6] = "discretisation"
+    rows["status"][7] = "constraint_violated"
     s = summarize(pa.table(rows))
-    assert s["priority"]["status_counts"] == dict(converged=1, max_iter=1, diverged=0, singular=0, discretisation=1)
+    assert s["priority"]["status_counts"] == dict(converged=1, max_iter=0, diverged=0, singular=0, discretisation=1,
+                                                  constraint_violated=1)
     assert s["priority"]["n"] == 3 and s["priority"]["converged"] == 1
     assert "evaluations_converged" not in s["single"]  # a table without the column (older studies)
     # end-point evaluations (rejected trials of the adaptive rule included) over the converged rows

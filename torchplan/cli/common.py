@@ -198,7 +198,7 @@ _FLAGS = {"obstacles": "--obstacle", "harmonics": "--harmonics", "rudder_bound":
           "bound_method": "--bound-method", "clearance": "--clearance", "T_range": "--T", "T_step": "--T", "T": "--T", "box_n": "--box-n", "box_e": "--box-e",
           "r_min": "--r-min", "r_max": "--r-max", "r_min, r_max": "--r-min/--r-max", "heading": "--heading", "lam0_spread": "--lam0-spread",
           "lam0": "--lam0", "x0": "--x0", "target": "--target", "max_iter": "--max-iter",
-          "extra_iterations": "--extra-iterations", "dt": "--dt", "tol": "--tol", "gains": "--gains",
+          "extra_iterations": "--extra-iterations", "dt": "--dt", "method": "--integrator", "tol": "--tol", "gains": "--gains",
           "omega": "--omega", "variant": "--variant", "jacobian": "--jacobian", "modes": "--mode",
           "device": "--device", "out": "--out", "executor": "--executor", "n": "--n", "seed": "--seed",
           "refine": "--refine", "discretisation_tol": "--discretisation-tol"}
@@ -254,10 +254,19 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                             "the end point is met (priority mode; docs/step_rules.md)")
     g.add_argument("--tol", type=float, default=D["tol"], help="primary tolerance on ||e1|| [m]")
     g.add_argument("--discretisation-tol", type=float, default=None, metavar="TOL",
-                   help="every converged plan is re-integrated at half the RK4 step; a plan whose end point moves by "
-                        "more than this [m] ends 'discretisation' (the continuous ship would miss the target).  "
-                        "Default: --tol; inf: no check")
-    g.add_argument("--dt", type=float, default=defaults.PAPER["dt"], help="RK4 step [s] (the ship's time scale)")
+                   help="every converged plan is re-integrated at half its step; a plan whose end point moves by "
+                        "more than this [m] goes on at a finer step (--integrator auto) or ends 'discretisation' (a fixed "
+                        "--dt: the continuous ship would miss the target).  Default: --tol; inf: no check")
+    if step:  # the paper's experiment keeps the paper's RK4 at 2 s
+        g.add_argument("--integrator", choices=["auto", "rk4", "dop853"], default="auto",
+                       help="auto: the planner picks the 8th-order dop853 at a step that meets "
+                            "--discretisation-tol and refines it for every plan that fails the half-step check "
+                            "(docs/reliability.md); rk4 / dop853: that method at the fixed --dt (default: auto)")
+        g.add_argument("--dt", type=float, default=None,
+                       help="fixed step [s] of --integrator (default: chosen by the planner; with --integrator auto, a "
+                            "given --dt means RK4 at that step, as before)")
+    else:
+        g.add_argument("--dt", type=float, default=defaults.PAPER["dt"], help="RK4 step [s] (the ship's time scale)")
     g.add_argument("--jacobian", choices=["variational", "autograd"], default=D["jacobian"],
                    help="end-point Jacobian: variational equations or reverse-mode autograd")
     g.add_argument("--device", default="cpu", help="torch device (cpu, cuda, cuda:1, ...)")
@@ -269,37 +278,62 @@ def add_solver_arguments(p, *, modes=("single", "priority"), mode_default="prior
                    help="integration backend (docs/backends.md); auto: the first that can serve the rollout")
 
 
+KERNEL_NOTE = "building the generated C++ kernel on first use (a few seconds; cached on disk)..."
+_KERNEL_HOOK: list = []  # the remover of the current command's build.on_compile hook
+
+
 def _first_call_note(config) -> str | None:
     backend = getattr(config, "backend", "auto")
     if backend == "kernel" or (backend == "auto" and config.compile):
-        return "building the generated C++ kernel on first use (a few seconds; cached on disk)..."
+        return KERNEL_NOTE
     if backend == "compiled" or (backend == "fused" and config.compile):
         return "compiling the fused RK4 step with torch.compile on first use (~10-30 s)..."
     return None
 
 
-def _compiles(config) -> bool:
-    return _first_call_note(config) is not None
+def _note_kernel_builds() -> None:
+    """Log :data:`KERNEL_NOTE` right before the C++ compiler is invoked (``kernel.build.on_compile``), at most
+    once for this command: a library found in the disk cache logs nothing.  It replaces the hook of an
+    earlier command of this process."""
+    from ..integrate.kernel import build
+
+    while _KERNEL_HOOK:
+        _KERNEL_HOOK.pop()()
+    said = []
+
+    def note(source):
+        if not said:
+            said.append(True)
+            logger.info(KERNEL_NOTE)
+
+    _KERNEL_HOOK.append(build.on_compile(note))
 
 
 def log_compiling(config) -> None:
-    """The "compiling..." line before a first compile (the bar would sit at 0 % meanwhile)."""
+    """The "compiling..." line of a first compile (the bar would sit at 0 % meanwhile): torch.compile's now,
+    the kernel's when the kernel is really built (:func:`_note_kernel_builds`)."""
     note = _first_call_note(config)
-    if note:
+    if note == KERNEL_NOTE:
+        _note_kernel_builds()
+    elif note:
         logger.info(note)
 
 
 def compile_notice(config):
-    """A planner ``callback`` that logs the "compiling..." line once, just before the first rollout
-    (after the planner has checked its inputs); ``None`` when ``config`` does not compile."""
-    if not _compiles(config):
+    """A planner ``callback`` that logs torch.compile's "compiling..." line once, just before the first rollout
+    (after the planner has checked its inputs); ``None`` when ``config`` does not compile with torch.compile.
+    The kernel's note comes from the build itself, only when the compiler runs (:func:`log_compiling`)."""
+    note = _first_call_note(config)
+    if note == KERNEL_NOTE:
+        _note_kernel_builds()
+    if note is None or note == KERNEL_NOTE:
         return None
     said = []
 
     def notice(state):
         if not said:
             said.append(True)
-            log_compiling(config)
+            logger.info(note)
 
     return notice
 
@@ -329,6 +363,7 @@ def solve_config_from_args(args, *, modes=None):
     try:
         return SolveConfig(variant=args.variant, modes=tuple(modes), gains=getattr(args, "gains", None),
                            omega=getattr(args, "omega", None), max_iter=args.max_iter, dt=args.dt, tol=args.tol,
+                           method=getattr(args, "integrator", "auto"),
                            jacobian=args.jacobian, compile=args.compile, device=args.device,
                            backend=backend_of(args), step=step,
                            extra_iterations=getattr(args, "extra_iterations", 0),

@@ -14,7 +14,8 @@ __all__ = ["add_parser", "cmd_solve", "read_problems"]
 
 #: per-problem JSON keys of the output taken from the results table, in order (``omega`` follows them)
 ROW_KEYS = ("variant", "x0", "target", "T", "lam0", "lam", "saturation", "basis", "status", "iterations", "error_norm",
-            "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend", "evaluations")
+            "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T", "backend", "evaluations", "method",
+            "step_size", "discretisation_error")
 #: keys of ROW_KEYS held as JSON text in the results table, decoded in the --json rows
 _JSON_KEYS = ("saturation", "basis")
 
@@ -145,7 +146,7 @@ def cmd_solve(args) -> int:
     step, thrust_range = config.step, config.thrust_range
     config = dict(variant=args.variant, mode=args.mode, gains=args.gains,
                   omega=omegas[0] if len(omegas) == 1 else omegas, tol=args.tol,
-                  max_iter=args.max_iter, dt=args.dt, jacobian=args.jacobian, device=args.device, compile=args.compile,
+                  max_iter=args.max_iter, dt=args.dt, integrator=args.integrator, jacobian=args.jacobian, device=args.device, compile=args.compile,
                   problems=args.problems, n_problems=len(rows), wall_time=wall,
                   backend="+".join(dict.fromkeys(table["backend"])), harmonics=args.harmonics,
                   step=step, refine=args.refine, rudder_bound=args.rudder_bound,
@@ -168,7 +169,7 @@ def cmd_solve(args) -> int:
                       f", thrust in [{thrust_range[0]:g}, {thrust_range[1]:g}] N" if thrust_range is not None else "",
                       f", {len(args.obstacle)} obstacle(s)" if args.obstacle else ""])
     print(f"torchplan solve: {len(rows)} problem(s), variant {args.variant}, mode {args.mode}, step {step}{limits}, "
-          f"RK4 dt = {args.dt:g} s ({config['backend']}), {wall:.1f} s")
+          f"{_integration(table)} ({config['backend']}), {wall:.1f} s")
     hdr = f"{'#':>3} {'status':<10} {'iter':>5} {'||e1||':>10} {'thrust [N]':>12} {'max|delta|':>11} {'energy':>9}  lam"
     print(hdr)
     print("-" * len(hdr))
@@ -177,3 +178,13 @@ def cmd_solve(args) -> int:
         print(f"{i:>3} {r['status']:<10} {r['iterations']:>5} {r['error_norm']:>10.3e} {r['thrust']:>12.6g} "
               f"{r['max_abs_rudder']:>11.4f} {r['energy']:>9.4f}  [{lam}]")
     return code
+
+
+def _integration(table) -> str:
+    """``"dop853, dt = 15 s"`` (the steps the plans were solved at: one, or their range)."""
+    methods = "+".join(dict.fromkeys(table["method"]))
+    steps = sorted({round(v, 9) for v in table["step_size"] if v is not None})
+    if not steps:
+        return methods
+    dt = f"{steps[0]:g} s" if len(steps) == 1 else f"{steps[0]:g} .. {steps[-1]:g} s"
+    return f"{methods}, dt = {dt}"

@@ -94,8 +94,11 @@ class SolveConfig:
     with its defaults (:data:`torchplan.defaults.PLANNER`; step: a name of
     :data:`torchplan.defaults.STEP_RULES` or ``"auto"`` (the default: the priority rule in priority
     mode, the adaptive rule otherwise), ``"fixed"`` the paper's rule; refine: manifold refinement steps, adaptive
-    only).  dt: RK4
-    step [s].  backend, compile: :class:`~torchplan.integrate.Integrator`.
+    only).  method, dt: the integrator: ``"auto"`` with ``dt=None`` (the default) lets
+    the planner choose the method and step and refine it per plan
+    (:mod:`torchplan.planner.discretisation`); ``"rk4"``/``"dop853"``: that method at the fixed
+    step ``dt`` [s]; ``"auto"`` with a ``dt``: RK4 at ``dt`` (the meaning ``dt`` had before).
+    backend, compile: :class:`~torchplan.integrate.Integrator`.
     device: torch device; dtype: ``"float64"`` or ``"float32"``.
     harmonics, rudder_bound, thrust_range, bound_method, obstacles,
     clearance: the basis and the constraints of
@@ -107,7 +110,8 @@ class SolveConfig:
     gains: tuple | None = None
     omega: float | None = None
     max_iter: int = PLANNER["max_iter"]
-    dt: float = PAPER["dt"]
+    dt: float | None = None
+    method: str = "auto"
     tol: float = PLANNER["tol"]
     jacobian: str = PLANNER["jacobian"]
     extra_iterations: int = PLANNER["extra_iterations"]
@@ -149,8 +153,13 @@ class SolveConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"{name}: expected a non-negative integer, got {v!r}")
-        if not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
+        if self.dt is not None and not (isinstance(self.dt, (int, float)) and math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"dt: must be a positive step [s], got {self.dt}")
+        if self.method not in METHODS:
+            raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+        if self.method != "auto" and self.dt is None:
+            raise ValueError(f"dt: method={self.method!r} integrates at a fixed step: give dt [s] (e.g. 2 for rk4, "
+                             "15 for dop853), or method='auto'")
         if not (math.isfinite(self.tol) and self.tol > 0):
             raise ValueError(f"tol: must be positive and finite, got {self.tol}")
         if self.jacobian not in JACOBIAN_METHODS:
@@ -177,7 +186,10 @@ class SolveConfig:
         return mode_gains(mode, PAPER["gains"] if self.gains is None else self.gains)
 
     def integrator(self) -> Integrator:
-        return Integrator(step_size=float(self.dt), backend=self.backend, compile=self.compile)
+        if self.dt is None:
+            return Integrator(method="auto", backend=self.backend, compile=self.compile)
+        method = "rk4" if self.method == "auto" else self.method
+        return Integrator(method=method, step_size=float(self.dt), backend=self.backend, compile=self.compile)
 
     def settings(self) -> PlannerSettings:
         return PlannerSettings(tol=self.tol, max_iter=self.max_iter, jacobian=self.jacobian,
@@ -209,7 +221,10 @@ class SolveConfig:
 
 #: the fields added after the first format: :meth:`SolveConfig.to_dict` leaves them out at their defaults
 _OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_method", "obstacles", "clearance", "refine",
-                       "discretisation_tol")
+                       "discretisation_tol", "method")
+
+#: what :attr:`SolveConfig.method` accepts
+METHODS = ("auto", "rk4", "dop853")
 
 #: columns of the results table, in order.  ``lam``: the coefficients of the *virtual* control
 #: ``v(t) = Psi(t) lam`` in the basis of ``basis`` (JSON of the basis' ``spec()``); the ship receives
@@ -219,9 +234,12 @@ _OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_metho
 #: saturation misses the target by kilometres.
 COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0", "lam", "saturation", "basis", "status",
            "iterations", "evaluations", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "y_T",
-           "backend", "batch_wall_time")
-#: columns added after the first tables were written (older Parquet files lack them; :func:`upgrade_table`)
-ADDED_COLUMNS = ("saturation", "basis")
+           "backend", "batch_wall_time", "method", "step_size", "discretisation_error")
+#: columns added after the first tables were written (older Parquet files lack them; :func:`upgrade_table`).
+#: ``method``, ``step_size`` [s]: the integrator each plan was solved and checked with (the step the planner
+#: chose and refined, :mod:`torchplan.planner.discretisation`); ``discretisation_error`` [m]: the half-step
+#: estimate of the converged plan's end-point error on the continuous system (null: not checked)
+ADDED_COLUMNS = ("saturation", "basis", "method", "step_size", "discretisation_error")
 
 
 def table_schema():
@@ -233,7 +251,8 @@ def table_schema():
                  T=pa.float64(), lam0=vec, lam=vec, status=pa.string(), iterations=pa.int64(),
                  evaluations=pa.int64(), error_norm=pa.float64(), energy=pa.float64(), max_abs_rudder=pa.float64(), thrust=pa.float64(),
                  fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64(),
-                 saturation=pa.string(), basis=pa.string())
+                 saturation=pa.string(), basis=pa.string(), method=pa.string(), step_size=pa.float64(),
+                 discretisation_error=pa.float64())
     return pa.schema([(c, types[c]) for c in COLUMNS])
 
 
@@ -251,10 +270,12 @@ def upgrade_table(table):
     configuration (``rudder_bound``, ``thrust_range``, ``bound_method``) for those rows."""
     import pyarrow as pa
 
+    schema = table_schema()
     for name in ADDED_COLUMNS:
         if name not in table.column_names:
             at = min(COLUMNS.index(name), table.num_columns)
-            table = table.add_column(at, pa.field(name, pa.string()), pa.nulls(table.num_rows, pa.string()))
+            kind = schema.field(name).type
+            table = table.add_column(at, pa.field(name, kind), pa.nulls(table.num_rows, kind))
     return table
 
 
@@ -271,7 +292,8 @@ class GroupSolution:
 
 
 #: columns of :data:`COLUMNS` by type: float64, int64, list of float64 (the rest: strings or null)
-_FLOAT_COLUMNS = ("T", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "batch_wall_time")
+_FLOAT_COLUMNS = ("T", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "batch_wall_time",
+                  "step_size", "discretisation_error")
 _INT_COLUMNS = ("problem_id", "seed", "iterations", "evaluations")
 _VECTOR_COLUMNS = ("x0", "target", "lam0", "lam", "y_T")
 
@@ -314,6 +336,19 @@ class BatchSolution:
         return cached
 
 
+def integration_columns(res: PlanResult) -> dict:
+    """Per sample of ``res``: ``method``, ``step_size`` [s] and ``discretisation_error`` [m] (NaN -> ``None``)."""
+    integ = res.info["settings"].integrator
+    B = len(res)
+    steps = res.info.get("step_size")
+    steps = steps.tolist() if isinstance(steps, torch.Tensor) else [integ.step_size] * B
+    est = res.info.get("discretisation_error")
+    est = est.tolist() if isinstance(est, torch.Tensor) else [None] * B
+    method = res.info.get("method", integ.method)
+    return dict(method=[method] * B, step_size=steps,
+                discretisation_error=[None if v is None or v != v else v for v in est])
+
+
 def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, progress: bool = False,
                 on_batch=None, history: bool = False, history_lam: bool = False, callback=None,
                 settings: PlannerSettings | None = None) -> BatchSolution:
@@ -354,7 +389,8 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
         per_sample = dict(lam=res.lam.tolist(), status=res.status_labels(), iterations=res.iterations.tolist(),
                           evaluations=res.evaluations.tolist(), error_norm=res.error_norm.tolist(), energy=met.energy.tolist(),
                           max_abs_rudder=met.max_abs_rudder.tolist(), thrust=met.thrust.tolist(),
-                          fraction_outside_bound=met.fraction_outside.tolist(), y_T=res.y_T.tolist())
+                          fraction_outside_bound=met.fraction_outside.tolist(), y_T=res.y_T.tolist(),
+                          **integration_columns(res))
         for mi, mode in enumerate(modes):
             for k in range(n):
                 j = mi * n + k

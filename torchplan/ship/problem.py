@@ -80,8 +80,7 @@ class ShipProblem:
     sigma: tuple = PAPER["sigma"]
     omega: float | None = None
     harmonics: int | None = None
-    settings: PlannerSettings = field(default_factory=lambda: PlannerSettings(
-        integrator=Integrator(step_size=PAPER["dt"])))  # the ship's time scale sets the step
+    settings: PlannerSettings = field(default_factory=PlannerSettings)  # method="auto": the planner picks the step
     rudder_bound: float | None = None
     thrust_range: tuple | None = None
     bound_method: str = "saturation"

@@ -18,14 +18,14 @@ from pathlib import Path
 import numpy as np
 
 from ..ship.problem import PAPER
-from .summary import describe, paired_difference_interval, wilson_interval
+from .summary import describe, paired_difference_interval, quantiles, wilson_interval
 
 # wilson_interval and paired_difference_interval live in .summary; imported here for the callers that use them from here
 __all__ = ["summarize", "summary_markdown", "plot_study", "STATUSES"]
 
 RUDDER_BOUND = PAPER["rudder_bound"]
-#: the statuses every summary counts (others, e.g. ``discretisation``, are counted where they occur)
-STATUSES = ("converged", "max_iter", "diverged", "singular")
+#: the statuses every summary counts, each in a column of its own (others are counted where they occur)
+STATUSES = ("converged", "max_iter", "diverged", "singular", "discretisation")
 
 
 def summarize(table, *, bound: float = RUDDER_BOUND, by: str = "mode") -> dict:
@@ -55,7 +55,24 @@ def summarize(table, *, bound: float = RUDDER_BOUND, by: str = "mode") -> dict:
             max_abs_rudder_converged=describe([d["max_abs_rudder"][i] for i in conv]),
             energy_converged=describe([d["energy"][i] for i in conv]),
             within_rudder_bound_converged=(sum(d["max_abs_rudder"][i] <= bound for i in conv) / k) if k else float("nan"),
+            **_discretisation(d, idx, conv),
         )
+    return out
+
+
+def _discretisation(d: dict, idx: list, conv: list) -> dict:
+    """The integrator's part of a mode's summary, where the table records it: the methods, the steps of the
+    converged plans, and the distribution of the half-step error estimate (converged rows, and the rows that
+    ended ``discretisation``)."""
+    if "step_size" not in d:
+        return {}
+    out = dict(method=sorted({str(d["method"][i]) for i in idx if d["method"][i] is not None}),
+               step_size_converged=describe([d["step_size"][i] for i in conv if d["step_size"][i] is not None]))
+    est = [d["discretisation_error"][i] for i in conv if d["discretisation_error"][i] is not None]
+    out["discretisation_error_converged"] = quantiles(est, (0.5, 0.9, 0.99, 1.0))
+    bad = [d["discretisation_error"][i] for i in idx if d["status"][i] == "discretisation"
+           and d["discretisation_error"][i] is not None]
+    out["discretisation_error_failed"] = quantiles(bad, (0.5, 1.0))
     return out
 
 
@@ -64,19 +81,33 @@ def summary_markdown(summary: dict, *, title: str = "Monte Carlo study", config:
     lines = [f"# {title}", ""]
     if config:
         lines += ["```", json.dumps(config, indent=1, default=str), "```", ""]
-    lines += ["| mode | n | success | 95 % Wilson | converged | max_iter | diverged | singular | "
+    lines += ["| mode | n | success | 95 % Wilson | converged | max_iter | diverged | singular | discretisation | "
               "iter median | iter p90 | iter max | evaluations median | evaluations p90 | max ||e1|| (conv) | "
               "median max|delta| | within 0.175 |",
-              "|" + "---|" * 16]
+              "|" + "---|" * 17]
     for mode, s in summary.items():
         c, it, ru = s["status_counts"], s["iterations_converged"], s["max_abs_rudder_converged"]
         ev = s.get("evaluations_converged", {})
         lo, hi = s["success_rate_wilson95"]
-        g = lambda d, k, f="{:.0f}": f.format(d[k]) if k in d else "-"  # noqa: E731
+        g = lambda d, k, f="{:.0f}": f.format(d[k]) if d and k in d else "-"  # noqa: E731
         lines.append(f"| {mode} | {s['n']} | {s['success_rate']:.3f} | [{lo:.3f}, {hi:.3f}] | {c['converged']} | "
-                     f"{c['max_iter']} | {c['diverged']} | {c['singular']} | {g(it, 'median')} | {g(it, 'p90')} | "
+                     f"{c['max_iter']} | {c['diverged']} | {c['singular']} | {c.get('discretisation', 0)} | "
+                     f"{g(it, 'median')} | {g(it, 'p90')} | "
                      f"{g(it, 'max')} | {g(ev, 'median')} | {g(ev, 'p90')} | {g(s['error_norm_converged'], 'max', '{:.2e}')} | {g(ru, 'median', '{:.3f}')} | "
                      f"{s['within_rudder_bound_converged']:.3f} |")
+    if any("step_size_converged" in s for s in summary.values()):
+        lines += ["", "Integration (converged plans): the method, the step the plan was solved and checked at, and "
+                  "the half-step estimate of its end-point error on the continuous system "
+                  "(`discretisation_error`; a row that ends `discretisation` failed it at the finest step allowed).", "",
+                  "| mode | method | step min [s] | step median [s] | step max [s] | error median [m] | error p90 [m] | "
+                  "error p99 [m] | error max [m] | failed: error max [m] |", "|" + "---|" * 10]
+        for mode, s in summary.items():
+            st, e, f = (s.get("step_size_converged") or {}), (s.get("discretisation_error_converged") or {}), \
+                (s.get("discretisation_error_failed") or {})
+            q = lambda d, k: next((f"{d[c]:.2e}" for c in (k, str(k)) if d and d.get(c) is not None), "-")  # noqa: E731
+            lines.append(f"| {mode} | {'+'.join(s.get('method', [])) or '-'} | {g(st, 'min', '{:g}')} | "
+                         f"{g(st, 'median', '{:g}')} | {g(st, 'max', '{:g}')} | {q(e, 0.5)} | {q(e, 0.9)} | "
+                         f"{q(e, 0.99)} | {q(e, 1.0)} | {q(f, 1.0)} |")
     lines += ["", "Fraction of all rows with final ||e1|| below 1e-6 / 1e-3 / 1 m: "
               + "; ".join(f"{m} " + " / ".join(f"{v:.3f}" for v in s["fraction_error_below"].values())
                           for m, s in summary.items()), ""]
@@ -132,7 +163,8 @@ def plot_study(table, out_dir, *, bound: float = RUDDER_BOUND) -> list[str]:
     save(fig, "success_vs_distance_heading.png")
 
     fig, axes = plt.subplots(1, len(modes), figsize=(5.5 * len(modes), 5), squeeze=False)
-    colours = dict(converged="tab:green", max_iter="tab:orange", diverged="tab:red", singular="tab:purple")
+    colours = dict(converged="tab:green", max_iter="tab:orange", diverged="tab:red", singular="tab:purple",
+                   discretisation="tab:brown")
     for ax, m in zip(axes[0], modes):
         for s, c in colours.items():
             sel = (mode == m) & (status == s)
