@@ -73,6 +73,11 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ``python experiments/<script>.py --doc`` (constraints.py: ``doc``) rewrites the blocks of that script,
 # and tests/test_docs.py checks that every block in the files is what its function prints now.
 DOC_BLOCKS = {
+    "docs/reliability.md": {
+        "discretisation_table": "discretisation.doc_table",
+        "discretisation_speed": "discretisation.doc_speed",
+        "discretisation_dataset": "discretisation_dataset.doc_dataset",
+    },
     "README.md": {
         "readme_speed": "bench.doc_readme_speed",
         "readme_step_defaults": "step_rules.doc_readme_step_defaults",
@@ -82,6 +87,7 @@ DOC_BLOCKS = {
         "bench_b1_table": "bench_overhead.doc_b1_table",
         "bench_b1_targets": "bench_overhead.doc_b1_sentence",
         "bench_kernel_speed": "bench_kernel_speed.doc_kernel_table",
+        "bench_kernel_dop853": "bench_kernel_dop853.doc_dop853_table",
         "bench_after_kernel": "bench.doc_after_kernel",
         "bench_speed_targets": "bench.doc_speed_targets",
         "bench_w2": "bench.doc_w2",

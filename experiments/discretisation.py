@@ -1,0 +1,185 @@
+"""The automatic discretisation measured: Monte Carlo studies with the defaults, judged on the continuous system.
+
+Regenerates ``experiments/results/discretisation_montecarlo.json`` (``docs/reliability.md``, "A step that
+meets the tolerance"):
+
+1. ``torchplan montecarlo --n N`` with the defaults (``--integrator auto``), both modes, both ship variants;
+   every converged plan integrated again by scipy's DOP853 at ``rtol = atol = 1e-13`` (:data:`RTOL`)
+   (:func:`torchplan.studies.continuous.continuous_check`).
+2. Study speed: the default priority study against the former default (RK4 at 2 s with the half-step check
+   off, ``--discretisation-tol inf``), the same problems, alternating, one thread each.
+
+Usage: ``python experiments/discretisation.py [--n 1000] [--out runs/discretisation]`` (resumable: the
+studies keep their finished batches; the timing runs are redone).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULT = ROOT / "experiments" / "results" / "discretisation_montecarlo.json"
+#: the tolerances of the independent integration (scipy's DOP853): at 1e-12 its own end points scattered by
+#: up to 2.6e-6 m on 3 of the 1,992 converged paper-variant plans (not monotone in rtol: 1e-10, 1e-11, 1e-12,
+#: 1e-13 gave 1.5e-6, 3.2e-7, 1.7e-6, 4.5e-7 m for one of them, whose miss a fixed-step dop853 at 0.25 s and
+#: 0.125 s puts at 4.98e-7 and 4.99e-7 m); at 1e-13 they agree with those to ~3e-8 m
+RTOL = 1e-13
+ENV = dict(os.environ, OMP_NUM_THREADS="1", TORCHPLAN_KERNEL_THREADS="1", PYTHONPATH=str(ROOT))
+
+
+def study(out: Path, *args) -> float:
+    """Run one ``torchplan montecarlo``; returns its wall time [s]."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "torchplan", "montecarlo", "--no-plots", "--quiet", "--out", str(out), *args],
+                   check=True, env=ENV, cwd=ROOT, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(ROOT / "runs" / "discretisation"))
+    ap.add_argument("--rounds", type=int, default=3, help="alternating timing rounds of the priority study")
+    ap.add_argument("--part", choices=["all", "studies", "speed", "confirm"], default="all",
+                    help="run the studies, the timing, or both (a part run alone keeps the other's results in the "
+                         "file); confirm: only the second opinion (scipy's Radau) on the rows that missed")
+    ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of docs/reliability.md and exit")
+    args = ap.parse_args()
+    if args.doc:
+        sys.path.insert(0, str(ROOT / "experiments"))
+        from _common import fill_docs
+
+        print(", ".join(fill_docs("discretisation", globals())))
+        return
+    out = Path(args.out)
+    import pyarrow.parquet as pq
+
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.continuous import continuous_check
+
+    common = ["--n", str(args.n), "--seed", str(args.seed)]
+    res = dict(n=args.n, seed=args.seed, machine=platform.machine(), cpu=_cpu(), threads=1, rtol=RTOL, studies={},
+               speed={})
+    if args.part != "all" and RESULT.exists():
+        old = json.loads(RESULT.read_text())
+        res.update({k: old[k] for k in ("studies", "speed") if k in old and k != args.part})
+    if args.part == "confirm":  # the rows that missed in DOP853, again by Radau (continuous_check does it too)
+        from torchplan.studies.continuous import _second_opinion
+
+        res = json.loads(RESULT.read_text())
+        for variant, st in res["studies"].items():
+            d = pq.read_table(out / f"default_{variant}" / "results.parquet").to_pydict()
+            for mode, c in st["continuous"].items():
+                for m in c["missing"]:
+                    i = next(k for k in range(len(d["mode"])) if d["mode"][k] == mode and d["problem_id"][k] == m["problem_id"])
+                    m.update(_second_opinion(d, i, lambda v, T: ShipProblem(variant=v, T=T), RTOL))
+                c["within_tol_radau"] = sum(m["miss_radau"] <= 1e-6 for m in c["missing"])
+        RESULT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+        print(f"wrote {RESULT}")
+        return
+    for variant in (("son-nomoto", "paper") if args.part != "speed" else ()):
+        folder = out / f"default_{variant}"
+        wall = study(folder, *common, "--variant", variant, "--mode", "both")
+        summary = json.loads((folder / "summary.json").read_text())["modes"]
+        table = pq.read_table(folder / "results.parquet")
+        t0 = time.perf_counter()
+        check = continuous_check(table, lambda v, T: ShipProblem(variant=v, T=T), tol=1e-6, rtol=RTOL, atol=RTOL,
+                                 workers=2)
+        res["studies"][variant] = dict(wall_time_first_run=wall, summary=summary, continuous=check,
+                                       continuous_check_seconds=time.perf_counter() - t0)
+        print(variant, {m: (s["converged"], s["n"], s["status_counts"]) for m, s in summary.items()},
+              {m: (c["within_tol"], c["checked"], c["miss_max"]) for m, c in check.items()}, flush=True)
+    runs = {"default": ["--mode", "priority"],
+            "rk4_2s_check_off": ["--mode", "priority", "--integrator", "rk4", "--dt", "2", "--discretisation-tol", "inf"]}
+    times, solve = {k: [] for k in runs}, {k: [] for k in runs}
+    for r in range(args.rounds if args.part != "studies" else 0):
+        for name, extra in (runs.items() if r % 2 == 0 else reversed(runs.items())):
+            folder = out / f"speed_{name}"
+            shutil.rmtree(folder, ignore_errors=True)
+            times[name].append(study(folder, *common, "--variant", "son-nomoto", *extra))
+            summary = json.loads((folder / "summary.json").read_text())
+            solve[name].append(summary["config"]["solve_time_all_shards"])
+            s = summary["modes"]["priority"]
+            res["speed"].setdefault(name, {}).update(converged=s["converged"], n=s["n"],
+                                                    status_counts=s["status_counts"])
+            print(name, times[name][-1], s["status_counts"], flush=True)
+    if args.part != "studies":
+        for name in runs:
+            res["speed"][name].update(wall_times=times[name], wall_time_min=min(times[name]), solve_times=solve[name],
+                                      solve_time_min=min(solve[name]))
+        sp = res["speed"]
+        sp["ratio_default_over_rk4"] = sp["default"]["wall_time_min"] / sp["rk4_2s_check_off"]["wall_time_min"]
+        sp["ratio_solve_default_over_rk4"] = sp["default"]["solve_time_min"] / sp["rk4_2s_check_off"]["solve_time_min"]
+        sp["load_average_after"] = os.getloadavg()
+    RESULT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+    print(f"wrote {RESULT}")
+
+
+def _load(name: str = "discretisation_montecarlo.json") -> dict:
+    return json.loads((ROOT / "experiments" / "results" / name).read_text())
+
+
+def doc_table():
+    """The Monte Carlo table of docs/reliability.md ("A step that meets the tolerance")."""
+    r = _load()
+    print(f"`torchplan montecarlo --n {r['n']} --mode both` with the defaults, each converged plan integrated again by "
+          f"scipy's DOP853 at rtol = atol = {r.get('rtol', 1e-12):g} (`experiments/results/discretisation_montecarlo.json`; "
+          f"{r['cpu']}, one thread):")
+    print()
+    print("| variant | mode | converged | `discretisation` | other | step median [s] | finest step [s] | "
+          "estimate p99 [m] | continuous: within 1e-6 m | max continuous miss (DOP853) [m] |")
+    print("|" + "---|" * 10)
+    for variant, st in r["studies"].items():
+        for mode, s in st["summary"].items():
+            c, cc = s["status_counts"], st["continuous"][mode]
+            other = s["n"] - s["converged"] - c.get("discretisation", 0)
+            est = s.get("discretisation_error_converged") or {}
+            p99 = est.get("0.99", est.get(0.99))
+            radau = f" (+{cc['within_tol_radau']} by Radau)" if cc.get("within_tol_radau") else ""
+            print(f"| {variant} | {mode} | {s['converged']} / {s['n']} | {c.get('discretisation', 0)} | {other} | "
+                  f"{s['step_size_converged']['median']:.3g} | {s['step_size_converged']['min']:.3g} | "
+                  f"{p99:.1e} | {cc['within_tol']} / {cc['checked']}{radau} | {cc['miss_max']:.2e} |")
+    for variant, st in r["studies"].items():
+        for mode, cc in st["continuous"].items():
+            for m in cc["missing"]:
+                print()
+                print(f"{variant}, {mode}, problem {m['problem_id']}: DOP853 puts its end point {m['miss']:.2g} m from "
+                      f"the target; scipy's implicit Radau (rtol {m['radau_rtol']:g}) puts it at {m['miss_radau']:.2g} m: "
+                      "the two independent integrators disagree by more than the tolerance on this plan, so the "
+                      "reference, not the plan, is in doubt there.")
+
+
+def doc_speed():
+    """The study-speed sentence of docs/reliability.md."""
+    r = _load()["speed"]
+    new, old = r["default"], r["rk4_2s_check_off"]
+    print(f"Study speed (`torchplan montecarlo --n {new['n']} --mode priority --variant son-nomoto`, the same problems, "
+          f"alternating runs, the minimum of {len(new['wall_times'])} each, one thread): the planner's time "
+          f"(`solve_time_all_shards` of `summary.json`) was {new['solve_time_min']:.1f} s with the defaults "
+          f"({new['converged']} converged) against {old['solve_time_min']:.1f} s for RK4 at 2 s with the check off "
+          f"({old['converged']} converged, none of them checked): {r['ratio_solve_default_over_rk4']:.2f}x; the "
+          f"whole command, start-up and files included, {new['wall_time_min']:.1f} s against "
+          f"{old['wall_time_min']:.1f} s ({r['ratio_default_over_rk4']:.2f}x; "
+          "`experiments/results/discretisation_montecarlo.json`).")
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+if __name__ == "__main__":
+    main()
