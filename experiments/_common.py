@@ -268,3 +268,15 @@ def fill_docs(script: str, namespace: dict, only: str | None = None) -> list[str
             fill_doc(os.path.join(ROOT, doc), mine)
             done.append(doc)
     return done
+
+
+def cpu_model() -> str | None:
+    """The CPU's model name (``/proc/cpuinfo``), or ``None`` where it cannot be read."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None

@@ -35,14 +35,10 @@ SETTINGS = (("rk4", 2.0), ("dop853", 15.0), ("dop853", 20.0))
 
 
 def _cpu() -> str | None:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
+    sys.path.insert(0, HERE)
+    from _common import cpu_model
+
+    return cpu_model()
 
 
 def doc_dop853_table():

@@ -200,14 +200,10 @@ def main(argv=None) -> int:
 
 
 def _cpu() -> str | None:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
+    sys.path.insert(0, HERE)
+    from _common import cpu_model
+
+    return cpu_model()
 
 
 if __name__ == "__main__":

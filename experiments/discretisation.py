@@ -172,13 +172,10 @@ def doc_speed():
 
 
 def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from _common import cpu_model
+
+    return cpu_model() or platform.processor()
 
 
 if __name__ == "__main__":
