@@ -311,7 +311,7 @@ def _note_kernel_builds() -> None:
 
 def log_compiling(config) -> None:
     """The "compiling..." line of a first compile (the bar would sit at 0 % meanwhile): torch.compile's now,
-    the kernel's when the kernel is really built (:func:`_note_kernel_builds`)."""
+    the kernel's when the kernel is really built (``_note_kernel_builds``)."""
     note = _first_call_note(config)
     if note == KERNEL_NOTE:
         _note_kernel_builds()

@@ -10,7 +10,7 @@ torchdiffeq's RK4: stage ``i`` at ``t0 + c_i dt`` on ``y0 + dt * (sum_j a_ij k_j
 multiply-adds aside).  The feature table ``phi`` is ``(steps, S, d)``: the basis at the ``S`` stage
 times of every step (:func:`~torchplan.integrate.kernel.cpu.stage_features`).
 
-``tp_sens`` has the split structure of the RK4 kernel (:func:`~torchplan.integrate.kernel.codegen._rk4_block_split`):
+``tp_sens`` has the split structure of the RK4 kernel (``codegen._rk4_block_split``):
 each step runs the ``S`` stages of the state (keeping every stage's ``A`` and ``G`` values, ``ag[S * Q]``),
 then every column of ``xi`` (``n`` numbers) through its ``S`` stages, one column after the other; the
 wide (``W`` samples) and the one-lane block run the same statements, so a sample's bits do not depend on
