@@ -191,10 +191,10 @@ def main(argv=None) -> int:
                   f"load {row['load_average'][0]:.2f}", flush=True)
     rec["load_average_end"] = os.getloadavg()
     rec["seconds"] = time.time() - t_start
+    from torchplan.atomic import atomic_write_json
+
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out + ".tmp", "w", encoding="utf-8") as fh:
-        json.dump(rec, fh, indent=1)
-    os.replace(args.out + ".tmp", args.out)
+    atomic_write_json(args.out, rec)
     print(args.out)
     return 0
 

@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+from torchplan.atomic import atomic_write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULT = ROOT / "experiments" / "results" / "discretisation_montecarlo.json"
 #: the tolerances of the independent integration (scipy's DOP853): at 1e-12 its own end points scattered by
@@ -82,7 +84,7 @@ def main() -> None:
                     i = next(k for k in range(len(d["mode"])) if d["mode"][k] == mode and d["problem_id"][k] == m["problem_id"])
                     m.update(_second_opinion(d, i, lambda v, T: ShipProblem(variant=v, T=T), RTOL))
                 c["within_tol_radau"] = sum(m["miss_radau"] <= 1e-6 for m in c["missing"])
-        RESULT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+        atomic_write_json(RESULT, res)
         print(f"wrote {RESULT}")
         return
     for variant in (("son-nomoto", "paper") if args.part != "speed" else ()):
@@ -119,7 +121,7 @@ def main() -> None:
         sp["ratio_default_over_rk4"] = sp["default"]["wall_time_min"] / sp["rk4_2s_check_off"]["wall_time_min"]
         sp["ratio_solve_default_over_rk4"] = sp["default"]["solve_time_min"] / sp["rk4_2s_check_off"]["solve_time_min"]
         sp["load_average_after"] = os.getloadavg()
-    RESULT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+    atomic_write_json(RESULT, res)
     print(f"wrote {RESULT}")
 
 

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+from torchplan.atomic import atomic_write_json
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))
 from discretisation import ENV, _cpu  # noqa: E402
@@ -89,7 +91,7 @@ def main() -> None:
             *extra)
         res["warmstart"][name] = json.loads(report.read_text())
         print(name, res["datasets"][name], flush=True)
-    RESULT.write_text(json.dumps(res, indent=1, default=float) + "\n")
+    atomic_write_json(RESULT, res)
     print(f"wrote {RESULT}")
 
 

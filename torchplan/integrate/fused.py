@@ -61,24 +61,26 @@ class FusedBackend(Backend):
             return erk_step(rhs, tab, ts[k], dts[k], y)
 
         mask = basis.mask(dtype=x0.dtype, device=x0.device)
+        keep = times is not None  # the states at the nodes are kept only for a trajectory
         out = []
         if not req.sensitivity:
             rhs, y = state_rhs(system, basis, mask, lam), x0
             for k in range(len(dts)):
                 y = step(rhs, k, y)
-                out.append(y)
+                if keep:
+                    out.append(y)
             tr = Trajectory(x_T=y, backend=self.name)
-            xs = [x0] + out
         else:
             with torch.no_grad():
                 rhs = variational_rhs(system, basis, mask, lam.detach())
                 y = (x0.detach(), torch.zeros(x0.shape[0], system.n, lam.shape[1], dtype=x0.dtype, device=x0.device))
                 for k in range(len(dts)):
                     y = step(rhs, k, y)
-                    out.append(y[0])
+                    if keep:
+                        out.append(y[0])
             tr = Trajectory(x_T=y[0], xi_T=y[1], backend=self.name)
-            xs = [x0.detach()] + out
-        if times is not None:
+        if keep:
+            xs = [x0 if not req.sensitivity else x0.detach()] + out
             pos = torch.searchsorted(grid, times)  # every output time is a node of the union grid
             tr.times, tr.x = times, torch.stack([xs[int(i)] for i in pos.tolist()], dim=1)
         return tr

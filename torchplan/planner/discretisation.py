@@ -35,7 +35,7 @@ from ..basis import PiecewiseConstantBasis
 from ..integrate.settings import AUTO_METHOD, AUTO_STEPS, Integrator
 from ..jacobian import endpoint_map
 from ..result import Status
-from .check import ORDERS
+from .check import ORDERS, richardson, tolerance
 
 __all__ = ["choose_integrator", "refine_discretisation", "split_tolerance", "tolerance", "SAFETY", "MAX_STEPS",
            "MAX_REFINEMENTS", "PROBE_QUANTILE"]
@@ -67,11 +67,6 @@ def _steps_for(steps: int, worst: float, target: float, p: int) -> float:
     return steps * (worst / target) ** (1.0 / p)
 
 
-def tolerance(settings) -> float:
-    """The discretisation tolerance of ``settings`` (``discretisation_tol``, ``None``: ``tol``)."""
-    return settings.tol if settings.discretisation_tol is None else settings.discretisation_tol
-
-
 def split_tolerance(settings):
     """``(shown, inner)``: the user's settings, and the ones the automatic discretisation solves with.
 
@@ -98,7 +93,7 @@ def choose_integrator(system, basis, x0: torch.Tensor, lam0: torch.Tensor, T: fl
     with torch.no_grad():
         y1 = endpoint_map(system, basis, x0, lam0, T, integrator=integrator.with_step(method, T / n0))
         y2 = endpoint_map(system, basis, x0, lam0, T, integrator=integrator.with_step(method, T / (2 * n0)))
-    est = (y1 - y2).norm(dim=1) * (2.0 ** p / (2.0 ** p - 1.0))
+    est = richardson(y1, y2, p)
     finite = est[torch.isfinite(est)]
     steps = n0
     if tol != float("inf") and finite.numel():
