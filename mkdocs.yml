@@ -7,6 +7,7 @@ not_in_nav: |
   figures/montecarlo/summary.md
 exclude_docs: |
   api/griffe_roles.py
+  docblocks/
 theme:
   name: mkdocs
 nav:

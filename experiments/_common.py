@@ -73,11 +73,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # ``python experiments/<script>.py --doc`` (constraints.py: ``doc``) rewrites the blocks of that script,
 # and tests/test_docs.py checks that every block in the files is what its function prints now.
 DOC_BLOCKS = {
-    "docs/reliability.md": {
-        "discretisation_table": "discretisation.doc_table",
-        "discretisation_speed": "discretisation.doc_speed",
-        "discretisation_dataset": "discretisation_dataset.doc_dataset",
-    },
     "README.md": {
         "readme_speed": "bench.doc_readme_speed",
         "readme_step_defaults": "step_rules.doc_readme_step_defaults",

@@ -53,14 +53,7 @@ def main() -> None:
     ap.add_argument("--part", choices=["all", "studies", "speed", "confirm"], default="all",
                     help="run the studies, the timing, or both (a part run alone keeps the other's results in the "
                          "file); confirm: only the second opinion (scipy's Radau) on the rows that missed")
-    ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of docs/reliability.md and exit")
     args = ap.parse_args()
-    if args.doc:
-        sys.path.insert(0, str(ROOT / "experiments"))
-        from _common import fill_docs
-
-        print(", ".join(fill_docs("discretisation", globals())))
-        return
     out = Path(args.out)
     import pyarrow.parquet as pq
 
@@ -123,54 +116,6 @@ def main() -> None:
         sp["load_average_after"] = os.getloadavg()
     atomic_write_json(RESULT, res)
     print(f"wrote {RESULT}")
-
-
-def _load(name: str = "discretisation_montecarlo.json") -> dict:
-    return json.loads((ROOT / "experiments" / "results" / name).read_text())
-
-
-def doc_table():
-    """The Monte Carlo table of docs/reliability.md ("A step that meets the tolerance")."""
-    r = _load()
-    print(f"`torchplan montecarlo --n {r['n']} --mode both` with the defaults, each converged plan integrated again by "
-          f"scipy's DOP853 at rtol = atol = {r.get('rtol', 1e-12):g} (`experiments/results/discretisation_montecarlo.json`; "
-          f"{r['cpu']}, one thread):")
-    print()
-    print("| variant | mode | converged | `discretisation` | other | step median [s] | finest step [s] | "
-          "estimate p99 [m] | continuous: within 1e-6 m | max continuous miss (DOP853) [m] |")
-    print("|" + "---|" * 10)
-    for variant, st in r["studies"].items():
-        for mode, s in st["summary"].items():
-            c, cc = s["status_counts"], st["continuous"][mode]
-            other = s["n"] - s["converged"] - c.get("discretisation", 0)
-            est = s.get("discretisation_error_converged") or {}
-            p99 = est.get("0.99", est.get(0.99))
-            radau = f" (+{cc['within_tol_radau']} by Radau)" if cc.get("within_tol_radau") else ""
-            print(f"| {variant} | {mode} | {s['converged']} / {s['n']} | {c.get('discretisation', 0)} | {other} | "
-                  f"{s['step_size_converged']['median']:.3g} | {s['step_size_converged']['min']:.3g} | "
-                  f"{p99:.1e} | {cc['within_tol']} / {cc['checked']}{radau} | {cc['miss_max']:.2e} |")
-    for variant, st in r["studies"].items():
-        for mode, cc in st["continuous"].items():
-            for m in cc["missing"]:
-                print()
-                print(f"{variant}, {mode}, problem {m['problem_id']}: DOP853 puts its end point {m['miss']:.2g} m from "
-                      f"the target; scipy's implicit Radau (rtol {m['radau_rtol']:g}) puts it at {m['miss_radau']:.2g} m: "
-                      "the two independent integrators disagree by more than the tolerance on this plan, so the "
-                      "reference, not the plan, is in doubt there.")
-
-
-def doc_speed():
-    """The study-speed sentence of docs/reliability.md."""
-    r = _load()["speed"]
-    new, old = r["default"], r["rk4_2s_check_off"]
-    print(f"Study speed (`torchplan montecarlo --n {new['n']} --mode priority --variant son-nomoto`, the same problems, "
-          f"alternating runs, the minimum of {len(new['wall_times'])} each, one thread): the planner's time "
-          f"(`solve_time_all_shards` of `summary.json`) was {new['solve_time_min']:.1f} s with the defaults "
-          f"({new['converged']} converged) against {old['solve_time_min']:.1f} s for RK4 at 2 s with the check off "
-          f"({old['converged']} converged, none of them checked): {r['ratio_solve_default_over_rk4']:.2f}x; the "
-          f"whole command, start-up and files included, {new['wall_time_min']:.1f} s against "
-          f"{old['wall_time_min']:.1f} s ({r['ratio_default_over_rk4']:.2f}x; "
-          "`experiments/results/discretisation_montecarlo.json`).")
 
 
 def _cpu() -> str:

@@ -33,45 +33,12 @@ def run(*args) -> float:
     return time.perf_counter() - t0
 
 
-def doc_dataset():
-    """The dataset and warm-start sentence of docs/reliability.md."""
-    r = json.loads(RESULT.read_text())
-    d, w = r["datasets"], r["warmstart"]
-
-    def ws(name):
-        return w[name]
-
-    print(f"Datasets (`torchplan dataset --n {r['n']} --mode priority --variant son-nomoto`): with the defaults "
-          f"{d['default']['status_counts'].get('converged', 0)} of {d['default']['rows']} rows converged "
-          f"({100 * d['default']['converged_fraction']:.1f} %), with RK4 at 2 s "
-          f"{d['rk4_2s']['status_counts'].get('converged', 0)} ({100 * d['rk4_2s']['converged_fraction']:.1f} %; the "
-          f"rest {', '.join(f'{k} {v}' for k, v in d['rk4_2s']['status_counts'].items() if k != 'converged')}). "
-          f"The nearest-neighbour first-order warm start on {r['held_out']} held-out problems, from each dataset "
-          f"with its own settings: {_ws_line(ws('default'))} (defaults) against {_ws_line(ws('rk4_2s'))} "
-          f"(RK4 at 2 s; most of the others end `discretisation`); from the default `lam0`, "
-          f"{ws('default')['starts']['default']['evaluations_converged']['median']:g} and "
-          f"{ws('rk4_2s')['starts']['default']['evaluations_converged']['median']:g} (median) "
-          "(`experiments/results/discretisation_dataset.json`).")
-
-
-def _ws_line(rep: dict) -> str:
-    warm = rep["starts"]["learned"]
-    ev = warm["evaluations_converged"]
-    return f"{warm['converged']} of {warm['n']} converged, median {ev['median']:g} evaluations (p90 {ev['p90']:.3g})"
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1024)
     ap.add_argument("--held-out", type=int, default=200)
     ap.add_argument("--out", default=str(ROOT / "runs" / "discretisation_dataset"))
-    ap.add_argument("--doc", action="store_true", help="rewrite the generated block of docs/reliability.md and exit")
     args = ap.parse_args()
-    if args.doc:
-        from _common import fill_docs
-
-        print(", ".join(fill_docs("discretisation_dataset", globals())))
-        return
     out = Path(args.out)
     from torchplan.studies.dataset_files import read_dataset
 

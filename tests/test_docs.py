@@ -1,10 +1,11 @@
 """Every generated number of README.md and docs/*.md is what the committed result files give now.
 
-The blocks ``<!-- BEGIN name -->...<!-- END name -->`` are listed in ``experiments/_common.py``
-(``DOC_BLOCKS``: doc -> block -> ``script.function``).  Each block is regenerated in memory by its
-function from ``experiments/results/`` (no solving) and compared with the file; every result file
-that the text cites (``experiments/results/<name>.json|parquet|log``) must exist.  To refresh a
-block after a new run: ``python experiments/<script>.py --doc`` (``constraints.py doc``).
+The blocks ``<!-- BEGIN name -->...<!-- END name -->`` are declared by the page modules of
+``docs/docblocks/`` (``DOC`` and ``BLOCKS``: block -> function); blocks not yet moved there are listed in
+``experiments/_common.py`` (``DOC_BLOCKS``: doc -> block -> ``script.function``).  Each block is
+regenerated in memory by its function from ``experiments/results/`` (no solving) and compared with the
+file; every result file that the text cites (``experiments/results/<name>.json|parquet|log``) must
+exist.  To refresh the blocks after a new run: ``python experiments/render_docs.py [PAGE ...]``.
 """
 import importlib.util
 import re
@@ -40,6 +41,28 @@ def script(name: str):
     return sys.modules[key]
 
 
+def _docblocks():
+    docs = str(ROOT / "docs")
+    if docs not in sys.path:
+        sys.path.insert(0, docs)
+    import docblocks
+
+    return docblocks
+
+
+def registry() -> dict:
+    """``{doc: {block: (where, function)}}``: the page modules of ``docs/docblocks/``, then the blocks of
+    ``experiments/_common.py`` ``DOC_BLOCKS`` that no page module declares."""
+    out = {doc: dict(blocks) for doc, blocks in _docblocks().registry().items()}
+    for doc, blocks in getattr(_common(), "DOC_BLOCKS", {}).items():
+        page = out.setdefault(doc, {})
+        for block, ref in blocks.items():
+            if block not in page:
+                name, fn = ref.split(".", 1)
+                page[block] = (f"experiments/{name}.py", lambda name=name, fn=fn: getattr(script(name), fn)())
+    return out
+
+
 def blocks_of(text: str) -> dict:
     """block name -> text between its markers (the END marker's indentation not included)."""
     out = {}
@@ -50,39 +73,38 @@ def blocks_of(text: str) -> dict:
     return out
 
 
-REGISTRY = [(doc, block, ref) for doc, blocks in _common().DOC_BLOCKS.items() for block, ref in blocks.items()]
+REGISTRY = [(doc, block, where) for doc, blocks in registry().items() for block, (where, _) in blocks.items()]
 
 
 def test_every_block_in_the_docs_is_registered_and_every_registered_block_is_there():
-    registry = _common().DOC_BLOCKS
+    registry_ = registry()
     for path in DOCS:
         rel = path.relative_to(ROOT).as_posix()
         names = BEGIN.findall(path.read_text(encoding="utf-8"))
         assert len(names) == len(set(names)), f"{rel}: a block name twice"
-        assert set(names) == set(registry.get(rel, {})), (
-            f"{rel}: blocks in the file {sorted(set(names))} vs experiments/_common.py DOC_BLOCKS "
-            f"{sorted(registry.get(rel, {}))}")
-    assert set(registry) <= {p.relative_to(ROOT).as_posix() for p in DOCS}
+        assert set(names) == set(registry_.get(rel, {})), (
+            f"{rel}: blocks in the file {sorted(set(names))} vs the registered ones (docs/docblocks/) "
+            f"{sorted(registry_.get(rel, {}))}")
+    assert set(registry_) <= {p.relative_to(ROOT).as_posix() for p in DOCS}
 
 
-@pytest.mark.parametrize("doc,block,ref", REGISTRY, ids=[f"{d}:{b}" for d, b, _ in REGISTRY])
-def test_generated_block_matches_the_committed_results(doc, block, ref):
-    name, fn = ref.split(".", 1)
+@pytest.mark.parametrize("doc,block,where", REGISTRY, ids=[f"{d}:{b}" for d, b, _ in REGISTRY])
+def test_generated_block_matches_the_committed_results(doc, block, where):
+    fn = registry()[doc][block][1]
     text = (ROOT / doc).read_text(encoding="utf-8")
-    expected = _common().render(getattr(script(name), fn))
+    expected = _docblocks().render(fn)
     assert blocks_of(text)[block] == expected, (
-        f"{doc}, block {block}: the text differs from what {ref} prints from experiments/results/; "
-        f"rerun `python experiments/{name}.py --doc` (constraints.py: `doc`) or fix the generator")
+        f"{doc}, block {block}: the text differs from what {where} prints from experiments/results/; "
+        f"rerun `python experiments/render_docs.py {doc}` or fix the generator")
 
 
 def test_the_doc_writer_reproduces_every_file_unchanged():
     """``replace_blocks`` with the regenerated texts is the identity on the committed files (no
     whitespace drift around the markers)."""
-    c = _common()
-    for doc, blocks in c.DOC_BLOCKS.items():
+    for doc, blocks in registry().items():
         text = (ROOT / doc).read_text(encoding="utf-8")
         texts = {b: blocks_of(text)[b] for b in blocks}
-        assert c.replace_blocks(text, texts) == text, doc
+        assert _docblocks().replace_blocks(text, texts) == text, doc
 
 
 def test_every_cited_result_file_exists():
@@ -98,9 +120,10 @@ def test_the_generators_import_without_side_effects():
     """Importing the scripts (in a fresh interpreter) runs no study and loads no plotting backend."""
     import subprocess
 
-    names = sorted({ref.split(".", 1)[0] for _, _, ref in REGISTRY})
-    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(EXPERIMENTS)!r}]\n"
+    names = sorted({Path(w).stem for _, _, w in REGISTRY if w.startswith("experiments/")})
+    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(EXPERIMENTS)!r}, {str(ROOT / 'docs')!r}]\n"
             + "".join(f"import {n}\n" for n in names)
+            + "import docblocks; docblocks.modules()\n"
             + "assert 'matplotlib.pyplot' not in sys.modules, 'matplotlib.pyplot imported'\n"
             + "import _common, os; assert not [f for f in os.listdir(_common.RESULTS) if f.endswith('.tmp')]\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
