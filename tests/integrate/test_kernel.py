@@ -480,16 +480,16 @@ def test_a_warm_start_reuses_the_generated_source_without_tracing(tmp_path):
 
 
 def test_inline_sin_cos_are_within_two_ulp_and_lane_independent():
-    """The kernel's tp_sincos (codegen's prelude) against libm's sin/cos (< 1 ulp): within 2 ulp of them
+    """The kernel's tp_sincos (the prelude, kernel/templates.py) against libm's sin/cos (< 1 ulp): within 2 ulp of them
     on |x| <= 1e5 (the routine: 1.6 ulp), the wide and the one-lane type bit-identical, and libm's
     values exactly beyond 1e5 and for inf/NaN (the fallback)."""
     import ctypes
 
     import numpy as np
 
-    from torchplan.integrate.kernel import codegen
+    from torchplan.integrate.kernel import templates
 
-    src = codegen._PRELUDE % dict(width=8, cl=codegen.CL) + r'''
+    src = templates._PRELUDE % dict(width=8, cl=templates.CL) + r'''
 extern "C" void tp_sincos_w(int64_t n, const double* x, double* s, double* c) {
     for (int64_t i = 0; i + W <= n; i += W) {
         vw a, so, co; for (int l = 0; l < W; ++l) a[l] = x[i + l];

@@ -1,7 +1,8 @@
 """The priority rule on the small-batch path: :class:`~torchplan.planner.rules.priority.PriorityStep` per sample.
 
 The same decisions as the batched rule (``torchplan/planner/rules/priority.py``), statement for
-statement (the method names are those of the batched rule), on NumPy arrays of one sample: the
+statement (the names follow the batched pieces in ``priority_step.py`` and ``priority_restarts.py``), on
+NumPy arrays of one sample: the
 primary metric and its minimum-norm normal step, the least-squares multipliers (LAPACK ``gelsd``, as
 the batched rule on the CPU), the null space of the active rows from an SVD, the tangent step, the
 damped BFGS update, the acceptance tests, the second-order correction, the freeing of the held

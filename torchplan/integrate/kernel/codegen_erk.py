@@ -25,8 +25,9 @@ from __future__ import annotations
 from functools import partial
 
 from ..tableau import tableau as _tableau
-from .codegen import (CL, KERNEL_ABI, _BLOCK_START, _PRELUDE, _TRAJECTORY_OUT, _entry, _rhs_body, _split_parts, cpp_source,
-                      _typed)
+from .codegen import KERNEL_ABI, _entry, cpp_source
+from .printer import _rhs_body, _split_parts
+from .templates import _BLOCK_START, _PRELUDE, _TRAJECTORY_OUT, CL
 
 __all__ = ["erk_source", "kernel_source"]
 
@@ -63,7 +64,7 @@ def _chain(tab, count: int, y0: str, rhs, final: str, sep: str) -> str:
 
 
 def _erk_block(name: str, model, owner, *, sensitivity: bool, tab) -> str:
-    """The state-only block ``name`` (placeholder types, see :func:`~torchplan.integrate.kernel.codegen._typed`)."""
+    """The state-only block ``name`` (placeholder types, see :func:`~torchplan.integrate.kernel.templates._typed`)."""
     assert not sensitivity, "tp_sens is written by _erk_block_split"
     n, d, S = model.n, len(owner), tab.stages
     rhs = "\n        ".join(_rhs_body(model, owner, sensitivity=False))

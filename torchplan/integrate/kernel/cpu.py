@@ -94,9 +94,10 @@ def _source_fingerprint(system, skey) -> str | None:
     import inspect
 
     from ...systems import symbolic
-    from . import codegen
+    from . import codegen, printer, templates
 
-    files, todo, seen = {inspect.getsourcefile(symbolic), inspect.getsourcefile(codegen), __file__}, [system], set()
+    generator = (symbolic, codegen, printer, templates)
+    files, todo, seen = {inspect.getsourcefile(m) for m in generator} | {__file__}, [system], set()
     if len(skey) > 2:  # a tableau method: its generator and the coefficients
         from .. import tableau
         from . import codegen_erk

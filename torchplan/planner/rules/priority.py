@@ -67,6 +67,12 @@ single-task solve, needs the primary only: no tangent step, no objective, and it
 but not the stationarity; a non-finite first evaluation ends ``diverged``.  ``result.info`` also holds
 ``freed (B,)``, ``freed_at (B,)`` (the evaluation count at freeing, -1: never), ``fallbacks (B,)`` and
 ``held_drift (B, |H|)`` (``lam - lam0`` of the held coefficients).
+
+The rule's pieces: its state, field checks and linear algebra in ``planner/rules/priority_parts.py``,
+the step at the accepted points (objective, metric, normal and tangent steps, trial points, BFGS
+update) in ``planner/rules/priority_step.py``, the freeing and the restarts in
+``planner/rules/priority_restarts.py``; here the rule's fields, its set-up and the judgement of each
+evaluation (:meth:`PriorityStep.observe`).
 """
 from __future__ import annotations
 
@@ -77,7 +83,9 @@ import torch
 from ...result import Status
 from ..loop import RUNNING
 from . import StepRule
-from .priority_parts import State, check_fields, damped_bfgs, enter_flow, min_norm, raise_weight
+from .priority_parts import State, check_fields, min_norm
+from .priority_restarts import check_progress, stall
+from .priority_step import bfgs_update, metric, model, objective, trial
 
 __all__ = ["PriorityStep"]
 
@@ -195,146 +203,6 @@ class PriorityStep(StepRule):
         st.reg_on = Hm[None, :] & (freed[:, None] | self.secondary_always) & moves_held
         return torch.arange(B, device=dev)
 
-    # ------------------------------------------------------------------ pieces
-    def _objective(self, problem, st, idx, lam, ev_tasks):
-        """``(F, g_u, H)``: the secondary objective, its gradient in ``u`` and its Hessian in ``lam``."""
-        n, d = lam.shape
-        if not st.two:
-            z = torch.zeros(n, dtype=lam.dtype, device=lam.device)
-            return z, torch.zeros_like(lam), torch.zeros(n, d, d, dtype=lam.dtype, device=lam.device)
-        phi, g, H = problem.tasks[1].quadratic_model(ev_tasks[1])
-        dev_ = torch.where(st.reg_on[idx], (lam - problem.lam0[idx]) / st.D[idx], torch.zeros_like(lam))
-        F, g_u = phi + 0.5 * self.reg * dev_.pow(2).sum(1), st.D[idx] * g + self.reg * dev_
-        sec = st.secondary[idx]
-        if not bool(sec.all()):  # a sample that asks the primary only has no objective: its merit is theta
-            F, g_u, H = torch.where(sec, F, 0.0), torch.where(sec[:, None], g_u, 0.0), torch.where(sec[:, None, None], H, 0.0)
-        return F, g_u, H
-
-    def _secondary_set(self, st, idx):
-        if self.secondary_always:
-            return (st.Wm | st.Hm)[None, :].expand(idx.numel(), -1)
-        return st.Wm[None, :] | (st.Hm[None, :] & st.freed[idx, None] & self.secondary_free)
-
-    def _metric(self, st, J, idx):
-        """Column weights ``m (n, d)`` of the primary step."""
-        cn = J.norm(dim=1)
-        Wi = st.Wm
-        ref = cn[:, Wi].pow(2).mean(dim=1, keepdim=True).sqrt()
-        w = torch.where(st.freed[idx], st.fw[idx], 0.0).to(J.dtype)
-        live = cn > 1e-10 * cn.amax(dim=1, keepdim=True)  # a (numerically) zero column stays where it is
-        return torch.where(st.Hm[None, :], torch.where(live, w[:, None] * ref / cn.clamp_min(1e-300), 0.0),
-                           torch.ones_like(cn))
-
-    def _multipliers(self, st, J, g_u, idx):
-        S = self._secondary_set(st, idx)
-        Ju = st.R[idx][:, :, None] * J * st.D[idx][:, None, :] * S[:, None, :]
-        # on the CPU the driver "gelsd" (SVD): the default "gelsy" gives run-to-run different last bits on
-        # identical inputs (CUDA has "gels" only)
-        driver = "gelsd" if Ju.device.type == "cpu" else None
-        y = torch.linalg.lstsq(Ju.transpose(-1, -2), (g_u * S).unsqueeze(-1), driver=driver).solution.squeeze(-1)
-        return y, Ju
-
-    def _model(self, problem, st, idx):
-        """Normal and tangent steps, stationarity and penalty at the accepted points of ``idx``."""
-        J, e, Rr, Dk = st.J[idx], st.e[idx], st.R[idx], st.D[idx]
-        d, r = J.shape[2], J.shape[1]
-        m = self._metric(st, J, idx)
-        st.pn[idx] = -m * min_norm(Rr[:, :, None] * J * m[:, None, :], Rr * e, mu=st.mu[idx] if self.levenberg else None)
-        sec = st.secondary[idx]
-        if not st.two or not bool(sec.any()):
-            st.pt[idx] = 0.0
-            st.rho[idx] = 1.0  # the primary only: the merit is theta
-            return
-        S = self._secondary_set(st, idx)
-        g_u = st.g[idx]
-        y, Ju = self._multipliers(st, J, g_u, idx)
-        st.rho[idx] = torch.where(sec, 2.0 * y.norm(dim=1) + 1e-12, 1.0)  # per sample, whatever its batch mates
-        A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
-        # the null space of the active rows: a set-based constraint row is zero where it holds, and then
-        # leaves its dimension to the secondary task (the last k_s right singular vectors of A span it)
-        Z = torch.linalg.svd(A, full_matrices=True).Vh.transpose(-1, -2)  # (n, d, d)
-        r_act = (Ju.abs().amax(dim=2) > 0).sum(1)
-        k_s = (S.sum(1) - r_act).clamp_min(0)
-        vm = (torch.arange(d, device=J.device)[None, :] >= (d - k_s)[:, None]).to(J.dtype)
-        Zg = (Z.transpose(-1, -2) @ g_u.unsqueeze(-1)).squeeze(-1) * vm
-        st.stat[idx] = torch.where(sec, Zg.norm(dim=1) / (g_u * S).norm(dim=1).clamp_min(1e-300), torch.nan)
-        Bk = st.Bh[idx]
-        Hr = (Z.transpose(-1, -2) @ Bk @ Z) * vm[:, :, None] * vm[:, None, :] + torch.diag_embed(1.0 - vm)
-        if not bool(sec.all()):  # a sample asking the primary only has no Hessian (its tangent step is dropped below)
-            Hr = torch.where(sec[:, None, None], Hr, torch.eye(d, dtype=Hr.dtype, device=Hr.device))
-        rhs = g_u + (Bk @ (st.pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
-        c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
-        w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
-        pt = -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1)
-        if self.tangent_radius is not None:  # a trust region on the tangent step: ||p_t / D|| <= radius ||lam_W||
-            lam_u = (st.lam_now[idx] * st.Wm).norm(dim=1).clamp_min(1e-12)
-            pn_ = (pt / Dk).norm(dim=1)
-            pt = pt * (self.tangent_radius * lam_u / pn_.clamp_min(1e-300)).clamp(max=1.0)[:, None]
-        if not self.tangent_far:
-            pt = torch.where((st.th[idx] > self.far)[:, None], 0.0, pt)
-        st.pt[idx] = torch.where(sec[:, None], pt, 0.0)
-
-    def _trial(self, problem, st, loop, idx):
-        """Trial points ``lam + alpha p_n + beta p_t``, their linearised error and predicted merit decrease."""
-        a, b = st.alpha[idx], st.beta[idx]
-        if self.alpha_far < 1:  # far from the manifold the normal step is at most alpha_far (a flow-like approach)
-            a = torch.where(st.th[idx] > self.far, a.clamp(max=self.alpha_far), a)
-            st.alpha[idx] = a
-        p = a[:, None] * st.pn[idx] + b[:, None] * st.pt[idx]
-        if self.flow_steps > 0:  # a flow phase: the paper's fixed-gain step, accepted whatever the end point does
-            fl = st.flow[idx] > 0
-            p = torch.where(fl[:, None], self.flow_gain * (st.pn[idx] + self.flow_tangent * st.pt[idx]), p)
-        st.elin[idx] = st.e[idx] + (st.J[idx] @ p.unsqueeze(-1)).squeeze(-1)
-        dth = (st.th[idx] - (st.R[idx] * st.elin[idx]).norm(dim=1)).clamp_min(0.0)
-        pu = p / st.D[idx]
-        mF = (st.g[idx] * pu).sum(1) + 0.5 * (pu.unsqueeze(1) @ st.Bh[idx] @ pu.unsqueeze(-1)).flatten()
-        st.pred[idx] = st.rho[idx] * dth - mF
-        st.phi[idx] = st.F[idx] + st.rho[idx] * st.th[idx]
-        loop.trial[idx] = loop.lam[idx] + p
-
-    def _free(self, problem, st, loop, idx):
-        """Free the held coefficients of the samples ``idx`` (restart from ``lam0``, or continue)."""
-        st.freed[idx] = True
-        st.freed_at[idx] = loop.evaluations[idx]
-        st.lam_freed[idx] = loop.lam[idx]
-        st.mu[idx] = 0.0
-        st.reg_on[idx] = st.Hm[None, :] & (self.secondary_free or self.secondary_always)
-        st.th_check[idx] = float("inf")
-        if self.restart_on_free:
-            self._restart(st, loop, idx, problem.lam0[idx])
-        else:
-            self._fresh(problem, st, loop, idx)
-
-    def _restart(self, st, loop, idx, start):
-        """The samples ``idx`` start a new search at ``start (k, d)``: its first point is accepted as it is, the
-        step lengths are full and the Hessian is that of the objective there."""
-        st.alpha[idx], st.beta[idx], st.mu[idx] = 1.0, 1.0, 0.0
-        st.soc[idx] = False
-        st.need_hessian[idx] = True
-        st.th_check[idx] = float("inf")
-        loop.started[idx] = False
-        loop.lam[idx] = start
-        loop.trial[idx] = start
-
-    def _fall_back(self, problem, st, loop, idx):
-        """A freed search of the samples ``idx`` stalled: the next restart of ``fallback`` (``"continue"``: from the
-        point where the held search was freed; ``"merit"``: from ``lam0`` with the merit test everywhere)."""
-        k = st.fallbacks[idx]
-        st.fallbacks[idx] += 1
-        for i, kind in enumerate(self.fallback):
-            sub = idx[k == i]
-            if sub.numel() == 0:
-                continue
-            st.merit[sub] = st.merit[sub] | (kind == "merit")
-            self._restart(st, loop, sub, st.lam_freed[sub] if kind == "continue" else problem.lam0[sub])
-
-    def _fresh(self, problem, st, loop, idx):
-        """A fresh step (full length) from the accepted points of the samples ``idx``."""
-        st.alpha[idx], st.beta[idx] = 1.0, 1.0
-        st.soc[idx] = False
-        self._model(problem, st, idx)
-        self._trial(problem, st, loop, idx)
-
     # ------------------------------------------------------------------ one pass
     def observe(self, problem, loop, active, z, ev):
         st, settings = loop.rule_state, problem.settings
@@ -351,7 +219,7 @@ class PriorityStep(StepRule):
             rn = torch.where(torch.isfinite(rn) & (rn > 0), rn, torch.ones_like(rn))
             st.R[active] = torch.where(first[:, None], 1.0 / rn, st.R[active])
             st.weights_set[active] = True
-        F, g_u, H = self._objective(problem, st, active, z, ev.tasks)
+        F, g_u, H = objective(self, problem, st, active, z, ev.tasks)
         Ra = st.R[active]
         inf = torch.full_like(F, float("inf"))
         th = torch.where(finite, (Ra * e).norm(dim=1), inf)
@@ -381,7 +249,7 @@ class PriorityStep(StepRule):
             idx = active[sel]
             old = ~new[sel]
             if st.two and self.quasi_newton and old.any():
-                self._bfgs(st, loop, sel[old], idx[old], z, J, g_u)
+                bfgs_update(self, st, loop, sel[old], idx[old], z, J, g_u)
             loop.accept(active, accept, z, ev)
             st.lam_now = loop.lam
             st.e[idx], st.J[idx], st.F[idx], st.th[idx], st.g[idx] = e[sel], J[sel], F[sel], th[sel], g_u[sel]
@@ -398,7 +266,7 @@ class PriorityStep(StepRule):
                 st.mu[idx] = torch.where(old & (mu_ >= 1e-8), mu_, torch.zeros_like(mu_))
             st.beta[idx] = torch.where(old, (4 * st.beta[idx]).clamp(min=self.beta_min, max=1.0), 1.0)
             st.soc[idx] = False
-            self._model(problem, st, idx)
+            model(self, problem, st, idx)
             e_norm = ev.e1[sel]
             both = (e_norm <= settings.tol) & (~st.secondary[idx] | (st.stat[idx] <= self.stationarity_tol))
             status[idx[both]] = int(Status.CONVERGED)
@@ -406,7 +274,7 @@ class PriorityStep(StepRule):
             status[idx[spent]] = int(Status.MAX_ITER)
             go = idx[~both & ~spent]
             if go.numel():
-                self._trial(problem, st, loop, go)
+                trial(self, problem, st, loop, go)
 
         # ---- rejected: second-order correction, else shrink beta / alpha; a stalled held search is freed
         rej = ~accept & ~(new & ~finite)
@@ -417,7 +285,7 @@ class PriorityStep(StepRule):
                        & (st.pt[idx].abs().amax(dim=1) > 0) & (st.th[idx] <= self.far))
             if try_soc.any():
                 ss, si = sel[try_soc], idx[try_soc]
-                m = self._metric(st, J[ss], si)
+                m = metric(st, J[ss], si)
                 loop.trial[si] = z[ss] - m * min_norm(st.R[si][:, :, None] * J[ss] * m[:, None, :], st.R[si] * e[ss])
                 st.soc[si] = True
             plain = ~try_soc
@@ -434,56 +302,15 @@ class PriorityStep(StepRule):
                     st.mu[pi] = torch.where(lm, (8 * mu_).clamp(min=1e-6), mu_)
                     halve = halve & ~lm
                     if lm.any():
-                        self._model(problem, st, pi[lm])
+                        model(self, problem, st, pi[lm])
                 st.alpha[pi] = torch.where(halve, st.alpha[pi] * 0.5, st.alpha[pi])
-                stalled = st.alpha[pi] < self.alpha_min
-                if self.flow_steps > 0:
-                    go_fl = stalled & ~st.freed[pi] & (st.flows[pi] < self.flow_max)
-                    if go_fl.any():
-                        enter_flow(self, problem, st, loop, pi[go_fl])
-                    stalled = stalled & ~go_fl
-                fr = stalled & ~st.freed[pi] & bool(st.Hm.any())
-                grow = stalled & st.freed[pi] & (st.fw[pi] < self.free_weight) & bool(st.Hm.any())
-                out = stalled & ~fr & ~grow
-                if out.any():
-                    oi = pi[out]
-                    left = st.fallbacks[oi] < len(self.fallback)
-                    status[oi[~left]] = int(Status.MAX_ITER)
-                    if left.any():
-                        self._fall_back(problem, st, loop, oi[left])
-                if fr.any():
-                    self._free(problem, st, loop, pi[fr])
-                if grow.any():
-                    raise_weight(self, problem, st, loop, pi[grow])
+                stalled = stall(self, problem, st, loop, pi, status)
                 rest = pi[~stalled]
                 if rest.numel():
-                    self._trial(problem, st, loop, rest)
+                    trial(self, problem, st, loop, rest)
 
         # ---- progress of the held search, budgets
-        run_ = status[active] == RUNNING
-        if self.window > 0 or self.free_after > 0:
-            chk = run_ & (loop.evaluations[active] % max(self.window, 1) == 0) if self.window > 0 else torch.zeros_like(run_)
-            slow = torch.zeros_like(run_)
-            ci = active[chk]
-            slow[chk] = st.th[ci] > self.progress * st.th_check[ci]
-            st.th_check[ci] = st.th[ci]
-            late = ((loop.evaluations[active] - st.t0[active]) >= self.free_after) if self.free_after > 0 \
-                else torch.zeros_like(run_)
-            want = run_ & (late | slow) & loop.started[active] & ~st.soc[active] \
-                & (loop.error_norm[active] > settings.tol) & (st.flow[active] == 0)
-            if self.flow_steps > 0:  # a slow held search first follows the fixed-gain flow for flow_steps evaluations
-                go_fl = want & ~st.freed[active] & (st.flows[active] < self.flow_max)
-                if go_fl.any():
-                    enter_flow(self, problem, st, loop, active[go_fl])
-                want = want & ~go_fl
-            if want.any() and bool(st.Hm.any()):
-                fr_ = want & ~st.freed[active]
-                if fr_.any():
-                    self._free(problem, st, loop, active[fr_])
-                if self.free_weight_start is not None:  # a freed search still slow: the freed coefficients weigh more
-                    gr_ = want & ~fr_ & st.freed[active] & slow & (st.fw[active] < self.free_weight)
-                    if gr_.any():
-                        raise_weight(self, problem, st, loop, active[gr_])
+        check_progress(self, problem, st, loop, active, status)
         spent = active[(status[active] == RUNNING) & (loop.evaluations[active] >= self.max_evaluations)]
         status[spent] = int(Status.MAX_ITER)
         # a budget spent at an accepted point that meets the end point: its own status, never "converged"
@@ -491,16 +318,6 @@ class PriorityStep(StepRule):
             & (loop.error_norm[active] <= settings.tol)
         status[active[unmet]] = int(Status.SECONDARY_UNMET)
         return status[active] == RUNNING
-
-    def _bfgs(self, st, loop, so, io, z, J, g_u):
-        """Powell-damped BFGS update of the Lagrangian Hessian (in ``u``) along the accepted steps
-        (called before ``loop.lam`` takes the new points)."""
-        s = (z[so] - loop.lam[io]) / st.D[io]
-        g_old = st.g[io]
-        y, Ju_new = self._multipliers(st, J[so], g_u[so], io)
-        _, Ju_old = self._multipliers(st, st.J[io], g_old, io)
-        v = (g_u[so] - g_old) - ((Ju_new - Ju_old).transpose(-1, -2) @ y.unsqueeze(-1)).squeeze(-1)
-        st.Bh[io] = damped_bfgs(st.Bh[io], s, v)
 
     def info(self, problem, loop) -> dict:
         st = loop.rule_state

@@ -1,13 +1,14 @@
 """The pieces of the priority rule (:mod:`torchplan.planner.rules.priority`): its per-sample state,
-the checks of its fields, the studied options' phase changes (off by default), the minimum-norm
-solve and the damped BFGS update."""
+the checks of its fields, the minimum-norm solve and the damped BFGS update.  (Its step is in
+:mod:`~torchplan.planner.rules.priority_step`, the freeing and the restarts, with the studied options'
+phase changes, in :mod:`~torchplan.planner.rules.priority_restarts`.)"""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import torch
 
-__all__ = ["State", "check_fields", "min_norm", "damped_bfgs", "enter_flow", "raise_weight"]
+__all__ = ["State", "check_fields", "min_norm", "damped_bfgs"]
 
 
 def check_fields(rule) -> None:
@@ -42,21 +43,6 @@ def check_fields(rule) -> None:
         raise ValueError(f"PriorityStep.fallback: a tuple of 'continue' / 'merit', got {rule.fallback!r}")
     if rule.alpha_min < 0 or rule.reg < 0:
         raise ValueError("PriorityStep.alpha_min, reg: must be >= 0")
-
-
-def enter_flow(rule, problem, st, loop, idx):
-    """Start a flow phase on the samples ``idx``: ``flow_steps`` steps ``flow_gain (p_n + p_t)``, all accepted."""
-    st.flow[idx] = rule.flow_steps
-    st.flows[idx] += 1
-    st.mu[idx] = 0.0
-    rule._fresh(problem, st, loop, idx)
-
-def raise_weight(rule, problem, st, loop, idx):
-    """A freed search of the samples ``idx`` still stalls / is slow: ``fw *= free_growth`` (at most
-    ``free_weight``), continue from the accepted point with a fresh step length."""
-    st.fw[idx] = (st.fw[idx] * rule.free_growth).clamp(max=rule.free_weight)
-    st.th_check[idx] = float("inf")
-    rule._fresh(problem, st, loop, idx)
 
 
 def damped_bfgs(Bk: torch.Tensor, s: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
