@@ -24,6 +24,7 @@ nav:
       - Beyond the paper: beyond_the_paper.md
       - Constraints (feasibility oracle): constraints.md
       - Reliability: reliability.md
+      - Sensitivities and differentiable plans: sensitivity.md
   - API reference:
       - Overview: api/index.md
       - Planner and results: api/planner.md

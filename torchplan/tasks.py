@@ -178,6 +178,10 @@ class ControlEnergyTask(Task):
         g = ev.jacobian[:, 0, :]
         return ev.value[:, 0], g, self._Q.expand(g.shape[0], -1, -1)
 
+    def hessian(self) -> torch.Tensor:
+        """``Q (d, d)`` of the bound task (:meth:`bind` first)."""
+        return self._Q
+
     def weighted_coefficients(self, d: int, device=None) -> torch.Tensor:
         """The coefficients with a non-zero row of ``Q`` (``sigma = diag(0, 1)``: not the ship's thrust)."""
         return self._Q.abs().sum(dim=1).to(device) > 0

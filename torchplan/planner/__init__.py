@@ -43,8 +43,9 @@ from .rules.adaptive import AdaptiveStep
 from .rules.fixed import FixedStep
 from .rules.priority import PriorityStep
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
+from .replan import replan
 from .solve import plan
 from .update import metric_inverse, priority_update
 
-__all__ = ["PlannerSettings", "IterationState", "plan", "priority_update", "metric_inverse", "STEP_RULES",
+__all__ = ["PlannerSettings", "IterationState", "plan", "replan", "priority_update", "metric_inverse", "STEP_RULES",
            "StepRule", "FixedStep", "AdaptiveStep", "PriorityStep", "Refinement", "register", "make_rule", "CONSTRAINT_PHASES"]

@@ -9,15 +9,16 @@ import torch
 
 from ..basis import ControlBasis
 from ..constraints import Constraint, StackedPrimary
-from ..result import PlanResult, Status, join_results
+from ..result import PlanResult, Status
+from ..result_join import join_results
 from ..systems.base import AffineSystem
-from ..tasks import Task
+from ..tasks import ControlEnergyTask, Task
 from .discretisation import choose_integrator, refine_discretisation, split_tolerance, tolerance
 from .rules import resolve_step
 from .loop import RUNNING, LoopState, run
 from .outcome import build_result, constraint_names
 from .problem import Problem, check_inputs
-from . import small
+from . import layer, small
 from .refine import RefinementStage
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
 
@@ -209,12 +210,21 @@ def plan(
     Returns
     -------
     PlanResult
-        dtype and device follow the tensor inputs (float64 when given lists).
+        dtype and device follow the tensor inputs (float64 when given lists).  When ``x0`` or the
+        primary task's ``target`` require grad, ``lam`` has a ``grad_fn``: its backward pass applies the
+        plan's sensitivity (:mod:`torchplan.planner.layer`, ``docs/sensitivity.md``), not the iterations.
     """
-    settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
     tasks = list(tasks)
     if not tasks or not all(isinstance(t, Task) for t in tasks):
         raise ValueError("tasks: expected a non-empty list of Task objects, the primary (end-point) task first")
+    if layer.requires_grad(tasks, x0):  # a plan as a layer: solve on detached inputs, then attach the backward
+        target = tasks[0].target
+        plain_tasks, plain_x0 = layer.detached(tasks, x0)
+        with torch.no_grad():
+            res = plan(system, basis, plain_tasks, plain_x0, lam0, T, settings=settings, progress=progress,
+                       callback=callback, constraints=constraints, constraint_phase=constraint_phase, **overrides)
+        return layer.attach(res, target, x0)
+    settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
     gains = settings.gains
     if not isinstance(gains, torch.Tensor) and len(gains) != len(tasks):
         raise ValueError(f"gains: expected one gain per task ({len(tasks)}), got {len(gains)}")
@@ -240,6 +250,7 @@ def plan(
         settings = dataclasses.replace(settings, integrator=settings.integrator.resolved(T))  # the step made explicit
     problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings)
     result = _solve_with(problem, bound, later, progress=progress, callback=callback)
+    _record_objective(result, tasks, gains)
     if not automatic:
         return result
 
@@ -255,6 +266,19 @@ def plan(
     result.wall_time += time.perf_counter() - t_start
     result.info["settings"] = shown  # the user's tolerances, the chosen integrator
     return result
+
+
+def _record_objective(result: PlanResult, tasks, gains) -> None:
+    """What :meth:`PlanResult.sensitivity` differentiates: ``info["secondary"] (B,)`` (the second gain is
+    positive: priority mode) and, for a control-energy secondary, ``info["secondary_objective"]`` (its
+    ``Q`` and the coefficients it weighs, as lists: saved with the result)."""
+    two = len(tasks) == 2
+    result.info["secondary"] = (gains[:, 1] > 0) if two else torch.zeros(len(result), dtype=torch.bool,
+                                                                            device=gains.device)
+    if two and isinstance(tasks[1], ControlEnergyTask):
+        Q = tasks[1].hessian()
+        result.info["secondary_objective"] = {"Q": Q.tolist(),
+                                              "weighted": tasks[1].weighted_coefficients(Q.shape[0]).tolist()}
 
 
 def _solve_with(problem: Problem, bound, later, *, progress=False, callback=None) -> PlanResult:

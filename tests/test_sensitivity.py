@@ -1,0 +1,180 @@
+"""The sensitivity of a converged plan (``torchplan/sensitivity.py``) against closed forms, finite
+differences of re-solved plans and reverse-mode autograd."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+import torchplan as tp
+from torchplan.planner.rules.priority import PriorityStep
+from torchplan.sensitivity import endpoint_derivatives
+from torchplan.testing.problems import reachable_unicycle
+from tests.planner.test_priority_rule import Linear
+
+f64 = torch.float64
+
+
+def _rel(a, b):
+    return float((a - b).norm() / b.norm())
+
+
+# --- a linear-quadratic problem: the closed form -------------------------------------------------------------
+
+LQ_T = 2.0
+LQ_BASIS = tp.FourierBasis(2, 2, omega=2 * math.pi / LQ_T)
+LQ_INTEG = tp.Integrator(step_size=0.05)
+LQ_SIGMA = (0.0, 1.0)  # u1's coefficients held, u2's weighed
+
+
+def _lq_plan(x0, target, mode):
+    tasks = [tp.EndpointTask(target)] + ([tp.ControlEnergyTask(LQ_SIGMA)] if mode == "priority" else [])
+    lam0 = torch.tensor([0.2, 0.1, -0.3, 0.05, 0.0] + [0.0] * 5, dtype=f64)
+    return tp.plan(Linear(a=1.0, c=0.5, k=1.5, z=0.2), LQ_BASIS, tasks, x0, lam0, LQ_T, integrator=LQ_INTEG,
+                   tol=1e-11, discretisation_tol=float("inf"),
+                   **({"gains": (1.0,), "column_scaling": False} if mode == "single" else {}))
+
+
+@pytest.mark.parametrize("mode", ["priority", "single"])
+def test_linear_quadratic_sensitivity_is_the_closed_form(mode):
+    """The discrete end point is ``y = y0 + Phi x0 + A lam`` exactly.  Priority: ``lam_W* = Q_WW^-1 A_W^T
+    (A_W Q_WW^-1 A_W^T)^-1 (y_d - Phi x0 - A_H lam_H)``, so ``dlam_W/dy_d = Q_WW^-1 A_W^T (...)^-1``,
+    ``dlam_W/dx0 = -dlam_W/dy_d Phi``, ``dlam_H = 0``.  Single: the Moore-Penrose ``A^+`` and ``-A^+ Phi``.
+    Single mode without column scaling (Euclidean metric).  Tolerance 1e-8 relative (differences of an affine
+    map: rounding only)."""
+    system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
+    x0 = torch.tensor([[0.3, -0.2], [0.0, 0.1]], dtype=f64)
+    target = torch.tensor([[1.0, 0.5], [-0.4, 1.2]], dtype=f64)
+    res = _lq_plan(x0, target, mode)
+    assert res.converged.all(), res.status_labels()
+    S = res.sensitivity()
+    assert S.valid.all() and S.mode == [mode] * 2 and S.reason == [None, None]
+    zero = torch.zeros(1, LQ_BASIS.d, dtype=f64)
+    ep = lambda x: tp.endpoint_jacobian(system, LQ_BASIS, x, zero, LQ_T, integrator=LQ_INTEG)  # noqa: E731
+    A = ep(torch.zeros(1, 2, dtype=f64)).J[0]
+    Phi = torch.stack([ep(torch.eye(2, dtype=f64)[j:j + 1]).y[0] - ep(torch.zeros(1, 2, dtype=f64)).y[0]
+                       for j in range(2)], dim=1)
+    if mode == "priority":
+        Q = LQ_BASIS.gram(LQ_SIGMA, LQ_T)
+        W = Q.abs().sum(1) > 0
+        Qi_AT = torch.linalg.solve(Q[W][:, W], A[:, W].T)
+        dW = Qi_AT @ torch.linalg.inv(A[:, W] @ Qi_AT)
+        d_target = torch.zeros(LQ_BASIS.d, 2, dtype=f64)
+        d_target[W] = dW
+    else:
+        d_target = torch.linalg.pinv(A)
+    for b in range(2):
+        assert _rel(S.target[b], d_target) < 1e-8
+        assert _rel(S.x0[b], -d_target @ Phi) < 1e-8
+
+
+# --- nonlinear systems: central differences of plans re-solved from the converged plan -----------------------
+
+UNI_T = 4.0
+UNI_INTEG = tp.Integrator(method="dop853", step_size=0.1)
+
+
+def _uni_problem():
+    basis, x0, lam_star, target = reachable_unicycle(3, 5, T=UNI_T, integrator=UNI_INTEG)
+    return basis, x0, target, torch.tensor(tp.testing.problems.UNICYCLE_LAM0, dtype=f64)
+
+
+def _uni_plan(basis, x0, target, lam0, mode, **kw):
+    tasks = [tp.EndpointTask(target)] + ([tp.ControlEnergyTask((1.0, 1.0))] if mode == "priority" else [])
+    return tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, UNI_T, integrator=UNI_INTEG, tol=1e-11,
+                   discretisation_tol=float("inf"),
+                   **({"step": PriorityStep(stationarity_tol=1e-9)} if mode == "priority" else {"gains": (1.0,)}),
+                   **kw)
+
+
+def _solved(res) -> bool:
+    """Every sample meets the end point, and the stationarity to 1e-8 where one is measured (a priority
+    re-solve from a nearby plan can stall just above its 1e-9: ``secondary_unmet``)."""
+    st = res.info.get("stationarity")
+    ok = res.error_norm <= 1e-10
+    return bool((ok if st is None else ok & (st <= 1e-8)).all())
+
+
+def _central(solve, p, h, k):
+    """``(plan(p + h e_k) - plan(p - h e_k)) / 2h`` per sample (``p (B, s)``)."""
+    e = torch.zeros_like(p)
+    e[:, k] = h
+    plus, minus = solve(p + e), solve(p - e)
+    assert _solved(plus) and _solved(minus), (plus.status_labels(), minus.status_labels())
+    return (plus.lam - minus.lam) / (2 * h)
+
+
+@pytest.mark.parametrize("mode", ["priority", "single"])
+def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
+    """Both modes, the target's and the start's three directions, three samples: <= 1e-5 relative against
+    central differences (h = 1e-3) of plans re-solved from the converged plan at tol 1e-11 (stationarity
+    1e-9)."""
+    basis, x0, target, lam0 = _uni_problem()
+    res = _uni_plan(basis, x0, target, lam0, mode)
+    assert res.converged.all(), res.status_labels()
+    S = res.sensitivity()
+    assert S.valid.all() and set(S.mode) == {mode}
+    for k in range(3):
+        fd_t = _central(lambda t: _uni_plan(basis, x0, t, res.lam, mode), target, 1e-3, k)
+        fd_x = _central(lambda x: _uni_plan(basis, x, target, res.lam, mode), x0, 1e-3, k)
+        for b in range(3):
+            errs = (_rel(S.target[b, :, k], fd_t[b]), _rel(S.x0[b, :, k], fd_x[b]))
+            assert max(errs) < 1e-5, (k, b, errs)
+
+
+def test_differences_of_exact_jacobians_match_reverse_mode_autograd():
+    """The default second derivatives (central differences of kernel Jacobians) against autograd through an
+    eager rollout, on the unicycle: J, dy/dx0, the Lagrangian Hessian rows and the mixed terms to 1e-7."""
+    basis, x0, target, lam0 = _uni_problem()
+    lam = lam0 + 0.3 * torch.randn(3, basis.d, generator=torch.Generator().manual_seed(1), dtype=f64)
+    nu = torch.tensor([[1.0, -2.0, 0.5], [0.3, 0.2, -1.0], [2.0, 0.0, 1.0]], dtype=f64)
+    rows = torch.tensor([0, 2, 3, 5])
+    kw = dict(integrator=tp.Integrator(method="dop853", step_size=0.4), nu=nu, rows=rows)
+    a = endpoint_derivatives(tp.Unicycle(), basis, x0, lam, UNI_T, method="differences", **kw)
+    b = endpoint_derivatives(tp.Unicycle(), basis, x0, lam, UNI_T, method="autograd", **kw)
+    for key in ("y", "J", "Jx", "hess", "mixed"):
+        assert _rel(a[key], b[key]) < 1e-7, key
+
+
+SHIP_INTEG = tp.Integrator(method="dop853", step_size=15.0)
+
+
+@pytest.mark.parametrize("variant", ["paper", "son-nomoto"])
+def test_ship_priority_sensitivity_matches_differences_of_re_solved_plans(variant):
+    """The paper's problem (priority mode, thrust held): the target's three directions and the start's heading,
+    surge and yaw rate, <= 1e-5 relative against central differences of plans re-solved from the plan (tol
+    1e-11, the plan's own step); the held thrust coefficient's row is exactly 0."""
+    ship = tp.paper_problem(variant=variant)
+    solve = lambda q: q.solve(tol=1e-11, integrator=SHIP_INTEG, discretisation_tol=float("inf"))  # noqa: E731
+    res = solve(ship)
+    assert res.converged.all(), res.status_labels()
+    S = res.sensitivity()
+    assert S.valid.all() and S.mode == ["priority"]
+    assert (S.target[0, 0] == 0).all() and (S.x0[0, 0] == 0).all()
+    lam = tuple(res.lam[0].tolist())
+    tgt = torch.tensor([ship.target], dtype=f64)
+    x0 = torch.tensor([ship.x0], dtype=f64)
+    for k, h in ((0, 0.5), (1, 0.5), (2, 1e-4)):
+        fd = _central(lambda t: solve(dataclasses.replace(ship, target=tuple(t[0].tolist()), lam0=lam)), tgt, h, k)
+        assert _rel(S.target[0, :, k], fd[0]) < 1e-5, k
+    for k, h in ((2, 1e-4), (3, 1e-3), (5, 1e-6)):
+        fd = _central(lambda x: solve(dataclasses.replace(ship, x0=tuple(x[0].tolist()), lam0=lam)), x0, h, k)
+        assert _rel(S.x0[0, :, k], fd[0]) < 1e-5, k
+
+
+def test_samples_without_a_plan_get_nan_and_a_reason():
+    """A sample stopped by its budget: NaN rows and a reason naming its status; the others unaffected."""
+    basis, x0, target, lam0 = _uni_problem()
+    start = _uni_plan(basis, x0, target, lam0, "single").lam  # samples 0 and 2 start at their plans
+    start[1] = lam0 + 3.0  # far: not converged in 2 iterations
+    res = _uni_plan(basis, x0, target, start, "single", max_iter=2)
+    conv = res.converged
+    assert conv.any() and not conv.all(), res.status_labels()
+    S = res.sensitivity()
+    for b in range(3):
+        if conv[b]:
+            assert S.valid[b] and S.reason[b] is None and torch.isfinite(S.target[b]).all()
+        else:
+            assert not S.valid[b] and "only a converged plan" in S.reason[b] and torch.isnan(S.target[b]).all()
