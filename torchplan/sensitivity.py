@@ -49,6 +49,9 @@ class Sensitivity:
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
     (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``2 + 2 n + 2 |W|`` in priority mode.
+    hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
+    (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
+    from this plan use (:func:`torchplan.planner.replan`).
     """
 
     target: torch.Tensor
@@ -57,6 +60,7 @@ class Sensitivity:
     valid: torch.Tensor
     reason: list = field(default_factory=list)
     evaluations: int = 0
+    hessian: torch.Tensor | None = None
 
     def predict(self, lam: torch.Tensor, *, d_target=None, d_x0=None) -> torch.Tensor:
         """The first-order plan ``lam + S_target d_target + S_x0 d_x0`` (``(B, d)``; ``d_target (B, r)`` or
@@ -193,6 +197,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") 
     lam_all = res.lam.detach()  # a layer's output: the evaluations below stay on the kernel, off the graph
     S_t = torch.full((B, d, r), float("nan"), dtype=dt, device=dev)
     S_x = torch.full((B, d, n), float("nan"), dtype=dt, device=dev)
+    H_all = torch.full((B, d, d), float("nan"), dtype=dt, device=dev)
     reason: list = [None] * B
     secondary = res.info.get("secondary")
     secondary = (torch.zeros(B, dtype=torch.bool, device=dev) if not isinstance(secondary, torch.Tensor)
@@ -229,15 +234,18 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") 
                 Jp = Minv @ J.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), eye)
                 st, sx = Jp, -Jp @ Jx
             else:
-                st, sx, good, why = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method)
+                st, sx, good, why, hl = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method)
                 evaluations = 2 + 2 * n + 2 * int(objective[1].sum())
             for k, i in enumerate(part.tolist()):
                 if good[k]:
                     S_t[i], S_x[i] = st[k], sx[k]
+                    if prio:
+                        H_all[i] = hl[k]
                 else:
                     reason[i] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
     valid = torch.tensor([m is None for m in reason], device=dev)
-    return Sensitivity(target=S_t, x0=S_x, mode=mode, valid=valid, reason=reason, evaluations=evaluations)
+    return Sensitivity(target=S_t, x0=S_x, mode=mode, valid=valid, reason=reason, evaluations=evaluations,
+                       hessian=H_all)
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
@@ -271,7 +279,7 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
 
 def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n),
-    good (b,), reasons)``."""
+    good (b,), reasons, Lagrangian Hessian (b, d, d))``."""
     Q, W = objective
     b, d = lam.shape
     rows = torch.nonzero(W).flatten()
@@ -301,11 +309,13 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
     S_t = torch.zeros(b, d, r, dtype=lam.dtype, device=lam.device)
     S_x = torch.zeros(b, d, x0.shape[1], dtype=lam.dtype, device=lam.device)
     S_t[:, rows], S_x[:, rows] = sol[:, :w, :r], sol[:, :w, r:]
+    H_full = torch.zeros(b, d, d, dtype=lam.dtype, device=lam.device)
+    H_full[:, rows[:, None], rows[None, :]] = hess
     why = [None if good[k] else ("J1 over the weighted coefficients is rank deficient" if not g_ok[k] else
                                  "the KKT matrix is singular" if not k_ok[k] else
                                  "not a minimum: the Lagrangian Hessian is not positive definite on the solution set")
            for k in range(b)]
-    return S_t, S_x, good, why
+    return S_t, S_x, good, why, H_full
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

@@ -74,9 +74,9 @@ def test_a_shared_target_gets_the_batch_sum_and_a_failed_sample_poisons_only_its
 
 def test_replan_from_a_converged_plan_reaches_the_cold_start_plan_in_few_evaluations():
     """A target moved by 0.05, the default priority rule (stationarity 1e-6), tol 1e-10: the first-order
-    prediction plus the priority rule's corrections needs fewer evaluations than a cold start on every sample
-    (17 and 5 against 29 and 9 here: the rule's BFGS model starts again from ``Q``) and ends at the cold
-    start's KKT point (1e-5 relative, the stationarity tolerance's reach)."""
+    prediction, one KKT Newton step and the priority rule's corrections need fewer evaluations than a cold start
+    on every sample (17 and 4 against 29 and 9 here) and end at the cold start's KKT point (1e-5 relative, the
+    stationarity tolerance's reach)."""
     basis, x0, target = _problem()
     lam0 = torch.tensor(UNICYCLE_LAM0, dtype=f64)
     res = _plan(basis, x0, target, lam0, step="priority", tol=1e-10)

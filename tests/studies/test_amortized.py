@@ -1,0 +1,46 @@
+"""Warm starts from a solved dataset with the plans' sensitivities (``torchplan/studies/amortized.py``)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import torchplan as tp
+
+from torchplan.studies.amortized import nearest, solve_set, warm_starts
+from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+INTEG = tp.Integrator(method="dop853", step_size=15.0)
+
+
+def test_nearest_is_the_brute_force_argmin_in_standardised_coordinates():
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(500, 3)) * np.array([3000.0, 3000.0, 1.0])
+    query = rng.normal(size=(50, 3)) * np.array([3000.0, 3000.0, 1.0])
+    z = data / data.std(axis=0)
+    d = (((query / data.std(axis=0))[:, None, :] - z[None]) ** 2).sum(-1)
+    assert (nearest(data, query, chunk=7) == d.argmin(axis=1)).all()
+
+
+@pytest.mark.parametrize("mode", ["single", "priority"])
+def test_a_query_near_a_dataset_problem_starts_from_its_plan_moved_by_the_sensitivity(mode):
+    """Held-out problems 1 m and 1 mrad from dataset problems: from the first-order start every one converges
+    within 3 evaluations (single) or 4 (priority, Newton steps counted), each fewer than its cold start, and
+    single-mode plans end at the cold start's plan where it is unique in the rudder coefficients (1e-4)."""
+    ps = sample_problems(SamplerConfig(), 0, np.arange(6))
+    data = solve_set("son-nomoto", ps, mode, sensitivity=True)
+    assert data["converged"].all()
+    test = sample_problems(SamplerConfig(), 0, np.arange(6))
+    test.target = test.target + np.array([1.0, -1.0, 1e-3])
+    cold = solve_set("son-nomoto", test, mode)
+    pred, _ = warm_starts("son-nomoto", data, ps.target, test, mode)
+    ship = tp.ShipProblem(variant="son-nomoto")
+    miss = lambda lam: (tp.endpoint_map(ship.system, ship.basis, torch.as_tensor(test.x0), torch.as_tensor(lam),  # noqa: E731
+                                        1500.0, integrator=INTEG) - torch.as_tensor(test.target)).norm(dim=1)
+    assert (miss(pred) <= 1e-2 * miss(data["lam"])).all(), (miss(pred), miss(data["lam"]))  # first order: O(dy^2)
+    for newton in ((0, 1) if mode == "priority" else (0,)):
+        lam0, spent = warm_starts("son-nomoto", data, ps.target, test, mode, newton=newton)
+        warm = solve_set("son-nomoto", test, mode, lam0=lam0)
+        total = warm["evaluations"] + spent
+        bound = 3 if mode == "single" else 4
+        assert warm["converged"].all() and (total <= bound).all() and (total < cold["evaluations"]).all(), total

@@ -1,0 +1,159 @@
+"""Amortized planning: warm starts from a solved dataset with the plans' sensitivities.
+
+A dataset of ``N`` problems from the Monte Carlo distribution (:class:`~torchplan.studies.sampling.SamplerConfig`)
+is solved once with the defaults, and every converged plan's sensitivity is computed
+(:meth:`~torchplan.result.PlanResult.sensitivity`: ``dlam*/d y_d`` and, in priority mode, the Lagrangian
+Hessian).  A held-out problem then starts from its nearest solved neighbour (standardised target
+offsets), moved by the neighbour's sensitivity, ``lam_n + S_n (y_q - y_n)``; in priority mode followed by
+``newton`` KKT Newton steps with the neighbour's Hessian (:func:`~torchplan.planner.replan.newton_corrections`);
+then the planner runs from there with the defaults.  Evaluations count the Newton steps and the planner's;
+the dataset's cost (its solves and the sensitivities) is reported beside them.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from ..integrate import Integrator
+from ..planner.replan import newton_corrections
+from ..ship.problem import ShipProblem
+from .sampling import SamplerConfig, sample_problems
+
+__all__ = ["solve_set", "nearest", "warm_starts", "amortized_study"]
+
+
+def _problem(variant, ps, lam0=None):
+    f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
+    return ShipProblem(variant=variant, T=float(ps.T[0]), x0=f(ps.x0), target=f(ps.target),
+                       lam0=f(ps.lam0) if lam0 is None else lam0)
+
+
+def solve_set(variant: str, ps, mode: str, *, lam0=None, chunk: int = 1024, sensitivity: bool = False) -> dict:
+    """Solve the problems ``ps`` (one horizon) in ``mode`` with the defaults, in chunks of ``chunk``.
+
+    Returns numpy arrays: ``lam (N, d)``, ``converged (N,)``, ``evaluations (N,)``, ``energy (N,)``,
+    ``step (N,)`` (the step each plan converged at) and, with ``sensitivity``, ``S (N, d, r)``
+    (``dlam*/d y_d``) and ``H (N, d, d)`` (the Lagrangian Hessian, priority mode), plus ``seconds`` (planner)
+    and ``sensitivity_seconds``."""
+    out: dict = {k: [] for k in ("lam", "converged", "evaluations", "energy", "step", "S", "H")}
+    solve_s = sens_s = 0.0
+    Q = W = None
+    for a in range(0, len(ps), chunk):
+        part = _slice(ps, a, a + chunk)
+        start = None if lam0 is None else torch.as_tensor(lam0[a:a + chunk], dtype=torch.float64)
+        prob = _problem(variant, part, start)
+        t0 = time.perf_counter()
+        res = prob.solve(mode)
+        solve_s += time.perf_counter() - t0
+        out["lam"].append(res.lam.numpy())
+        out["converged"].append(res.converged.numpy())
+        out["evaluations"].append(res.evaluations.numpy())
+        out["energy"].append(res.task_values[1][:, 0].numpy() if len(res.task_values) > 1
+                             else np.full(len(res), np.nan))
+        out["step"].append(res.info["step_size"].numpy())
+        if sensitivity:
+            t0 = time.perf_counter()
+            S = res.sensitivity()
+            sens_s += time.perf_counter() - t0
+            out["S"].append(S.target.numpy())
+            out["H"].append(S.hessian.numpy())
+            obj = res.info.get("secondary_objective")
+            if obj:
+                Q, W = np.asarray(obj["Q"]), np.asarray(obj["weighted"])
+    result = {k: np.concatenate(v) for k, v in out.items() if v}
+    result.update(seconds=solve_s, sensitivity_seconds=sens_s, Q=Q, W=W)
+    return result
+
+
+def _slice(ps, a, b):
+    mask = np.zeros(len(ps), dtype=bool)
+    mask[a:b] = True
+    return ps.subset(mask)
+
+
+def nearest(data_targets: np.ndarray, query_targets: np.ndarray, *, chunk: int = 4096) -> np.ndarray:
+    """``(M,)``: the index of each query's nearest dataset target, in coordinates standardised by the
+    dataset's spread (``(N, 3)`` and ``(M, 3)``; positions in metres and the heading in radians weigh alike)."""
+    scale = data_targets.std(axis=0)
+    scale[scale == 0] = 1.0
+    D = torch.as_tensor(data_targets / scale)
+    out = []
+    for a in range(0, len(query_targets), chunk):
+        q = torch.as_tensor(query_targets[a:a + chunk] / scale)
+        out.append(torch.cdist(q, D).argmin(dim=1).numpy())
+    return np.concatenate(out)
+
+
+def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, newton: int = 0) -> np.ndarray:
+    """``(lam0 (M, d), newton evaluations (M,))``: the first-order starts of the held-out problems ``test_ps``
+    from their nearest converged dataset plans (``data``: :func:`solve_set` with ``sensitivity=True``)."""
+    ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
+    idx_ok = np.nonzero(ok)[0]
+    nb = idx_ok[nearest(data_targets[idx_ok], test_ps.target)]
+    dy = test_ps.target - data_targets[nb]
+    lam = data["lam"][nb] + np.einsum("mdr,mr->md", data["S"][nb], dy)
+    spent = np.zeros(len(test_ps), dtype=np.int64)
+    if mode == "priority" and newton > 0:
+        prob = _problem(variant, test_ps)
+        lam_t = torch.as_tensor(lam)
+        for h in np.unique(data["step"][nb]):
+            sel = np.nonzero(data["step"][nb] == h)[0]
+            H = torch.as_tensor(data["H"][nb][sel])
+            lam_t[sel] = newton_corrections(prob.system, prob.basis, torch.as_tensor(test_ps.x0[sel]), lam_t[sel],
+                                            float(test_ps.T[0]), torch.as_tensor(test_ps.target[sel]),
+                                            integrator=Integrator(method="dop853", step_size=float(h)),
+                                            Q=torch.as_tensor(data["Q"]), weighted=torch.as_tensor(data["W"]),
+                                            hessian=H, steps=newton)
+            spent[sel] = newton
+        lam = lam_t.numpy()
+    return lam, spent
+
+
+def _stats(evals: np.ndarray, conv: np.ndarray) -> dict:
+    e = evals[conv]
+    return dict(converged=int(conv.sum()), n=int(len(conv)),
+                median=float(np.median(e)) if len(e) else None,
+                p90=float(np.quantile(e, 0.9)) if len(e) else None, mean=float(e.mean()) if len(e) else None)
+
+
+def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test_seed: int = 777,
+                    modes=("single", "priority"), newton=(0, 1, 2, 3), chunk: int = 1024, log=print) -> dict:
+    """The study of the module docstring for one ship variant: per mode, the cold start (the defaults'
+    ``lam0``) and the sensitivity warm starts with each number of Newton steps on the same ``n_test``
+    held-out problems, against a dataset of ``n_data`` problems (both from :class:`SamplerConfig` defaults,
+    seeds ``seed`` and ``test_seed``).  Energies are compared with the cold-start plan's (priority mode)."""
+    cfg = SamplerConfig()
+    data_ps = sample_problems(cfg, seed, np.arange(n_data))
+    test_ps = sample_problems(cfg, test_seed, np.arange(n_test))
+    out = dict(variant=variant, n_data=n_data, n_test=n_test, seed=seed, test_seed=test_seed, modes={})
+    for mode in modes:
+        t0 = time.perf_counter()
+        data = solve_set(variant, data_ps, mode, chunk=chunk, sensitivity=True)
+        log(f"{variant} {mode}: dataset {int(data['converged'].sum())}/{n_data} converged, "
+            f"{time.perf_counter() - t0:.0f} s")
+        cold = solve_set(variant, test_ps, mode, chunk=chunk)
+        rec = dict(dataset=dict(converged=int(data["converged"].sum()), n=n_data, solve_seconds=data["seconds"],
+                                sensitivity_seconds=data["sensitivity_seconds"],
+                                evaluations_median=float(np.median(data["evaluations"]))),
+                   cold=_stats(cold["evaluations"], cold["converged"]), warm={})
+        for k in (newton if mode == "priority" else (0,)):
+            t1 = time.perf_counter()
+            lam0, spent = warm_starts(variant, data, data_ps.target, test_ps, mode, newton=k)
+            lookup = time.perf_counter() - t1
+            warm = solve_set(variant, test_ps, mode, lam0=lam0, chunk=chunk)
+            total = warm["evaluations"] + spent
+            both = warm["converged"] & cold["converged"]
+            ratio = warm["energy"][both] / cold["energy"][both]
+            rec["warm"][str(k)] = dict(**_stats(total, warm["converged"]), lookup_and_newton_seconds=lookup,
+                                       solve_seconds=warm["seconds"],
+                                       energy_within_1pct=int((np.abs(ratio - 1) <= 0.01).sum()),
+                                       energy_at_most_1pct_above=int((ratio <= 1.01).sum()),
+                                       thrust_as_cold=int((np.abs(warm["lam"][both, 0] - cold["lam"][both, 0])
+                                                           <= 1e-9 * np.abs(cold["lam"][both, 0])).sum()),
+                                       energy_compared=int(both.sum()),
+                                       energy_ratio_max=float(ratio.max()) if len(ratio) else None)
+            log(f"  newton {k}: {rec['warm'][str(k)]}")
+        out["modes"][mode] = rec
+    return out
