@@ -1,6 +1,8 @@
 #!/bin/bash
-# Reproduces the numbers in docs/montecarlo.md (CPU, float64).  Every step is resumable:
-# rerun the script after an interruption and finished shards are kept.
+# Reproduces the numbers in docs/montecarlo.md, "Measured on this machine" (CPU, float64): the 1,000-problem
+# study (montecarlo_1000*.json/parquet), the step rules on it (montecarlo_steps*), the dataset throughput, the
+# first learned warm start and the warm-start comparison (warmstart_compare*), then the page's blocks.
+# Every step is resumable: rerun the script after an interruption and finished shards are kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export PYTHONPATH=$PWD OMP_NUM_THREADS=1
@@ -37,3 +39,6 @@ python experiments/step_rules.py montecarlo
 python experiments/warmstart_compare.py --out "$OUT/warmstart"
 #    the same with adaptive-rule solutions for every cell -> warmstart_compare_adaptive_data.json
 python experiments/warmstart_compare.py --out "$OUT/warmstart" --train-step adaptive
+
+# 6. The generated blocks of docs/montecarlo.md from the result files.
+python experiments/render_docs.py docs/montecarlo.md

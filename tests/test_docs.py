@@ -1,13 +1,10 @@
 """Every generated number of README.md and docs/*.md is what the committed result files give now.
 
 The blocks ``<!-- BEGIN name -->...<!-- END name -->`` are declared by the page modules of
-``docs/docblocks/`` (``DOC`` and ``BLOCKS``: block -> function); blocks not yet moved there are listed in
-``experiments/_common.py`` (``DOC_BLOCKS``: doc -> block -> ``script.function``).  Each block is
-regenerated in memory by its function from ``experiments/results/`` (no solving) and compared with the
+``docs/docblocks/`` (``DOC`` and ``BLOCKS``: block -> function).  Each block is regenerated in memory by its function from ``experiments/results/`` (no solving) and compared with the
 file; every result file that the text cites (``experiments/results/<name>.json|parquet|log``) must
 exist.  To refresh the blocks after a new run: ``python experiments/render_docs.py [PAGE ...]``.
 """
-import importlib.util
 import re
 import sys
 from pathlib import Path
@@ -21,26 +18,6 @@ CITED = re.compile(r"experiments/results/([A-Za-z0-9_.\-]+\.(?:json|parquet|log)
 BEGIN = re.compile(r"<!-- BEGIN (\S+) -->")
 
 
-def _common():
-    if str(EXPERIMENTS) not in sys.path:
-        sys.path.insert(0, str(EXPERIMENTS))
-    import _common
-
-    return _common
-
-
-def script(name: str):
-    """``experiments/<name>.py`` as a module (imported once, its ``main`` not run)."""
-    key = f"_torchplan_experiment_{name}"
-    if key not in sys.modules:
-        _common()
-        spec = importlib.util.spec_from_file_location(key, EXPERIMENTS / f"{name}.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key]
-
-
 def _docblocks():
     docs = str(ROOT / "docs")
     if docs not in sys.path:
@@ -51,16 +28,8 @@ def _docblocks():
 
 
 def registry() -> dict:
-    """``{doc: {block: (where, function)}}``: the page modules of ``docs/docblocks/``, then the blocks of
-    ``experiments/_common.py`` ``DOC_BLOCKS`` that no page module declares."""
-    out = {doc: dict(blocks) for doc, blocks in _docblocks().registry().items()}
-    for doc, blocks in getattr(_common(), "DOC_BLOCKS", {}).items():
-        page = out.setdefault(doc, {})
-        for block, ref in blocks.items():
-            if block not in page:
-                name, fn = ref.split(".", 1)
-                page[block] = (f"experiments/{name}.py", lambda name=name, fn=fn: getattr(script(name), fn)())
-    return out
+    """``{doc: {block: (module, function)}}``: the page modules of ``docs/docblocks/``."""
+    return _docblocks().registry()
 
 
 def blocks_of(text: str) -> dict:
@@ -117,15 +86,14 @@ def test_every_cited_result_file_exists():
 
 
 def test_the_generators_import_without_side_effects():
-    """Importing the scripts (in a fresh interpreter) runs no study and loads no plotting backend."""
+    """Importing the page modules (in a fresh interpreter) runs no study, loads no plotting backend and leaves
+    no temporary file in experiments/results/."""
     import subprocess
 
-    names = sorted({Path(w).stem for _, _, w in REGISTRY if w.startswith("experiments/")})
-    code = (f"import sys; sys.path[:0] = [{str(ROOT)!r}, {str(EXPERIMENTS)!r}, {str(ROOT / 'docs')!r}]\n"
-            + "".join(f"import {n}\n" for n in names)
-            + "import docblocks; docblocks.modules()\n"
-            + "assert 'matplotlib.pyplot' not in sys.modules, 'matplotlib.pyplot imported'\n"
-            + "import _common, os; assert not [f for f in os.listdir(_common.RESULTS) if f.endswith('.tmp')]\n")
+    code = (f"import sys, os; sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'docs')!r}]\n"
+            "import docblocks; docblocks.modules()\n"
+            "assert 'matplotlib.pyplot' not in sys.modules, 'matplotlib.pyplot imported'\n"
+            f"assert not [f for f in os.listdir({str(EXPERIMENTS / 'results')!r}) if f.endswith('.tmp')]\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert out.stdout == "", f"importing the scripts printed: {out.stdout[:500]}"
+    assert out.stdout == "", f"importing the page modules printed: {out.stdout[:500]}"

@@ -32,7 +32,8 @@ def unicycle_problems(B, seed):
 
 
 def hovercraft_problems(B, seed, *, output="pose", lam_star=None):
-    """Reachable hovercraft targets as in ``experiments/hovercraft.py mc`` (moving start u = 0.5 m/s, lam0 = 0)."""
+    """Reachable hovercraft targets as in ``torchplan.studies.hovercraft.mc_problems`` (moving start u = 0.5 m/s,
+    lam0 = 0)."""
     hc = tp.Hovercraft(output=output)
     basis = tp.FourierBasis.for_horizon(2, 1, HC_T)
     gen = torch.Generator().manual_seed(seed)

@@ -6,7 +6,7 @@ The same problems, solved to the end, by torchplan's step rules and by CasADi + 
   (:class:`~torchplan.studies.sampling.SamplerConfig` defaults, ``seed`` 2026), a
   :class:`~torchplan.ship.problem.ShipProblem` of the ``son-nomoto`` variant in priority mode (end
   point > rudder energy), RK4 step ``dt = 5`` s and ``discretisation_tol = inf`` as the Monte Carlo
-  studies of the step rules measure the discrete problem (``experiments/priority_rule_proto.py``);
+  studies of the step rules measure the discrete problem (:mod:`torchplan.studies.step_rules`);
 * **torchplan**: each rule of :data:`RULES` (``"adaptive"``; ``"priority"``, what the default ``"auto"`` runs here; the paper's
   ``"fixed"`` rule with ``max_iter = 1000``) on the whole batch in ONE call, one torch thread and
   one kernel worker, timed in wall and process-CPU seconds (the kernel is compiled and loaded by a

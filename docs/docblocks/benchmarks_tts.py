@@ -1,35 +1,16 @@
-"""Time to solution (docs/benchmarks.md, "Time to solution"): the generated blocks from the committed run.
-
-The run (``experiments/results/bench_tts.json``)::
-
-    PYTHONPATH=$PWD OMP_NUM_THREADS=1 python -m torchplan bench --tts --tts-batch 1024 --tts-ipopt 48 \\
-        --json experiments/results/bench_tts.json --notes "..."
-
-``--doc`` rewrites the blocks of docs/benchmarks.md that this script fills (no solving):
-
-    PYTHONPATH=$PWD python experiments/bench_tts.py --doc
-"""
+"""docs/benchmarks.md, "Time to solution" (``experiments/results/bench_tts.json``, written by
+``python -m torchplan bench --tts --tts-batch 1024 --tts-ipopt 48 --json experiments/results/bench_tts.json``)
+and "Start-up: one solve from the shell" (``cli_startup.json``, ``experiments/cli_startup.py``)."""
 from __future__ import annotations
 
-import argparse
-import os
-import sys
+import textwrap
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from ._bench import _load_range, run
 
-from _common import fill_docs, load_result  # noqa: E402
-from torchplan.studies.bench_tts import tts_table  # noqa: E402
-
+DOC = "docs/benchmarks.md"
 NAME = "bench_tts"
-
-
-def result() -> dict:
-    data = load_result(NAME)
-    if data is None:
-        raise FileNotFoundError(f"experiments/results/{NAME}.json: run `python -m torchplan bench --tts --json ...` first")
-    return data
 
 
 def _num(v) -> str:
@@ -37,11 +18,6 @@ def _num(v) -> str:
     if isinstance(v, float):
         return format(v, "g").replace("e-0", "e-").replace("e+0", "e+")
     return str(v)
-
-
-def _load_range(data: dict) -> str:
-    la = [x["load_average"][0] for x in data["load"]]
-    return f"{min(la):.1f}-{max(la):.1f}"
 
 
 def setup_paragraph(data: dict) -> str:
@@ -114,32 +90,62 @@ def reading_paragraph(data: dict) -> str:
     return text
 
 
-def doc_tts_reading():
-    print(reading_paragraph(result()))
+def startup_paragraph(data: dict) -> str:
+    """The measured medians against the target, from the result file."""
+    w, c, p = data["wall"], data["cpu"], data["paired_vs_import_torch"]
+    la = [x[0] for x in data["load_average"]]
+    met = "within" if data["target_met"] else "over"
 
+    def row(name, label):
+        return (f"{label} {w[name]['median']:.2f} s wall (min {w[name]['min']:.2f}; {c[name]['median']:.2f} s CPU), "
+                f"{p[name]['median']:+.2f} s against import torch in the same round (median)")
 
-def doc_tts_table():
-    print(tts_table(result()))
+    text = (f"Medians of {data['repeat']} rounds, the commands alternating (`experiments/results/cli_startup.json`, "
+            f"commit `{(data['commit'] or 'unknown')[:7]}`, torch {data['torch']}, {data['cores']} cores shared with "
+            f"other jobs, load average {min(la):.1f}-{max(la):.1f}, warm kernel cache): "
+            f"`python -c \"import torch\"` {w['import_torch']['median']:.2f} s wall (min {w['import_torch']['min']:.2f}; "
+            f"{c['import_torch']['median']:.2f} s CPU); `python -c \"import torchplan\"` "
+            f"{w['import_torchplan']['median']:.3f} s (no torch); "
+            + row("solve", "`torchplan solve --variant son-nomoto -q`") + ".  "
+            f"Median(solve) - median(import torch) = {data['solve_minus_import_torch']:+.2f} s "
+            f"(CPU {data['cpu_solve_minus_import_torch']:+.2f} s), {met} the {data['target_s']:g} s target: the "
+            f"command's exit skips the collector's pass over torch's objects that `import torch` still pays.  Against "
+            f"`python -c \"import torch, gc; gc.freeze()\"` (the same exit; {w['import_torch_freeze']['median']:.2f} s, "
+            f"{c['import_torch_freeze']['median']:.2f} s CPU) what the command adds, torchplan's modules and the solve, "
+            f"is {data['paired_diff_freeze']['median']:+.2f} s per round (median; "
+            f"{data['solve_minus_import_torch_freeze']:+.2f} s between the medians); the solve's own wall time inside "
+            f"the process (`--json`, `config.wall_time`) is {data['first_solve_wall']['median']:.3f} s.")
+    if "solve_baseline" in w:
+        b = data["baseline"]
+        text += "  " + row("solve_baseline", f"The same command on commit `{(b['commit'] or 'unknown')[:7]}` "
+                                             "(before these changes), in the same rounds:") + "."
+    if "solve_1thread" in w:
+        text += "  " + row("solve_1thread", "With `OMP_NUM_THREADS=1` (on a loaded machine each op that torch splits "
+                                            "over two threads waits for the busy second core):") + "."
+    return text
 
 
 def doc_tts_setup():
-    print(setup_paragraph(result()))
+    print(setup_paragraph(run(NAME)))
+
+
+def doc_tts_table():
+    from torchplan.studies.bench_tts import tts_table
+
+    print(tts_table(run(NAME)))
 
 
 def doc_tts_at_plan_thrust():
-    print(at_plan_thrust_paragraph(result()))
+    print(at_plan_thrust_paragraph(run(NAME)))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--doc", action="store_true", help="rewrite the generated blocks of docs/benchmarks.md and exit")
-    args = ap.parse_args(argv)
-    if args.doc:
-        print(", ".join(fill_docs("bench_tts", globals())))
-        return 0
-    print(tts_table(result()))
-    return 0
+def doc_tts_reading():
+    print(reading_paragraph(run(NAME)))
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+def doc_cli_startup():
+    print(textwrap.fill(startup_paragraph(run("cli_startup")), 100, break_on_hyphens=False))
+
+
+BLOCKS = {"bench_tts_setup": doc_tts_setup, "bench_tts": doc_tts_table, "bench_tts_at_plan_thrust": doc_tts_at_plan_thrust,
+          "bench_tts_reading": doc_tts_reading, "cli_startup": doc_cli_startup}

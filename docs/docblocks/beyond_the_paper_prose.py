@@ -1,218 +1,18 @@
-"""Tables (markdown, stdout) and the rudder figure for docs/beyond_the_paper.md from results/*.json.
-
-    PYTHONPATH=$PWD python experiments/beyond_report.py > /tmp/tables.md
-"""
+"""docs/beyond_the_paper.md: the prose under the tables and the closing note, from the same result files as the
+tables (``beyond_the_paper.py``)."""
 from __future__ import annotations
 
-
 import numpy as np
-import torch
 
-import _common
-from _common import pyplot, save_figure
-from torchplan.ship.problem import PAPER, paper_problem
+from ._beyond import e as _e, gap_numbers, ipopt_fixed_paper, load, m as _m, rows
+from .beyond_the_paper import T_PAPER
 
-
-def load(name):
-    """``results/<name>.json``; for rudder_bound and metric, the per-variant files merged."""
-    if name in ("rudder_bound", "metric"):
-        parts = [load1(f"{name}_{v}") for v in ("son-nomoto", "paper")]
-        parts = [p for p in parts if p]
-        if parts:
-            out = dict(parts[0])
-            out["rows"] = [r for p in parts for r in p["rows"]]
-            return out
-    return load1(name)
-
-
-load1 = _common.load_result
-
-
-def outside(variant, lam, bound, samples=6001):
-    basis = paper_problem(variant).basis
-    t = torch.linspace(0, PAPER["T"], samples, dtype=torch.float64)
-    u = basis.controls(torch.tensor([lam], dtype=torch.float64), t)[0, :, 1]
-    return float((u.abs() > bound).double().mean())
-
-
-def fmt(x, spec=".4g"):
-    if x is None:
-        return "–"
-    if isinstance(x, float):
-        return format(x, spec)
-    return str(x)
-
-
-def rudder():
-    rb = load("rudder_bound")
-    if not rb:
-        return
-    print(f"\n### Rudder bound (dt = {rb.get('dt', 5.0)} s, bound gain {rb['bound_gain']})\n")
-    print("| variant | bound [rad] | stack | status | iterations | first ||e1||<=1e-6 at | max abs delta [rad] | time outside bound | bound task K [rad^2 s] | rudder energy | thrust [N] | wall [s] |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in rb["rows"]:
-        print(f"| {r['variant']} | {r['bound']} | {r['stack']} | {r['status']} | {r['iterations']} | {fmt(r.get('first_converged_iteration'))} | "
-              f"{r['max_abs_rudder']:.4f} | {100 * outside(r['variant'], r['lam'], r['bound']):.1f} % | {fmt(r.get('bound_value'), '.3g')} | "
-              f"{r['energy']:.4f} | {r['thrust']:.1f} | {r['wall_time']:.0f} |")
-    plt = pyplot()
-    variants = sorted({r["variant"] for r in rb["rows"]})
-    fig, axes = plt.subplots(1, len(variants), figsize=(5 * len(variants), 3.4), squeeze=False)
-    t = torch.linspace(0, PAPER["T"], 1501, dtype=torch.float64)
-    for ax, v in zip(axes[0], variants):
-        basis = paper_problem(v).basis
-        for r in rb["rows"]:
-            if r["variant"] == v:
-                u = basis.controls(torch.tensor([r["lam"]], dtype=torch.float64), t)[0, :, 1]
-                ax.plot(t.numpy(), u.numpy(), label=r["stack"])
-        bnd = [r["bound"] for r in rb["rows"] if r["variant"] == v][0]
-        for s in (1, -1):
-            ax.axhline(s * bnd, color="k", ls=":", lw=0.8)
-        ax.set_title(f"variant {v}, bound {bnd} rad")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel("delta [rad]")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, "rudder_bound")
-
-
-def metric():
-    m, rb = load("metric"), load("rudder_bound")
-    if not m:
-        return
-    print("\n### Metric W = gram(R, T), R = diag(1/(3e5 N)^2, 1/(0.175 rad)^2)\n")
-    print("| variant | mode | metric | status | iterations | thrust [N] | thrust change [N] | max abs delta | rudder energy |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    rows = []
-    if rb:
-        rows += [dict(r, mode=r["stack"], metric="Euclidean") for r in rb["rows"] if r["stack"] in ("single", "priority")]
-    rows += m["rows"]
-    rows.sort(key=lambda r: (r["variant"], r["mode"], r["metric"]))
-    for r in rows:
-        print(f"| {r['variant']} | {r['mode']} | {r['metric']} | {r['status']} | {r['iterations']} | {r['thrust']:.1f} | "
-              f"{r['thrust'] - PAPER['lam0'][0]:+.1f} | {r['max_abs_rudder']:.4f} | {r['energy']:.4f} |")
-
-
-def obstacle():
-    for name in ("obstacle", "obstacle_straight"):
-        o = load(name)
-        if not o:
-            continue
-        print(f"\n### {name} (variant {o['variant']}, dt = {o['dt']} s, centres {[[round(c, 1) for c in cc] for cc in o['centers']]}, r = {o['radius']} m, clearance {o['clearance']} m)\n")
-        print("| stack | status | iterations | min distance to obstacle edge [m] | obstacle task K [m^2 s] | rudder energy | max abs delta | thrust [N] |")
-        print("|---|---|---|---|---|---|---|---|")
-        b, s = o["baseline"], o["obstacle"]
-        print(f"| end point > energy | converged | {b['iterations']} | {b['min_clearance']:.1f} | – | {b['energy']:.4f} | {b['max_abs_rudder']:.4f} | {b['thrust']:.1f} |")
-        print(f"| end point > obstacle > energy | {s['status']} | {s['iterations']} | {s['min_clearance']:.1f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['max_abs_rudder']:.4f} | {s['thrust']:.1f} |")
-
-
-def hover():
-    h = load("hovercraft_mc")
-    if not h:
-        return
-    print(f"\n### Hovercraft Monte Carlo (N = {h['N']}, T = {h['T']} s, dt = {h['dt']} s, batch wall {h['wall_time']:.0f} s)\n")
-    print("| mode | converged | median iterations | max iterations | median energy / energy of lam* |")
-    print("|---|---|---|---|---|")
-    for mode, r in h["modes"].items():
-        print(f"| {mode} | {r['converged']}/{h['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | {fmt(r['energy_ratio_median'], '.3f')} |")
-
-
-def bases(name="bases"):
-    b = load(name)
-    if not b:
-        return
-    print(f"\n### Bases {name} (hovercraft, T = {b['T']} s, dt = {b['dt']} s, single-task gain {b['gain']}, target amplitude x{b.get('amp', 1.0)})\n")
-    print("| basis | size | d | converged | median iterations | max iterations | median contraction per iteration | wall [s] |")
-    print("|---|---|---|---|---|---|---|---|")
-    for r in b["rows"]:
-        print(f"| {r['basis']} | {r['size']} | {r['d']} | {r['converged']}/{r['N']} | {fmt(r['iter_median'])} | {fmt(r['iter_max'])} | "
-              f"{fmt(r['rate_median'], '.3f')} | {r['wall_time']:.0f} |")
-
-
-def gap():
-    p = load("optimality_gap_paper")
-    new, old = load("optimality_gap_paper_fixed"), load("optimality_gap_paper_fixed_v1")
-    fixed_rows = (new["paper"] if new else [])
-    have = {r["variant"] for r in fixed_rows}
-    fixed_rows += [r for r in (old["paper"] if old else []) if r["variant"] not in have]  # first run: lam0 + random starts
-    if fixed_rows:
-        p = dict(p or dict(dt=(new or old)["dt"], paper=[]))
-        p["paper"] = p["paper"] + fixed_rows
-    if p:
-        print(f"\n### Optimality gap, paper case (dt = {p['dt']} s)\n")
-        print("| variant | IPOPT thrust | plan | task-priority energy | best IPOPT energy | gap | IPOPT starts succeeded | IPOPT wall (all starts) [s] | CasADi vs torch end point [m] |")
-        print("|---|---|---|---|---|---|---|---|---|")
-        rb = load("rudder_bound") or dict(rows=[])
-        for r in p["paper"]:
-            ok = sum(1 for x in r["ipopt_runs"] if x["success"])
-            wt = sum(x["wall_time"] for x in r["ipopt_runs"])
-            Eopt = r["ipopt_energy"]
-            if r["mode"] is not None:
-                plans = [(r["mode"], r["tp_energy"])]
-            else:
-                plans = [(q["stack"], q["energy"]) for q in rb["rows"] if q["variant"] == r["variant"]]
-            for mode, E in plans:
-                g = (E - Eopt) / Eopt if Eopt else None
-                th = "free" if not r.get("fixed_thrust") else f"fixed {r['fixed_thrust']:.0f} N"
-                if r["ipopt_best"]:
-                    th += f" (best {r['ipopt_best']['lam'][0]:.3g} N)"
-                print(f"| {r['variant']} | {th} | {mode} | {E:.5f} | {fmt(Eopt, '.5f')} | "
-                      f"{fmt(100 * g if g is not None else None, '.2f')} % | {ok}/{len(r['ipopt_runs'])} | {wt:.1f} | {r['discretisation_check']:.1e} |")
-    g = load("optimality_gap")
-    if g and g.get("random"):
-        R = g["random"]
-        gaps = np.array([r["gap"] for r in R if r["gap"] is not None])
-        gfix = np.array([r["gap_fixed"] for r in R if r.get("gap_fixed") is not None])
-        conv = sum(r["tp_status"] == "converged" for r in R)
-        ip_ok = sum(r["ipopt_best"] is not None for r in R)
-        ip_t = np.array([sum(x["wall_time"] for x in r["ipopt_runs"]) for r in R])
-        ip_t1 = np.array([x["wall_time"] for r in R for x in r["ipopt_runs"] + r.get("ipopt_fixed_runs", [])])
-        print(f"\n### Optimality gap, {len(R)} random reachable ship problems (T = {g.get('random_T')} s, dt = {g['dt']} s)\n")
-        print(f"task priority converged: {conv}/{len(R)}; IPOPT feasible optimum found: {ip_ok}/{len(R)}; "
-              f"task-priority batch wall time {R[0]['tp_wall_time_batch']:.1f} s for all {len(R)}.\n")
-        if gaps.size:
-            q = np.quantile(gaps, [0, 0.1, 0.5, 0.9, 1.0]) * 100
-            print("| gap quantile | min | 10 % | median | 90 % | max | share with gap < 1 % |")
-            print("|---|---|---|---|---|---|---|")
-            print("| IPOPT thrust free | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gaps < 0.01):.0f} % |")
-        if gfix.size:
-            q = np.quantile(gfix, [0, 0.1, 0.5, 0.9, 1.0]) * 100
-            print("| IPOPT thrust fixed to the plan's | " + " | ".join(f"{x:.2f} %" for x in q) + f" | {100 * np.mean(gfix < 0.01):.0f} % |")
-        print(f"\nIPOPT wall time per start: median {np.median(ip_t1):.2f} s, max {ip_t1.max():.2f} s; per problem (all starts) median {np.median(ip_t):.2f} s.")
-
-
-def obstacle_hovercraft():
-    print("| stack | gamma_3 (energy) | extra iterations | status | iterations | min distance to disc edge [m] | obstacle task K [m^2 s] | energy | wall [s] |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for k, name in enumerate(("obstacle_hovercraft", "obstacle_hovercraft_g3small")):
-        o = load(name)
-        if not o:
-            continue
-        b, s = o["baseline"], o["obstacle"]
-        if k == 0:
-            print(f"| end point > energy | 0.02 | 50 | {b['status']} | {b['iterations']} | {b['min_clearance']:.3f} | – | {b['energy']:.4f} | {b['wall_time']:.0f} |")
-        print(f"| end point > obstacle > energy | {o.get('energy_gain', 0.02)} | {o.get('extra', 100)} | {s['status']} | {s['iterations']} | {s['min_clearance']:.3f} | {s['task_value']:.3g} | {s['energy']:.4f} | {s['wall_time']:.0f} |")
-
-
-def bases_hard():
-    bases("bases_hard")
-
-
-# --------------------------------------------------------------------------- prose under the tables
-def _e(v, spec=".1e"):
-    """``v`` in ``spec`` with the exponent's leading zero dropped (7.8e-07 -> 7.8e-7)."""
-    return format(v, spec).replace("e-0", "e-").replace("e+0", "e+")
-
-
-def _m(v, spec) -> str:
-    """``v`` in ``spec`` with a typographic minus sign."""
-    return format(v, spec).replace("-", "−")
+DOC = "docs/beyond_the_paper.md"
 
 
 def obstacle_prose():
     """The first sentence under the ship obstacle table (``obstacle.json``)."""
     o = load("obstacle")
-    if not o:
-        return
     print(f"**Result: the ship cannot dodge with the paper's basis.** The route barely moves: the minimum\n"
           f"distance to the edge goes from {_m(o['baseline']['min_clearance'], '.1f')} m to {_m(o['obstacle']['min_clearance'], '.1f')} m, "
           f"and the penetration integral stays large.")
@@ -221,8 +21,6 @@ def obstacle_prose():
 def obstacle_hovercraft_prose():
     """The paragraph under the hovercraft obstacle table (``obstacle_hovercraft*.json``)."""
     o, g = load("obstacle_hovercraft"), load("obstacle_hovercraft_g3small")
-    if not o or not g:
-        return
     b, s, t = o["baseline"], o["obstacle"], g["obstacle"]
     print(f"With a rich null space the task works. The route leaves the disc centre ({_m(b['min_clearance'], '.3f')} m, straight\n"
           f"through it) and passes the disc edge ({_m(s['min_clearance'], '.3f')} m), while the end point is still met\n"
@@ -239,8 +37,6 @@ def obstacle_hovercraft_prose():
 def hover_prose():
     """The paragraph under the hovercraft Monte Carlo table (``hovercraft_mc.json``)."""
     h = load("hovercraft_mc")
-    if not h:
-        return
     p, s = h["modes"]["priority"], h["modes"]["single"]
     bad = [(st, e) for st, e in zip(p["status"], p["error_norm"]) if st != "converged"]
     statuses = sorted({st for st, _ in bad})
@@ -259,45 +55,30 @@ def hover_prose():
 def bases_hard_prose():
     """The failure counts under the hard-bases table (``bases_hard.json``)."""
     b = load("bases_hard")
-    if not b:
-        return
     by_d = {}
     for r in b["rows"]:
         by_d.setdefault(r["d"], []).append(r)
     name = {"fourier": "Fourier", "legendre": "Legendre", "piecewise": "piecewise"}
     parts = []
     for d in sorted(by_d):
-        rows = by_d[d]
-        fails = sum(r["N"] - r["converged"] for r in rows)
-        short = ", ".join(f"{name.get(r['basis'], r['basis'])} {r['converged']}/{r['N']}" for r in rows if r["converged"] < r["N"])
-        parts.append(f"{fails or 'none'} of {sum(r['N'] for r in rows)} at d = {d}" + (f" ({short})" if short else ""))
+        group = by_d[d]
+        fails = sum(r["N"] - r["converged"] for r in group)
+        short = ", ".join(f"{name.get(r['basis'], r['basis'])} {r['converged']}/{r['N']}" for r in group
+                          if r["converged"] < r["N"])
+        parts.append(f"{fails or 'none'} of {sum(r['N'] for r in group)} at d = {d}" + (f" ({short})" if short else ""))
     statuses = sorted({st for r in b["rows"] for st in r["status"] if st != "converged"})
     print(f"Failures (status {', '.join(f'`{x}`' for x in statuses)}) become rarer with the size of the basis but do not "
           f"vanish:\n" + ", ".join(parts[:-1]) + f" and {parts[-1]}\n(`experiments/results/bases_hard.json`).")
 
 
-def _rows(name) -> dict:
-    """(variant, stack or mode) -> row of the merged ``rudder_bound`` / ``metric`` files."""
-    return {(r["variant"], r.get("stack", r["mode"])): r for r in (load(name) or dict(rows=[]))["rows"]}
-
-
-def _ipopt_fixed_paper():
-    """The first fixed-thrust IPOPT run on the paper case, variant ``paper`` (``optimality_gap_paper_fixed_v1.json``):
-    its best energy, the worse local minimum that another start reached, and the number of starts."""
-    v1 = load("optimality_gap_paper_fixed_v1")
-    r = next(r for r in v1["paper"] if r["variant"] == "paper")
-    others = [x["energy"] for x in r["ipopt_runs"] if x["success"] and x["energy"] > r["ipopt_energy"] * (1 + 1e-9)]
-    return r["ipopt_energy"], max(others), len(r["ipopt_runs"])
-
-
 def rudder_prose():
     """The two variant bullets under the rudder-bound table (``rudder_bound_*.json``, ``metric_paper.json``,
     ``optimality_gap_paper_fixed_v1.json``)."""
-    rb, me = _rows("rudder_bound"), _rows("metric")
+    rb, me = rows("rudder_bound"), rows("metric")
     bound = next(k[1] for k in rb if k[1].startswith("end>bound>energy"))
     p, p0 = rb[("paper", bound)], rb[("paper", "priority")]
     sn, sn0 = rb[("son-nomoto", bound)], rb[("son-nomoto", "priority")]
-    best, worse, starts = _ipopt_fixed_paper()
+    best, worse, starts = ipopt_fixed_paper()
     words = {2: "two", 3: "three", 4: "four", 5: "five"}
     print("\n".join([
         f"* **Variant `paper`, bound {p['bound']:g} rad: infeasible in practice.** The three-task stack converges",
@@ -329,7 +110,7 @@ def rudder_prose():
 
 def metric_prose():
     """The two bullets under the metric table (``metric_*.json`` against the Euclidean ``rudder_bound_*.json``)."""
-    rb, me = _rows("rudder_bound"), _rows("metric")
+    rb, me = rows("rudder_bound"), rows("metric")
     vs = ("son-nomoto", "paper")
     dth = {v: (me[(v, "single")]["thrust"] - rb[(v, "single")]["thrust"]) / 1e3 for v in vs}
     eu = max(abs(rb[(v, m)]["thrust"] - 3e5) for v in vs for m in ("single", "priority"))
@@ -361,27 +142,9 @@ def metric_prose():
     ]))
 
 
-def _gap_numbers() -> dict:
-    """The figures of the optimality-gap bullets, from the ``optimality_gap*.json`` files and the rudder-bound rows."""
-    rb = _rows("rudder_bound")
-    free = {r["variant"]: r for r in load("optimality_gap_paper")["paper"]}
-    fixed = {(r["variant"], r["mode"]): r for r in load("optimality_gap_paper_fixed")["paper"]}
-    best_p, worse_p, _ = _ipopt_fixed_paper()
-    g = load("optimality_gap")
-    R = g["random"]
-    conv = [r for r in R if r["tp_status"] == "converged"]
-    gf = np.array([r["gap_fixed"] for r in R if r.get("gap_fixed") is not None])
-    gfree = np.array([r["gap"] for r in R if r["gap"] is not None])
-    starts_random = [x["wall_time"] for r in R for x in r["ipopt_runs"] + r.get("ipopt_fixed_runs", [])]
-    paper_files = [load("optimality_gap_paper"), load("optimality_gap_paper_fixed"), load("optimality_gap_paper_fixed_v1")]
-    starts_paper = [x["wall_time"] for f in paper_files for r in f["paper"] for x in r["ipopt_runs"]]
-    return dict(rb=rb, free=free, fixed=fixed, best_p=best_p, worse_p=worse_p, g=g, R=R, conv=conv, gf=gf, gfree=gfree,
-                starts_random=starts_random, starts_paper=starts_paper, dt=load("optimality_gap_paper")["dt"])
-
-
 def gap_prose():
     """The bullets under the optimality-gap tables."""
-    n = _gap_numbers()
+    n = gap_numbers()
     rb, free, fixed, R, conv, gf = n["rb"], n["free"], n["fixed"], n["R"], n["conv"], n["gf"]
     plan = {v: rb[(v, "priority")]["energy"] for v in ("son-nomoto", "paper")}
     th = {v: free[v]["ipopt_best"]["lam"][0] for v in free}
@@ -394,7 +157,7 @@ def gap_prose():
     prio_gap = {"son-nomoto": 100 * fx["gap"], "paper": 100 * (plan["paper"] - n["best_p"]) / n["best_p"]}
     worst10 = 1 + float(np.quantile(gf, 0.9))
     ratio_th = sorted(t / 3e5 for t in th.values())
-    steps_random, steps_paper = n["g"]["random_T"] / n["g"]["dt"], PAPER["T"] / n["dt"]
+    steps_random, steps_paper = n["g"]["random_T"] / n["g"]["dt"], T_PAPER / n["dt"]
     disc = max(r["discretisation_check"] for r in free.values())
     batch = R[0]["tp_wall_time_batch"]
     starts = len(free["son-nomoto"]["ipopt_runs"])
@@ -449,10 +212,10 @@ def gap_prose():
 
 def closing_note():
     """The closing note's figures (every one also in a section above), from the same files."""
-    rb, me = _rows("rudder_bound"), _rows("metric")
+    rb, me = rows("rudder_bound"), rows("metric")
     bound = next(k[1] for k in rb if k[1].startswith("end>bound>energy"))
     p, p0, sn, sn0 = rb[("paper", bound)], rb[("paper", "priority")], rb[("son-nomoto", bound)], rb[("son-nomoto", "priority")]
-    best, _, starts = _ipopt_fixed_paper()
+    best, _, starts = ipopt_fixed_paper()
     o, oh, og = load("obstacle"), load("obstacle_hovercraft"), load("obstacle_hovercraft_g3small")
     h = load("hovercraft_mc")
     hs, hp = h["modes"]["single"], h["modes"]["priority"]
@@ -463,7 +226,7 @@ def closing_note():
     b_rate = [r["rate_median"] for r in b["rows"]]
     fails6 = [r["N"] - r["converged"] for r in bh["rows"] if r["d"] == 6]
     big = [r["converged"] for r in bh["rows"] if r["d"] >= 18]
-    n = _gap_numbers()
+    n = gap_numbers()
     gf = n["gf"]
     th = sorted(n["free"][v]["ipopt_best"]["lam"][0] / 3e5 for v in n["free"])
     red = sorted(rb[(v, "priority")]["energy"] / n["free"][v]["ipopt_energy"] for v in n["free"])
@@ -520,111 +283,6 @@ def closing_note():
     ]))
 
 
-def step_sizes():
-    """The "Step sizes" paragraph: the son-nomoto baselines of the rudder-bound runs (``rudder_bound_*.json``)."""
-    rb, dt = _rows("rudder_bound"), load("rudder_bound")["dt"]
-    sg, pr = rb[("son-nomoto", "single")], rb[("son-nomoto", "priority")]
-    print("\n".join([
-        f"**Step sizes.** Every ship experiment here uses the RK4 step `dt = {dt:g} s` ({PAPER['T'] / dt:.0f} steps per",
-        "rollout) because the machine was overloaded. The baselines still match the dt = 2 s paper case "
-        "(`docs/paper_reproduction.md`): at",
-        f"dt = {dt:g} s the `son-nomoto` single / priority plans take {sg['iterations']} / {pr['iterations']} iterations "
-        "and reach",
-        f"max |δ| {sg['max_abs_rudder']:.4f} / {pr['max_abs_rudder']:.4f} and rudder energy {sg['energy']:.3f} / "
-        f"{pr['energy']:.3f} (`rudder_bound_son-nomoto.json`). A check",
-        "run at dt = 5 s agreed, but its output was not kept. The IPOPT comparison always uses the same `dt` as the",
-        "plan it is compared with.",
-    ]))
-
-
-def rudder_intro():
-    """The sentence before the rudder-bound table: the son-nomoto two-task plan's peak rudder."""
-    rb = _rows("rudder_bound")
-    pr, paper = rb[("son-nomoto", "priority")], rb[("paper", "priority")]
-    print(f"`son-nomoto`, the end point > energy plan already stays inside {paper['bound']:g} rad "
-          f"(max |δ| {pr['max_abs_rudder']:.4f}), so")
-
-
-def obstacle_intro():
-    """The run description before the ship obstacle table (``obstacle.json``)."""
-    o = load("obstacle")
-    if not o:
-        return
-    eh = o["obstacle"]["error_history"]
-    back = next(i for i, e in enumerate(eh) if i > 0 and e <= 1e-6)
-    print("\n".join([
-        f"**Ship (variant `{o['variant']}`, dt = {o['dt']:g} s).** The end point > energy route is the baseline. "
-        + {1: "One", 2: "Two", 3: "Three"}.get(len(o["centers"]), str(len(o["centers"]))),
-        f"discs of radius {o['radius']:g} m are placed *on that route* at t = 0.35 T and 0.7 T, so both block it",
-        f"(minimum distance to the disc edge {_m(o['baseline']['min_clearance'], '.0f')} m). The paper's start–target "
-        "straight line is drawn for",
-        "reference: the route is an S-curve that crosses it only once, so discs on the line itself would",
-        f"hardly be in the way. Stack: end point > obstacle > energy, gains (0.08, {o['gain']:g}, 0.04),",
-        f"clearance {o['clearance']:g} m, `extra_iterations = {o['extra']}`. The run is warm-started from the baseline "
-        "plan, so",
-        f"the end point is met at iteration 0 (‖e₁‖ = {_e(eh[0])}), but the first obstacle update moves it",
-        f"off (‖e₁‖ = {_e(eh[1])} m at iteration 1); the primary task brings it back to ≤ 1e-6 at",
-        f"iteration {back}, where the run ends (`experiments/results/obstacle.json`, `error_history`). A",
-    ]))
-
-
-def bases_intro():
-    """The sentence under the moderate bases table: the contraction per iteration (``bases.json``)."""
-    b = load("bases")
-    if not b:
-        return
-    rates = [r["rate_median"] for r in b["rows"] if r["rate_median"] is not None]
-    n = {r["N"] for r in b["rows"]}
-    rng = f"{min(rates):.3f}" if f"{min(rates):.3f}" == f"{max(rates):.3f}" else f"{min(rates):.3f}–{max(rates):.3f}"
-    h = load("bases_hard") or {}
-    every = all(r["converged"] == r["N"] for r in b["rows"])
-    print("At gain " f"{b['gain']:g} and moderate targets, the basis does not matter: "
-          + ("every" if every else "nearly every") + " basis and size converges on\n"
-          f"all {max(n)} targets at about the rate set by the gain, 1 − γ = {1 - b['gain']:g} (median contraction "
-          f"{rng} per iteration; the end-point map is\n"
-          f"nearly linear along the path). Making the problem harder, with {h.get('amp', 1.0):g}× the target amplitude and\n"
-          f"a full Newton step (γ = {h.get('gain', 1.0):g}), separates them:")
-
-
-def gap_intro():
-    """The sentence before the optimality-gap tables: IPOPT's free-thrust son-nomoto plan (``optimality_gap_paper.json``)."""
-    free = {r["variant"]: r for r in load("optimality_gap_paper")["paper"]}
-    sn = free["son-nomoto"]
-    th = sn["ipopt_best"]["lam"][0]
-    print(f"optimisation. IPOPT exploits this. Its best son-nomoto plan uses {th / 1e6:.1f}e6 N, "
-          f"{dict(enumerate(('zero', 'one', 'two', 'three', 'four', 'five', 'six', 'seven', 'eight', 'nine', 'ten'))).get(round(th / 3e5), round(th / 3e5))} times the\n"
-          f"paper's thrust, to reach the target with a rudder energy of {sn['ipopt_energy']:.2f}. The Euclidean "
-          "task-priority")
-
-
-def fill_doc(path=None):
-    """Rewrite the generated blocks of ``docs/beyond_the_paper.md`` (``_common.DOC_BLOCKS``)."""
-    _common.fill_docs("beyond_report", globals(), only=path)
-
-
-def rudder_intro_paragraph():
-    """``rudder_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
-    rudder_intro()
-    print('the 0.175 bound would never activate there; that variant uses 0.06 rad instead, to exercise\nthe task.')
-
-
-def obstacle_intro_paragraph():
-    """``obstacle_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
-    obstacle_intro()
-    print("cold start from the paper's `lam0` was tried with 1000 iterations and not finished; there is\nno result file for it.")
-
-
-def gap_intro_paragraph():
-    """``gap_intro`` and the rest of its paragraph (fixed text), so that the block is a whole paragraph."""
-    gap_intro()
-    print("plans never move thrust (§3). The fair comparison is therefore against IPOPT with thrust fixed\nat the plan's value, the problem the planner actually solves; both are reported.")
-
-
-if __name__ == "__main__":
-    import sys
-
-    if len(sys.argv) >= 2 and sys.argv[1] == "--doc":
-        fill_doc(sys.argv[2] if len(sys.argv) > 2 else None)
-    else:
-        for ref in _common.DOC_BLOCKS["docs/beyond_the_paper.md"].values():
-            globals()[ref.split(".", 1)[1]]()
+BLOCKS = {"rudder_prose": rudder_prose, "gap_prose": gap_prose, "closing_note": closing_note, "metric_prose": metric_prose,
+          "obstacle_prose": obstacle_prose, "obstacle_hovercraft_prose": obstacle_hovercraft_prose,
+          "hovercraft_prose": hover_prose, "bases_hard_prose": bases_hard_prose}
