@@ -178,3 +178,40 @@ def test_samples_without_a_plan_get_nan_and_a_reason():
             assert S.valid[b] and S.reason[b] is None and torch.isfinite(S.target[b]).all()
         else:
             assert not S.valid[b] and "only a converged plan" in S.reason[b] and torch.isnan(S.target[b]).all()
+
+
+HC_T = 20.0
+HC_BASIS = tp.FourierBasis(2, (1, 2), omega=2 * math.pi / HC_T)
+HC_INTEG = tp.Integrator(method="dop853", step_size=0.5)
+
+
+def _hc_plan(x0, target, lam0, mode):
+    tasks = [tp.EndpointTask(target)] + ([tp.ControlEnergyTask((1.0, 1.0))] if mode == "priority" else [])
+    return tp.plan(tp.Hovercraft(), HC_BASIS, tasks, x0, lam0, HC_T, integrator=HC_INTEG, tol=1e-11,
+                   discretisation_tol=float("inf"),
+                   **({"step": PriorityStep(stationarity_tol=1e-9)} if mode == "priority" else {"gains": (1.0,)}))
+
+
+@pytest.mark.parametrize("mode", ["priority", "single"])
+def test_hovercraft_sensitivity_matches_differences_of_re_solved_plans(mode):
+    """The hovercraft (pose output, two samples): the target's three directions and the start's surge, <= 1e-5
+    relative against Richardson-extrapolated central differences (h = 2e-3 and 1e-3: truncation O(h^4); a
+    plain h = 1e-3 difference is off by 3e-5 on the surge, O(h^2)) of plans re-solved from the converged plan."""
+    gen = torch.Generator().manual_seed(4)
+    x0 = torch.tensor([[0.0, 0.0, 0.1, 0.5, 0.1, 0.05], [0.2, -0.1, 0.0, 0.3, 0.0, 0.0]], dtype=f64)
+    lam_true = 0.3 * torch.randn(2, HC_BASIS.d, generator=gen, dtype=f64)
+    target = tp.endpoint_map(tp.Hovercraft(), HC_BASIS, x0, lam_true, HC_T, integrator=HC_INTEG)
+    res = _hc_plan(x0, target, lam_true + 0.05 * torch.randn(2, HC_BASIS.d, generator=gen, dtype=f64), mode)
+    assert res.converged.all(), res.status_labels()
+    S = res.sensitivity()
+    assert S.valid.all() and set(S.mode) == {mode}
+    def richardson(solve, p, k):
+        return (4 * _central(solve, p, 1e-3, k) - _central(solve, p, 2e-3, k)) / 3
+
+    for k in range(3):
+        fd = richardson(lambda t: _hc_plan(x0, t, res.lam, mode), target, k)
+        for b in range(2):
+            assert _rel(S.target[b, :, k], fd[b]) < 1e-5, (k, b)
+    fd = richardson(lambda x: _hc_plan(x, target, res.lam, mode), x0, 3)
+    for b in range(2):
+        assert _rel(S.x0[b, :, 3], fd[b]) < 1e-5, b
