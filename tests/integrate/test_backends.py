@@ -148,15 +148,18 @@ def test_compile_failure_falls_back_once_and_is_recorded(monkeypatch):
 
 
 def test_planner_fused_matches_torchdiffeq_lam():
-    """Both modes in one batch (per-sample gains), paper case, 4 updates."""
+    """Both modes in one batch (per-sample gains), paper case, 4 updates of the paper's rule on RK4 at 10 s (the
+    same discretisation on both backends)."""
     pp = paper_problem()
     tasks = pp.tasks("priority")
     from torchplan import plan
 
     gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)
-    kw = dict(gains=gains, max_iter=4)
-    a = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, integrator=Integrator(backend="fused"), **kw)
-    b = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T, integrator=TDQ, **kw)
+    kw = dict(gains=gains, max_iter=4, step="fixed", discretisation_tol=float("inf"))
+    a = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T,
+             integrator=Integrator(method="rk4", step_size=10.0, backend="fused"), **kw)
+    b = plan(pp.system, pp.basis, tasks, pp.x0, pp.lam0, pp.T,
+             integrator=Integrator(method="rk4", step_size=10.0, backend="torchdiffeq"), **kw)
     assert int(a.iterations.min()) == 4
     lam0 = torch.tensor(pp.lam0, dtype=f64)
     assert ((a.lam - lam0).abs().max(dim=1).values > 1e-3).all()  # it moved

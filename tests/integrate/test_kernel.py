@@ -248,16 +248,19 @@ def test_custom_op_fake_and_opcheck():
 
 
 def test_planner_on_kernel_matches_torchdiffeq_lam():
-    """Paper case, both modes in one batch, 4 updates: the planner's lam on the kernel equals the reference's."""
+    """Paper case, both modes in one batch, 4 updates of the paper's rule on RK4 at 10 s: the planner's lam on the
+    kernel equals the reference's."""
     from torchplan import plan
     from torchplan.ship.problem import paper_problem
 
     pp = paper_problem()
     gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)
-    kw = dict(gains=gains, max_iter=4)
-    a = plan(pp.system, pp.basis, pp.tasks("priority"), pp.x0, pp.lam0, pp.T, integrator=Integrator(), **kw)
+    kw = dict(gains=gains, max_iter=4, step="fixed", discretisation_tol=float("inf"))
+    a = plan(pp.system, pp.basis, pp.tasks("priority"), pp.x0, pp.lam0, pp.T,
+             integrator=Integrator(method="rk4", step_size=10.0), **kw)
+    assert a.backend == "kernel"
     b = plan(pp.system, pp.basis, pp.tasks("priority"), pp.x0, pp.lam0, pp.T,
-             integrator=Integrator(backend="torchdiffeq"), **kw)
+             integrator=Integrator(method="rk4", step_size=10.0, backend="torchdiffeq"), **kw)
     assert int(a.iterations.min()) == 4
     assert ((a.lam - b.lam).abs() / b.lam.abs().clamp_min(1e-12)).max() < 1e-9
 

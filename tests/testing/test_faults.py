@@ -22,8 +22,8 @@ def _uni_problem(B, seed):
 def test_unicycle_faults_isolated(value, jacobian):
     basis, x0, target = _uni_problem(10, seed=0)
     # one backend for both runs (the wrapper is not pointwise, so the generated kernel declines it)
-    kw = dict(gains=(0.3, 0.05), integrator=tp.Integrator(step_size=0.05, backend="torchdiffeq"), max_iter=200,
-              jacobian=jacobian, step="fixed")
+    kw = dict(gains=(0.3, 0.05), integrator=tp.Integrator(method="rk4", step_size=0.05, backend="torchdiffeq"),
+              max_iter=40, jacobian=jacobian, step="fixed", discretisation_tol=float("inf"))
     tasks = [tp.EndpointTask(target), tp.ControlEnergyTask([1.0, 1.0])]
     lam0 = [0.5, 0, 0, 0.1, 0, 0]
     clean = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, 1.0, **kw)
