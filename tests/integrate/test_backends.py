@@ -56,13 +56,15 @@ def test_fused_matches_torchdiffeq_unicycle_generic_path():
 
 
 def test_fused_state_rollout_and_autograd_jacobian():
+    """RK4 at 5 s (dop853 through the fused backend: tests/integrate/test_tableau.py)."""
     ship, basis = ContainerShip(), ShipBasis.for_horizon(100.0)
     x0, lam = ship_batch(2, seed=3)
-    ref = rollout(ship, basis, x0, lam, 100.0, integrator=TDQ)
-    out = rollout(ship, basis, x0, lam, 100.0, integrator=FUSED)
-    assert rel(out.x_T, ref.x_T) < 1e-10
-    ja = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="autograd", integrator=FUSED)
-    jv = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="variational", integrator=TDQ)
+    tdq, fused = (Integrator(method="rk4", step_size=5.0, backend=b) for b in ("torchdiffeq", "fused"))
+    ref = rollout(ship, basis, x0, lam, 100.0, integrator=tdq)
+    out = rollout(ship, basis, x0, lam, 100.0, integrator=fused)
+    assert out.backend == "fused" and rel(out.x_T, ref.x_T) < 1e-10
+    ja = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="autograd", integrator=fused)
+    jv = endpoint_jacobian(ship, basis, x0, lam, 100.0, method="variational", integrator=tdq)
     assert rel(ja.J, jv.J) < 1e-10
 
 

@@ -28,7 +28,7 @@ def test_bench_bad_device_is_one_line_error(capsys):
 
 def test_bench_quick_cli_writes_json(tmp_path):
     out = tmp_path / "bench.json"
-    assert main(["bench", "--quick", "--json", str(out)]) == 0
+    assert main(["bench", "--quick", "--dt", "10", "--json", str(out)]) == 0  # 150 RK4 steps: the smoke run, not the figures
     data = json.loads(out.read_text())
     assert data["machine"]["torch"] == torch.__version__ and data["config"]["quick"]
     rows = {(r["setting"], r["B"]) for r in data["w2"]}
