@@ -49,4 +49,14 @@ def amortized_cost():
     print("Cost: " + "; ".join(parts) + " (`experiments/results/amortized.json`).")
 
 
-BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost}
+def sensitivity_cost():
+    """The backward pass's cost against one evaluation."""
+    r = load_result("sensitivity_cost")
+    print(f"At B = {r['B']:,} (son-nomoto, priority mode, {r['valid']:,} plans with a sensitivity, one thread, "
+          f"{r['cpu']}), `res.sensitivity()` (what the layer's backward pass computes) took "
+          f"{r['sensitivity_seconds']:.2f} s against {r['evaluation_seconds']:.3f} s for one batched evaluation: "
+          f"{r['ratio']:.1f} evaluations' time ({r['evaluations_per_sample']} evaluations per sample; "
+          "`experiments/results/sensitivity_cost.json`).")
+
+
+BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "sensitivity_cost": sensitivity_cost}
