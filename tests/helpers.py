@@ -3,6 +3,37 @@ import math
 
 import torch
 
+import torchplan as tp
+
+
+class ChainIntegrator(tp.AffineSystem):
+    """``x1' = u``, ``x2' = x1``, output the state: with a constant ``u = c`` from rest,
+    ``x(T) = (c T, c T^2 / 2)``."""
+
+    n, m, r = 2, 1, 2
+
+    def rhs(self, x, u, ops):
+        return (u[0], x[0])
+
+    def h(self, x):
+        return x
+
+    def output_jacobian(self, x):
+        return torch.eye(2, dtype=x.dtype).expand(x.shape[0], 2, 2).clone()
+
+
+class DoubleIntegrator(tp.AffineSystem):
+    """``p' = v``, ``v' = u``, output ``p``: with a polynomial ``u`` of degree 2 the route is a quartic,
+    which RK4 integrates exactly."""
+
+    n, m, r = 2, 1, 1
+
+    def rhs(self, x, u, ops):
+        return (x[1], u[0])
+
+    def h(self, x):
+        return x[:, :1]
+
 
 def ship_batch(B=1, dtype=torch.float64):
     x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=dtype).repeat(B, 1)

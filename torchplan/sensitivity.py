@@ -6,12 +6,9 @@ A converged plan ``lam*`` solves, per sample, the optimality system of the rule 
 * **priority mode** (a primary end-point task and the control energy ``phi = 1/2 lam^T Q lam`` with a
   positive second gain): the KKT system of ``min phi`` subject to ``e1(lam; y_d, x0) = 0`` over the
   coefficients ``W`` the energy weighs; the held coefficients ``H`` (the ship's thrust with
-  ``sigma = diag(0, 1)``) keep their values, so ``dlam_H = 0``::
-
-      [ Hess_WW L   J_W^T ] [ dlam_W ]     [ d(grad_W L)/dp ]
-      [ J_W         0     ] [ dnu    ] = - [ d e1 / dp      ]
-
-  with ``L = phi + nu^T e1``, ``nu`` the least-squares multipliers ``J_W^T nu = -g_W``, and
+  ``sigma = diag(0, 1)``) keep their values, so ``dlam_H = 0``, and ``K (dlam_W, dnu) = -(d(grad_W L)/dp,
+  d e1/dp)`` with the KKT matrix ``K = (Hess_WW L, J_W^T; J_W, 0)``,
+  ``L = phi + nu^T e1``, ``nu`` the least-squares multipliers ``J_W^T nu = -g_W``, and
   ``Hess L = Q + sum_i nu_i Hess e1_i``.  ``d e1/d y_d = -I``; ``d e1/d x0 = C(T) Phi(T, 0)``;
   ``d(grad_W L)/d x0 = d(J_W^T nu)/d x0`` at fixed ``lam``, ``nu``.
 * **single task** (or a zero second gain): the solutions form a manifold; the sensitivity given is the

@@ -343,7 +343,7 @@ def cpp(*a, **k):
 tk.triton_rollout, cpu._kernel_rollout_impl = tr, cpp
 cpu.KernelBackend.prepare = lambda self, req: None  # no prepared library call: every C++ rollout is counted
 pp = paper_problem()
-I = Integrator(step_size=30.0, backend="kernel")
+I = Integrator(method="rk4", step_size=30.0, backend="kernel")
 x0 = torch.tensor(pp.x0, dtype=f64)
 gains = torch.tensor([[0.08, 0.0], [0.08, 0.04]], dtype=f64)  # "single" and "priority" in one batch
 os.environ["TORCHPLAN_KERNEL_TRITON"] = "0"

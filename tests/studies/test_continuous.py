@@ -6,21 +6,8 @@ import numpy as np
 import torch
 import torchplan as tp
 from torchplan.studies.continuous import continuous_check, continuous_misses
+from tests.helpers import ChainIntegrator as Integrator2
 
-
-class Integrator2(tp.AffineSystem):
-    """x1' = u, x2' = x1: with u = lam_0 (a constant), x(T) = (lam_0 T, lam_0 T^2 / 2) from rest."""
-
-    n, m, r = 2, 1, 2
-
-    def rhs(self, x, u, ops):
-        return (u[0], x[0])
-
-    def h(self, x):
-        return x
-
-    def output_jacobian(self, x):
-        return torch.eye(2, dtype=x.dtype).expand(x.shape[0], 2, 2).clone()
 
 
 def test_misses_match_a_closed_form():

@@ -9,18 +9,8 @@ from scipy.integrate import quad, solve_ivp
 import torchplan as tp
 from torchplan.studies import optimality_gap as og
 from torchplan.studies.sampling import SamplerConfig, sample_problems
+from tests.helpers import DoubleIntegrator
 
-
-class DoubleIntegrator(tp.AffineSystem):
-    """p' = v, v' = u, output p."""
-
-    n, m, r = 2, 1, 1
-
-    def rhs(self, x, u, ops):
-        return (x[1], u[0])
-
-    def h(self, x):
-        return x[:, :1]
 
 
 def test_ipopt_min_energy_is_the_closed_form_optimum():

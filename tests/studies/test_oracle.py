@@ -10,6 +10,7 @@ from scipy.optimize import minimize
 import torchplan as tp
 from torchplan.studies import constraint_cases as cc
 from torchplan.studies.oracle import hermite_matrices
+from tests.helpers import DoubleIntegrator
 
 
 def test_hermite_interpolation_is_exact_for_cubics_on_uneven_steps():
@@ -22,17 +23,6 @@ def test_hermite_interpolation_is_exact_for_cubics_on_uneven_steps():
     P, Pd = p(t_nodes)[None, :], p.deriv()(t_nodes)[None, :]
     assert np.abs(P @ A + Pd @ B - p(s)).max() <= 1e-12
 
-
-class DoubleIntegrator(tp.AffineSystem):
-    """p' = v, v' = u: with a polynomial u of degree 2 the route is a quartic, which RK4 integrates exactly."""
-
-    n, m, r = 2, 1, 1
-
-    def rhs(self, x, u, ops):
-        return (x[1], u[0])
-
-    def h(self, x):
-        return x[:, :1]
 
 
 def test_casadi_route_of_a_double_integrator_is_its_closed_form():

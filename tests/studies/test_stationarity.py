@@ -8,23 +8,10 @@ import pytest
 import torch
 import torchplan as tp
 from torchplan.studies.stationarity import cell_rows, projected_gradient_ratio
+from tests.helpers import ChainIntegrator as DoubleIntegrator
 
 ROOT = Path(__file__).resolve().parents[2]
 
-
-class DoubleIntegrator(tp.AffineSystem):
-    """x1' = u, x2' = x1, y = x."""
-
-    n, m, r = 2, 1, 2
-
-    def rhs(self, x, u, ops):
-        return (u[0], x[0])
-
-    def h(self, x):
-        return x
-
-    def output_jacobian(self, x):
-        return torch.eye(2, dtype=x.dtype).expand(x.shape[0], 2, 2).clone()
 
 
 def test_the_ratio_is_the_closed_form_and_zero_at_the_minimum_energy_plan():

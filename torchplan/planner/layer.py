@@ -60,7 +60,7 @@ class _PlanLayer(torch.autograd.Function):
 
 
 def attach(res: PlanResult, target, x0) -> PlanResult:
-    """``res`` with ``lam`` as the output of :class:`_PlanLayer` on ``target`` and ``x0`` (a tensor that does
+    """``res`` with ``lam`` as the output of the plan's autograd function on ``target`` and ``x0`` (a tensor that does
     not require grad, or a non-tensor, gets no gradient)."""
     def arg(v):
         return v if isinstance(v, torch.Tensor) and v.requires_grad else torch.empty(0, dtype=res.lam.dtype)
