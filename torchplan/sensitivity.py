@@ -35,7 +35,7 @@ import torch
 from .integrate import Integrator, rollout
 from .jacobian import endpoint_jacobian
 
-__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives"]
+__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups"]
 
 
 @dataclass
@@ -45,7 +45,7 @@ class Sensitivity:
     target ``(B, d, r)``: ``dlam*/d y_d``; x0 ``(B, d, n)``: ``dlam*/d x0``.  mode: per sample
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
-    (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``2 + 2 n + 2 |W|`` in priority mode.
+    (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode.
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`).
@@ -85,7 +85,8 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
-    equations) and ``Jx (B, r, n)`` = ``dy/dx0``; with ``nu (B, r)`` and ``rows (w,)`` (coefficient indices)
+    equations) and ``Jx (B, r, n)`` = ``dy/dx0``; with ``nu`` (``(B, r)``, or a function of ``J`` that gives
+    it, e.g. the least-squares multipliers: then ``out["nu"]``) and ``rows (w,)`` (coefficient indices)
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).
 
@@ -121,6 +122,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     plus, minus = slice(1, 1 + n), slice(1 + n, 1 + 2 * n)
     out = dict(y=y[:, 0], J=J[:, 0], Jx=((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2))
     if second:
+        nu = out["nu"] = nu(out["J"]) if callable(nu) else nu
         JTnu = (J * nu[:, None, :, None]).sum(dim=2)  # (B, k, d)
         out["mixed"] = ((JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None]))[:, :, rows].transpose(1, 2)
         lp, lm = slice(1 + 2 * n, 1 + 2 * n + w), slice(1 + 2 * n + w, 1 + 2 * n + 2 * w)
@@ -142,7 +144,8 @@ def _autograd_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, 
         Jx = torch.stack([g[1] for g in grads], dim=1)
         out = dict(y=y.detach(), J=J.detach(), Jx=Jx.detach())
         if second:
-            s = (J * nu.detach().unsqueeze(-1)).sum(dim=1)  # (B, d): J^T nu, per sample
+            nu = out["nu"] = (nu(out["J"]) if callable(nu) else nu).detach()
+            s = (J * nu.unsqueeze(-1)).sum(dim=1)  # (B, d): J^T nu, per sample
             w = len(rows)
             seeds = torch.zeros((w,) + tuple(s.shape), dtype=s.dtype, device=s.device)
             seeds[torch.arange(w), :, torch.as_tensor(rows, device=s.device)] = 1.0
@@ -154,7 +157,7 @@ def _autograd_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, 
     return out
 
 
-def _integrators(res) -> list:
+def step_groups(res) -> list:
     """``[(sel (B_k,), Integrator)]``: the samples of ``res`` grouped by the step they converged at."""
     settings = res.info.get("settings")
     integ = settings.integrator if hasattr(settings, "integrator") else Integrator(**(settings or {}).get("integrator", {}))
@@ -213,7 +216,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") 
     ok &= torch.tensor([m is None for m in reason], device=dev)
     mode = ["priority" if bool(s) else "single" for s in secondary]
     evaluations = 0
-    for sel, integ in _integrators(res):
+    for sel, integ in step_groups(res):
         sel = sel[ok[sel]]
         for prio in (False, True):
             part = sel[secondary[sel] == prio]
@@ -232,7 +235,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") 
                 st, sx = Jp, -Jp @ Jx
             else:
                 st, sx, good, why, hl = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method)
-                evaluations = 2 + 2 * n + 2 * int(objective[1].sum())
+                evaluations = 1 + 2 * n + 2 * int(objective[1].sum())
             for k, i in enumerate(part.tolist()):
                 if good[k]:
                     S_t[i], S_x[i] = st[k], sx[k]
@@ -281,13 +284,17 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
     b, d = lam.shape
     rows = torch.nonzero(W).flatten()
     w = rows.numel()
-    J_W = endpoint_jacobian(system, basis, x0, lam, T, integrator=integ).J[:, :, rows]  # (b, r, w)
-    r = J_W.shape[1]
     g_W = (lam @ Q.T)[:, rows]  # grad phi = Q lam
-    gram = J_W @ J_W.transpose(-1, -2)
-    g_ok = _well_conditioned(gram, rcond)
-    nu = -torch.linalg.solve(_safe(gram, g_ok), (J_W @ g_W.unsqueeze(-1))).squeeze(-1)  # least-squares multipliers
-    ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=nu, rows=rows, method=method)
+
+    def multipliers(J):  # least squares: J_W^T nu = -g_W
+        J_W = J[:, :, rows]
+        gram = J_W @ J_W.transpose(-1, -2)
+        return -torch.linalg.solve(_safe(gram, _well_conditioned(gram, rcond)), J_W @ g_W.unsqueeze(-1)).squeeze(-1)
+
+    ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method)
+    J_W = ev["J"][:, :, rows]  # (b, r, w)
+    r = J_W.shape[1]
+    g_ok = _well_conditioned(J_W @ J_W.transpose(-1, -2), rcond)
     hess = Q[rows][:, rows] + ev["hess"][:, :, rows]  # (b, w, w): Hess_WW L
     hess = 0.5 * (hess + hess.transpose(-1, -2))
     K = torch.zeros(b, w + r, w + r, dtype=lam.dtype, device=lam.device)

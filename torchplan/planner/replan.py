@@ -9,7 +9,7 @@ import torch
 from ..integrate import Integrator
 from ..jacobian import endpoint_jacobian
 from ..result import PlanResult
-from ..sensitivity import _integrators
+from ..sensitivity import step_groups
 from ..tasks import EndpointTask
 from .solve import plan
 
@@ -72,7 +72,7 @@ def replan(previous: PlanResult, tasks, *, x0=None, newton: int = 1, settings=No
     if newton > 0 and objective:
         Q = torch.as_tensor(objective["Q"], dtype=dt, device=dev)
         W = torch.as_tensor(objective["weighted"], dtype=torch.bool, device=dev)
-        for sel, integ in _integrators(previous):
+        for sel, integ in step_groups(previous):
             sel = sel[torch.isfinite(sens.hessian[sel]).all(dim=-1).all(dim=-1)]
             if sel.numel():
                 guess[sel] = newton_corrections(info["system"], info["basis"], new_x0[sel], guess[sel],
