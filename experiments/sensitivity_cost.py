@@ -21,7 +21,7 @@ import torch
 
 import torchplan as tp
 from torchplan.atomic import atomic_write_json
-from torchplan.studies.amortized import _problem
+from torchplan.studies.amortized import ship_problems
 from torchplan.studies.sampling import SamplerConfig, sample_problems
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,7 +44,7 @@ def main() -> None:
 
     B = 1024
     ps = sample_problems(SamplerConfig(), 0, np.arange(B))
-    prob = _problem("son-nomoto", ps)
+    prob = ship_problems("son-nomoto", ps)
     res = prob.solve("priority")
     step = float(res.info["step_size"].max())
     ok = res.info["step_size"] == step

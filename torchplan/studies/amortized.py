@@ -21,10 +21,12 @@ from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
 
-__all__ = ["solve_set", "nearest", "warm_starts", "amortized_study"]
+__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "amortized_study"]
 
 
-def _problem(variant, ps, lam0=None):
+def ship_problems(variant, ps, lam0=None):
+    """One batched :class:`~torchplan.ship.problem.ShipProblem` of the problems ``ps`` (one horizon), starting
+    at ``lam0`` (``(N, d)``; ``None``: the problems' own)."""
     f = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
     return ShipProblem(variant=variant, T=float(ps.T[0]), x0=f(ps.x0), target=f(ps.target),
                        lam0=f(ps.lam0) if lam0 is None else lam0)
@@ -43,7 +45,7 @@ def solve_set(variant: str, ps, mode: str, *, lam0=None, chunk: int = 1024, sens
     for a in range(0, len(ps), chunk):
         part = _slice(ps, a, a + chunk)
         start = None if lam0 is None else torch.as_tensor(lam0[a:a + chunk], dtype=torch.float64)
-        prob = _problem(variant, part, start)
+        prob = ship_problems(variant, part, start)
         t0 = time.perf_counter()
         res = prob.solve(mode)
         solve_s += time.perf_counter() - t0
@@ -96,7 +98,7 @@ def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, n
     lam = data["lam"][nb] + np.einsum("mdr,mr->md", data["S"][nb], dy)
     spent = np.zeros(len(test_ps), dtype=np.int64)
     if mode == "priority" and newton > 0:
-        prob = _problem(variant, test_ps)
+        prob = ship_problems(variant, test_ps)
         lam_t = torch.as_tensor(lam)
         for h in np.unique(data["step"][nb]):
             sel = np.nonzero(data["step"][nb] == h)[0]

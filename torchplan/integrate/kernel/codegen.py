@@ -55,7 +55,7 @@ from __future__ import annotations
 import hashlib
 
 from .printer import _rhs_body, _split_parts  # noqa: F401  (_rhs_body: also the Triton emitter's, from here)
-from .templates import _BLOCK_START, _PRELUDE, _TRAJECTORY_OUT, CL, _typed
+from .templates import _BLOCK_START, _PRELUDE, _XI_OUT, CL, _typed, block_end, sensitivity_block_end
 
 __all__ = ["cpp_source", "output_table", "KERNEL_ABI"]
 
@@ -68,8 +68,7 @@ def _rk4_block(name: str, model, owner, *, sensitivity: bool) -> str:
     n, d = model.n, len(owner)
     N = n + n * d if sensitivity else n
     rhs = "\n        ".join(_rhs_body(model, owner, sensitivity=sensitivity))
-    out_xi = ("for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = y0[N_X + q][l];"
-              if sensitivity else "")
+    end = block_end("NN", _XI_OUT if sensitivity else "        \n")  # (an empty line kept: the same source bytes)
 
     def stage(dst, src):
         return f"{{ const VEC_T* y = {src}; VEC_T* k = {dst}; const double* ph = ph_;\n        {rhs}\n    }}"
@@ -99,15 +98,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
         ph_ += D;
         {stage("k4", "yy")}
         {final}
-{_TRAJECTORY_OUT}        for (int i = 0; i < NN; ++i) y0[i] = y1[i];
-    }}
-    for (int l = 0; l < LANES && base + l < B; ++l) {{
-        const int64_t s = base + l;
-        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
-        {out_xi}
-    }}
-}}
-"""
+{end}"""
 
 
 def _column_chunks(model, js, xi_terms, slot, combos, combo) -> str | None:
@@ -222,19 +213,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
         {combo("yy", y4, n)}
         {stage(3, "k4", "yy")}
         {combo("y1", final, n)}
-        {{
-        VEC_T c0[N_X], c1[N_X];
-        {cols_txt}
-        }}
-{_TRAJECTORY_OUT}        for (int i = 0; i < N_X; ++i) y0[i] = y1[i];
-    }}
-    for (int l = 0; l < LANES && base + l < B; ++l) {{
-        const int64_t s = base + l;
-        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
-        for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = y0[N_X + q][l];
-    }}
-}}
-"""
+{sensitivity_block_end(cols_txt)}"""
 
 
 def _entry(name: str, *, sensitivity: bool, model, owner, split=_rk4_block_split, block=_rk4_block) -> str:

@@ -27,7 +27,7 @@ from functools import partial
 from ..tableau import tableau as _tableau
 from .codegen import KERNEL_ABI, _entry, cpp_source
 from .printer import _rhs_body, _split_parts
-from .templates import _BLOCK_START, _PRELUDE, _TRAJECTORY_OUT, CL
+from .templates import _BLOCK_START, _PRELUDE, CL, block_end, sensitivity_block_end
 
 __all__ = ["erk_source", "kernel_source"]
 
@@ -76,14 +76,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
     constexpr int N_X = {n}, NN = {n}, D = {d}, S = {S};
     VEC_T y0[NN], y1[NN], ks[S][NN], yy[NN], lam[D];
 {_ERK_BLOCK_START}        {body}
-{_TRAJECTORY_OUT}        for (int i = 0; i < NN; ++i) y0[i] = y1[i];
-    }}
-    for (int l = 0; l < LANES && base + l < B; ++l) {{
-        const int64_t s = base + l;
-        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
-    }}
-}}
-"""
+{block_end("NN")}"""
 
 
 def _column_chunks(model, tab, js, xi_terms, slot) -> str | None:
@@ -164,19 +157,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
     constexpr int N_X = {n}, NN = {N}, D = {d}, Q = {max(Q, 1)}, S = {S};
     VEC_T y0[NN], y1[N_X], ks[S][N_X], yy[N_X], lam[D], ag[S * Q];
 {_ERK_BLOCK_START}        {body}
-        {{
-        VEC_T c0[N_X], c1[N_X];
-        {cols_txt}
-        }}
-{_TRAJECTORY_OUT}        for (int i = 0; i < N_X; ++i) y0[i] = y1[i];
-    }}
-    for (int l = 0; l < LANES && base + l < B; ++l) {{
-        const int64_t s = base + l;
-        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];
-        for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = y0[N_X + q][l];
-    }}
-}}
-"""
+{sensitivity_block_end(cols_txt)}"""
 
 
 def kernel_source(model, owner, *, width: int = 8, method: str = "rk4") -> str:

@@ -169,6 +169,26 @@ _TRAJECTORY_OUT = r"""
 """.lstrip("\n")
 
 
+#: the sensitivities of a lane written out at the end of a block (``y0[N_X:]`` holds xi)
+_XI_OUT = "        for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = y0[N_X + q][l];\n"
+
+
+def block_end(copy: str, writes: str = "") -> str:
+    """The end of a block function, shared by every template: the trajectory outputs of the step, the step's
+    end carried over (the first ``copy`` entries of ``y1``), then each lane's end point written out, followed
+    by ``writes`` (further lines of the lane loop, e.g. :data:`_XI_OUT`)."""
+    return (_TRAJECTORY_OUT + f"        for (int i = 0; i < {copy}; ++i) y0[i] = y1[i];\n    }}\n"
+            "    for (int l = 0; l < LANES && base + l < B; ++l) {\n        const int64_t s = base + l;\n"
+            "        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];\n" + writes + "    }\n}\n")
+
+
+def sensitivity_block_end(cols_txt: str) -> str:
+    """The end of a sensitivity block: the columns of xi advanced (``cols_txt``, in their own scope with the
+    scratch ``c0``, ``c1``), then :func:`block_end` with the states only carried over and xi written out."""
+    return (f"        {{\n        VEC_T c0[N_X], c1[N_X];\n        {cols_txt}\n        }}\n"
+            + block_end("N_X", _XI_OUT))
+
+
 def _typed(text: str, lanes: str) -> str:
     """Instantiate the placeholders for ``lanes`` = ``"w"`` (W-wide blocks) or ``"1"`` (one sample)."""
     L = "W" if lanes == "w" else "1"
