@@ -49,6 +49,17 @@ def amortized_cost():
     print("Cost: " + "; ".join(parts) + " (`experiments/results/amortized.json`).")
 
 
+def amortized_thrust():
+    """Per variant, how many warm plans share their cold plan's thrust and their energy (no Newton step)."""
+    r = load_result("amortized")
+    parts = []
+    for v, st in r["variants"].items():
+        w = st["modes"]["priority"]["warm"]["0"]
+        parts.append(f"`{v}`: {w['thrust_as_cold']} of {w['energy_compared']} warm plans end at their cold plan's "
+                     f"thrust and {w['energy_within_1pct']} are within 1 % of its energy")
+    print("; ".join(parts) + " (`experiments/results/amortized.json`).")
+
+
 def sensitivity_cost():
     """The backward pass's cost against one evaluation."""
     r = load_result("sensitivity_cost")
@@ -59,4 +70,5 @@ def sensitivity_cost():
           "`experiments/results/sensitivity_cost.json`).")
 
 
-BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "sensitivity_cost": sensitivity_cost}
+BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
+          "sensitivity_cost": sensitivity_cost}

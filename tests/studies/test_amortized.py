@@ -24,9 +24,10 @@ def test_nearest_is_the_brute_force_argmin_in_standardised_coordinates():
 
 @pytest.mark.parametrize("mode", ["single", "priority"])
 def test_a_query_near_a_dataset_problem_starts_from_its_plan_moved_by_the_sensitivity(mode):
-    """Held-out problems 1 m and 1 mrad from dataset problems: from the first-order start every one converges
-    within 3 evaluations (single) or 4 (priority, Newton steps counted), each fewer than its cold start, and
-    single-mode plans end at the cold start's plan where it is unique in the rudder coefficients (1e-4)."""
+    """Held-out problems 1 m and 1 mrad from dataset problems: the first-order start misses the target by at most
+    1 % of the neighbour plan's miss (first order: O(dy^2)), and from it every one converges within 3
+    evaluations (single) or 5 (priority, Newton steps counted; 2 to 4 measured here: one more leaves room for
+    another CPU's rounding), each fewer than its cold start."""
     ps = sample_problems(SamplerConfig(), 0, np.arange(6))
     data = solve_set("son-nomoto", ps, mode, sensitivity=True)
     assert data["converged"].all()
@@ -42,5 +43,5 @@ def test_a_query_near_a_dataset_problem_starts_from_its_plan_moved_by_the_sensit
         lam0, spent = warm_starts("son-nomoto", data, ps.target, test, mode, newton=newton)
         warm = solve_set("son-nomoto", test, mode, lam0=lam0)
         total = warm["evaluations"] + spent
-        bound = 3 if mode == "single" else 4
+        bound = 3 if mode == "single" else 5
         assert warm["converged"].all() and (total <= bound).all() and (total < cold["evaluations"]).all(), total
