@@ -176,7 +176,7 @@ _XI_OUT = "        for (int q = 0; q < NN - N_X; ++q) xiT[s * (NN - N_X) + q] = 
 def block_end(copy: str, writes: str = "") -> str:
     """The end of a block function, shared by every template: the trajectory outputs of the step, the step's
     end carried over (the first ``copy`` entries of ``y1``), then each lane's end point written out, followed
-    by ``writes`` (further lines of the lane loop, e.g. :data:`_XI_OUT`)."""
+    by ``writes`` (further lines of the lane loop, e.g. ``_XI_OUT``)."""
     return (_TRAJECTORY_OUT + f"        for (int i = 0; i < {copy}; ++i) y0[i] = y1[i];\n    }}\n"
             "    for (int l = 0; l < LANES && base + l < B; ++l) {\n        const int64_t s = base + l;\n"
             "        for (int i = 0; i < N_X; ++i) xT[s * N_X + i] = y0[i][l];\n" + writes + "    }\n}\n")
