@@ -2,8 +2,9 @@
 
 Regenerates ``experiments/results/sensitivity_cost.json`` (``docs/sensitivity.md``, "Left out"): 1,024 Monte
 Carlo problems (the default distribution, son-nomoto) planned in priority mode with the defaults; then, one
-thread, the best of 3: ``res.sensitivity()`` (what the backward pass of the layer computes) against one
-batched ``endpoint_jacobian`` (a rollout with its Jacobian) on the same plans and step.
+thread, the best of 3: ``res.sensitivity()`` (what the backward pass of the layer computes when ``x0``
+requires grad) and ``res.sensitivity(wrt=("target",))`` (when only the target does) against one batched
+``endpoint_jacobian`` (a rollout with its Jacobian) on the same plans and step.
 
 Usage: ``OMP_NUM_THREADS=1 python experiments/sensitivity_cost.py``, then
 ``python experiments/render_docs.py docs/sensitivity.md``.
@@ -52,11 +53,15 @@ def main() -> None:
     x0 = torch.as_tensor(ps.x0)
     evaluation = best(lambda: tp.endpoint_jacobian(prob.system, prob.basis, x0, res.lam, prob.T, integrator=integ))
     sensitivity = best(lambda: res.sensitivity())
+    target_only = best(lambda: res.sensitivity(wrt=("target",)))
     S = res.sensitivity()
     out = dict(cpu=cpu_model() or platform.processor(), threads=1, B=B, step=step, same_step=int(ok.sum()),
                converged=int(res.converged.sum()), valid=int(S.valid.sum()), evaluation_seconds=evaluation,
                sensitivity_seconds=sensitivity, ratio=sensitivity / evaluation,
-               evaluations_per_sample=S.evaluations, load_average=os.getloadavg())
+               evaluations_per_sample=S.evaluations, target_only_seconds=target_only,
+               target_only_ratio=target_only / evaluation,
+               target_only_evaluations_per_sample=res.sensitivity(wrt=("target",)).evaluations,
+               load_average=os.getloadavg())
     atomic_write_json(RESULT, out)
     print(out)
 

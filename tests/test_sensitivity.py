@@ -124,6 +124,24 @@ def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
             assert max(errs) < 1e-5, (k, b, errs)
 
 
+@pytest.mark.parametrize("mode", ["priority", "single"])
+def test_the_target_alone_skips_the_starts_evaluations_and_gives_the_same_rows(mode):
+    """``wrt=("target",)``: the same ``dlam/d y_d`` to rounding (another batch of the same kernel), ``x0`` None,
+    ``2 n`` fewer evaluations per sample; a prediction that asks for a start's move is refused."""
+    basis, x0, target, lam0 = _uni_problem()
+    res = _uni_plan(basis, x0, target, lam0, mode)
+    full, alone = res.sensitivity(), res.sensitivity(wrt=("target",))
+    assert alone.x0 is None and alone.valid.all()
+    assert full.evaluations - alone.evaluations == 2 * x0.shape[1]
+    assert _rel(alone.target, full.target) <= 1e-12
+    if mode == "priority":
+        assert _rel(alone.hessian, full.hessian) <= 1e-12
+    with pytest.raises(ValueError, match=r"d_x0: this sensitivity was computed with wrt=\('target',\)"):
+        alone.predict(res.lam, d_x0=torch.zeros(x0.shape[1], dtype=f64))
+    with pytest.raises(ValueError, match="wrt: expected"):
+        res.sensitivity(wrt=("x0",))
+
+
 def test_differences_of_exact_jacobians_match_reverse_mode_autograd():
     """The default second derivatives (central differences of kernel Jacobians) against autograd through an
     eager rollout, on the unicycle: J, dy/dx0, the Lagrangian Hessian rows and the mixed terms to 1e-7."""

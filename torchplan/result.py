@@ -236,14 +236,15 @@ class PlanResult:
         self.fallback = "; ".join(f for f in dict.fromkeys((self.fallback, other.fallback)) if f) or None
         return self
 
-    def sensitivity(self, *, rcond: float = 1e-12):
+    def sensitivity(self, *, rcond: float = 1e-12, wrt=("target", "x0")):
         """``dlam*/d target`` ``(B, d, r)`` and ``dlam*/d x0`` ``(B, d, n)`` of every converged plan, from the
         optimality system of the rule that produced it (:func:`torchplan.sensitivity.plan_sensitivity`;
         ``docs/sensitivity.md``).  Returns a :class:`~torchplan.sensitivity.Sensitivity` (NaN rows and a
-        reason for the samples it does not cover)."""
+        reason for the samples it does not cover); ``wrt=("target",)`` skips the start's derivatives (their
+        ``2 n`` evaluations per sample; ``Sensitivity.x0`` is then ``None``)."""
         from .sensitivity import plan_sensitivity
 
-        return plan_sensitivity(self, rcond=rcond)
+        return plan_sensitivity(self, rcond=rcond, wrt=wrt)
 
     def status_labels(self) -> list[str]:
         """Per sample the :class:`Status` label (``"converged"``, ``"max_iter"``, ...)."""

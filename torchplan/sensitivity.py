@@ -45,14 +45,15 @@ class Sensitivity:
     target ``(B, d, r)``: ``dlam*/d y_d``; x0 ``(B, d, n)``: ``dlam*/d x0``.  mode: per sample
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
-    (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode.
+    (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode (without
+    the ``2 n`` when only the target's was asked for: then ``x0`` is ``None``).
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`).
     """
 
     target: torch.Tensor
-    x0: torch.Tensor
+    x0: torch.Tensor | None
     mode: list
     valid: torch.Tensor
     reason: list = field(default_factory=list)
@@ -64,6 +65,8 @@ class Sensitivity:
         ``(r,)``, ``d_x0 (B, n)`` or ``(n,)``; ``None``: no change)."""
         out = lam.clone()
         for S, dp in ((self.target, d_target), (self.x0, d_x0)):
+            if dp is not None and S is None:
+                raise ValueError("d_x0: this sensitivity was computed with wrt=('target',); ask for wrt=('target', 'x0')")
             if dp is not None:
                 dp = torch.as_tensor(dp, dtype=lam.dtype, device=lam.device).expand(lam.shape[0], S.shape[-1])
                 out = out + (S @ dp.unsqueeze(-1)).squeeze(-1)
@@ -81,14 +84,15 @@ def _autograd_integrator(integrator: Integrator) -> Integrator:
 
 
 def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None,
-                         method: str = "differences"):
+                         method: str = "differences", start: bool = True):
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
     equations) and ``Jx (B, r, n)`` = ``dy/dx0``; with ``nu`` (``(B, r)``, or a function of ``J`` that gives
     it, e.g. the least-squares multipliers: then ``out["nu"]``) and ``rows (w,)`` (coefficient indices)
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
-    ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).
+    ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
+    ``Jx`` and ``mixed`` (``None``), and without their ``2 n`` evaluations per sample.
 
     ``method="differences"`` (default): central differences of exact end points and Jacobians, one batched
     evaluation of ``B (1 + 2 n + 2 w)`` samples on the plan's own backend (the generated kernel where it
@@ -107,8 +111,9 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     eps3 = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0)
     hx = eps3 * x0.abs().clamp_min(1.0)  # (B, n)
     ex = torch.diag_embed(hx)  # (B, n, n): row j perturbs x0_j
-    X = [x0[:, None, :], x0[:, None, :] + ex, x0[:, None, :] - ex]
-    L = [lam[:, None, :]] + [lam[:, None, :].expand(B, n, d)] * 2
+    ns = n if start else 0  # start perturbations
+    X = [x0[:, None, :]] + ([x0[:, None, :] + ex, x0[:, None, :] - ex] if start else [])
+    L = [lam[:, None, :]] + [lam[:, None, :].expand(B, n, d)] * (2 if start else 0)
     if second:
         hl = eps3 * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
         el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
@@ -119,13 +124,15 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     k = xs.shape[1]
     ev = endpoint_jacobian(system, basis, xs.reshape(B * k, n), ls.reshape(B * k, d), T, integrator=integrator)
     y, J = ev.y.reshape(B, k, -1), ev.J.reshape(B, k, -1, d)
-    plus, minus = slice(1, 1 + n), slice(1 + n, 1 + 2 * n)
-    out = dict(y=y[:, 0], J=J[:, 0], Jx=((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2))
+    plus, minus = slice(1, 1 + ns), slice(1 + ns, 1 + 2 * ns)
+    out = dict(y=y[:, 0], J=J[:, 0], Jx=((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2)
+               if start else None)
     if second:
         nu = out["nu"] = nu(out["J"]) if callable(nu) else nu
         JTnu = (J * nu[:, None, :, None]).sum(dim=2)  # (B, k, d)
-        out["mixed"] = ((JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None]))[:, :, rows].transpose(1, 2)
-        lp, lm = slice(1 + 2 * n, 1 + 2 * n + w), slice(1 + 2 * n + w, 1 + 2 * n + 2 * w)
+        out["mixed"] = (((JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None]))[:, :, rows].transpose(1, 2)
+                        if start else None)
+        lp, lm = slice(1 + 2 * ns, 1 + 2 * ns + w), slice(1 + 2 * ns + w, 1 + 2 * ns + 2 * w)
         out["hess"] = (JTnu[:, lp] - JTnu[:, lm]) / (2 * hl[:, :, None])
     return out
 
@@ -182,14 +189,20 @@ def _objective(res):
     return Q, W
 
 
-def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") -> Sensitivity:
+def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", wrt=("target", "x0")) -> Sensitivity:
     """``dlam*/d y_d`` and ``dlam*/d x0`` of every sample of the result ``res`` of
     :func:`~torchplan.planner.plan` (see the module docstring for which system is differentiated).
 
     Rows of samples that did not converge, that had hard constraints stacked, whose secondary task is not
     the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``) or
     not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
-    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`)."""
+    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``("target",
+    "x0")`` or ``("target",)`` (the layer's backward pass when only the target requires grad: ``2 n`` fewer
+    evaluations per sample, ``Sensitivity.x0`` is ``None``)."""
+    wrt = tuple(wrt)
+    if wrt not in (("target", "x0"), ("x0", "target"), ("target",)):
+        raise ValueError(f"wrt: expected ('target', 'x0') or ('target',), got {wrt!r}")
+    start = "x0" in wrt
     system, basis, x0, T = res.info["system"], res.info["basis"], res.info["x0"], float(res.info["T"])
     B, d, r, n = len(res), res.lam.shape[1], system.r, system.n
     dt, dev = res.lam.dtype, res.lam.device
@@ -224,28 +237,32 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences") 
                 continue
             lam = lam_all[part]
             if not prio:
-                ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method)
-                evaluations = max(evaluations, 1 + 2 * n)
+                ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method,
+                                          start=start)
+                evaluations = max(evaluations, 1 + 2 * n * start)
                 J, Jx = ev["J"], ev["Jx"]
                 Minv = _step_metric_inverse(J, res.info.get("settings"))  # (b, d, d)
                 gram = J @ Minv @ J.transpose(-1, -2)
                 good = _well_conditioned(gram, rcond)
                 eye = torch.eye(r, dtype=dt, device=dev).expand(part.numel(), r, r)  # (b, r, r): not a batch of vectors
                 Jp = Minv @ J.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), eye)
-                st, sx = Jp, -Jp @ Jx
+                st, sx = Jp, (-Jp @ Jx if start else None)
             else:
-                st, sx, good, why, hl = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method)
-                evaluations = 1 + 2 * n + 2 * int(objective[1].sum())
+                st, sx, good, why, hl = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method,
+                                                  start)
+                evaluations = 1 + 2 * n * start + 2 * int(objective[1].sum())
             for k, i in enumerate(part.tolist()):
                 if good[k]:
-                    S_t[i], S_x[i] = st[k], sx[k]
+                    S_t[i] = st[k]
+                    if start:
+                        S_x[i] = sx[k]
                     if prio:
                         H_all[i] = hl[k]
                 else:
                     reason[i] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
     valid = torch.tensor([m is None for m in reason], device=dev)
-    return Sensitivity(target=S_t, x0=S_x, mode=mode, valid=valid, reason=reason, evaluations=evaluations,
-                       hessian=H_all)
+    return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
+                       evaluations=evaluations, hessian=H_all)
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
@@ -277,7 +294,7 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
     return torch.where(good[:, None, None], M, eye)
 
 
-def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
+def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n),
     good (b,), reasons, Lagrangian Hessian (b, d, d))``."""
     Q, W = objective
@@ -291,7 +308,8 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
         gram = J_W @ J_W.transpose(-1, -2)
         return -torch.linalg.solve(_safe(gram, _well_conditioned(gram, rcond)), J_W @ g_W.unsqueeze(-1)).squeeze(-1)
 
-    ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method)
+    ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method,
+                              start=start)
     J_W = ev["J"][:, :, rows]  # (b, r, w)
     r = J_W.shape[1]
     g_ok = _well_conditioned(J_W @ J_W.transpose(-1, -2), rcond)
@@ -308,11 +326,11 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method):
     good = g_ok & k_ok & pd
     eye = torch.eye(r, dtype=lam.dtype, device=lam.device).expand(b, r, r)
     rhs_t = torch.cat([torch.zeros(b, w, r, dtype=lam.dtype, device=lam.device), eye], dim=1)
-    rhs_x = -torch.cat([ev["mixed"], ev["Jx"]], dim=1)
-    sol = torch.linalg.solve(_safe(K, good), torch.cat([rhs_t, rhs_x], dim=2))
+    rhs = torch.cat([rhs_t, -torch.cat([ev["mixed"], ev["Jx"]], dim=1)], dim=2) if start else rhs_t
+    sol = torch.linalg.solve(_safe(K, good), rhs)
     S_t = torch.zeros(b, d, r, dtype=lam.dtype, device=lam.device)
     S_x = torch.zeros(b, d, x0.shape[1], dtype=lam.dtype, device=lam.device)
-    S_t[:, rows], S_x[:, rows] = sol[:, :w, :r], sol[:, :w, r:]
+    S_t[:, rows], S_x[:, rows] = sol[:, :w, :r], (sol[:, :w, r:] if start else float("nan"))
     H_full = torch.zeros(b, d, d, dtype=lam.dtype, device=lam.device)
     H_full[:, rows[:, None], rows[None, :]] = hess
     why = [None if good[k] else ("J1 over the weighted coefficients is rank deficient" if not g_ok[k] else

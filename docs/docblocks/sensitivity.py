@@ -26,7 +26,10 @@ def amortized_table():
         for mode, rec in st["modes"].items():
             print(f"| {v} | {mode} | cold (`lam0`) | {_cell(rec['cold'])} | | | |")
             for k, w in rec["warm"].items():
-                start = "nearest + sensitivity" + (f" + {k} Newton" if mode == "priority" else "")
+                start = "nearest + sensitivity"
+                if mode == "priority":
+                    start += (f" + {w['newton']} Newton" if w["newton"] else "") + (
+                        ", `hessian0`" if w["hessian0"] else ", energy's Hessian")
                 energy = ("| | | |" if mode == "single" else
                           f"| {w['energy_within_1pct']} / {w['energy_compared']} | "
                           f"{w['energy_at_most_1pct_above']} / {w['energy_compared']} | "
@@ -41,7 +44,7 @@ def amortized_cost():
     for v, st in r["variants"].items():
         for mode, rec in st["modes"].items():
             d = rec["dataset"]
-            w = rec["warm"][min(rec["warm"], key=int)]
+            w = rec["warm"]["0"]
             parts.append(f"{v} {mode}: the dataset took {d['solve_seconds']:.0f} s of planner time "
                          f"({d['converged']:,} of {d['n']:,} converged) and {d['sensitivity_seconds']:.0f} s for the "
                          f"sensitivities; the lookup and prediction of the {w['n']:,} held-out problems took "
@@ -50,7 +53,8 @@ def amortized_cost():
 
 
 def amortized_thrust():
-    """Per variant, how many warm plans share their cold plan's thrust and their energy (no Newton step)."""
+    """Per variant, how many warm plans share their cold plan's thrust and their energy (no Newton step, the
+    neighbour's Hessian as ``hessian0``)."""
     r = load_result("amortized")
     parts = []
     for v, st in r["variants"].items():
@@ -64,11 +68,38 @@ def sensitivity_cost():
     """The backward pass's cost against one evaluation."""
     r = load_result("sensitivity_cost")
     print(f"At B = {r['B']:,} (son-nomoto, priority mode, {r['valid']:,} plans with a sensitivity, one thread, "
-          f"{r['cpu']}), `res.sensitivity()` (what the layer's backward pass computes) took "
+          f"{r['cpu']}), `res.sensitivity()` (what the layer's backward pass computes when `x0` requires grad) took "
           f"{r['sensitivity_seconds']:.2f} s against {r['evaluation_seconds']:.3f} s for one batched evaluation: "
-          f"{r['ratio']:.1f} evaluations' time ({r['evaluations_per_sample']} evaluations per sample; "
+          f"{r['ratio']:.1f} evaluations' time ({r['evaluations_per_sample']} evaluations per sample); with only "
+          f"the target requiring grad (`wrt=(\"target\",)`) {r['target_only_seconds']:.2f} s, "
+          f"{r['target_only_ratio']:.1f} evaluations' time ({r['target_only_evaluations_per_sample']} per sample; "
           "`experiments/results/sensitivity_cost.json`).")
 
 
+def replanning_table():
+    """Per variant: the replannings' evaluations (from the shifted previous plan and cold), convergence, final miss."""
+    r = load_result("replanning")
+    v0 = next(iter(r["variants"].values()))
+    print(f"{v0['B']} disturbance realisations per variant (seed {v0['seed']}), a replanning every {v0['every']:g} s "
+          f"up to {v0['until']:g} s, {v0['basis']}; disturbance standard deviations (n, e, phi, u, v, r) = "
+          f"{tuple(v0['sigma'])}; {r['cpu']}, one thread (`experiments/results/replanning.json`).")
+    print()
+    print("| variant | replannings | converged | evaluations per replanning, median (max) | from `lam0`, median | "
+          "shifted plan's miss, median [m] | final miss, replanned: max position [m], heading [rad] | "
+          "open loop: median position [m] |")
+    print("|" + "---|" * 8)
+    for v, st in r["variants"].items():
+        reps = st["replans"]
+        conv = sum(p["converged"] for p in reps)
+        med = sorted(p["evaluations"]["median"] for p in reps)[len(reps) // 2]
+        mx = max(p["evaluations"]["max"] for p in reps)
+        cold = sorted(p["cold"]["evaluations"]["median"] for p in reps)[len(reps) // 2]
+        miss = sorted(p["shifted_miss"]["median"] for p in reps)[len(reps) // 2]
+        f = st["final"]
+        print(f"| {v} | {len(reps)} | {conv} / {len(reps) * st['B']} | {med:g} ({mx:g}) | {cold:g} | {miss:.3g} | "
+              f"{f['replanned']['position_max']:.2g}, {f['replanned']['heading_max']:.2g} | "
+              f"{f['open_loop']['position_median']:.3g} |")
+
+
 BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
-          "sensitivity_cost": sensitivity_cost}
+          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table}

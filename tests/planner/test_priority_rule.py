@@ -244,3 +244,52 @@ def test_the_same_batch_gives_the_same_bits_twice():
     runs = [prob.solve("priority", step="priority") for _ in range(3)]
     for r in runs[1:]:
         assert torch.equal(r.lam, runs[0].lam) and torch.equal(r.evaluations, runs[0].evaluations)
+
+
+def _unicycle_priority(lam0, **kw):
+    from torchplan.testing.problems import reachable_unicycle
+
+    basis, x0, _, target = reachable_unicycle(2, 5, T=4.0, integrator=tp.Integrator(method="dop853", step_size=0.1))
+    tasks = [tp.EndpointTask(target), tp.ControlEnergyTask((1.0, 1.0))]
+    return tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, 4.0, integrator=tp.Integrator(method="dop853", step_size=0.1),
+                   step=PriorityStep(stationarity_tol=1e-8), tol=1e-10, discretisation_tol=float("inf"), **kw)
+
+
+def test_hessian0_starts_the_quasi_newton_model_and_nan_rows_or_the_objectives_hessian_change_nothing(monkeypatch):
+    """``hessian0`` replaces the first quasi-Newton matrix: the energy's own Hessian (what the rule starts from
+    without it) or NaN rows give the same bits as no ``hessian0``; a converged plan's Lagrangian Hessian
+    (:attr:`Sensitivity.hessian`), given to a start moved off that plan, needs fewer evaluations than the
+    energy's Hessian on both samples (here 7 and 5 against 12 and 7; started at the raw Lagrangian Hessian,
+    indefinite off the solution set, the first sample took 268)."""
+    from torchplan.planner import small
+    from torchplan.testing.problems import UNICYCLE_LAM0
+
+    monkeypatch.setattr(small, "SMALL_BATCH", 0)  # the batched rule: hessian0 always takes it
+    lam0 = torch.tensor(UNICYCLE_LAM0, dtype=torch.float64)
+    plain = _unicycle_priority(lam0)
+    assert plain.converged.all()
+    Q = tp.ControlEnergyTask((1.0, 1.0)).bind(tp.Unicycle(), plain.info["basis"], 4.0, batch_size=2,
+                                               dtype=torch.float64, device="cpu").hessian()
+    for H0 in (Q, torch.full((2,) + Q.shape, float("nan"), dtype=torch.float64)):
+        same = _unicycle_priority(lam0, hessian0=H0)
+        assert torch.equal(same.lam, plain.lam) and torch.equal(same.evaluations, plain.evaluations)
+    moved = plain.lam + 0.01 * torch.randn(plain.lam.shape, generator=torch.Generator().manual_seed(1),
+                                           dtype=torch.float64)
+    cold = _unicycle_priority(moved)
+    warm = _unicycle_priority(moved, hessian0=plain.sensitivity().hessian)
+    assert cold.converged.all() and warm.converged.all()
+    assert (warm.evaluations < cold.evaluations).all(), (warm.evaluations, cold.evaluations)
+    assert torch.allclose(warm.lam, cold.lam, rtol=0, atol=1e-5 * float(cold.lam.abs().max()))
+
+
+def test_a_bad_hessian0_is_refused_with_its_shape_or_samples():
+    from torchplan.testing.problems import UNICYCLE_LAM0
+
+    lam0 = torch.tensor(UNICYCLE_LAM0, dtype=torch.float64)
+    d = lam0.shape[-1]
+    with pytest.raises(ValueError, match=r"hessian0: expected shape \(2, %d, %d\)" % (d, d)):
+        _unicycle_priority(lam0, hessian0=torch.eye(d + 1, dtype=torch.float64))
+    bad = torch.eye(d, dtype=torch.float64).repeat(2, 1, 1)
+    bad[1, 0, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"hessian0: infinite entries in samples \[1\]"):
+        _unicycle_priority(lam0, hessian0=bad)

@@ -27,21 +27,27 @@ def test_a_query_near_a_dataset_problem_starts_from_its_plan_moved_by_the_sensit
     """Held-out problems 1 m and 1 mrad from dataset problems: the first-order start misses the target by at most
     1 % of the neighbour plan's miss (first order: O(dy^2)), and from it every one converges within 3
     evaluations (single) or 5 (priority, Newton steps counted; 2 to 4 measured here: one more leaves room for
-    another CPU's rounding), each fewer than its cold start."""
+    another CPU's rounding), each fewer than its cold start; in priority mode with the neighbour's Lagrangian
+    Hessian as ``hessian0`` within 3 (2 measured), never more than without it, and fewer in all."""
     ps = sample_problems(SamplerConfig(), 0, np.arange(6))
     data = solve_set("son-nomoto", ps, mode, sensitivity=True)
     assert data["converged"].all()
     test = sample_problems(SamplerConfig(), 0, np.arange(6))
     test.target = test.target + np.array([1.0, -1.0, 1e-3])
     cold = solve_set("son-nomoto", test, mode)
-    pred, _ = warm_starts("son-nomoto", data, ps.target, test, mode)
+    pred, _, _ = warm_starts("son-nomoto", data, ps.target, test, mode)
     ship = tp.ShipProblem(variant="son-nomoto")
     miss = lambda lam: (tp.endpoint_map(ship.system, ship.basis, torch.as_tensor(test.x0), torch.as_tensor(lam),  # noqa: E731
                                         1500.0, integrator=INTEG) - torch.as_tensor(test.target)).norm(dim=1)
     assert (miss(pred) <= 1e-2 * miss(data["lam"])).all(), (miss(pred), miss(data["lam"]))  # first order: O(dy^2)
     for newton in ((0, 1) if mode == "priority" else (0,)):
-        lam0, spent = warm_starts("son-nomoto", data, ps.target, test, mode, newton=newton)
+        lam0, spent, H0 = warm_starts("son-nomoto", data, ps.target, test, mode, newton=newton)
         warm = solve_set("son-nomoto", test, mode, lam0=lam0)
         total = warm["evaluations"] + spent
         bound = 3 if mode == "single" else 5
         assert warm["converged"].all() and (total <= bound).all() and (total < cold["evaluations"]).all(), total
+        if mode == "priority":
+            hess = solve_set("son-nomoto", test, mode, lam0=lam0, hessian0=H0)["evaluations"] + spent
+            assert (hess <= 3).all() and (hess <= total).all(), (hess, total)
+            if newton == 0:  # here 2 on every sample against up to 4 from the energy's Hessian
+                assert hess.sum() < total.sum(), (hess, total)

@@ -254,6 +254,45 @@ def test_first_order_guess_is_second_order_accurate_on_the_ship():
     assert error(fo, h) < 0.1 * error(plain, h)
 
 
+@pytest.mark.parametrize("mode", ["single", "priority"])
+def test_sensitivity_lookup_moves_the_neighbour_by_its_plans_sensitivity(mode):
+    """One solved son-nomoto problem as the dataset, a query 40 m and 20 mrad from its target: the guess is the
+    neighbour's plan plus ``S (y_q - y_j)`` with ``S`` the plan's own sensitivity (the re-solved plan within 1e-9 of
+    the stored one), its end point misses the query's target by under 2 % of what the plain lookup misses (0.40 and
+    0.22 m against 44.7 m here), and in priority mode by less than the Gauss-Newton first-order guess, which
+    ignores the energy's stationarity (0.31 m)."""
+    from torchplan.jacobian import endpoint_map
+    from torchplan.ship.problem import ShipProblem
+    from torchplan.studies.sampling import SamplerConfig
+
+    solver = SolveConfig(variant="son-nomoto", modes=(mode,))
+    problems = sample_problems(SamplerConfig(), 2026, [0])
+    table = solve_batch(problems, solver).table
+    assert table["status"].to_pylist() == ["converged"]
+    plain = NearestNeighbourWarmStart.from_table(table, mode=mode, k=1)
+    sens = NearestNeighbourWarmStart.from_table(table, mode=mode, k=1, sensitivity=True, solver=solver)
+    assert len(sens) == 1 and np.allclose(sens.lam, plain.lam, rtol=1e-9)
+    dy = np.array([[40.0, -20.0, 0.02]])
+    q = problems.target + dy
+    guess = sens.predict(problems.x0, q, problems.T)
+    assert np.allclose(guess, sens.lam + sens.S[0] @ dy[0], rtol=1e-12, atol=0)
+    prob = ShipProblem(variant="son-nomoto", T=1500.0)
+    integ = __import__("torchplan").Integrator(method="dop853", step_size=5.0)
+
+    def miss(model):
+        y = endpoint_map(prob.system, prob.basis, torch.as_tensor(problems.x0),
+                         torch.as_tensor(model.predict(problems.x0, q, problems.T)), 1500.0, integrator=integ)
+        return float((y - torch.as_tensor(q)).norm())
+
+    assert miss(sens) < 0.02 * miss(plain), (miss(sens), miss(plain))
+    if mode == "priority":
+        fo = NearestNeighbourWarmStart.from_table(table, mode=mode, k=1, first_order=True, solver=solver)
+        assert miss(sens) < miss(fo), (miss(sens), miss(fo))
+    with pytest.raises(ValueError, match="pick one"):
+        NearestNeighbourWarmStart(problems.x0, problems.target, problems.T, plain.lam, first_order=True,
+                                  sensitivity=True)
+
+
 def test_compare_starts_pairs_each_start_with_the_reference():
     solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, step="fixed", modes=("single",))
     problems = sample_problems(SMALL, 21, range(6))
@@ -286,7 +325,7 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
     pq.write_table(solve_batch(sample_problems(SMALL, 21, range(12)), solver, seed=21).table, tmp_path / "r.parquet")
     common = ["--n", "3", "--T", "300", "--r-min", "0", "--r-max", "2000", "--box-n", "950", "1030", "--box-e", "-30",
               "70", "--heading", "-0.2", "0.2", "--dt", "5", "--tol", "2", "--max-iter", "10"]
-    for method, extra in (("nearest", ["--first-order"]), ("knn", ["--k", "3"])):
+    for method, extra in (("nearest", ["--first-order"]), ("knn", ["--k", "3"]), ("nearest", ["--sensitivity"])):
         out = tmp_path / f"{method}.json"
         assert main(["warmstart", "eval", "--method", method, "--model", str(tmp_path / "r.parquet"), "--mode", "single",
                      *extra, *common, "--json", str(out)]) == 0
@@ -295,6 +334,9 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
         assert rep["n"] == 3 and "success_difference" in rep["paired"]
     for argv, msg in ((["--method", "mlp", "--model", "a.pt", "b.pt"], "--model: --method mlp takes one model file"),
                       (["--model", "a.pt", "--first-order"], "--first-order: only with --method knn or nearest"),
+                      (["--model", "a.pt", "--sensitivity"], "--sensitivity: only with --method knn or nearest"),
+                      (["--method", "knn", "--model", "a.pt", "--sensitivity", "--first-order"],
+                       "give --first-order or --sensitivity"),
                       (["--method", "knn", "--model", str(tmp_path / "missing")], "neither a dataset directory"),
                       (["--method", "knn", "--model", str(tmp_path / "r.parquet"), "--k", "0"], "--k: must be >= 1"),
                       (["--model", str(tmp_path)], "is a folder, not a model file")):

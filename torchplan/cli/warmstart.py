@@ -38,7 +38,8 @@ def add_parser(sub) -> None:
                                     "--method mlp: the model of warmstart train (--model FILE); knn: the inverse-"
                                     "distance weighted mean of the --k nearest solutions of the datasets given as "
                                     "--model (target relative to the start, T); nearest: the single nearest "
-                                    "solution (k = 1).")
+                                    "solution (k = 1); --first-order or --sensitivity move each neighbour's "
+                                    "solution to the query's target.")
     e.add_argument("--method", choices=["mlp", "knn", "nearest"], default="mlp",
                    help="warm start: the learned MLP, a k-nearest-neighbour lookup, or the nearest solution")
     e.add_argument("--model", required=True, nargs="+", metavar="MODEL",
@@ -48,6 +49,9 @@ def add_parser(sub) -> None:
     e.add_argument("--first-order", action="store_true",
                    help="knn/nearest: move each neighbour's solution by a Gauss-Newton step from its end-point "
                         "Jacobian (computed once per dataset row)")
+    e.add_argument("--sensitivity", action="store_true",
+                   help="knn/nearest: move each neighbour's solution by its plan's sensitivity dlam*/d target "
+                        "(in priority mode the prioritised one; docs/sensitivity.md), computed once per dataset row")
     e.add_argument("--n", type=int, default=64, help="held-out problems")
     e.add_argument("--seed", type=int, default=12345, help="sampler seed of the held-out problems (not the training seed)")
     e.add_argument("--json", metavar="FILE", help="also write the report as JSON")
@@ -121,6 +125,10 @@ def cmd_eval(args) -> int:
         raise CLIError(f"--model: --method mlp takes one model file, got {len(args.model)} paths")
     if args.method == "mlp" and args.first_order:
         raise CLIError("--first-order: only with --method knn or nearest")
+    if args.method == "mlp" and args.sensitivity:
+        raise CLIError("--sensitivity: only with --method knn or nearest")
+    if args.first_order and args.sensitivity:
+        raise CLIError("--sensitivity: two corrections of the neighbour's solution; give --first-order or --sensitivity")
     if args.k < 1:
         raise CLIError(f"--k: must be >= 1, got {args.k}")
     sampler, solver = configs_from_args(args)
@@ -134,9 +142,10 @@ def cmd_eval(args) -> int:
 
             k = 1 if args.method == "nearest" else args.k
             model = NearestNeighbourWarmStart.from_table(_read_tables(args.model, "--model"), mode=args.mode, k=k,
-                                                         first_order=args.first_order, solver=solver)
+                                                         first_order=args.first_order, solver=solver,
+                                                         sensitivity=args.sensitivity)
             cfg = dict(method=args.method, data=[str(p) for p in args.model], k=k, first_order=args.first_order,
-                       rows=len(model))
+                       sensitivity=args.sensitivity, rows=len(model))
         cfg["method"] = args.method
         problems = sample_problems(sampler, args.seed, range(args.n))
         report = evaluate(model, problems, solver, mode=args.mode, seed=args.seed)

@@ -27,7 +27,9 @@ The parts (``docs/architecture.md``):
   :data:`torchplan.defaults.STEP_RULES`;
 - :mod:`~torchplan.planner.refine`: the refinement on the solution manifold that a rule hands
   its converged samples over to (``PlannerSettings.refine``);
-- :mod:`~torchplan.planner.update`: the paper's update formula :func:`priority_update`.
+- :mod:`~torchplan.planner.update`: the paper's update formula :func:`priority_update`;
+- :mod:`~torchplan.planner.replan` and ``torchplan.planner.shift``: planning again from a converged
+  plan (a new start or target; the rest of the horizon after a time shift).
 
 ``PlanResult.iterations`` counts accepted updates of the primary search;
 ``evaluations`` counts every end-point evaluation (rollout + Jacobian),
@@ -44,8 +46,9 @@ from .rules.fixed import FixedStep
 from .rules.priority import PriorityStep
 from .settings import CONSTRAINT_PHASES, IterationState, PlannerSettings
 from .replan import replan
+from .shift import shift_coefficients
 from .solve import plan
 from .update import metric_inverse, priority_update
 
-__all__ = ["PlannerSettings", "IterationState", "plan", "replan", "priority_update", "metric_inverse", "STEP_RULES",
+__all__ = ["PlannerSettings", "IterationState", "plan", "replan", "shift_coefficients", "priority_update", "metric_inverse", "STEP_RULES",
            "StepRule", "FixedStep", "AdaptiveStep", "PriorityStep", "Refinement", "register", "make_rule", "CONSTRAINT_PHASES"]

@@ -3,7 +3,8 @@
 When the primary task's ``target`` or ``x0`` require grad, :func:`~torchplan.planner.plan` returns a
 ``lam`` with a ``grad_fn``: its backward pass contracts the incoming gradient with the plan's
 sensitivity (:meth:`~torchplan.result.PlanResult.sensitivity`, the implicit function theorem on the
-optimality system of the rule that produced the plan); it never backpropagates through the iterations.
+optimality system of the rule that produced the plan; the start's derivatives only when ``x0`` requires
+grad); it never backpropagates through the iterations.
 A sample that did not converge has no sensitivity: its gradient is NaN where the incoming gradient
 on its row is non-zero.
 """
@@ -46,10 +47,11 @@ class _PlanLayer(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):
-        sens = ctx.res.sensitivity()
+        start = ctx.shapes[1].numel() > 0  # x0 requires grad: its derivatives too (2 n more evaluations per sample)
+        sens = ctx.res.sensitivity(wrt=("target", "x0") if start else ("target",))
         out = []
         for S, shape in ((sens.target, ctx.shapes[0]), (sens.x0, ctx.shapes[1])):
-            if len(shape) == 0 or shape.numel() == 0:
+            if S is None or len(shape) == 0 or shape.numel() == 0:
                 out.append(None)
                 continue
             g = (grad.unsqueeze(1) @ torch.nan_to_num(S, nan=0.0)).squeeze(1)  # (B, k)

@@ -19,7 +19,9 @@ class Problem:
     """What one single-batch solve works on: bound tasks, checked inputs, settings.
 
     ``x0 (B, n)``, ``lam0 (B, d)``, ``gains (B, l)``; ``tasks[0]`` is the primary task
-    (with constraint rows stacked below it when the solve has constraints).
+    (with constraint rows stacked below it when the solve has constraints).  ``hessian0 (B, d, d)`` or
+    ``None``: where its rows are finite, the priority rule's first quasi-Newton matrix of the Lagrangian
+    (a nearby plan's :attr:`~torchplan.sensitivity.Sensitivity.hessian`) instead of the objective's Hessian.
     """
 
     system: AffineSystem
@@ -30,6 +32,11 @@ class Problem:
     T: float
     gains: torch.Tensor
     settings: object  # PlannerSettings
+    hessian0: torch.Tensor | None = None
+
+    def rows(self, sel: torch.Tensor) -> torch.Tensor | None:
+        """``hessian0`` of the samples ``sel`` (``None`` without one)."""
+        return None if self.hessian0 is None else self.hessian0[sel]
 
     @property
     def B(self) -> int:

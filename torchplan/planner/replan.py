@@ -52,7 +52,8 @@ def replan(previous: PlanResult, tasks, *, x0=None, newton: int = 1, settings=No
     (:meth:`PlanResult.sensitivity`; the previous plan itself where it has none), then, in priority mode,
     ``newton`` KKT Newton steps with the previous plan's Lagrangian Hessian (:func:`newton_corrections`),
     then :func:`~torchplan.planner.plan` from there with the previous settings (``settings``/``overrides``
-    replace them), on the previous plan's discretisation.  Returns the new :class:`PlanResult`; its
+    replace them), on the previous plan's discretisation, its priority rule's quasi-Newton model started at that
+    Hessian (``hessian0``).  Returns the new :class:`PlanResult`; its
     ``evaluations`` include the Newton steps; ``info["sensitivity_evaluations"]`` is what the prediction
     cost per sample (end-point evaluations, spent on the previous plan)."""
     info = previous.info
@@ -80,8 +81,9 @@ def replan(previous: PlanResult, tasks, *, x0=None, newton: int = 1, settings=No
                                                 hessian=sens.hessian[sel], steps=newton)
                 spent[sel] += newton
     base = settings or info["settings"]
+    hessian0 = sens.hessian if objective else None  # NaN rows (single mode, no sensitivity): the objective's
     res = plan(info["system"], info["basis"], tasks, new_x0, guess, float(info["T"]), settings=base,
-               **overrides)
+               hessian0=hessian0, **overrides)
     if res.evaluations is not None:
         res.evaluations = res.evaluations + spent
     res.info["sensitivity_evaluations"] = sens.evaluations

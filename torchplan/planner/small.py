@@ -56,7 +56,7 @@ def eligible(problem, rule, progress: bool = False) -> bool:
             and problem.x0.device.type == "cpu" and problem.x0.dtype == torch.float64
             and problem.lam0.dtype == torch.float64 and s.metric is None and s.jacobian == "variational"
             and type(tasks[0]) is EndpointTask and all(type(t) is ControlEnergyTask for t in tasks[1:])
-            and not (problem.x0.requires_grad or problem.lam0.requires_grad))
+            and not (problem.x0.requires_grad or problem.lam0.requires_grad) and problem.hessian0 is None)
 
 
 

@@ -55,7 +55,7 @@ def _part(problem: Problem, sel: torch.Tensor, **settings) -> Problem:
     """The samples ``sel`` of ``problem`` as a problem of their own (``settings``: fields replaced)."""
     return Problem(system=problem.system, basis=problem.basis, tasks=[_Rows(t, sel) for t in problem.tasks],
                    x0=problem.x0[sel], lam0=problem.lam0[sel], T=problem.T, gains=problem.gains[sel],
-                   settings=problem.settings.replace(**settings))
+                   settings=problem.settings.replace(**settings), hessian0=problem.rows(sel))
 
 
 def solve_split(problem: Problem, positive: torch.Tensor, *, progress=False, callback=None) -> PlanResult:
@@ -154,7 +154,7 @@ def solve_in_phases(problem: Problem, constraints, later, *, progress=False, cal
     if sel.numel() > 0:
         phase2 = Problem(system=system, basis=basis, tasks=[_Rows(t, sel) for t in problem.tasks],
                          x0=problem.x0[sel], lam0=first.lam[sel], T=problem.T, gains=problem.gains[sel],
-                         settings=problem.settings)
+                         settings=problem.settings, hessian0=problem.rows(sel))
         second = solve(_with_constraints(phase2, [_ConstraintRows(c, sel) for c in constraints]), progress=progress,
                        callback=None if callback is None else _shifted(callback, sel))
         first.merge(sel, second)
@@ -175,6 +175,7 @@ def plan(
     callback: Callable[[IterationState], None] | None = None,
     constraints: Sequence[Constraint] = (),
     constraint_phase: str | None = None,
+    hessian0=None,
     **overrides,
 ) -> PlanResult:
     """Solve a batch of motion-planning problems by the task-priority method.
@@ -206,6 +207,10 @@ def plan(
         ``"always"`` for :class:`~torchplan.constraints.ControlBound`,
         ``"after"`` for :class:`~torchplan.constraints.ObstacleAvoidance`
         (``docs/constraints.md`` measures both choices for both).
+    hessian0: ``(B, d, d)`` or ``(d, d)``, priority rule only: the first quasi-Newton matrix of the
+        Lagrangian, e.g. the :attr:`~torchplan.sensitivity.Sensitivity.hessian` of the nearby plan that
+        ``lam0`` was predicted from (:func:`~torchplan.planner.replan`); samples whose rows are NaN start,
+        as without it, from the secondary objective's Hessian.  Other rules ignore it.
 
     Returns
     -------
@@ -222,7 +227,8 @@ def plan(
         plain_tasks, plain_x0 = layer.detached(tasks, x0)
         with torch.no_grad():
             res = plan(system, basis, plain_tasks, plain_x0, lam0, T, settings=settings, progress=progress,
-                       callback=callback, constraints=constraints, constraint_phase=constraint_phase, **overrides)
+                       callback=callback, constraints=constraints, constraint_phase=constraint_phase,
+                       hessian0=hessian0, **overrides)
         return layer.attach(res, target, x0)
     settings = dataclasses.replace(settings or PlannerSettings(), **overrides)
     gains = settings.gains
@@ -248,7 +254,9 @@ def plan(
         shown, settings = shown.replace(integrator=chosen), settings.replace(integrator=chosen)
     else:
         settings = dataclasses.replace(settings, integrator=settings.integrator.resolved(T))  # the step made explicit
-    problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings)
+    hessian0 = _check_hessian0(hessian0, B, basis.d, dtype, device)
+    problem = Problem(system=system, basis=basis, tasks=tasks, x0=x0, lam0=lam, T=T, gains=gains, settings=settings,
+                      hessian0=hessian0)
     result = _solve_with(problem, bound, later, progress=progress, callback=callback)
     _record_objective(result, tasks, gains)
     if not automatic:
@@ -256,7 +264,8 @@ def plan(
 
     def resolve(sel, lam_sel, integrator):  # the samples sel from their plans at a finer step: one batched solve
         part = Problem(system=system, basis=basis, tasks=[_Rows(t, sel) for t in tasks], x0=x0[sel], lam0=lam_sel,
-                       T=T, gains=gains[sel], settings=settings.replace(integrator=integrator))
+                       T=T, gains=gains[sel], settings=settings.replace(integrator=integrator),
+                       hessian0=None if hessian0 is None else hessian0[sel])
         return _solve_with(part, [_ConstraintRows(c, sel) for c in bound], later, progress=progress,
                            callback=None if callback is None else _shifted(callback, sel))
 
@@ -266,6 +275,21 @@ def plan(
     result.wall_time += time.perf_counter() - t_start
     result.info["settings"] = shown  # the user's tolerances, the chosen integrator
     return result
+
+
+def _check_hessian0(hessian0, B: int, d: int, dtype, device):
+    """``hessian0`` as ``(B, d, d)`` of the batch's dtype and device (``None`` stays ``None``)."""
+    if hessian0 is None:
+        return None
+    H = torch.as_tensor(hessian0, dtype=dtype, device=device)
+    if H.dim() == 2 and tuple(H.shape) == (d, d):
+        H = H.expand(B, d, d)
+    if tuple(H.shape) != (B, d, d):
+        raise ValueError(f"hessian0: expected shape ({B}, {d}, {d}) or ({d}, {d}), got {tuple(H.shape)}")
+    bad = torch.nonzero(torch.isinf(H).flatten(1).any(dim=1)).flatten().tolist()
+    if bad:
+        raise ValueError(f"hessian0: infinite entries in samples {bad[:10]}; give NaN rows for samples without one")
+    return H
 
 
 def _record_objective(result: PlanResult, tasks, gains) -> None:

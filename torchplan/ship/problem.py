@@ -152,13 +152,14 @@ class ShipProblem:
         end = EndpointTask(self.target)
         return [end] if mode == "single" else [end, ControlEnergyTask(self.sigma)]
 
-    def solve(self, mode: str = "priority", *, progress: bool = False, **overrides) -> PlanResult:
-        """Run the planner; ``overrides`` replace :class:`PlannerSettings` fields."""
+    def solve(self, mode: str = "priority", *, progress: bool = False, hessian0=None, **overrides) -> PlanResult:
+        """Run the planner; ``overrides`` replace :class:`PlannerSettings` fields; ``hessian0``: the priority
+        rule's first Lagrangian Hessian (:func:`~torchplan.planner.plan`)."""
         tasks = self.tasks(mode)
         overrides.setdefault("gains", tuple(self.gains[: len(tasks)]))
         settings = replace(self.settings, **overrides)
         return plan(self.system, self.basis, tasks, self.x0, self.initial_lam(), self.T, settings=settings,
-                    progress=progress, constraints=self.constraints())
+                    progress=progress, constraints=self.constraints(), hessian0=hessian0)
 
     def initial_lam(self) -> torch.Tensor:
         """``lam0`` in this problem's basis.

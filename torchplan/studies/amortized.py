@@ -6,7 +6,9 @@ is solved once with the defaults, and every converged plan's sensitivity is comp
 Hessian).  A held-out problem then starts from its nearest solved neighbour (standardised target
 offsets), moved by the neighbour's sensitivity, ``lam_n + S_n (y_q - y_n)``; in priority mode followed by
 ``newton`` KKT Newton steps with the neighbour's Hessian (:func:`~torchplan.planner.replan.newton_corrections`);
-then the planner runs from there with the defaults.  Evaluations count the Newton steps and the planner's;
+then the planner runs from there with the defaults, in priority mode with its quasi-Newton model started at the
+neighbour's Lagrangian Hessian (``hessian0`` of :func:`~torchplan.planner.plan`, as :func:`~torchplan.planner.replan`
+does; the study also measures the start from the objective's Hessian).  Evaluations count the Newton steps and the planner's;
 the dataset's cost (its solves and the sensitivities) is reported beside them.
 """
 from __future__ import annotations
@@ -32,9 +34,11 @@ def ship_problems(variant, ps, lam0=None):
                        lam0=f(ps.lam0) if lam0 is None else lam0)
 
 
-def solve_set(variant: str, ps, mode: str, *, lam0=None, chunk: int = 1024, sensitivity: bool = False) -> dict:
+def solve_set(variant: str, ps, mode: str, *, lam0=None, hessian0=None, chunk: int = 1024,
+              sensitivity: bool = False) -> dict:
     """Solve the problems ``ps`` (one horizon) in ``mode`` with the defaults, in chunks of ``chunk``.
 
+    ``hessian0 (N, d, d)``: the priority rule's first Lagrangian Hessians (:func:`~torchplan.planner.plan`).
     Returns numpy arrays: ``lam (N, d)``, ``converged (N,)``, ``evaluations (N,)``, ``energy (N,)``,
     ``step (N,)`` (the step each plan converged at) and, with ``sensitivity``, ``S (N, d, r)``
     (``dlam*/d y_d``) and ``H (N, d, d)`` (the Lagrangian Hessian, priority mode), plus ``seconds`` (planner)
@@ -47,7 +51,8 @@ def solve_set(variant: str, ps, mode: str, *, lam0=None, chunk: int = 1024, sens
         start = None if lam0 is None else torch.as_tensor(lam0[a:a + chunk], dtype=torch.float64)
         prob = ship_problems(variant, part, start)
         t0 = time.perf_counter()
-        res = prob.solve(mode)
+        H0 = None if hessian0 is None else torch.as_tensor(hessian0[a:a + chunk], dtype=torch.float64)
+        res = prob.solve(mode, hessian0=H0)
         solve_s += time.perf_counter() - t0
         out["lam"].append(res.lam.numpy())
         out["converged"].append(res.converged.numpy())
@@ -88,9 +93,10 @@ def nearest(data_targets: np.ndarray, query_targets: np.ndarray, *, chunk: int =
     return np.concatenate(out)
 
 
-def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, newton: int = 0) -> np.ndarray:
-    """``(lam0 (M, d), newton evaluations (M,))``: the first-order starts of the held-out problems ``test_ps``
-    from their nearest converged dataset plans (``data``: :func:`solve_set` with ``sensitivity=True``)."""
+def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, newton: int = 0):
+    """``(lam0 (M, d), newton evaluations (M,), hessian0 (M, d, d))``: the first-order starts of the held-out
+    problems ``test_ps`` from their nearest converged dataset plans (``data``: :func:`solve_set` with
+    ``sensitivity=True``) and those plans' Lagrangian Hessians (NaN in single mode)."""
     ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
     idx_ok = np.nonzero(ok)[0]
     nb = idx_ok[nearest(data_targets[idx_ok], test_ps.target)]
@@ -110,7 +116,7 @@ def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, n
                                             hessian=H, steps=newton)
             spent[sel] = newton
         lam = lam_t.numpy()
-    return lam, spent
+    return lam, spent, data["H"][nb]
 
 
 def _stats(evals: np.ndarray, conv: np.ndarray) -> dict:
@@ -125,7 +131,9 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
     """The study of the module docstring for one ship variant: per mode, the cold start (the defaults'
     ``lam0``) and the sensitivity warm starts with each number of Newton steps on the same ``n_test``
     held-out problems, against a dataset of ``n_data`` problems (both from :class:`SamplerConfig` defaults,
-    seeds ``seed`` and ``test_seed``).  Energies are compared with the cold-start plan's (priority mode)."""
+    seeds ``seed`` and ``test_seed``).  Energies are compared with the cold-start plan's (priority mode).  In
+    priority mode every ``newton`` count runs with ``hessian0`` (key ``"k"``), and ``newton[0]`` also without it
+    (key ``"k-objective"``: the rule's quasi-Newton model started at the energy's Hessian)."""
     cfg = SamplerConfig()
     data_ps = sample_problems(cfg, seed, np.arange(n_data))
     test_ps = sample_problems(cfg, test_seed, np.arange(n_test))
@@ -140,22 +148,23 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
                                 sensitivity_seconds=data["sensitivity_seconds"],
                                 evaluations_median=float(np.median(data["evaluations"]))),
                    cold=_stats(cold["evaluations"], cold["converged"]), warm={})
-        for k in (newton if mode == "priority" else (0,)):
+        runs = ([(k, True) for k in newton] + [(newton[0], False)]) if mode == "priority" else [(0, False)]
+        for k, with_h in runs:
             t1 = time.perf_counter()
-            lam0, spent = warm_starts(variant, data, data_ps.target, test_ps, mode, newton=k)
+            lam0, spent, H0 = warm_starts(variant, data, data_ps.target, test_ps, mode, newton=k)
             lookup = time.perf_counter() - t1
-            warm = solve_set(variant, test_ps, mode, lam0=lam0, chunk=chunk)
+            warm = solve_set(variant, test_ps, mode, lam0=lam0, hessian0=H0 if with_h else None, chunk=chunk)
             total = warm["evaluations"] + spent
             both = warm["converged"] & cold["converged"]
             ratio = warm["energy"][both] / cold["energy"][both]
-            rec["warm"][str(k)] = dict(**_stats(total, warm["converged"]), lookup_and_newton_seconds=lookup,
-                                       solve_seconds=warm["seconds"],
-                                       energy_within_1pct=int((np.abs(ratio - 1) <= 0.01).sum()),
-                                       energy_at_most_1pct_above=int((ratio <= 1.01).sum()),
-                                       thrust_as_cold=int((np.abs(warm["lam"][both, 0] - cold["lam"][both, 0])
-                                                           <= 1e-9 * np.abs(cold["lam"][both, 0])).sum()),
-                                       energy_compared=int(both.sum()),
-                                       energy_ratio_max=float(ratio.max()) if len(ratio) else None)
-            log(f"  newton {k}: {rec['warm'][str(k)]}")
+            key = str(k) if with_h or mode != "priority" else f"{k}-objective"
+            rec["warm"][key] = dict(
+                **_stats(total, warm["converged"]), newton=k, hessian0=with_h, lookup_and_newton_seconds=lookup,
+                solve_seconds=warm["seconds"], energy_within_1pct=int((np.abs(ratio - 1) <= 0.01).sum()),
+                energy_at_most_1pct_above=int((ratio <= 1.01).sum()),
+                thrust_as_cold=int((np.abs(warm["lam"][both, 0] - cold["lam"][both, 0])
+                                    <= 1e-9 * np.abs(cold["lam"][both, 0])).sum()),
+                energy_compared=int(both.sum()), energy_ratio_max=float(ratio.max()) if len(ratio) else None)
+            log(f"  {key}: {rec['warm'][key]}")
         out["modes"][mode] = rec
     return out

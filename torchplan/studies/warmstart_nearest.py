@@ -52,11 +52,17 @@ class NearestNeighbourWarmStart:
     the neighbour's start; the Jacobians are computed once, in :meth:`from_table` (``solver``
     gives the ship variant and the integrator).
 
+    sensitivity: add instead ``S_j (y_d - y_d,j)``, ``S_j = dlam*/d y_d`` the sensitivity of the neighbour's
+    plan (:meth:`~torchplan.result.PlanResult.sensitivity`: in priority mode the prioritised one, which keeps
+    the energy stationary on the solution set), ``y_d,j`` its target; computed once per row in
+    :meth:`from_table` (rows without one are left out of the lookup).
+
     Arrays: x0 ``(M, 6)``, target ``(M, 3)``, T ``(M,)``, lam ``(M, d)``; with first_order also
-    ``y (M, 3)`` (end points of ``lam``) and ``J (M, 3, d)``.
+    ``y (M, 3)`` (end points of ``lam``) and ``J (M, 3, d)``; with sensitivity ``S (M, d, 3)``.
     """
 
-    def __init__(self, x0, target, T, lam, *, k: int = 8, first_order: bool = False, y=None, J=None):
+    def __init__(self, x0, target, T, lam, *, k: int = 8, first_order: bool = False, y=None, J=None,
+                 sensitivity: bool = False, S=None):
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
             raise ValueError(f"k: expected a positive integer number of neighbours, got {k!r}")
         self.x0 = np.asarray(x0, dtype=np.float64)
@@ -69,6 +75,16 @@ class NearestNeighbourWarmStart:
             raise ValueError("data: no solved problems to look up; solve a dataset first (torchplan dataset)")
         self.k = int(min(k, len(z)))
         self.first_order = bool(first_order)
+        self.sensitivity = bool(sensitivity)
+        if self.first_order and self.sensitivity:
+            raise ValueError("sensitivity: first_order and sensitivity are two corrections; pick one")
+        if self.sensitivity:
+            if S is None:
+                raise ValueError("S: sensitivity needs the plans' sensitivities dlam/d target; build it with "
+                                 "NearestNeighbourWarmStart.from_table(..., sensitivity=True, solver=...)")
+            self.S = np.asarray(S, dtype=np.float64)
+            if self.S.shape != (len(z), self.lam.shape[1], 3):
+                raise ValueError(f"S: expected ({len(z)}, {self.lam.shape[1]}, 3), got {self.S.shape}")
         if self.first_order:
             if y is None or J is None:
                 raise ValueError("J: first_order needs the end points y and Jacobians J of the dataset solutions; "
@@ -87,27 +103,36 @@ class NearestNeighbourWarmStart:
         return len(self.lam)
 
     def __repr__(self) -> str:
-        return f"NearestNeighbourWarmStart({len(self)} solutions, k={self.k}, first_order={self.first_order})"
+        return (f"NearestNeighbourWarmStart({len(self)} solutions, k={self.k}, first_order={self.first_order}, "
+                f"sensitivity={self.sensitivity})")
 
     @classmethod
     def from_table(cls, table, *, mode: str = "priority", k: int = 8, first_order: bool = False, solver=None,
-                   variant: str | None = None) -> "NearestNeighbourWarmStart":
+                   variant: str | None = None, sensitivity: bool = False) -> "NearestNeighbourWarmStart":
         """From the converged rows of ``mode`` in a results table (a dataset, a Monte Carlo study).
 
         variant: keep the rows of this ship variant (``None``: the table must hold one variant, or
         ``solver.variant`` when a solver is given).  first_order needs ``solver``
         (a :class:`~torchplan.ship.batch.SolveConfig`: variant, ``dt``, backend) to compute the
-        Jacobians at the solutions.
+        Jacobians at the solutions; sensitivity needs it to re-solve each row's plan (from itself: one or
+        two evaluations) and differentiate it (``1 + 2 |W|`` evaluations in priority mode, 1 in single mode).
         """
-        if first_order and solver is None:
-            raise ValueError("solver: first_order=True needs the SolveConfig (variant, dt) the Jacobians are computed with")
+        if (first_order or sensitivity) and solver is None:
+            raise ValueError("solver: first_order=True and sensitivity=True need the SolveConfig (variant, dt) the "
+                             "derivatives are computed with")
         if variant is None and solver is not None:
             variant = solver.variant
         d = solved_rows(table, mode=mode, variant=variant)
-        y = J = None
+        y = J = S = None
         if first_order:
             y, J = _endpoint_jacobians(d["x0"], d["lam"], d["T"], solver)
-        return cls(d["x0"], d["target"], d["T"], d["lam"], k=k, first_order=first_order, y=y, J=J)
+        if sensitivity:
+            lam, S = _plan_sensitivities(d, mode, solver)
+            keep = np.isfinite(S).all(axis=(1, 2))
+            d = {key: v[keep] for key, v in dict(d, lam=lam).items()}
+            S = S[keep]
+        return cls(d["x0"], d["target"], d["T"], d["lam"], k=k, first_order=first_order, y=y, J=J,
+                   sensitivity=sensitivity, S=S)
 
     def neighbours(self, x0, target, T) -> tuple[np.ndarray, np.ndarray]:
         """``(index (N, k), distance (N, k))`` of the nearest dataset rows, nearest first."""
@@ -133,6 +158,11 @@ class NearestNeighbourWarmStart:
             flat = idx.reshape(-1)
             y_d = _in_frame_of(np.repeat(x0, k, axis=0), np.repeat(target, k, axis=0), self.x0[flat])
             guess = guess + _scaled_gauss_newton(self.J[flat], y_d - self.y[flat]).reshape(N, k, -1)
+        elif self.sensitivity:
+            N, k = idx.shape
+            flat = idx.reshape(-1)
+            y_d = _in_frame_of(np.repeat(x0, k, axis=0), np.repeat(target, k, axis=0), self.x0[flat])
+            guess = guess + np.einsum("mdr,mr->md", self.S[flat], y_d - self.target[flat]).reshape(N, k, -1)
         return (w[:, :, None] * guess).sum(axis=1)
 
 
@@ -159,6 +189,25 @@ def _endpoint_jacobians(x0, lam, T, solver) -> tuple[np.ndarray, np.ndarray]:
                                method=solver.jacobian, integrator=solver.integrator())
         y[sel], J[sel] = ev.y.numpy(), ev.J.numpy()
     return y, J
+
+
+def _plan_sensitivities(rows: dict, mode: str, solver) -> tuple[np.ndarray, np.ndarray]:
+    """``(lam (M, d), S (M, d, 3))``: the rows' plans re-solved from themselves with ``solver``'s settings (one
+    batch per ``T``) and their target sensitivities (NaN where the re-solve or the sensitivity failed)."""
+    T = np.asarray(rows["T"], dtype=np.float64)
+    lam = np.array(rows["lam"], dtype=np.float64)
+    S = np.full(lam.shape + (3,), np.nan)
+    for t in sorted(set(T.tolist())):
+        sel = T == t
+        f = lambda a: torch.as_tensor(np.asarray(a)[sel], dtype=torch.float64)  # noqa: E731
+        prob = solver.problem(T=float(t), x0=f(rows["x0"]), target=f(rows["target"]), lam0=f(rows["lam"]),
+                              settings=solver.settings())
+        gains = tuple(solver.mode_gains(mode))
+        res = prob.solve(mode, gains=gains[:1] if mode == "single" else gains)
+        sens = res.sensitivity(wrt=("target",))
+        lam[sel] = res.lam.numpy()
+        S[sel] = torch.where(sens.valid[:, None, None], sens.target, torch.nan).numpy()
+    return lam, S
 
 
 def solved_rows(table, *, mode: str = "priority", variant: str | None = None) -> dict:

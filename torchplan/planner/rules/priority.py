@@ -83,7 +83,7 @@ import torch
 from ...result import Status
 from ..loop import RUNNING
 from . import StepRule
-from .priority_parts import State, check_fields, min_norm
+from .priority_parts import State, check_fields, convexified, min_norm
 from .priority_restarts import check_progress, stall
 from .priority_step import bfgs_update, metric, model, objective, trial
 
@@ -254,10 +254,14 @@ class PriorityStep(StepRule):
             st.lam_now = loop.lam
             st.e[idx], st.J[idx], st.F[idx], st.th[idx], st.g[idx] = e[sel], J[sel], F[sel], th[sel], g_u[sel]
             fresh = st.need_hessian[idx]
-            if fresh.any():  # the Hessian of the objective in u at the first point
+            if fresh.any():  # the Hessian of the objective in u at the first point (or the given hessian0)
                 fi, fs = idx[fresh], sel[fresh]
                 Dk = st.D[fi]
-                st.Bh[fi] = Dk[:, :, None] * H[fs] * Dk[:, None, :] \
+                Hf = H[fs]
+                if problem.hessian0 is not None:  # made positive definite with the end-point rows at this point
+                    H0 = convexified(problem.hessian0[fi], st.R[fi][:, :, None] * st.J[fi], st.Wm)
+                    Hf = torch.where(torch.isfinite(H0).all(dim=-1).all(dim=-1)[:, None, None], H0, Hf)
+                st.Bh[fi] = Dk[:, :, None] * Hf * Dk[:, None, :] \
                     + torch.diag_embed(self.reg * st.reg_on[fi].to(H.dtype))
                 st.need_hessian[fi] = False
             st.alpha[idx] = torch.where(old, (2 * st.alpha[idx]).clamp(max=1.0), 1.0)

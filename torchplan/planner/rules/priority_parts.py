@@ -60,6 +60,35 @@ def damped_bfgs(Bk: torch.Tensor, s: torch.Tensor, v: torch.Tensor) -> torch.Ten
     return torch.where(good[:, None, None], 0.5 * (upd + upd.transpose(-1, -2)), Bk)
 
 
+def convexified(H: torch.Tensor, A: torch.Tensor, Wm: torch.Tensor) -> torch.Tensor:
+    """A positive definite first quasi-Newton matrix from a Lagrangian Hessian ``H (n, d, d)`` that is positive
+    definite only on the null space of the constraint Jacobian ``A (n, r, d)`` (a KKT point's): ``H + rho A_W^T A_W``
+    on the weighted block ``Wm (d,)`` (the augmented Lagrangian's Hessian: the same on that null space, so the
+    tangent step is unchanged), with ``rho = 0`` where ``H_WW`` is positive definite, else the smallest
+    ``rho = 10^k ||H_WW|| / ||A_W||^2``, ``k`` in ``0..8``, that makes it so; NaN where none does."""
+    w = torch.nonzero(Wm).flatten()
+    Hw, Aw = H[:, w][:, :, w], A[:, :, w]
+    AtA = Aw.transpose(-1, -2) @ Aw
+    base = Hw.flatten(1).abs().amax(1) / AtA.diagonal(dim1=-2, dim2=-1).sum(1).clamp_min(1e-300)
+    out = torch.full_like(H, float("nan"))
+    todo = torch.isfinite(Hw).all(dim=-1).all(dim=-1) & torch.isfinite(AtA).all(dim=-1).all(dim=-1)
+    for k in [None] + list(range(9)):
+        if not bool(todo.any()):
+            break
+        Bw = Hw if k is None else Hw + (base * 10.0 ** k)[:, None, None] * AtA
+        Bw = torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), torch.eye(w.numel(), dtype=H.dtype,
+                                                                                             device=H.device))
+        low = torch.linalg.eigvalsh(Bw)
+        pd = todo & (low[:, 0] > 1e-12 * low[:, -1].abs())
+        if pd.any():
+            i = torch.nonzero(pd).flatten()
+            full = H[i].clone()
+            full[:, w[:, None], w[None, :]] = Bw[i]
+            out[i] = full
+        todo &= ~pd
+    return out
+
+
 def min_norm(A, b, rcond=1e-12, mu=None):
     """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``);
     with ``mu (n,)`` the damped ``A^T (A A^T + mu max eig(A A^T) I)^{-1} b`` (Levenberg)."""
