@@ -68,6 +68,11 @@ def test_linear_quadratic_sensitivity_is_the_closed_form(mode):
     for b in range(2):
         assert _rel(S.target[b], d_target) < 1e-8
         assert _rel(S.x0[b], -d_target @ Phi) < 1e-8
+    if mode == "priority":  # the null-space path: H Z by forward differences along the q = |W| - r directions
+        N = res.sensitivity(hessian=False)
+        assert N.hessian is None and N.evaluations == 1 + 2 * 2 + (int(W.sum()) - 2)
+        for b in range(2):
+            assert _rel(N.target[b], d_target) < 1e-8 and _rel(N.x0[b], -d_target @ Phi) < 1e-8
 
 
 # --- nonlinear systems: central differences of plans re-solved from the converged plan -----------------------
@@ -124,15 +129,38 @@ def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
             assert max(errs) < 1e-5, (k, b, errs)
 
 
+@pytest.mark.parametrize("variant", ["unicycle", "paper", "son-nomoto"])
+def test_the_null_space_path_matches_the_whole_hessian(variant):
+    """Priority mode, ``hessian=False`` (``H Z`` by forward differences along the null directions of ``J_W``):
+    both sensitivities within 1e-6 relative of the whole-Hessian path (forward differences: 3e-7 on the unicycle, 2e-9 to 3e-8 on the ship), at
+    ``q`` instead of ``2 |W|`` evaluations for the Hessian (the ship: 1 instead of 8)."""
+    if variant == "unicycle":
+        basis, x0, target, lam0 = _uni_problem()
+        res = _uni_plan(basis, x0, target, lam0, "priority")
+    else:
+        res = tp.paper_problem(variant).solve("priority")
+    assert res.converged.all()
+    full, cheap = res.sensitivity(), res.sensitivity(hessian=False)
+    n, r = res.x_T.shape[1], res.y_T.shape[1]
+    w = int(torch.as_tensor(res.info["secondary_objective"]["weighted"]).sum())
+    assert cheap.valid.all() and cheap.hessian is None
+    assert full.evaluations == 1 + 2 * n + 2 * w and cheap.evaluations == 1 + 2 * n + (w - r)
+    assert _rel(cheap.target, full.target) < 1e-6 and _rel(cheap.x0, full.x0) < 1e-6
+    alone = res.sensitivity(hessian=False, wrt=("target",))  # the plan's own J (info["jacobian"]): q evaluations
+    assert alone.evaluations == w - r and _rel(alone.target, full.target) < 1e-6
+
+
 @pytest.mark.parametrize("mode", ["priority", "single"])
 def test_the_target_alone_skips_the_starts_evaluations_and_gives_the_same_rows(mode):
-    """``wrt=("target",)``: the same ``dlam/d y_d`` to rounding (another batch of the same kernel), ``x0`` None,
-    ``2 n`` fewer evaluations per sample; a prediction that asks for a start's move is refused."""
+    """``wrt=("target",)``: the same ``dlam/d y_d`` to rounding (another batch of the same kernel, the planner's
+    own Jacobian at the plan), ``x0`` None, ``2 n + 1`` fewer evaluations per sample; a prediction that asks for
+    a start's move is refused."""
     basis, x0, target, lam0 = _uni_problem()
     res = _uni_plan(basis, x0, target, lam0, mode)
     full, alone = res.sensitivity(), res.sensitivity(wrt=("target",))
     assert alone.x0 is None and alone.valid.all()
-    assert full.evaluations - alone.evaluations == 2 * x0.shape[1]
+    # the start's 2 n evaluations, and the base point's: the plan's own Jacobian (info["jacobian"]) serves
+    assert full.evaluations - alone.evaluations == 2 * x0.shape[1] + 1
     assert _rel(alone.target, full.target) <= 1e-12
     if mode == "priority":
         assert _rel(alone.hessian, full.hessian) <= 1e-12

@@ -196,7 +196,8 @@ class PlanResult:
     #: per-sample ``info`` entries that :meth:`merge` combines (replaced, or added up for counters)
     MERGED_INFO = {"stationarity": "replace", "refine_steps": "add", "discretisation_error": "replace",
                    "step_size": "replace", "discretisation_levels": "replace",
-                   "freed": "replace", "freed_at": "replace", "held_drift": "replace", "fallbacks": "add"}
+                   "freed": "replace", "freed_at": "replace", "held_drift": "replace", "fallbacks": "add",
+                   "jacobian": "replace"}
 
     def merge(self, sel: torch.Tensor, other: "PlanResult") -> "PlanResult":
         """Continue the samples ``sel (B_s,)`` of this result by ``other`` (a solve of those samples that
@@ -236,15 +237,17 @@ class PlanResult:
         self.fallback = "; ".join(f for f in dict.fromkeys((self.fallback, other.fallback)) if f) or None
         return self
 
-    def sensitivity(self, *, rcond: float = 1e-12, wrt=("target", "x0")):
+    def sensitivity(self, *, rcond: float = 1e-12, wrt=("target", "x0"), hessian: bool = True):
         """``dlam*/d target`` ``(B, d, r)`` and ``dlam*/d x0`` ``(B, d, n)`` of every converged plan, from the
         optimality system of the rule that produced it (:func:`torchplan.sensitivity.plan_sensitivity`;
         ``docs/sensitivity.md``).  Returns a :class:`~torchplan.sensitivity.Sensitivity` (NaN rows and a
         reason for the samples it does not cover); ``wrt=("target",)`` skips the start's derivatives (their
-        ``2 n`` evaluations per sample; ``Sensitivity.x0`` is then ``None``)."""
+        ``2 n`` evaluations per sample; ``Sensitivity.x0`` is then ``None``); ``hessian=False`` skips the whole
+        Lagrangian Hessian of priority plans (``Sensitivity.hessian`` ``None``), which the sensitivity itself
+        needs only on the solution set's tangent space."""
         from .sensitivity import plan_sensitivity
 
-        return plan_sensitivity(self, rcond=rcond, wrt=wrt)
+        return plan_sensitivity(self, rcond=rcond, wrt=wrt, hessian=hessian)
 
     def status_labels(self) -> list[str]:
         """Per sample the :class:`Status` label (``"converged"``, ``"max_iter"``, ...)."""

@@ -46,10 +46,11 @@ class Sensitivity:
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
     (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode (without
-    the ``2 n`` when only the target's was asked for: then ``x0`` is ``None``).
+    the ``2 n`` when only the target's was asked for: then ``x0`` is ``None``; ``q = |W| - r`` instead of
+    ``2 |W|`` without the whole Hessian).
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
-    from this plan use (:func:`torchplan.planner.replan`).
+    from this plan use (:func:`torchplan.planner.replan`); ``None`` when it was not asked for.
     """
 
     target: torch.Tensor
@@ -84,7 +85,7 @@ def _autograd_integrator(integrator: Integrator) -> Integrator:
 
 
 def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None,
-                         method: str = "differences", start: bool = True):
+                         method: str = "differences", start: bool = True, directions=None, base_J=None):
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
@@ -92,7 +93,12 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     it, e.g. the least-squares multipliers: then ``out["nu"]``) and ``rows (w,)`` (coefficient indices)
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
-    ``Jx`` and ``mixed`` (``None``), and without their ``2 n`` evaluations per sample.
+    ``Jx`` and ``mixed`` (``None``), and without their ``2 n`` evaluations per sample.  ``directions``: a
+    function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
+    ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
+    forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
+    relative), and ``out["V"]``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
+    ``info["jacobian"]``): with ``start=False`` the base point is not evaluated again (``out["y"]`` is then NaN).
 
     ``method="differences"`` (default): central differences of exact end points and Jacobians, one batched
     evaluation of ``B (1 + 2 n + 2 w)`` samples on the plan's own backend (the generated kernel where it
@@ -100,30 +106,45 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     relative.  ``"autograd"``: reverse mode through one eager rollout (``r`` backward passes, one batched
     double-backward over ``rows``): exact to rounding, but ~100x slower; the tests' cross-check."""
     if method == "autograd":
-        return _autograd_derivatives(system, basis, x0, lam, T, integrator=integrator, nu=nu, rows=rows)
+        out = _autograd_derivatives(system, basis, x0, lam, T, integrator=integrator, nu=nu,
+                                    rows=torch.arange(lam.shape[1]) if directions is not None else rows)
+        if directions is not None:  # H V_k from the full symmetric Hessian of nu^T y
+            out["V"] = V = directions(out["J"], out["nu"])
+            out["hess_dir"] = V @ out.pop("hess")
+            out["mixed"] = out["mixed"][:, torch.as_tensor(rows, dtype=torch.long)]
+        return out
     if method != "differences":
         raise ValueError(f"method: expected 'differences' or 'autograd', got {method!r}")
     B, n = x0.shape
     d = lam.shape[1]
     rows = torch.as_tensor([] if rows is None else rows, dtype=torch.long, device=lam.device)
     second = nu is not None
-    w = rows.numel() if second else 0
+    w = rows.numel() if second and directions is None else 0  # coordinate rows perturbed in lam
     eps3 = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0)
     hx = eps3 * x0.abs().clamp_min(1.0)  # (B, n)
     ex = torch.diag_embed(hx)  # (B, n, n): row j perturbs x0_j
     ns = n if start else 0  # start perturbations
     X = [x0[:, None, :]] + ([x0[:, None, :] + ex, x0[:, None, :] - ex] if start else [])
     L = [lam[:, None, :]] + [lam[:, None, :].expand(B, n, d)] * (2 if start else 0)
-    if second:
+    if w:
         hl = eps3 * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
         el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
         el[:, torch.arange(w), rows] = hl
         X += [x0[:, None, :].expand(B, w, n)] * 2
         L += [lam[:, None, :] + el, lam[:, None, :] - el]
     xs, ls = torch.cat(X, dim=1), torch.cat(L, dim=1)  # (B, 1 + 2n + 2w, .)
+    skip = base_J is not None and not start  # the base point's Jacobian is known: not evaluated again
+    if skip:
+        xs, ls = xs[:, 1:], ls[:, 1:]
     k = xs.shape[1]
-    ev = endpoint_jacobian(system, basis, xs.reshape(B * k, n), ls.reshape(B * k, d), T, integrator=integrator)
-    y, J = ev.y.reshape(B, k, -1), ev.J.reshape(B, k, -1, d)
+    if k:
+        ev = endpoint_jacobian(system, basis, xs.reshape(B * k, n), ls.reshape(B * k, d), T, integrator=integrator)
+        y, J = ev.y.reshape(B, k, -1), ev.J.reshape(B, k, -1, d)
+    if skip:
+        r = base_J.shape[1]
+        y0 = torch.full((B, 1, r), float("nan"), dtype=lam.dtype, device=lam.device)
+        y = torch.cat([y0, y], dim=1) if k else y0
+        J = torch.cat([base_J[:, None], J], dim=1) if k else base_J[:, None]
     plus, minus = slice(1, 1 + ns), slice(1 + ns, 1 + 2 * ns)
     out = dict(y=y[:, 0], J=J[:, 0], Jx=((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2)
                if start else None)
@@ -132,8 +153,19 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
         JTnu = (J * nu[:, None, :, None]).sum(dim=2)  # (B, k, d)
         out["mixed"] = (((JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None]))[:, :, rows].transpose(1, 2)
                         if start else None)
-        lp, lm = slice(1 + 2 * ns, 1 + 2 * ns + w), slice(1 + 2 * ns + w, 1 + 2 * ns + 2 * w)
-        out["hess"] = (JTnu[:, lp] - JTnu[:, lm]) / (2 * hl[:, :, None])
+        if w:
+            lp, lm = slice(1 + 2 * ns, 1 + 2 * ns + w), slice(1 + 2 * ns + w, 1 + 2 * ns + 2 * w)
+            out["hess"] = (JTnu[:, lp] - JTnu[:, lm]) / (2 * hl[:, :, None])
+        if directions is not None:
+            out["V"] = V = directions(out["J"], nu)  # (B, q, d)
+            q = V.shape[1]
+            # (B, q): the step by the size of the coefficients each direction moves (not the held thrust's)
+            h = float(torch.finfo(lam.dtype).eps) ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)
+            pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
+            ev2 = endpoint_jacobian(system, basis, x0[:, None, :].expand(B, q, n).reshape(B * q, n), pts, T,
+                                    integrator=integrator)
+            JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
+            out["hess_dir"] = (JTnu2 - JTnu[:, :1]) / h[:, :, None]
     return out
 
 
@@ -189,7 +221,8 @@ def _objective(res):
     return Q, W
 
 
-def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", wrt=("target", "x0")) -> Sensitivity:
+def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", wrt=("target", "x0"),
+                     hessian: bool = True) -> Sensitivity:
     """``dlam*/d y_d`` and ``dlam*/d x0`` of every sample of the result ``res`` of
     :func:`~torchplan.planner.plan` (see the module docstring for which system is differentiated).
 
@@ -198,7 +231,11 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
     ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``("target",
     "x0")`` or ``("target",)`` (the layer's backward pass when only the target requires grad: ``2 n`` fewer
-    evaluations per sample, ``Sensitivity.x0`` is ``None``)."""
+    evaluations per sample, ``Sensitivity.x0`` is ``None``).  ``hessian``: in priority mode the whole
+    Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
+    ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
+    directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
+    rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses)."""
     wrt = tuple(wrt)
     if wrt not in (("target", "x0"), ("x0", "target"), ("target",)):
         raise ValueError(f"wrt: expected ('target', 'x0') or ('target',), got {wrt!r}")
@@ -218,17 +255,20 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     objective = _objective(res)
     labels = res.status_labels()
     ok = res.converged.clone()
+    ok_list, sec_list = ok.tolist(), secondary.tolist()
     for i in range(B):
-        if not ok[i]:
+        if not ok_list[i]:
             reason[i] = f"status {labels[i]}: only a converged plan has a sensitivity"
         elif res.constraint_names:
             reason[i] = f"hard constraints ({', '.join(res.constraint_names)}): their active set is not differentiated"
-        elif secondary[i] and objective is None:
+        elif sec_list[i] and objective is None:
             reason[i] = (f"secondary task {res.task_names[1]!r}: the sensitivity needs the exact quadratic objective "
                          "of a ControlEnergyTask")
     ok &= torch.tensor([m is None for m in reason], device=dev)
-    mode = ["priority" if bool(s) else "single" for s in secondary]
+    mode = ["priority" if s else "single" for s in sec_list]
     evaluations = 0
+    stored = res.info.get("jacobian")  # the planner's J at each plan: the base evaluation is not repeated
+    stored = stored.detach().to(dt) if isinstance(stored, torch.Tensor) and method == "differences" else None
     for sel, integ in step_groups(res):
         sel = sel[ok[sel]]
         for prio in (False, True):
@@ -236,10 +276,13 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
             if part.numel() == 0:
                 continue
             lam = lam_all[part]
+            base_J = stored[part] if stored is not None and not start else None
+            if base_J is not None and not bool(torch.isfinite(base_J).all()):
+                base_J = None
             if not prio:
                 ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method,
-                                          start=start)
-                evaluations = max(evaluations, 1 + 2 * n * start)
+                                          start=start, base_J=base_J)
+                evaluations = max(evaluations, (base_J is None) + 2 * n * start)
                 J, Jx = ev["J"], ev["Jx"]
                 Minv = _step_metric_inverse(J, res.info.get("settings"))  # (b, d, d)
                 gram = J @ Minv @ J.transpose(-1, -2)
@@ -248,21 +291,20 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 Jp = Minv @ J.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), eye)
                 st, sx = Jp, (-Jp @ Jx if start else None)
             else:
-                st, sx, good, why, hl = _priority(system, basis, x0[part], lam, T, integ, objective, rcond, method,
-                                                  start)
-                evaluations = 1 + 2 * n * start + 2 * int(objective[1].sum())
-            for k, i in enumerate(part.tolist()):
-                if good[k]:
-                    S_t[i] = st[k]
-                    if start:
-                        S_x[i] = sx[k]
-                    if prio:
-                        H_all[i] = hl[k]
-                else:
-                    reason[i] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
+                st, sx, good, why, hl, spent = _priority(system, basis, x0[part], lam, T, integ, objective, rcond,
+                                                         method, start, hessian, base_J)
+                evaluations = max(evaluations, spent)
+            keep = part[good]
+            S_t[keep] = st[good]
+            if start:
+                S_x[keep] = sx[good]
+            if prio and hl is not None:
+                H_all[keep] = hl[good]
+            for k in torch.nonzero(~good).flatten().tolist():
+                reason[int(part[k])] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
     valid = torch.tensor([m is None for m in reason], device=dev)
     return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
-                       evaluations=evaluations, hessian=H_all)
+                       evaluations=evaluations, hessian=H_all if hessian else None)
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
@@ -294,50 +336,86 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
     return torch.where(good[:, None, None], M, eye)
 
 
-def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True):
-    """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n),
-    good (b,), reasons, Lagrangian Hessian (b, d, d))``."""
+def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None):
+    """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n) or None,
+    good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample)``.
+
+    Solved on the null space ``Z`` of ``J_W``: ``dlam = Y + Z p``, ``J_W Y = g`` (minimum norm), ``(Z^T H Z) p =
+    Z^T f - (H Z)^T Y`` for the right-hand sides ``(f, g)`` of the KKT system, so only ``H Z`` is needed.
+    ``full``: the whole Lagrangian Hessian, from central differences along every weighted coefficient
+    (``2 |W|`` evaluations per sample; what Newton corrections and ``hessian0`` use); else ``H Z`` alone, by
+    forward differences along the ``q = |W| - r`` null directions (``q`` evaluations: one on the ship)."""
     Q, W = objective
     b, d = lam.shape
     rows = torch.nonzero(W).flatten()
     w = rows.numel()
     g_W = (lam @ Q.T)[:, rows]  # grad phi = Q lam
+    Q_WW = Q[rows][:, rows]
 
     def multipliers(J):  # least squares: J_W^T nu = -g_W
         J_W = J[:, :, rows]
         gram = J_W @ J_W.transpose(-1, -2)
         return -torch.linalg.solve(_safe(gram, _well_conditioned(gram, rcond)), J_W @ g_W.unsqueeze(-1)).squeeze(-1)
 
+    def null_directions(J, nu):  # (b, q, d): the null space of J_W, embedded in the coefficients
+        Zw = _null_space(J[:, :, rows])
+        V = torch.zeros(b, Zw.shape[-1], d, dtype=lam.dtype, device=lam.device)
+        V[:, :, rows] = Zw.transpose(-1, -2)
+        return V
+
     ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method,
-                              start=start)
+                              start=start, directions=None if full else null_directions, base_J=base_J)
     J_W = ev["J"][:, :, rows]  # (b, r, w)
     r = J_W.shape[1]
-    g_ok = _well_conditioned(J_W @ J_W.transpose(-1, -2), rcond)
-    hess = Q[rows][:, rows] + ev["hess"][:, :, rows]  # (b, w, w): Hess_WW L
-    hess = 0.5 * (hess + hess.transpose(-1, -2))
-    K = torch.zeros(b, w + r, w + r, dtype=lam.dtype, device=lam.device)
-    K[:, :w, :w], K[:, :w, w:], K[:, w:, :w] = hess, J_W.transpose(-1, -2), J_W
-    k_ok = _well_conditioned(K, rcond)
-    # a minimum: the Hessian positive definite on the null space of J_W
-    Z = _null_space(J_W)
-    reduced = Z.transpose(-1, -2) @ hess @ Z
-    pd = (torch.linalg.eigvalsh(torch.where(torch.isfinite(reduced), reduced, torch.zeros_like(reduced)))[:, 0] > 0
-          if Z.shape[-1] else torch.ones(b, dtype=torch.bool, device=lam.device))
+    gram = J_W @ J_W.transpose(-1, -2)
+    g_ok = _well_conditioned(gram, rcond)
+    if full:
+        hess = Q_WW + ev["hess"][:, :, rows]  # (b, w, w): Hess_WW L
+        hess = 0.5 * (hess + hess.transpose(-1, -2))
+        Z = _null_space(J_W)
+        HZ = hess @ Z
+        spent = 2 * w
+    else:
+        Z = ev["V"][:, :, rows].transpose(-1, -2)  # (b, w, q)
+        HZ = Q_WW @ Z + ev["hess_dir"][:, :, rows].transpose(-1, -2)
+        spent = Z.shape[-1]
+    reduced = Z.transpose(-1, -2) @ HZ
+    reduced = torch.nan_to_num(0.5 * (reduced + reduced.transpose(-1, -2)), nan=0.0)
+    q = Z.shape[-1]
+    if q:  # a minimum: the Hessian positive definite (and not near singular) on the null space of J_W
+        ev_red = torch.linalg.eigvalsh(reduced)
+        pd = ev_red[:, 0] > 0
+        k_ok = ev_red[:, 0].abs() > rcond * ev_red.abs().amax(dim=1).clamp_min(1e-300)
+    else:
+        pd = k_ok = torch.ones(b, dtype=torch.bool, device=lam.device)
     good = g_ok & k_ok & pd
     eye = torch.eye(r, dtype=lam.dtype, device=lam.device).expand(b, r, r)
-    rhs_t = torch.cat([torch.zeros(b, w, r, dtype=lam.dtype, device=lam.device), eye], dim=1)
-    rhs = torch.cat([rhs_t, -torch.cat([ev["mixed"], ev["Jx"]], dim=1)], dim=2) if start else rhs_t
-    sol = torch.linalg.solve(_safe(K, good), rhs)
+    f = torch.zeros(b, w, r, dtype=lam.dtype, device=lam.device)
+    g = eye
+    if start:
+        f, g = torch.cat([f, -ev["mixed"]], dim=2), torch.cat([g, -ev["Jx"]], dim=2)
+    Y = J_W.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), g)  # (b, w, k): J_W Y = g, minimum norm
+    if q:
+        eye_q = torch.eye(q, dtype=lam.dtype, device=lam.device).expand(b, q, q)
+        p = torch.linalg.solve(torch.where(good[:, None, None], reduced, eye_q),
+                               Z.transpose(-1, -2) @ f - HZ.transpose(-1, -2) @ Y)
+        Y = Y + Z @ p
     S_t = torch.zeros(b, d, r, dtype=lam.dtype, device=lam.device)
-    S_x = torch.zeros(b, d, x0.shape[1], dtype=lam.dtype, device=lam.device)
-    S_t[:, rows], S_x[:, rows] = sol[:, :w, :r], (sol[:, :w, r:] if start else float("nan"))
-    H_full = torch.zeros(b, d, d, dtype=lam.dtype, device=lam.device)
-    H_full[:, rows[:, None], rows[None, :]] = hess
-    why = [None if good[k] else ("J1 over the weighted coefficients is rank deficient" if not g_ok[k] else
-                                 "the KKT matrix is singular" if not k_ok[k] else
-                                 "not a minimum: the Lagrangian Hessian is not positive definite on the solution set")
-           for k in range(b)]
-    return S_t, S_x, good, why, H_full
+    S_t[:, rows] = Y[:, :, :r]
+    S_x = None
+    if start:
+        S_x = torch.zeros(b, d, x0.shape[1], dtype=lam.dtype, device=lam.device)
+        S_x[:, rows] = Y[:, :, r:]
+    H_full = None
+    if full:
+        H_full = torch.zeros(b, d, d, dtype=lam.dtype, device=lam.device)
+        H_full[:, rows[:, None], rows[None, :]] = hess
+    g_l, k_l = g_ok.tolist(), k_ok.tolist()
+    why = {k: ("J1 over the weighted coefficients is rank deficient" if not g_l[k] else
+               "the KKT matrix is singular" if not k_l[k] else
+               "not a minimum: the Lagrangian Hessian is not positive definite on the solution set")
+           for k in torch.nonzero(~good).flatten().tolist()}
+    return S_t, S_x, good, why, H_full, (base_J is None) + 2 * x0.shape[1] * start + spent
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

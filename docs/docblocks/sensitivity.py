@@ -68,11 +68,18 @@ def sensitivity_cost():
     """The backward pass's cost against one evaluation."""
     r = load_result("sensitivity_cost")
     print(f"At B = {r['B']:,} (son-nomoto, priority mode, {r['valid']:,} plans with a sensitivity, one thread, "
-          f"{r['cpu']}), `res.sensitivity()` (what the layer's backward pass computes when `x0` requires grad) took "
-          f"{r['sensitivity_seconds']:.2f} s against {r['evaluation_seconds']:.3f} s for one batched evaluation: "
-          f"{r['ratio']:.1f} evaluations' time ({r['evaluations_per_sample']} evaluations per sample); with only "
-          f"the target requiring grad (`wrt=(\"target\",)`) {r['target_only_seconds']:.2f} s, "
-          f"{r['target_only_ratio']:.1f} evaluations' time ({r['target_only_evaluations_per_sample']} per sample; "
+          f"{r['cpu']}), one batched evaluation of the plans on their own steps ({r['steps']} steps; "
+          f"{r['same_step']:,} plans at {r['step']:g} s) took {r['evaluation_own_steps_seconds']:.3f} s "
+          f"({r['evaluation_seconds']:.3f} s with every plan at {r['step']:g} s). The layer's backward pass took "
+          f"{r['backward_target_seconds']:.3f} s when only the target requires grad: "
+          f"{r['backward_target_ratio_own_steps']:.1f} evaluations' time "
+          f"({r['backward_target_ratio']:.1f} against the {r['step']:g} s one; "
+          f"{r['backward_target_evaluations_per_sample']} evaluation per sample), and "
+          f"{r['backward_x0_seconds']:.2f} s with `x0` too ({r['backward_x0_ratio_own_steps']:.1f}; "
+          f"{r['backward_x0_evaluations_per_sample']} per sample). Its rows are within "
+          f"{max(r['backward_target_max_rel_difference'], r['backward_x0_max_rel_difference']):.1g} relative of "
+          f"the whole-Hessian sensitivity, `res.sensitivity()`, which took {r['sensitivity_seconds']:.2f} s "
+          f"({r['ratio_own_steps']:.1f}; {r['evaluations_per_sample']} per sample; "
           "`experiments/results/sensitivity_cost.json`).")
 
 

@@ -62,8 +62,11 @@ def test_a_shared_target_gets_the_batch_sum_and_a_failed_sample_poisons_only_its
     res = _plan(basis, x0, t, lam0)
     g = torch.randn(2, basis.d, generator=torch.Generator().manual_seed(0), dtype=f64)
     (res.lam * g).sum().backward()
-    S = res.sensitivity()
+    S = res.sensitivity(wrt=("target",), hessian=False)  # what the backward pass computes: the target's alone
     assert torch.allclose(t.grad, sum(g[b] @ S.target[b] for b in range(2)), rtol=1e-10, atol=0)
+    full = res.sensitivity()  # the whole Hessian by central differences: the same to the forward differences'
+    ref = sum(g[b] @ full.target[b] for b in range(2))  # truncation (1.3e-6 relative here)
+    assert float((t.grad - ref).norm()) <= 1e-5 * float(ref.norm())
     start = torch.stack([_plan(basis, x0, target, lam0).lam[0], lam0 + 9.0])  # sample 1 far, one iteration
     tb = target.clone().requires_grad_(True)
     bad = _plan(basis, x0, tb, start, max_iter=1)

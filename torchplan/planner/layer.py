@@ -48,7 +48,8 @@ class _PlanLayer(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad):
         start = ctx.shapes[1].numel() > 0  # x0 requires grad: its derivatives too (2 n more evaluations per sample)
-        sens = ctx.res.sensitivity(wrt=("target", "x0") if start else ("target",))
+        # the sensitivity alone: H on the solution set's tangent space (q = |W| - r forward differences), not all of H
+        sens = ctx.res.sensitivity(wrt=("target", "x0") if start else ("target",), hessian=False)
         out = []
         for S, shape in ((sens.target, ctx.shapes[0]), (sens.x0, ctx.shapes[1])):
             if S is None or len(shape) == 0 or shape.numel() == 0:

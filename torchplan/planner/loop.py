@@ -32,7 +32,9 @@ class LoopState:
     ``error_norm``, ``values`` (per task ``(B, s_i)``), ``y_T``, ``x_T``: at the accepted point;
     ``started``: the sample's first point has been accepted (its evaluation is not an update);
     ``first_conv``: the iteration at which ``||e1|| <= tol`` first held (-1: not yet);
-    ``ran``: the backends that ran; ``rule_state``: what the step rule keeps per sample.
+    ``ran``: the backends that ran; ``rule_state``: what the step rule keeps per sample;
+    ``J1 (B, r, d)``: the end-point Jacobian ``dy/dlam`` at the accepted point (what the plan's sensitivity
+    starts from, ``result.info["jacobian"]``).
     """
 
     lam: torch.Tensor
@@ -49,6 +51,7 @@ class LoopState:
     ran: dict = field(default_factory=dict)
     rule_state: object = None
     history: dict | None = None  # {"error": [...], "values": [[...] per task], "lam": [...]}
+    J1: torch.Tensor | None = None
 
     @classmethod
     def create(cls, problem: Problem) -> "LoopState":
@@ -67,7 +70,8 @@ class LoopState:
                    started=torch.zeros(B, dtype=torch.bool, device=device),
                    first_conv=torch.full((B,), -1, dtype=torch.long, device=device),
                    history=dict(error=[], values=[[] for _ in problem.tasks], lam=[])
-                   if (s.history or s.history_lam) else None)
+                   if (s.history or s.history_lam) else None,
+                   J1=nan(B, problem.system.r, problem.basis.d))
 
     # ------------------------------------------------------------------ shared bookkeeping of the rules
     def accept(self, active: torch.Tensor, accept: torch.Tensor | None, z: torch.Tensor, ev: Evaluation, *,
@@ -83,6 +87,8 @@ class LoopState:
             self.x_T.copy_(ev.x_T)
             for v, tev in zip(self.values, ev.tasks):
                 v.copy_(tev.value)
+            if self.J1 is not None and ev.J is not None:
+                self.J1.copy_(ev.J)
             self.iterations += self.started.long()
             self.started.fill_(True)
             return active
@@ -95,6 +101,8 @@ class LoopState:
         self.y_T[acc], self.x_T[acc] = sub.y, sub.x_T
         for v, tev in zip(self.values, sub.tasks):
             v[acc] = tev.value
+        if self.J1 is not None and sub.J is not None:
+            self.J1[acc] = sub.J
         if count:
             self.iterations[acc] += self.started[acc].long()
             self.started[acc] = True

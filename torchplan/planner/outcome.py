@@ -72,7 +72,8 @@ def build_result(problem: Problem, loop: LoopState, t_start: float, info: dict |
                       wall_time=time.perf_counter() - t_start, history=history,
                       info=dict(T=problem.T, settings=settings, system=system, basis=basis,  # for trajectory/save
                                 x0=problem.x0, target=getattr(tasks[0], "target", None),
-                                discretisation_error=estimate, **(info or {})),
+                                discretisation_error=estimate, **(info or {}),
+                                **({} if loop.J1 is None else {"jacobian": loop.J1})),
                       backend="+".join(dict.fromkeys(b for b, _, _ in ran)),
                       compiled=any(c for _, c, _ in ran),
                       fallback="; ".join(dict.fromkeys(f for _, _, f in ran if f)) or None,

@@ -69,25 +69,26 @@ class Problem:
         for ev in evals:
             parts += [ev.value, ev.jacobian.flatten(1)]
         finite = torch.isfinite(torch.cat(parts, dim=1)).all(dim=1)  # every value, Jacobian and lam finite
-        return Evaluation(y=ep.y, x_T=ep.x_T, tasks=evals, e1=e1, finite=finite)
+        return Evaluation(y=ep.y, x_T=ep.x_T, tasks=evals, e1=e1, finite=finite, J=ep.J)
 
 
 @dataclass
 class Evaluation:
     """One batched evaluation of ``B_a`` samples: end point ``y (B_a, r)``, ``x_T (B_a, n)``, the task
-    evaluations, ``e1 = ||e_1|| (B_a,)`` and ``finite (B_a,)`` (false where a value, a Jacobian or ``lam``
-    is not finite)."""
+    evaluations, ``e1 = ||e_1|| (B_a,)``, ``finite (B_a,)`` (false where a value, a Jacobian or ``lam``
+    is not finite) and the end-point Jacobian ``J (B_a, r, d)``."""
 
     y: torch.Tensor
     x_T: torch.Tensor
     tasks: list[TaskEval]
     e1: torch.Tensor
     finite: torch.Tensor
+    J: torch.Tensor | None = None
 
     def select(self, sel: torch.Tensor) -> "Evaluation":
         """The rows ``sel`` (bool mask or index tensor)."""
         return Evaluation(y=self.y[sel], x_T=self.x_T[sel], tasks=[ev.select(sel) for ev in self.tasks],
-                          e1=self.e1[sel], finite=self.finite[sel])
+                          e1=self.e1[sel], finite=self.finite[sel], J=None if self.J is None else self.J[sel])
 
 
 def check_inputs(system, basis, tasks, x0, lam0, T, gains):

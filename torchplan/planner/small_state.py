@@ -104,6 +104,7 @@ class _Small:
         self.error_norm = [nan] * B
         self.values = [np.full((B, k), nan) for k in self.sizes]
         self.y_T = np.full((B, p.system.r), nan)
+        self.J1 = np.full((B, p.system.r, p.basis.d), nan)  # the primary's Jacobian at the accepted point
         self.x_T = np.full((B, p.system.n), nan)
         self.ran: dict = {}
         self.history = dict(error=[], values=[[] for _ in p.tasks], lam=[]) if (s.history or s.history_lam) else None
@@ -154,6 +155,7 @@ class _Small:
         self.lam[b] = z
         self.error_norm[b] = ev.e1
         self.y_T[b], self.x_T[b] = ev.y, ev.x_T
+        self.J1[b] = ev.tasks[0][2]
         for v, (val, _, _) in zip(self.values, ev.tasks):
             v[b] = val
         if count:
@@ -203,4 +205,5 @@ class _Small:
                          error_norm=torch.tensor(self.error_norm, dtype=torch.float64, device="cpu"),
                          values=[t(v) for v in self.values], y_T=t(self.y_T), x_T=t(self.x_T),
                          started=torch.tensor(self.started, dtype=torch.bool, device="cpu"),
-                         first_conv=torch.tensor(self.first_conv, **long), ran=self.ran, history=hist)
+                         first_conv=torch.tensor(self.first_conv, **long), ran=self.ran, history=hist,
+                         J1=t(self.J1))
