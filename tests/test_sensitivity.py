@@ -261,3 +261,48 @@ def test_hovercraft_sensitivity_matches_differences_of_re_solved_plans(mode):
     fd = richardson(lambda x: _hc_plan(x, target, res.lam, mode), x0, 3)
     for b in range(2):
         assert _rel(S.x0[b, :, 3], fd[b]) < 1e-5, b
+
+
+@pytest.mark.parametrize("case", ["unicycle-single", "unicycle-priority", "ship-priority"])
+def test_horizon_sensitivity_matches_differences_of_re_solved_plans(case):
+    """``wrt=("target", "T")``: ``dlam*/dT`` against Richardson-extrapolated central differences (h = 2.5e-4 T and
+    h / 2) of plans re-solved at ``T +- h`` on the same number of steps, from the converged plan: <= 1e-5
+    relative.  A plain central difference is off by its h^2 truncation (falling as h^2: on the ship 1.9e-4,
+    4.7e-5, 1.2e-5 at h = 2e-3, 1e-3, 5e-4 T; in single mode 6e-4 at h = 2.5e-4 T).  The basis is held (a Fourier
+    basis keeps its ``omega``); 2 more evaluations per sample."""
+    if case.startswith("unicycle"):
+        mode = case.split("-")[1]
+        basis, x0, target, lam0 = _uni_problem()
+        res = _uni_plan(basis, x0, target, lam0, mode)
+        T, steps = UNI_T, round(UNI_T / 0.1)
+
+        def solve(Th):
+            tasks = [tp.EndpointTask(target)] + ([tp.ControlEnergyTask((1.0, 1.0))] if mode == "priority" else [])
+            return tp.plan(tp.Unicycle(), basis, tasks, x0, res.lam, Th, settings=res.info["settings"].replace(
+                integrator=tp.Integrator(method="dop853", step_size=Th / steps)))
+    else:
+        ship = tp.paper_problem("paper")
+        res = ship.solve("priority", step=PriorityStep(stationarity_tol=1e-9), tol=1e-10,
+                         discretisation_tol=float("inf"), integrator=tp.Integrator(method="dop853", step_size=15.0))
+        T, steps = ship.T, 100
+
+        def solve(Th):
+            return tp.plan(ship.system, ship.basis, ship.tasks("priority"), torch.tensor(ship.x0, dtype=f64), res.lam, Th,
+                           settings=res.info["settings"].replace(integrator=tp.Integrator(method="dop853",
+                                                                                         step_size=Th / steps)))
+    assert res.converged.all()
+    S = res.sensitivity(wrt=("target", "T"))
+    plain = res.sensitivity(wrt=("target",))
+    assert S.valid.all() and S.x0 is None and S.evaluations == plain.evaluations + 2
+    def central(h):
+        plus, minus = solve(T + h), solve(T - h)
+        assert _solved(plus) and _solved(minus), (plus.status_labels(), minus.status_labels())
+        return (plus.lam - minus.lam) / (2 * h)
+
+    h = 2.5e-4 * T  # smaller steps meet the re-solves' stationarity tolerance / h
+    fd = (4 * central(h / 2) - central(h)) / 3  # Richardson: the h^2 truncation cancels
+    for b in range(len(res)):
+        assert _rel(S.T[b], fd[b]) < 1e-5, (b, _rel(S.T[b], fd[b]))
+    assert torch.allclose(S.predict(res.lam, d_T=h), res.lam + h * S.T)
+    with pytest.raises(ValueError, match="d_T: this sensitivity was computed without the horizon"):
+        plain.predict(res.lam, d_T=1.0)

@@ -48,6 +48,8 @@ class Sensitivity:
     (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode (without
     the ``2 n`` when only the target's was asked for: then ``x0`` is ``None``; ``q = |W| - r`` instead of
     ``2 |W|`` without the whole Hessian).
+    T ``(B, d)``: ``dlam*/dT``, the horizon's (``wrt`` with ``"T"``; ``None`` otherwise): on the plan's number
+    of steps, the basis as it is (a ``ShipBasis`` keeps its ``omega``).
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`); ``None`` when it was not asked for.
@@ -60,11 +62,17 @@ class Sensitivity:
     reason: list = field(default_factory=list)
     evaluations: int = 0
     hessian: torch.Tensor | None = None
+    T: torch.Tensor | None = None
 
-    def predict(self, lam: torch.Tensor, *, d_target=None, d_x0=None) -> torch.Tensor:
-        """The first-order plan ``lam + S_target d_target + S_x0 d_x0`` (``(B, d)``; ``d_target (B, r)`` or
-        ``(r,)``, ``d_x0 (B, n)`` or ``(n,)``; ``None``: no change)."""
+    def predict(self, lam: torch.Tensor, *, d_target=None, d_x0=None, d_T=None) -> torch.Tensor:
+        """The first-order plan ``lam + S_target d_target + S_x0 d_x0 + S_T d_T`` (``(B, d)``; ``d_target (B, r)``
+        or ``(r,)``, ``d_x0 (B, n)`` or ``(n,)``, ``d_T`` a number or ``(B,)``; ``None``: no change)."""
         out = lam.clone()
+        if d_T is not None:
+            if self.T is None:
+                raise ValueError("d_T: this sensitivity was computed without the horizon; ask for wrt=(..., 'T')")
+            dT = torch.as_tensor(d_T, dtype=lam.dtype, device=lam.device).expand(lam.shape[0])
+            out = out + self.T * dT[:, None]
         for S, dp in ((self.target, d_target), (self.x0, d_x0)):
             if dp is not None and S is None:
                 raise ValueError("d_x0: this sensitivity was computed with wrt=('target',); ask for wrt=('target', 'x0')")
@@ -85,7 +93,8 @@ def _autograd_integrator(integrator: Integrator) -> Integrator:
 
 
 def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None,
-                         method: str = "differences", start: bool = True, directions=None, base_J=None):
+                         method: str = "differences", start: bool = True, directions=None, base_J=None,
+                         horizon: bool = False):
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
@@ -99,6 +108,9 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
     relative), and ``out["V"]``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
     ``info["jacobian"]``): with ``start=False`` the base point is not evaluated again (``out["y"]`` is then NaN).
+    ``horizon``: also ``yT (B, r)`` and ``JT (B, r, d)``, the derivatives of the end point and its Jacobian with
+    respect to the horizon ``T`` on the same number of steps (the step scaled with ``T``), by central
+    differences of two more batched evaluations at ``T (1 +- eps^(1/3))``.
 
     ``method="differences"`` (default): central differences of exact end points and Jacobians, one batched
     evaluation of ``B (1 + 2 n + 2 w)`` samples on the plan's own backend (the generated kernel where it
@@ -112,6 +124,8 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
             out["V"] = V = directions(out["J"], out["nu"])
             out["hess_dir"] = V @ out.pop("hess")
             out["mixed"] = out["mixed"][:, torch.as_tensor(rows, dtype=torch.long)]
+        if horizon:
+            out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
         return out
     if method != "differences":
         raise ValueError(f"method: expected 'differences' or 'autograd', got {method!r}")
@@ -166,7 +180,22 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
                                     integrator=integrator)
             JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
             out["hess_dir"] = (JTnu2 - JTnu[:, :1]) / h[:, :, None]
+    if horizon:
+        out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
     return out
+
+
+def horizon_derivatives(system, basis, x0, lam, T, integrator: Integrator):
+    """``(dy/dT (B, r), dJ/dT (B, r, d))`` at ``(x0 (B, n), lam (B, d))``: central differences of the end point
+    and its Jacobian at ``T (1 +- eps^(1/3))`` on the same number of steps (a fixed-step grid scaled with
+    ``T``; an adaptive method integrates to the other horizon).  Two batched evaluations of ``B`` samples."""
+    h = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0) * max(abs(float(T)), 1.0)
+    integ = integrator.resolved(float(T))
+    evs = []
+    for Th in (float(T) + h, float(T) - h):
+        g = integ.with_step(integ.method, float(integ.step_size) * Th / float(T)) if integ.fixed_step else integ
+        evs.append(endpoint_jacobian(system, basis, x0, lam, Th, integrator=g))
+    return (evs[0].y - evs[1].y) / (2 * h), (evs[0].J - evs[1].J) / (2 * h)
 
 
 def _autograd_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None):
@@ -212,13 +241,13 @@ def step_groups(res) -> list:
 
 
 def _objective(res):
-    """``(Q (d, d), W (d,) bool)`` of the control-energy secondary recorded by the planner, or ``None``."""
+    """``(Q (d, d), W (d,) bool, sigma)`` of the control-energy secondary recorded by the planner, or ``None``."""
     obj = res.info.get("secondary_objective")
     if not obj:
         return None
     Q = torch.as_tensor(obj["Q"], dtype=res.lam.dtype, device=res.lam.device)
     W = torch.as_tensor(obj["weighted"], dtype=torch.bool, device=res.lam.device)
-    return Q, W
+    return Q, W, obj.get("sigma")
 
 
 def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", wrt=("target", "x0"),
@@ -229,17 +258,18 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     Rows of samples that did not converge, that had hard constraints stacked, whose secondary task is not
     the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``) or
     not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
-    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``("target",
-    "x0")`` or ``("target",)`` (the layer's backward pass when only the target requires grad: ``2 n`` fewer
-    evaluations per sample, ``Sensitivity.x0`` is ``None``).  ``hessian``: in priority mode the whole
+    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``"target"`` and
+    any of ``"x0"`` (``2 n`` evaluations per sample; without it ``Sensitivity.x0`` is ``None``, the layer's
+    backward pass when only the target requires grad) and ``"T"`` (the horizon: 2 evaluations per sample,
+    ``Sensitivity.T``).  ``hessian``: in priority mode the whole
     Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
     ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
     directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
     rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses)."""
     wrt = tuple(wrt)
-    if wrt not in (("target", "x0"), ("x0", "target"), ("target",)):
-        raise ValueError(f"wrt: expected ('target', 'x0') or ('target',), got {wrt!r}")
-    start = "x0" in wrt
+    if "target" not in wrt or not set(wrt) <= {"target", "x0", "T"}:
+        raise ValueError(f"wrt: expected 'target' and any of 'x0', 'T', e.g. ('target', 'x0'), got {wrt!r}")
+    start, horizon = "x0" in wrt, "T" in wrt
     system, basis, x0, T = res.info["system"], res.info["basis"], res.info["x0"], float(res.info["T"])
     B, d, r, n = len(res), res.lam.shape[1], system.r, system.n
     dt, dev = res.lam.dtype, res.lam.device
@@ -247,6 +277,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     lam_all = res.lam.detach()  # a layer's output: the evaluations below stay on the kernel, off the graph
     S_t = torch.full((B, d, r), float("nan"), dtype=dt, device=dev)
     S_x = torch.full((B, d, n), float("nan"), dtype=dt, device=dev)
+    S_T = torch.full((B, d), float("nan"), dtype=dt, device=dev)
     H_all = torch.full((B, d, d), float("nan"), dtype=dt, device=dev)
     reason: list = [None] * B
     secondary = res.info.get("secondary")
@@ -266,6 +297,9 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                          "of a ControlEnergyTask")
     ok &= torch.tensor([m is None for m in reason], device=dev)
     mode = ["priority" if s else "single" for s in sec_list]
+    if horizon and objective is not None and objective[2] is None and any(sec_list):
+        raise ValueError("wrt: 'T' needs the energy's sigma, which this result (saved by an older torchplan) does "
+                         "not record; plan it again")
     evaluations = 0
     stored = res.info.get("jacobian")  # the planner's J at each plan: the base evaluation is not repeated
     stored = stored.detach().to(dt) if isinstance(stored, torch.Tensor) and method == "differences" else None
@@ -281,8 +315,8 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 base_J = None
             if not prio:
                 ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method,
-                                          start=start, base_J=base_J)
-                evaluations = max(evaluations, (base_J is None) + 2 * n * start)
+                                          start=start, base_J=base_J, horizon=horizon)
+                evaluations = max(evaluations, (base_J is None) + 2 * n * start + 2 * horizon)
                 J, Jx = ev["J"], ev["Jx"]
                 Minv = _step_metric_inverse(J, res.info.get("settings"))  # (b, d, d)
                 gram = J @ Minv @ J.transpose(-1, -2)
@@ -290,21 +324,24 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 eye = torch.eye(r, dtype=dt, device=dev).expand(part.numel(), r, r)  # (b, r, r): not a batch of vectors
                 Jp = Minv @ J.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), eye)
                 st, sx = Jp, (-Jp @ Jx if start else None)
+                sT = -(Jp @ ev["yT"].unsqueeze(-1)).squeeze(-1) if horizon else None
             else:
-                st, sx, good, why, hl, spent = _priority(system, basis, x0[part], lam, T, integ, objective, rcond,
-                                                         method, start, hessian, base_J)
+                st, sx, sT, good, why, hl, spent = _priority(system, basis, x0[part], lam, T, integ, objective, rcond,
+                                                             method, start, hessian, base_J, horizon)
                 evaluations = max(evaluations, spent)
             keep = part[good]
             S_t[keep] = st[good]
             if start:
                 S_x[keep] = sx[good]
+            if horizon:
+                S_T[keep] = sT[good]
             if prio and hl is not None:
                 H_all[keep] = hl[good]
             for k in torch.nonzero(~good).flatten().tolist():
                 reason[int(part[k])] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
     valid = torch.tensor([m is None for m in reason], device=dev)
     return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
-                       evaluations=evaluations, hessian=H_all if hessian else None)
+                       evaluations=evaluations, hessian=H_all if hessian else None, T=S_T if horizon else None)
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
@@ -336,16 +373,17 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
     return torch.where(good[:, None, None], M, eye)
 
 
-def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None):
+def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None,
+              horizon=False):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n) or None,
-    good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample)``.
+    S_T (b, d) or None, good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample)``.
 
     Solved on the null space ``Z`` of ``J_W``: ``dlam = Y + Z p``, ``J_W Y = g`` (minimum norm), ``(Z^T H Z) p =
     Z^T f - (H Z)^T Y`` for the right-hand sides ``(f, g)`` of the KKT system, so only ``H Z`` is needed.
     ``full``: the whole Lagrangian Hessian, from central differences along every weighted coefficient
     (``2 |W|`` evaluations per sample; what Newton corrections and ``hessian0`` use); else ``H Z`` alone, by
     forward differences along the ``q = |W| - r`` null directions (``q`` evaluations: one on the ship)."""
-    Q, W = objective
+    Q, W, sigma = objective
     b, d = lam.shape
     rows = torch.nonzero(W).flatten()
     w = rows.numel()
@@ -364,7 +402,8 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
         return V
 
     ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method,
-                              start=start, directions=None if full else null_directions, base_J=base_J)
+                              start=start, directions=None if full else null_directions, base_J=base_J,
+                              horizon=horizon)
     J_W = ev["J"][:, :, rows]  # (b, r, w)
     r = J_W.shape[1]
     gram = J_W @ J_W.transpose(-1, -2)
@@ -394,6 +433,12 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     g = eye
     if start:
         f, g = torch.cat([f, -ev["mixed"]], dim=2), torch.cat([g, -ev["Jx"]], dim=2)
+    if horizon:  # d(grad_W L)/dT = (dQ/dT lam)_W + dJ_W/dT^T nu; d e1/dT = dy/dT
+        hT = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0) * max(abs(float(T)), 1.0)
+        dQ = (basis.gram(sigma, float(T) + hT, dtype=lam.dtype, device=lam.device)
+              - basis.gram(sigma, float(T) - hT, dtype=lam.dtype, device=lam.device)) / (2 * hT)
+        fT = (lam @ dQ.T)[:, rows] + (ev["JT"][:, :, rows] * ev["nu"][:, :, None]).sum(dim=1)
+        f, g = torch.cat([f, -fT[:, :, None]], dim=2), torch.cat([g, -ev["yT"][:, :, None]], dim=2)
     Y = J_W.transpose(-1, -2) @ torch.linalg.solve(_safe(gram, good), g)  # (b, w, k): J_W Y = g, minimum norm
     if q:
         eye_q = torch.eye(q, dtype=lam.dtype, device=lam.device).expand(b, q, q)
@@ -402,10 +447,14 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
         Y = Y + Z @ p
     S_t = torch.zeros(b, d, r, dtype=lam.dtype, device=lam.device)
     S_t[:, rows] = Y[:, :, :r]
-    S_x = None
+    S_x = S_T = None
+    n = x0.shape[1]
     if start:
-        S_x = torch.zeros(b, d, x0.shape[1], dtype=lam.dtype, device=lam.device)
-        S_x[:, rows] = Y[:, :, r:]
+        S_x = torch.zeros(b, d, n, dtype=lam.dtype, device=lam.device)
+        S_x[:, rows] = Y[:, :, r:r + n]
+    if horizon:
+        S_T = torch.zeros(b, d, dtype=lam.dtype, device=lam.device)
+        S_T[:, rows] = Y[:, :, -1]
     H_full = None
     if full:
         H_full = torch.zeros(b, d, d, dtype=lam.dtype, device=lam.device)
@@ -415,7 +464,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
                "the KKT matrix is singular" if not k_l[k] else
                "not a minimum: the Lagrangian Hessian is not positive definite on the solution set")
            for k in torch.nonzero(~good).flatten().tolist()}
-    return S_t, S_x, good, why, H_full, (base_J is None) + 2 * x0.shape[1] * start + spent
+    return S_t, S_x, S_T, good, why, H_full, (base_J is None) + 2 * n * start + 2 * horizon + spent
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

@@ -302,7 +302,8 @@ def _record_objective(result: PlanResult, tasks, gains) -> None:
     if two and isinstance(tasks[1], ControlEnergyTask):
         Q = tasks[1].hessian()
         result.info["secondary_objective"] = {"Q": Q.tolist(),
-                                              "weighted": tasks[1].weighted_coefficients(Q.shape[0]).tolist()}
+                                              "weighted": tasks[1].weighted_coefficients(Q.shape[0]).tolist(),
+                                              "sigma": torch.as_tensor(tasks[1].sigma).tolist()}
 
 
 def _solve_with(problem: Problem, bound, later, *, progress=False, callback=None) -> PlanResult:
