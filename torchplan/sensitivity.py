@@ -20,11 +20,14 @@ A converged plan ``lam*`` solves, per sample, the optimality system of the rule 
   (which point of the manifold that is depends on the whole path).
 
 Every derivative is taken on the plan's own discretisation (the method and step it converged with), so
-``dlam/dp`` is the derivative of the *discrete* plan.  ``J1`` comes from the variational equations; the
-Lagrangian Hessian's rows, ``dy/dx0`` and the mixed ``x0`` terms from central differences of exact
-end points and Jacobians, all in one batched evaluation (:func:`endpoint_derivatives`; reverse-mode
-autograd through an eager rollout is the slow, exact cross-check).  Samples that did not converge, or whose optimality system
-is singular or not a minimum, get NaN and a reason, never a silent value.
+``dlam/dp`` is the derivative of the *discrete* plan.  ``J1`` comes from the variational equations (the
+planner keeps it at every plan, ``info["jacobian"]``); ``dy/dx0``, the mixed ``x0`` terms and the
+Lagrangian Hessian's rows from central differences of exact end points and Jacobians in batched
+evaluations (:func:`endpoint_derivatives`; reverse-mode autograd through an eager rollout is the slow,
+exact cross-check).  The KKT system is solved on the null space ``Z`` of ``J_W``, so the Hessian is
+needed only as ``H Z``: ``hessian=False`` takes just that, by forward differences along the
+``q = |W| - r`` columns of ``Z`` (what the layer's backward pass uses).  Samples that did not converge,
+or whose optimality system is singular or not a minimum, get NaN and a reason, never a silent value.
 """
 from __future__ import annotations
 

@@ -332,6 +332,11 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
         rep = json.loads(out.read_text())
         assert rep["model_config"]["method"] == method and rep["model_config"]["k"] == (1 if method == "nearest" else 3)
         assert rep["n"] == 3 and "success_difference" in rep["paired"]
+    out = tmp_path / "auto.json"  # the default method on a dataset: the nearest plan moved by its sensitivity
+    assert main(["warmstart", "eval", "--model", str(tmp_path / "r.parquet"), "--mode", "single", *common,
+                 "--json", str(out)]) == 0
+    cfg = json.loads(out.read_text())["model_config"]
+    assert cfg["method"] == "nearest" and cfg["sensitivity"] and not cfg["first_order"]
     for argv, msg in ((["--method", "mlp", "--model", "a.pt", "b.pt"], "--model: --method mlp takes one model file"),
                       (["--model", "a.pt", "--first-order"], "--first-order: only with --method knn or nearest"),
                       (["--model", "a.pt", "--sensitivity"], "--sensitivity: only with --method knn or nearest"),
@@ -339,7 +344,52 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
                        "give --first-order or --sensitivity"),
                       (["--method", "knn", "--model", str(tmp_path / "missing")], "neither a dataset directory"),
                       (["--method", "knn", "--model", str(tmp_path / "r.parquet"), "--k", "0"], "--k: must be >= 1"),
-                      (["--model", str(tmp_path)], "is a folder, not a model file")):
+                      (["--method", "mlp", "--model", str(tmp_path)], "is a folder, not a model file"),
+                      (["--model", str(tmp_path / "missing.pt")], "does not exist; train one")):
         capsys.readouterr()
         assert main(["warmstart", "eval", *argv, "--n", "1"]) == 2
         assert msg in capsys.readouterr().err
+
+
+def test_the_mlps_target_jacobian_is_its_derivative():
+    """``WarmStartMLP.target_jacobian`` (forward mode through the layers) against central differences of the
+    model in the target's three features: 1e-8 relative."""
+    from torchplan.studies.warmstart_mlp import TARGET_COLUMNS, WarmStartMLP
+
+    torch.manual_seed(0)
+    model = WarmStartMLP(hidden=16, layers=2)
+    z = torch.randn(7, 10, dtype=torch.float64)
+    model.set_normalisation(3 * z + 1, 2 * torch.randn(7, 5, dtype=torch.float64))
+    h = 1e-6
+    eye = torch.eye(10, dtype=torch.float64)
+    with torch.no_grad():
+        fd = torch.stack([(model(z + h * eye[c]) - model(z - h * eye[c])) / (2 * h) for c in TARGET_COLUMNS], dim=2)
+    assert float((model.target_jacobian(z) - fd).norm() / fd.norm()) < 1e-8
+
+
+def test_sobolev_training_fits_the_derivative_targets():
+    """A smooth map ``lam = sin(A y)`` of the target ``y`` from 40 samples: trained with its exact Jacobian as
+    derivative targets (weight 1), the MLP's Jacobian on 200 new points is closer to the true one than the plain
+    fit's (here 0.05 against 0.25 relative), and so are its values (0.015 against 0.11)."""
+    from torchplan.studies.warmstart_mlp import features, train
+
+    g = torch.Generator().manual_seed(0)
+    A = torch.randn(5, 3, generator=g, dtype=torch.float64)
+
+    def data(n):
+        y = torch.rand(n, 3, generator=g, dtype=torch.float64) * 2 - 1
+        z = features(torch.zeros(n, 6, dtype=torch.float64), y, torch.full((n,), 1500.0, dtype=torch.float64))
+        u = y @ A.T
+        return z, torch.sin(u), torch.cos(u)[:, :, None] * A[None]
+
+    z, lam, J = data(40)
+    zt, lam_t, J_t = data(200)
+    plain = train(z, lam, hidden=32, epochs=1500, val_fraction=0.0).model
+    sob = train(z, lam, hidden=32, epochs=1500, val_fraction=0.0, jacobian=J, sobolev=1.0).model
+    rel = lambda a, b: float((a - b).norm() / b.norm())  # noqa: E731
+    e_plain, e_sob = rel(plain.target_jacobian(zt), J_t), rel(sob.target_jacobian(zt), J_t)
+    assert e_sob < 0.5 * e_plain, (e_sob, e_plain)
+    with torch.no_grad():
+        assert rel(sob(zt), lam_t) < rel(plain(zt), lam_t)
+    with pytest.raises(ValueError, match=r"jacobian: expected \(40, 5, 3\)"):
+        train(z, lam, epochs=1, jacobian=J[:, :, :2])

@@ -40,8 +40,10 @@ def add_parser(sub) -> None:
                                     "--model (target relative to the start, T); nearest: the single nearest "
                                     "solution (k = 1); --first-order or --sensitivity move each neighbour's "
                                     "solution to the query's target.")
-    e.add_argument("--method", choices=["mlp", "knn", "nearest"], default="mlp",
-                   help="warm start: the learned MLP, a k-nearest-neighbour lookup, or the nearest solution")
+    e.add_argument("--method", choices=["auto", "mlp", "knn", "nearest"], default="auto",
+                   help="warm start: the learned MLP, a k-nearest-neighbour lookup, or the nearest solution; auto: "
+                        "mlp for a .pt model file, else nearest with --sensitivity (what measured best, "
+                        "docs/sensitivity.md) (default: auto)")
     e.add_argument("--model", required=True, nargs="+", metavar="MODEL",
                    help="--method mlp: the model file written by warmstart train; knn/nearest: the dataset "
                         "directories (torchplan dataset) or results.parquet files to look the problems up in")
@@ -121,6 +123,9 @@ def cmd_eval(args) -> int:
     torch.set_num_threads(1)
     if args.n <= 0:
         raise CLIError(f"--n: must be positive, got {args.n}")
+    if args.method == "auto":  # a model file: the MLP; datasets: the nearest plan moved by its sensitivity
+        args.method = "mlp" if len(args.model) == 1 and str(args.model[0]).endswith(".pt") else "nearest"
+        args.sensitivity = args.sensitivity or (args.method == "nearest" and not args.first_order)
     if args.method == "mlp" and len(args.model) != 1:
         raise CLIError(f"--model: --method mlp takes one model file, got {len(args.model)} paths")
     if args.method == "mlp" and args.first_order:

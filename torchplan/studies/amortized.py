@@ -19,11 +19,12 @@ import numpy as np
 import torch
 
 from ..integrate import Integrator
+from ..jacobian import endpoint_map
 from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
 
-__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "amortized_study"]
+__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "amortized_study", "learned_study"]
 
 
 def ship_problems(variant, ps, lam0=None):
@@ -166,5 +167,54 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
                                     <= 1e-9 * np.abs(cold["lam"][both, 0])).sum()),
                 energy_compared=int(both.sum()), energy_ratio_max=float(ratio.max()) if len(ratio) else None)
             log(f"  {key}: {rec['warm'][key]}")
+        out["modes"][mode] = rec
+    return out
+
+
+def _miss(variant: str, ps, lam: np.ndarray, step: float = 15.0) -> np.ndarray:
+    """``(M,)``: how far the guesses ``lam`` end from the problems' targets (one norm, metres and radians)."""
+    prob = ship_problems(variant, ps)
+    y = endpoint_map(prob.system, prob.basis, torch.as_tensor(ps.x0), torch.as_tensor(lam), prob.T,
+                     integrator=Integrator(method="dop853", step_size=step))
+    return (y - torch.as_tensor(ps.target)).norm(dim=1).numpy()
+
+
+def learned_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test_seed: int = 777,
+                  modes=("single", "priority"), sobolev=(0.0, 1.0), epochs: int = 2000, chunk: int = 1024,
+                  log=print) -> dict:
+    """The learned warm start against the lookup, on the problems of :func:`amortized_study`: per mode, the MLP
+    ``(x0, target, T) -> lam0`` (:func:`~torchplan.studies.warmstart_mlp.train`, its defaults) fitted to the
+    converged dataset plans, with each weight of ``sobolev`` on the plans' sensitivities as derivative targets
+    (0: the plain fit), and the nearest plan moved by its sensitivity; each start's median miss of the target
+    before the planner, and the planner's evaluations from it (the defaults; the lookup with ``hessian0`` in
+    priority mode, as :func:`amortized_study`)."""
+    from .warmstart_mlp import features, train
+
+    cfg = SamplerConfig()
+    data_ps = sample_problems(cfg, seed, np.arange(n_data))
+    test_ps = sample_problems(cfg, test_seed, np.arange(n_test))
+    out = dict(variant=variant, n_data=n_data, n_test=n_test, seed=seed, test_seed=test_seed, epochs=epochs,
+               modes={})
+    for mode in modes:
+        data = solve_set(variant, data_ps, mode, chunk=chunk, sensitivity=True)
+        ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
+        rec = {}
+        lam0, _, H0 = warm_starts(variant, data, data_ps.target, test_ps, mode)
+        warm = solve_set(variant, test_ps, mode, lam0=lam0, hessian0=H0 if mode == "priority" else None, chunk=chunk)
+        rec["nearest_sensitivity"] = dict(**_stats(warm["evaluations"], warm["converged"]),
+                                          miss_median=float(np.median(_miss(variant, test_ps, lam0))))
+        z = features(data_ps.x0[ok], data_ps.target[ok], data_ps.T[ok])
+        for beta in sobolev:
+            t0 = time.perf_counter()
+            fit = train(z, torch.as_tensor(data["lam"][ok]), epochs=epochs, seed=seed,
+                        jacobian=torch.as_tensor(data["S"][ok]) if beta > 0 else None, sobolev=beta)
+            seconds = time.perf_counter() - t0
+            guess = fit.model.predict(test_ps.x0, test_ps.target, test_ps.T)
+            warm = solve_set(variant, test_ps, mode, lam0=guess, chunk=chunk)
+            rec[f"mlp_sobolev_{beta:g}"] = dict(**_stats(warm["evaluations"], warm["converged"]),
+                                                miss_median=float(np.median(_miss(variant, test_ps, guess))),
+                                                val_loss=fit.val_loss[-1], train_seconds=seconds, sobolev=beta)
+            log(f"{variant} {mode} sobolev {beta:g}: {rec[f'mlp_sobolev_{beta:g}']}")
+        log(f"{variant} {mode} nearest + sensitivity: {rec['nearest_sensitivity']}")
         out["modes"][mode] = rec
     return out

@@ -16,9 +16,12 @@ from torch import nn
 from ..atomic import atomic_write
 from .warmstart_nearest import solved_rows
 
-__all__ = ["WarmStartMLP", "features", "TrainResult", "train", "save_model", "load_model", "training_data"]
+__all__ = ["WarmStartMLP", "features", "TrainResult", "train", "save_model", "load_model", "training_data",
+           "TARGET_COLUMNS"]
 
 N_FEATURES = 10
+#: the target's columns among the :func:`features`
+TARGET_COLUMNS = [6, 7, 8]
 
 
 def features(x0, target, T) -> torch.Tensor:
@@ -67,6 +70,27 @@ class WarmStartMLP(nn.Module):
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.out_mean + self.out_std * self.normalised(z)
 
+    def normalised_with_tangents(self, z: torch.Tensor, cols) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(out (N, 5), d out / d z_n[:, cols] (N, 5, k))`` in standardised units: forward-mode through the
+        layers along the standardised inputs ``cols`` (``k`` indices), differentiable in the weights."""
+        h = (z - self.in_mean) / self.in_std
+        k = len(cols)
+        t = torch.zeros(z.shape[0], k, z.shape[1], dtype=z.dtype, device=z.device)  # (N, k, n_in)
+        t[:, torch.arange(k), torch.as_tensor(cols)] = 1.0
+        for mod in self.net:
+            if isinstance(mod, nn.Linear):
+                h, t = mod(h), t @ mod.weight.T
+            else:  # tanh
+                h = mod(h)
+                t = t * (1.0 - h * h)[:, None, :]
+        return h, t.transpose(1, 2)
+
+    def target_jacobian(self, z: torch.Tensor) -> torch.Tensor:
+        """``(N, 5, 3)``: ``d lam0 / d target`` of the guesses at the features ``z (N, 10)``."""
+        with torch.no_grad():
+            _, t = self.normalised_with_tangents(z, TARGET_COLUMNS)
+            return self.out_std[None, :, None] * t / self.in_std[TARGET_COLUMNS][None, None, :]
+
     def predict(self, x0, target, T) -> np.ndarray:
         """``(N, 5)`` initial guesses for x0 ``(N, 6)``, target ``(N, 3)``, T ``(N,)``."""
         with torch.no_grad():
@@ -87,11 +111,15 @@ class TrainResult:
 
 
 def train(z: torch.Tensor, lam: torch.Tensor, *, hidden: int = 64, layers: int = 2, epochs: int = 2000,
-          lr: float = 3e-3, weight_decay: float = 0.0, val_fraction: float = 0.1, seed: int = 0) -> TrainResult:
+          lr: float = 3e-3, weight_decay: float = 0.0, val_fraction: float = 0.1, seed: int = 0,
+          jacobian: torch.Tensor | None = None, sobolev: float = 1.0) -> TrainResult:
     """Fit :class:`WarmStartMLP` to ``lam (N, 5)`` from features ``z (N, 10)`` (full-batch Adam).
 
     ``val_fraction`` of the rows (a seeded random split) is held out for
-    ``val_loss``.
+    ``val_loss``.  ``jacobian (N, 5, 3)``: ``dlam*/d target`` of the solutions (their sensitivities,
+    :meth:`~torchplan.result.PlanResult.sensitivity`); the loss then adds ``sobolev`` times the mean squared
+    error of the network's own ``d lam0 / d target`` against it, both in standardised units (Sobolev
+    training).  ``loss`` and ``val_loss`` stay the value error alone.
     """
     if len(z) != len(lam) or len(z) < 2:
         raise ValueError(f"data: need at least 2 matching rows, got {len(z)} features and {len(lam)} targets")
@@ -105,13 +133,24 @@ def train(z: torch.Tensor, lam: torch.Tensor, *, hidden: int = 64, layers: int =
     model = WarmStartMLP(hidden=hidden, layers=layers)
     model.set_normalisation(z[tr], lam[tr])
     target = (lam - model.out_mean) / model.out_std
+    if jacobian is not None:
+        if tuple(jacobian.shape) != (len(z), lam.shape[1], 3):
+            raise ValueError(f"jacobian: expected ({len(z)}, {lam.shape[1]}, 3), got {tuple(jacobian.shape)}")
+        dtarget = (jacobian * model.in_std[TARGET_COLUMNS][None, None, :] / model.out_std[None, :, None])[tr]
+        good = torch.isfinite(dtarget).flatten(1).all(dim=1)
     opt = torch.optim.Adam(model.parameters(), lr=lr, weight_decay=weight_decay)
     losses, val_losses = [], []
     t0 = time.perf_counter()
     for _ in range(epochs):
         opt.zero_grad()
-        loss = ((model.normalised(z[tr]) - target[tr]) ** 2).mean()
-        loss.backward()
+        if jacobian is None:
+            loss = ((model.normalised(z[tr]) - target[tr]) ** 2).mean()
+            total = loss
+        else:
+            out, dout = model.normalised_with_tangents(z[tr], TARGET_COLUMNS)
+            loss = ((out - target[tr]) ** 2).mean()
+            total = loss + sobolev * ((dout[good] - dtarget[good]) ** 2).mean()
+        total.backward()
         opt.step()
         losses.append(float(loss.detach()))
         if n_val:
