@@ -131,4 +131,4 @@ def replanning_table():
 
 
 BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
-          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table, "learned_table": learned_table}
+          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table}
