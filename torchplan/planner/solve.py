@@ -303,7 +303,7 @@ def _record_objective(result: PlanResult, tasks, gains) -> None:
         Q = tasks[1].hessian()
         result.info["secondary_objective"] = {"Q": Q.tolist(),
                                               "weighted": tasks[1].weighted_coefficients(Q.shape[0]).tolist(),
-                                              "sigma": torch.as_tensor(tasks[1].sigma).tolist()}
+                                              "sigma": torch.as_tensor(tasks[1].sigma, device="cpu").tolist()}
 
 
 def _solve_with(problem: Problem, bound, later, *, progress=False, callback=None) -> PlanResult:

@@ -76,7 +76,7 @@ class WarmStartMLP(nn.Module):
         h = (z - self.in_mean) / self.in_std
         k = len(cols)
         t = torch.zeros(z.shape[0], k, z.shape[1], dtype=z.dtype, device=z.device)  # (N, k, n_in)
-        t[:, torch.arange(k), torch.as_tensor(cols)] = 1.0
+        t[:, torch.arange(k, device=z.device), torch.as_tensor(cols, device=z.device)] = 1.0
         for mod in self.net:
             if isinstance(mod, nn.Linear):
                 h, t = mod(h), t @ mod.weight.T
