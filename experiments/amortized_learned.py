@@ -1,7 +1,7 @@
 """The learned warm start (an MLP, plain and Sobolev-trained on the plans' sensitivities) against the lookup.
 
 Regenerates ``experiments/results/amortized_learned.json`` (``docs/sensitivity.md``, "Warm starts from a
-dataset"): for each ship variant and mode, the 10,000-problem dataset of ``experiments/amortized.py`` solved
+dataset"): for each ship variant (default: son-nomoto) and mode, the 10,000-problem dataset of ``experiments/amortized.py`` solved
 with its sensitivities, the warm-start MLP fitted to it with each ``--sobolev`` weight, and the 1,000 held-out
 problems solved from each start (:func:`torchplan.studies.amortized.learned_study`).  One thread.  The file is
 rewritten after each variant.
@@ -31,7 +31,8 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n-data", type=int, default=10000)
     ap.add_argument("--n-test", type=int, default=1000)
-    ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
+    ap.add_argument("--variants", nargs="+", default=["son-nomoto"],
+                    help="ship variants (default: son-nomoto alone; the Sobolev fit takes ~10 min per mode)")
     ap.add_argument("--sobolev", type=float, nargs="+", default=[0.0, 1.0])
     ap.add_argument("--epochs", type=int, default=2000)
     ap.add_argument("--out", default=str(RESULT), help="the result file (default: the committed one)")

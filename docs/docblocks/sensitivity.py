@@ -87,8 +87,9 @@ def learned_table():
     """The learned warm start (plain and Sobolev-trained MLP) against the nearest plan moved by its sensitivity."""
     r = load_result("amortized_learned")
     v0 = next(iter(r["variants"].values()))
-    print(f"The datasets and held-out problems of the table above ({v0['n_data']:,} and {v0['n_test']:,} per "
-          f"variant), the MLP of `torchplan warmstart train` ({v0['epochs']} epochs); {r['cpu']}, one thread "
+    print(f"The datasets and held-out problems of the table above ({v0['n_data']:,} and {v0['n_test']:,}; "
+          f"{', '.join(r['variants'])}), the MLP of `torchplan warmstart train` ({v0['epochs']} epochs, full batch); "
+          f"{r['cpu']}, one thread, two other jobs on the two cores (training times inflated) "
           "(`experiments/results/amortized_learned.json`).")
     print()
     print("| variant | mode | start | converged | median evaluations | p90 | the start's median miss [m] | "
@@ -99,7 +100,7 @@ def learned_table():
             for key, w in rec.items():
                 name = ("nearest + sensitivity" if key == "nearest_sensitivity" else
                         "MLP" if w["sobolev"] == 0 else f"MLP, Sobolev weight {w['sobolev']:g}")
-                fit = ("| |" if key == "nearest_sensitivity" else
+                fit = ("| | |" if key == "nearest_sensitivity" else
                        f"| {w['val_loss']:.3g} | {w['train_seconds']:.0f} |")
                 print(f"| {v} | {mode} | {name} | {w['converged']} / {w['n']} | {w['median']:g} | {w['p90']:.3g} | "
                       f"{w['miss_median']:.3g} {fit}")
@@ -131,4 +132,4 @@ def replanning_table():
 
 
 BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
-          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table}
+          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table, "learned_table": learned_table}

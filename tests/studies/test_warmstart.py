@@ -370,7 +370,7 @@ def test_the_mlps_target_jacobian_is_its_derivative():
 def test_sobolev_training_fits_the_derivative_targets():
     """A smooth map ``lam = sin(A y)`` of the target ``y`` from 40 samples: trained with its exact Jacobian as
     derivative targets (weight 1), the MLP's Jacobian on 200 new points is closer to the true one than the plain
-    fit's (here 0.05 against 0.25 relative), and so are its values (0.015 against 0.11)."""
+    fit's (here 0.14 against 0.39 relative), and so are its values (0.064 against 0.19)."""
     from torchplan.studies.warmstart_mlp import features, train
 
     g = torch.Generator().manual_seed(0)
@@ -384,8 +384,8 @@ def test_sobolev_training_fits_the_derivative_targets():
 
     z, lam, J = data(40)
     zt, lam_t, J_t = data(200)
-    plain = train(z, lam, hidden=32, epochs=1500, val_fraction=0.0).model
-    sob = train(z, lam, hidden=32, epochs=1500, val_fraction=0.0, jacobian=J, sobolev=1.0).model
+    plain = train(z, lam, hidden=16, epochs=800, val_fraction=0.0).model
+    sob = train(z, lam, hidden=16, epochs=800, val_fraction=0.0, jacobian=J, sobolev=1.0).model
     rel = lambda a, b: float((a - b).norm() / b.norm())  # noqa: E731
     e_plain, e_sob = rel(plain.target_jacobian(zt), J_t), rel(sob.target_jacobian(zt), J_t)
     assert e_sob < 0.5 * e_plain, (e_sob, e_plain)

@@ -76,9 +76,10 @@ def convexified(H: torch.Tensor, A: torch.Tensor, Wm: torch.Tensor) -> torch.Ten
         if not bool(todo.any()):
             break
         Bw = Hw if k is None else Hw + (base * 10.0 ** k)[:, None, None] * AtA
-        Bw = torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), torch.eye(w.numel(), dtype=H.dtype,
-                                                                                             device=H.device))
-        low = torch.linalg.eigvalsh(Bw)
+        if k is not None:  # H itself is returned as it is (to the bit) where it is positive definite already
+            Bw = 0.5 * (Bw + Bw.transpose(-1, -2))
+        eye = torch.eye(w.numel(), dtype=H.dtype, device=H.device)
+        low = torch.linalg.eigvalsh(torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), eye))
         pd = todo & (low[:, 0] > 1e-12 * low[:, -1].abs())
         if pd.any():
             i = torch.nonzero(pd).flatten()
