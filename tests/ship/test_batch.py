@@ -44,3 +44,40 @@ def test_reading_the_columns_imports_no_pyarrow():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["[]", "True"]
+
+
+def test_the_sensitivity_column_holds_each_converged_plans_sensitivity():
+    """``SolveConfig(sensitivity=True)`` adds the column ``sensitivity`` last: per converged row ``dlam*/d y_d``
+    row-major, the null-space sensitivity (``hessian=False``) of the plan, within 1e-5 relative of the
+    full-Hessian one (``res.sensitivity()``, central differences); null where a plan did not converge; the
+    config's dict and dataset hash are those of before unless it is on."""
+    import numpy as np
+    import torch
+    from torchplan.ship.batch import SENSITIVITY_COLUMN
+    from torchplan.studies.sampling import SamplerConfig, sample_problems
+
+    problems = sample_problems(SamplerConfig(), 2026, [0, 1])
+    config = SolveConfig(variant="son-nomoto", sensitivity=True)
+    sol = solve_batch(problems, config)
+    assert list(sol.columns) == list(COLUMNS) + [SENSITIVITY_COLUMN]
+    table = sol.table
+    assert table.schema == table_schema(sensitivity=True)
+    assert json.dumps(table.to_pydict()) == json.dumps(sol.columns)
+    (group,) = sol.groups
+    res = group.result
+    full = res.sensitivity(wrt=("target",))
+    n = len(problems)
+    for row, (pid, mode) in enumerate(zip(sol.columns["problem_id"], sol.columns["mode"])):
+        j = config.modes.index(mode) * n + pid
+        assert sol.columns["status"][row] == "converged" and bool(full.valid[j]), (row, res.status_labels())
+        S = torch.tensor(sol.columns[SENSITIVITY_COLUMN][row]).reshape(full.target.shape[1:])
+        err = (S - full.target[j]).norm() / full.target[j].norm()
+        assert err <= 1e-5, (row, float(err))
+    unconverged = solve_batch(problems, SolveConfig(variant="son-nomoto", max_iter=1, sensitivity=True))
+    assert "converged" not in unconverged.columns["status"]
+    assert unconverged.columns[SENSITIVITY_COLUMN] == [None] * 4
+    assert "sensitivity" not in SolveConfig().to_dict() and config.to_dict()["sensitivity"] is True
+    assert SolveConfig.from_dict(config.to_dict()) == config
+    assert np.isfinite(table[SENSITIVITY_COLUMN].to_pylist()[0]).all()
+    with pytest.raises(ValueError, match="sensitivity: expected True or False"):
+        SolveConfig(sensitivity="yes")

@@ -338,3 +338,47 @@ def test_a_dataset_written_before_the_saturation_and_basis_columns_still_verifie
     basis = t.column("basis").to_pylist()
     assert basis[:4] == [None] * 4 and all(json.loads(b)["type"] == "ShipBasis" for b in basis[4:])
     assert t.column("saturation").to_pylist() == [None] * 10  # unbounded problems: no saturation
+
+
+def test_a_dataset_with_the_sensitivity_column_verifies_and_feeds_the_lookup_without_re_solving(tmp_path,
+                                                                                              monkeypatch):
+    """``torchplan dataset --sensitivity``: the shards hold the column (null on unconverged rows), verify, resume,
+    and ``warmstart eval --sensitivity`` reads it instead of re-solving the rows (the re-solving path is made to
+    fail here); the stored sensitivities are the re-solved rows' to 1e-5 relative."""
+    import numpy as np
+    import torchplan.studies.warmstart_nearest as wn
+    from torchplan.cli import main
+    from torchplan.ship.batch import SENSITIVITY_COLUMN
+    from torchplan.studies.warmstart_nearest import NearestNeighbourWarmStart
+
+    out = tmp_path / "ds"
+    argv = ["dataset", "--n", "6", "--shard-size", "3", "--seed", "5", "--out", str(out), "--sensitivity", "--mode",
+            "both", "--max-iter", "20", *PROBLEM_ARGS]
+    assert main(argv) == 0
+    assert verify(out) == []
+    meta = json.loads((out / "_meta.json").read_text())
+    assert meta["config"]["solver"]["sensitivity"] is True and meta["columns"][-1][0] == SENSITIVITY_COLUMN
+    table = read_dataset(out)
+    d = table.to_pydict()
+    conv = [s == "converged" for s in d["status"]]
+    assert any(conv) and all((v is not None) == c for v, c in zip(d[SENSITIVITY_COLUMN], conv))
+    before = {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.parquet")}
+    assert main(argv) == 0  # resumes: nothing to do
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("shard-*.parquet")} == before
+
+    solver = SolveConfig(max_iter=20, dt=5.0, tol=2.0, modes=("single", "priority"))
+    resolved = NearestNeighbourWarmStart.from_table(table.drop([SENSITIVITY_COLUMN]), mode="priority",
+                                                    sensitivity=True, solver=solver)
+
+    def no_resolve(*a, **k):
+        raise AssertionError("re-solved although the table has the sensitivity column")
+
+    monkeypatch.setattr(wn, "_plan_sensitivities", no_resolve)
+    stored = NearestNeighbourWarmStart.from_table(table, mode="priority", sensitivity=True)
+    assert len(stored) == len(resolved) > 0
+    err = np.linalg.norm(stored.S - resolved.S, axis=(1, 2)) / np.linalg.norm(resolved.S, axis=(1, 2))
+    assert err.max() <= 1e-5, err
+    report = tmp_path / "eval.json"
+    assert main(["warmstart", "eval", "--method", "nearest", "--sensitivity", "--model", str(out), "--mode", "priority",
+                 "--n", "2", "--max-iter", "20", *PROBLEM_ARGS, "--json", str(report)]) == 0
+    assert json.loads(report.read_text())["model_config"]["sensitivity"] is True

@@ -1,6 +1,7 @@
 """``torchplan dataset``: sharded, resumable datasets of solved problems; ``--verify``."""
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -20,6 +21,10 @@ def add_parser(sub) -> None:
     p.add_argument("--shard-size", type=int, default=256, help="problems per shard (one batch per T and shard)")
     p.add_argument("--out", help="dataset folder (created if missing)")
     p.add_argument("--verify", metavar="DIR", help="check the shards of DIR instead of writing (exit 1 if any is bad)")
+    p.add_argument("--sensitivity", dest="store_sensitivity", action="store_true",
+                   help="also store each converged plan's sensitivity dlam*/d target (column 'sensitivity', "
+                        "docs/sensitivity.md; in priority mode one more evaluation per plan), which "
+                        "`torchplan warmstart eval --sensitivity` then reads instead of re-solving every row")
     add_problem_arguments(p)
     add_executor_arguments(p)
     add_output_arguments(p)
@@ -109,6 +114,8 @@ def cmd_dataset(args) -> int:
         raise CLIError(f"--n/--shard-size: must be positive integers, got {args.n}, {args.shard_size}")
     check_seed_and_threads(args)
     sampler, solver = configs_from_args(args)
+    if args.store_sensitivity:
+        solver = dataclasses.replace(solver, sensitivity=True)
     from ..studies.dataset import DatasetSpec
 
     spec = DatasetSpec(sampler=sampler, solver=solver, seed=args.seed, n=args.n, shard_size=args.shard_size)

@@ -53,7 +53,8 @@ def add_parser(sub) -> None:
                         "Jacobian (computed once per dataset row)")
     e.add_argument("--sensitivity", action="store_true",
                    help="knn/nearest: move each neighbour's solution by its plan's sensitivity dlam*/d target "
-                        "(in priority mode the prioritised one; docs/sensitivity.md), computed once per dataset row")
+                        "(in priority mode the prioritised one; docs/sensitivity.md): read from a dataset written with "
+                        "`torchplan dataset --sensitivity`, else computed once per dataset row")
     e.add_argument("--n", type=int, default=64, help="held-out problems")
     e.add_argument("--seed", type=int, default=12345, help="sampler seed of the held-out problems (not the training seed)")
     e.add_argument("--json", metavar="FILE", help="also write the report as JSON")

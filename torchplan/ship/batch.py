@@ -35,7 +35,7 @@ from ..systems.ship import VARIANTS
 from .problem import MODES, PAPER, ShipProblem, mode_gains
 
 __all__ = ["ProblemSet", "SolveConfig", "BatchSolution", "GroupSolution", "solve_batch", "table_schema",
-           "legacy_table_schema", "upgrade_table", "ADDED_COLUMNS", "COLUMNS",
+           "legacy_table_schema", "upgrade_table", "ADDED_COLUMNS", "COLUMNS", "SENSITIVITY_COLUMN",
            "paper_problem_set"]
 
 DTYPES = {"float64": torch.float64, "float32": torch.float32}
@@ -103,6 +103,11 @@ class SolveConfig:
     harmonics, rudder_bound, thrust_range, bound_method, obstacles,
     clearance: the basis and the constraints of
     :class:`~torchplan.ship.problem.ShipProblem` (``docs/constraints.md``).
+    sensitivity: also compute every converged plan's sensitivity to its target, ``dlam*/d y_d``
+    (:meth:`~torchplan.result.PlanResult.sensitivity` with ``wrt=("target",)``, ``hessian=False``: in priority
+    mode one more evaluation per plan on the ship, none in single mode) and write it as the column
+    :data:`SENSITIVITY_COLUMN` (``d x 3`` row-major; null where the plan did not converge or has no
+    sensitivity); ``docs/sensitivity.md``.
     """
 
     variant: str = "paper"
@@ -129,6 +134,7 @@ class SolveConfig:
     clearance: float = ShipProblem.clearance
     refine: int = PLANNER["refine"]
     discretisation_tol: float | None = PLANNER["discretisation_tol"]
+    sensitivity: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "modes", tuple(self.modes))
@@ -172,6 +178,8 @@ class SolveConfig:
                 self.refine and self.step != "auto" and not make_rule(self.step).refinable):
             raise ValueError(f"refine: expected a non-negative integer used with step='adaptive', got {self.refine!r} "
                              f"with step={self.step!r}")
+        if not isinstance(self.sensitivity, bool):
+            raise ValueError(f"sensitivity: expected True or False, got {self.sensitivity!r}")
         self.integrator()  # validates backend
         self.settings()  # the planner's own checks (discretisation_tol, ...)
 
@@ -221,7 +229,7 @@ class SolveConfig:
 
 #: the fields added after the first format: :meth:`SolveConfig.to_dict` leaves them out at their defaults
 _OMITTED_AT_DEFAULT = ("harmonics", "rudder_bound", "thrust_range", "bound_method", "obstacles", "clearance", "refine",
-                       "discretisation_tol", "method")
+                       "discretisation_tol", "method", "sensitivity")
 
 #: what :attr:`SolveConfig.method` accepts
 METHODS = ("auto", "rk4", "dop853")
@@ -240,10 +248,13 @@ COLUMNS = ("problem_id", "seed", "variant", "mode", "x0", "target", "T", "lam0",
 #: chose and refined, :mod:`torchplan.planner.discretisation`); ``discretisation_error`` [m]: the half-step
 #: estimate of the converged plan's end-point error on the continuous system (null: not checked)
 ADDED_COLUMNS = ("saturation", "basis", "method", "step_size", "discretisation_error")
+#: the opt-in last column of tables solved with ``SolveConfig(sensitivity=True)``: per row ``dlam*/d y_d``,
+#: ``d x 3`` row-major (``np.reshape(row, (d, 3))``); null where the plan did not converge or has none
+SENSITIVITY_COLUMN = "sensitivity"
 
 
-def table_schema():
-    """The ``pyarrow`` schema of :data:`COLUMNS`."""
+def table_schema(*, sensitivity: bool = False):
+    """The ``pyarrow`` schema of :data:`COLUMNS` (``sensitivity``: and :data:`SENSITIVITY_COLUMN` last)."""
     import pyarrow as pa
 
     vec = pa.list_(pa.float64())
@@ -253,7 +264,7 @@ def table_schema():
                  fraction_outside_bound=pa.float64(), y_T=vec, backend=pa.string(), batch_wall_time=pa.float64(),
                  saturation=pa.string(), basis=pa.string(), method=pa.string(), step_size=pa.float64(),
                  discretisation_error=pa.float64())
-    return pa.schema([(c, types[c]) for c in COLUMNS])
+    return pa.schema([(c, types[c]) for c in COLUMNS] + ([(SENSITIVITY_COLUMN, vec)] if sensitivity else []))
 
 
 def legacy_table_schema():
@@ -295,7 +306,7 @@ class GroupSolution:
 _FLOAT_COLUMNS = ("T", "error_norm", "energy", "max_abs_rudder", "thrust", "fraction_outside_bound", "batch_wall_time",
                   "step_size", "discretisation_error")
 _INT_COLUMNS = ("problem_id", "seed", "iterations", "evaluations")
-_VECTOR_COLUMNS = ("x0", "target", "lam0", "lam", "y_T")
+_VECTOR_COLUMNS = ("x0", "target", "lam0", "lam", "y_T", SENSITIVITY_COLUMN)
 
 
 def _typed(name: str, values: list) -> list:
@@ -314,8 +325,9 @@ def _typed(name: str, values: list) -> list:
 class BatchSolution:
     """The results of :func:`solve_batch`.
 
-    columns: :data:`COLUMNS` -> one list per column of plain Python values (floats, ints, lists of
-    floats, strings, ``None``), rows ordered by ``(problem_id, mode order)``; exactly what
+    columns: :data:`COLUMNS` (and :data:`SENSITIVITY_COLUMN` when solved with it) -> one list per column of
+    plain Python values (floats, ints, lists of floats, strings, ``None``), rows ordered by
+    ``(problem_id, mode order)``; exactly what
     ``table.to_pydict()`` gives.  groups: the planner batches behind them.  ``table``: the same rows as
     a ``pyarrow.Table`` with :func:`table_schema`, built on first access (reading only ``columns``
     imports no pyarrow, which pulls in pandas: ``torchplan solve`` starts faster).
@@ -331,7 +343,8 @@ class BatchSolution:
         if cached is None:
             import pyarrow as pa
 
-            cached = pa.table({c: self.columns[c] for c in COLUMNS}, schema=table_schema())
+            schema = table_schema(sensitivity=SENSITIVITY_COLUMN in self.columns)
+            cached = pa.table({c: self.columns[c] for c in schema.names}, schema=schema)
             self.__dict__["_table"] = cached
         return cached
 
@@ -365,7 +378,8 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
     modes, M = config.modes, len(config.modes)
     dtype, device = config.torch_dtype, config.device
     settings = dataclasses.replace(settings or config.settings(), history=history, history_lam=history_lam)
-    cols: dict[str, list] = {c: [] for c in COLUMNS}
+    names = COLUMNS + ((SENSITIVITY_COLUMN,) if config.sensitivity else ())
+    cols: dict[str, list] = {c: [] for c in names}
     order, groups = [], []
     for T in sorted(set(problems.T.tolist())):
         g = problems.subset(problems.T == T)
@@ -391,6 +405,8 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
                           max_abs_rudder=met.max_abs_rudder.tolist(), thrust=met.thrust.tolist(),
                           fraction_outside_bound=met.fraction_outside.tolist(), y_T=res.y_T.tolist(),
                           **integration_columns(res))
+        if config.sensitivity:
+            per_sample[SENSITIVITY_COLUMN] = _sensitivity_rows(res)
         for mi, mode in enumerate(modes):
             for k in range(n):
                 j = mi * n + k
@@ -399,9 +415,18 @@ def solve_batch(problems: ProblemSet, config: SolveConfig, *, seed: int = -1, pr
                            x0=g.x0[k].tolist(), target=g.target[k].tolist(), T=float(T), lam0=g.lam0[k].tolist(),
                            backend=res.backend, batch_wall_time=wall, **described,
                            **{c: v[j] for c, v in per_sample.items()})
-                for c in COLUMNS:
+                for c in names:
                     cols[c].append(row[c])
         if on_batch is not None:
             on_batch(n, int(res.converged.sum()))
     perm = sorted(range(len(order)), key=order.__getitem__)
-    return BatchSolution(columns={c: _typed(c, [cols[c][i] for i in perm]) for c in COLUMNS}, groups=groups)
+    return BatchSolution(columns={c: _typed(c, [cols[c][i] for i in perm]) for c in names}, groups=groups)
+
+
+def _sensitivity_rows(res: PlanResult) -> list:
+    """Per sample of ``res``: ``dlam*/d y_d`` flattened row-major (``d * 3`` floats), or ``None`` where the plan
+    did not converge or its sensitivity is undefined (``Sensitivity.reason``)."""
+    sens = res.sensitivity(wrt=("target",), hessian=False)
+    ok = (sens.valid & res.converged).tolist()
+    S = sens.target.reshape(len(res), -1).tolist()
+    return [row if good else None for row, good in zip(S, ok)]

@@ -162,7 +162,7 @@ def _new_meta(spec: DatasetSpec) -> dict:
     return dict(format_version=FORMAT_VERSION, config=spec.to_dict(), n_shards=spec.n_shards,
                 versions=_versions(), dtype="float64", device=spec.solver.device,
                 created=_dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                columns=_schema_json(), shards={})
+                columns=_schema_json(table_schema(sensitivity=spec.solver.sensitivity)), shards={})
 
 
 def meta_path(out) -> Path | None:
@@ -220,8 +220,9 @@ def _check_shard(path, spec: DatasetSpec, k: int, record: dict | None, *, legacy
         t = pq.read_table(path)
     except Exception as exc:  # noqa: BLE001  (any pyarrow error means unreadable)
         return f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0][:80]})"
-    if not (t.schema.equals(table_schema()) or t.schema.equals(legacy_table_schema())):  # older shards lack
-        return "schema differs from the expected columns"                                # saturation, basis
+    if not (t.schema.equals(table_schema(sensitivity=spec.solver.sensitivity))
+            or t.schema.equals(legacy_table_schema())):  # older shards lack saturation, basis
+        return "schema differs from the expected columns"
     raw = (t.schema.metadata or {}).get(SHARD_METADATA_KEY)
     if raw is None:
         if not (legacy and record is not None):
@@ -260,7 +261,8 @@ def verify(out) -> list[str]:
     legacy = meta.get("format_version", 1) < 2
     problems = []
     name = meta_path(out).name
-    if meta.get("columns") not in (_schema_json(), _schema_json(legacy_table_schema())):  # older: no saturation, basis
+    if meta.get("columns") not in (_schema_json(table_schema(sensitivity=spec.solver.sensitivity)),
+                                   _schema_json(legacy_table_schema())):  # older: no saturation, basis
         problems.append(f"{name}: column schema differs from this torchplan's")
     for k, path in enumerate(shard_paths(out, spec.n_shards)):
         rec = meta["shards"].get(str(k))

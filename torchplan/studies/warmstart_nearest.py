@@ -6,6 +6,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..ship.batch import SENSITIVITY_COLUMN
+
 __all__ = ["NearestNeighbourWarmStart", "relative_features", "solved_rows"]
 
 
@@ -54,7 +56,8 @@ class NearestNeighbourWarmStart:
 
     sensitivity: add instead ``S_j (y_d - y_d,j)``, ``S_j = dlam*/d y_d`` the sensitivity of the neighbour's
     plan (:meth:`~torchplan.result.PlanResult.sensitivity`: in priority mode the prioritised one, which keeps
-    the energy stationary on the solution set), ``y_d,j`` its target; computed once per row in
+    the energy stationary on the solution set), ``y_d,j`` its target; read from the table's ``sensitivity``
+    column where it has one (``torchplan dataset --sensitivity``), else computed once per row in
     :meth:`from_table` (rows without one are left out of the lookup).
 
     Arrays: x0 ``(M, 6)``, target ``(M, 3)``, T ``(M,)``, lam ``(M, d)``; with first_order also
@@ -114,12 +117,15 @@ class NearestNeighbourWarmStart:
         variant: keep the rows of this ship variant (``None``: the table must hold one variant, or
         ``solver.variant`` when a solver is given).  first_order needs ``solver``
         (a :class:`~torchplan.ship.batch.SolveConfig`: variant, ``dt``, backend) to compute the
-        Jacobians at the solutions; sensitivity needs it to re-solve each row's plan (from itself: one or
-        two evaluations) and differentiate it (``1 + 2 |W|`` evaluations in priority mode, 1 in single mode).
+        Jacobians at the solutions; sensitivity takes the table's ``sensitivity`` column (a dataset written
+        with ``SolveConfig(sensitivity=True)``, ``torchplan dataset --sensitivity``) and otherwise needs it
+        to re-solve each row's plan (from itself: one or two evaluations) and differentiate it
+        (``1 + 2 |W|`` evaluations in priority mode, 1 in single mode).
         """
-        if (first_order or sensitivity) and solver is None:
-            raise ValueError("solver: first_order=True and sensitivity=True need the SolveConfig (variant, dt) the "
-                             "derivatives are computed with")
+        stored = sensitivity and SENSITIVITY_COLUMN in table.column_names
+        if (first_order or (sensitivity and not stored)) and solver is None:
+            raise ValueError("solver: first_order=True, and sensitivity=True on a table without a sensitivity "
+                             "column, need the SolveConfig (variant, dt) the derivatives are computed with")
         if variant is None and solver is not None:
             variant = solver.variant
         d = solved_rows(table, mode=mode, variant=variant)
@@ -127,7 +133,7 @@ class NearestNeighbourWarmStart:
         if first_order:
             y, J = _endpoint_jacobians(d["x0"], d["lam"], d["T"], solver)
         if sensitivity:
-            lam, S = _plan_sensitivities(d, mode, solver)
+            lam, S = (d["lam"], d["S"]) if stored else _plan_sensitivities(d, mode, solver)
             keep = np.isfinite(S).all(axis=(1, 2))
             d = {key: v[keep] for key, v in dict(d, lam=lam).items()}
             S = S[keep]
@@ -214,7 +220,8 @@ def solved_rows(table, *, mode: str = "priority", variant: str | None = None) ->
     """``x0 (M, 6), target (M, 3), T (M,), lam (M, d)`` of the converged rows of ``mode`` in a results table.
 
     variant: keep only this ship variant's rows; ``None`` requires the table to hold one variant
-    (solutions of different ships must not be mixed).
+    (solutions of different ships must not be mixed).  ``S (M, d, 3)`` too where the table has a
+    ``sensitivity`` column (``torchplan dataset --sensitivity``; NaN where a row has none).
     """
     d = table.to_pydict()
     if variant is None and "variant" in d and len(set(d["variant"])) > 1:
@@ -226,5 +233,10 @@ def solved_rows(table, *, mode: str = "priority", variant: str | None = None) ->
         raise ValueError(f"data: no converged rows of mode {mode!r}"
                          + (f" and variant {variant!r}" if variant else "")
                          + "; solve more problems or pick another --mode")
-    return dict(x0=np.array([d["x0"][i] for i in keep]), target=np.array([d["target"][i] for i in keep]),
+    rows = dict(x0=np.array([d["x0"][i] for i in keep]), target=np.array([d["target"][i] for i in keep]),
                 T=np.array([d["T"][i] for i in keep], dtype=np.float64), lam=np.array([d["lam"][i] for i in keep]))
+    if SENSITIVITY_COLUMN in d:
+        shape = rows["lam"].shape + (3,)
+        rows["S"] = np.stack([np.full(shape[1:], np.nan) if d[SENSITIVITY_COLUMN][i] is None
+                              else np.reshape(d[SENSITIVITY_COLUMN][i], shape[1:]) for i in keep])
+    return rows
