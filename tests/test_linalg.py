@@ -261,3 +261,104 @@ def test_singular_gram_matches_eigvalsh_on_random_and_near_singular(s):
             ref_rc = _eigvalsh_verdict(sub, rc)
             got_small = torch.cat([singular_gram(sub[i : i + chunk], rc) for i in range(0, len(sub), chunk)])
             assert torch.equal(got_small, ref_rc), (chunk, rc, int((got_small != ref_rc).sum()))
+
+
+# ----------------------------------------------------------------------------- eigh over a batch
+_MARK = 0.123456789  # G[0, 1] / G[0, 0] of the sample that the patched LAPACK below fails on
+
+
+def _failing_eigh(real):
+    """``torch.linalg.eigh``/``eigvalsh`` as LAPACK behaves when one sample's iteration does not converge: the
+    call raises for the whole batch, and for that sample alone (scaled or not)."""
+    def f(G):
+        marked = (G[..., 0, 1] / G[..., 0, 0] - _MARK).abs() < 1e-12
+        if bool(marked.any()):
+            raise torch.linalg.LinAlgError("linalg.eigh: The algorithm failed to converge (error code: 2).")
+        return real(G)
+    return f
+
+
+def _batch(B=5, s=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(B, s, s + 2, generator=g, dtype=torch.float64)
+    return A @ A.transpose(-1, -2)
+
+
+def test_eigh_is_torchs_to_the_bit_and_one_failing_sample_gets_nan_not_an_exception(monkeypatch):
+    """Without a failure ``linalg.eigh`` is ``torch.linalg.eigh`` bit for bit (both forms).  When LAPACK raises
+    for one sample, that sample's eigenvalues and eigenvectors are NaN and every other sample's are its own
+    decomposition (``G V = V diag(w)`` to 1e-12, the eigenvalues those of ``torch.linalg.eigh`` alone to 1e-13);
+    a non-finite sample in the same batch gets NaN too."""
+    from torchplan.linalg import eigh
+
+    G = _batch()
+    w, V = eigh(G)
+    w0, V0 = torch.linalg.eigh(G)
+    assert torch.equal(w, w0) and torch.equal(V, V0)
+    assert torch.equal(eigh(G, eigenvectors=False), torch.linalg.eigvalsh(G))
+
+    G[2] = torch.diag(torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)) * 1e3
+    G[2, 0, 1] = G[2, 1, 0] = _MARK * 1e3
+    G[4, 1, 1] = float("inf")
+    monkeypatch.setattr(torch.linalg, "eigh", _failing_eigh(torch.linalg.eigh))
+    monkeypatch.setattr(torch.linalg, "eigvalsh", _failing_eigh(torch.linalg.eigvalsh))
+    with pytest.raises(RuntimeError):
+        torch.linalg.eigh(G)
+    w, V = eigh(G)
+    vals = eigh(G, eigenvectors=False)
+    assert torch.isnan(w[[2, 4]]).all() and torch.isnan(V[[2, 4]]).all() and torch.isnan(vals[[2, 4]]).all()
+    for b in (0, 1, 3):
+        np_w = torch.linalg.eigvalsh(G[b])
+        assert torch.allclose(w[b], np_w, rtol=1e-13, atol=0) and torch.allclose(vals[b], np_w, rtol=1e-13, atol=0)
+        assert (G[b] @ V[b] - V[b] * w[b]).abs().max() <= 1e-12 * w[b].abs().max()
+
+
+def test_eigh_of_an_overflowed_gram_matrix_marks_that_sample_and_keeps_the_others():
+    """The pattern that stopped a 1,024-problem ship batch (the paper variant, priority mode): one sample's
+    end-point Jacobian near 1e192 after its rollout blew up, so its Gram matrix overflows to inf, and LAPACK
+    raised for the batch.  That sample's eigenvalues are not finite; the two others are ``eigvalsh``'s."""
+    from torchplan.linalg import eigh
+
+    row = torch.tensor([0.0, -9.9035, -8.2370, -6.5804, 23.106], dtype=torch.float64)
+    A = torch.stack([torch.eye(3, 5, dtype=torch.float64), 2.0 * torch.eye(3, 5, dtype=torch.float64) + 0.1,
+                     torch.stack([row * 1e191, row * 2.1e190, row * 3.6e130])])
+    G = A @ A.transpose(-1, -2)
+    assert torch.isinf(G[2]).any() and torch.isfinite(G[:2]).all()
+    w, V = eigh(G)
+    assert not torch.isfinite(w[2]).all()
+    for b in (0, 1):
+        assert torch.allclose(w[b], torch.linalg.eigvalsh(G[b]), rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("B", [10, 3])
+def test_a_lapack_failure_mid_plan_does_not_stop_the_batch(monkeypatch, B):
+    """The planner's eigen-decompositions raising once, as LAPACK does when one sample's iteration fails: on the
+    batched path (B = 10) the call for the whole batch, redone per sample; on the small path (B = 3, NumPy per
+    sample) the one sample's, whose step is then NaN and is rejected.  The batch finishes, every sample
+    converges, and the plans are those of an undisturbed run to 1e-8."""
+    import numpy as np
+
+    integ = tp.Integrator(method="dop853", step_size=0.1)
+    T = 4.0
+    basis, x0, target, lam0 = reachable_unicycle_problem(B, 3, T=T, integrator=integ)
+    lam0 = lam0.expand(B, -1).clone()
+    tasks = [tp.EndpointTask(target), tp.ControlEnergyTask((1.0, 1.0))]
+    ref = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, T, integrator=integ)
+    assert ref.converged.all()
+    module, calls = (torch.linalg, []) if B > 8 else (np.linalg, [])
+    real = module.eigh
+    error = torch.linalg.LinAlgError if module is torch.linalg else np.linalg.LinAlgError
+
+    def once(G):
+        calls.append(tuple(G.shape))
+        if len(calls) == 3:
+            raise error("linalg.eigh: The algorithm failed to converge (error code: 2).")
+        return real(G)
+
+    monkeypatch.setattr(module, "eigh", once)
+    res = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, T, integrator=integ)
+    assert len(calls) > 3
+    if B > 8:
+        assert len(calls[2]) == 3 and len(calls[3]) == 2  # the batch's call failed, then one sample at a time
+    assert res.converged.all()
+    assert torch.allclose(res.lam, ref.lam, rtol=1e-8, atol=1e-10)

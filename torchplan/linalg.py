@@ -13,6 +13,8 @@ the right inverse of minimum ``W``-norm ``||dlam||_W^2 = dlam^T W dlam``.
 ``projector(J, J#_W) = I - J#_W J`` is then the ``W``-orthogonal projector
 onto the null space of ``J``: ``J P = 0``, ``P^2 = P`` and
 ``P^T W (I - P) = 0`` (equivalently ``W P`` symmetric).
+
+:func:`eigh` is ``torch.linalg.eigh`` over a batch that one bad sample cannot stop.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ import math
 
 import torch
 
-__all__ = ["pinv", "projector", "default_rcond", "equilibrated", "singular_gram"]
+__all__ = ["pinv", "projector", "default_rcond", "equilibrated", "singular_gram", "eigh"]
 
 
 def default_rcond(dtype: torch.dtype) -> float:
@@ -216,3 +218,34 @@ def projector(J: torch.Tensor, J_pinv: torch.Tensor) -> torch.Tensor:
     """``P = I - J# J`` of shape ``(B, d, d)``."""
     d = J.shape[-1]
     return torch.eye(d, dtype=J.dtype, device=J.device) - J_pinv @ J
+
+
+def eigh(G: torch.Tensor, *, eigenvectors: bool = True):
+    """``torch.linalg.eigh`` (``eigenvectors=False``: ``eigvalsh``) of the symmetric ``G (B, s, s)``, per sample.
+
+    LAPACK raises for the whole batch when one sample's iteration fails to converge (a non-finite entry, or
+    entries so large that the iteration overflows).  Then, and only then, each sample is redone on its own,
+    scaled by its largest entry: a sample that still fails, or that is not finite, gets NaN eigenvalues (and
+    eigenvectors), which the planner's steps turn into that sample's non-finite trial point and status; the
+    other samples keep their values.  Without a failure the result is ``torch.linalg.eigh``'s, bit for bit.
+    Returns ``(w (B, s), V (B, s, s))``, or ``w`` alone.
+    """
+    f = torch.linalg.eigh if eigenvectors else torch.linalg.eigvalsh
+    try:
+        return f(G)
+    except RuntimeError:  # torch.linalg.LinAlgError: some sample failed, the batch raised
+        pass
+    B, s = G.shape[0], G.shape[-1]
+    w = torch.full((B, s), float("nan"), dtype=G.dtype, device=G.device)
+    V = torch.full((B, s, s), float("nan"), dtype=G.dtype, device=G.device)
+    scale = G.abs().flatten(1).amax(dim=1).clamp_min(torch.finfo(G.dtype).tiny)
+    for b in torch.nonzero(torch.isfinite(G).flatten(1).all(dim=1)).flatten().tolist():
+        try:
+            out = f(G[b] / scale[b])
+        except RuntimeError:
+            continue
+        if eigenvectors:
+            w[b], V[b] = out[0] * scale[b], out[1]
+        else:
+            w[b] = out * scale[b]
+    return (w, V) if eigenvectors else w

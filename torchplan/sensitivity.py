@@ -37,6 +37,7 @@ import torch
 
 from .integrate import Integrator, rollout
 from .jacobian import endpoint_jacobian
+from .linalg import eigh
 
 __all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups"]
 
@@ -425,7 +426,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     reduced = torch.nan_to_num(0.5 * (reduced + reduced.transpose(-1, -2)), nan=0.0)
     q = Z.shape[-1]
     if q:  # a minimum: the Hessian positive definite (and not near singular) on the null space of J_W
-        ev_red = torch.linalg.eigvalsh(reduced)
+        ev_red = eigh(reduced, eigenvectors=False)
         pd = ev_red[:, 0] > 0
         k_ok = ev_red[:, 0].abs() > rcond * ev_red.abs().amax(dim=1).clamp_min(1e-300)
     else:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..linalg import pinv
+from ..linalg import eigh, pinv
 from ..result import Status
 
 __all__ = ["Refinement", "RefinementStage"]
@@ -168,7 +168,7 @@ class RefinementStage:
             self.Mb[idx], self.Zb[idx] = M[sel], Z
             gr = (Z.transpose(-1, -2) @ g_s[sel].unsqueeze(-1)).squeeze(-1)
             self.gr_b[idx] = gr
-            ev_r, V_r = torch.linalg.eigh(Z.transpose(-1, -2) @ H_s[sel] @ Z)
+            ev_r, V_r = eigh(Z.transpose(-1, -2) @ H_s[sel] @ Z)
             self.eig_b[idx], self.Vb[idx] = ev_r, V_r
             self.stationarity[idx] = gr.norm(dim=1) / g_s[sel].norm(dim=1).clamp_min(tiny)
             rt = ratio[sel]

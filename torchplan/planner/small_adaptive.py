@@ -14,7 +14,8 @@ import numpy as np
 
 from .loop import RUNNING
 from .rules.adaptive import AdaptiveStep
-from .small_state import _DIVERGED, _INF, _MAX_ITER, _SINGULAR, _TINY, _Eval, _Small, _clamp, _clamp_min, _norm, _pinv
+from .small_state import (_DIVERGED, _INF, _MAX_ITER, _SINGULAR, _TINY, _Eval, _Small, _clamp, _clamp_min, _eigh, _norm,
+                          _pinv)
 
 __all__: list[str] = []
 
@@ -62,7 +63,7 @@ class _Adaptive:
         JM = J1 * C  # J1 M, M = diag(C)
         Jt = R[:, None] * JM
         JtT = Jt.T
-        eig, V = np.linalg.eigh(Jt @ JtT)
+        eig, V = _eigh(Jt @ JtT)
         eig = np.maximum(eig, 0.0)
         A = (C[:, None] * JtT) @ V
         Vte = (R * e1) @ V  # V^T (R e1)

@@ -26,6 +26,7 @@ import torch
 from ..result import Status
 from .loop import RUNNING
 from .rules.priority import PriorityStep
+from .small_state import _eigh
 
 __all__ = ["serves", "SmallPriority"]
 
@@ -50,7 +51,7 @@ def _norm(v) -> float:
 
 def _min_norm(A: np.ndarray, b: np.ndarray, rcond: float = 1e-12) -> np.ndarray:
     """:func:`~torchplan.planner.rules.priority_parts.min_norm` of one ``A (s, d)``, ``b (s,)`` (no damping)."""
-    w, V = np.linalg.eigh(A @ A.T)
+    w, V = _eigh(A @ A.T)
     wmax = max(float(w.max()), 1e-300)
     winv = np.where(w > rcond * wmax, 1.0 / np.maximum(w, 1e-300), 0.0)
     return A.T @ (V @ ((V.T @ b) * winv))

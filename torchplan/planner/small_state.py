@@ -44,6 +44,14 @@ def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)
 
 
+def _eigh(G: np.ndarray):
+    """``np.linalg.eigh(G)`` of one sample, NaN where LAPACK's iteration fails (:func:`torchplan.linalg.eigh`)."""
+    try:
+        return np.linalg.eigh(G)
+    except np.linalg.LinAlgError:
+        return np.full(G.shape[0], np.nan), np.full(G.shape, np.nan)
+
+
 def _singular(gram: np.ndarray, rcond: float) -> bool:
     """:func:`~torchplan.linalg.singular_gram` of one Gram matrix (the same rules, on floats)."""
     if gram.shape[0] == 1:  # G = [[1]] once equilibrated: singular where not finite and positive, or rcond >= 1

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ...linalg import pinv, projector
+from ...linalg import eigh, pinv, projector
 from ...result import Status
 from ..loop import RUNNING
 from ..update import priority_update
@@ -293,7 +293,7 @@ def adaptive_directions(evals, gains, settings, R, euclid=None):
     B, s, d = J1.shape
     M = column_transform(J1, settings, euclid)
     Jt = R[:, :, None] * (J1 @ M)
-    eig, V = torch.linalg.eigh(Jt @ Jt.transpose(-1, -2))
+    eig, V = eigh(Jt @ Jt.transpose(-1, -2))
     eig = eig.clamp_min(0.0)
     A = M @ Jt.transpose(-1, -2) @ V
     Vte = (V.transpose(-1, -2) @ (R * e1).unsqueeze(-1)).squeeze(-1)

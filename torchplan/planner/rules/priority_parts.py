@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import torch
 
+from ...linalg import eigh
+
 __all__ = ["State", "check_fields", "min_norm", "damped_bfgs"]
 
 
@@ -79,7 +81,7 @@ def convexified(H: torch.Tensor, A: torch.Tensor, Wm: torch.Tensor) -> torch.Ten
         if k is not None:  # H itself is returned as it is (to the bit) where it is positive definite already
             Bw = 0.5 * (Bw + Bw.transpose(-1, -2))
         eye = torch.eye(w.numel(), dtype=H.dtype, device=H.device)
-        low = torch.linalg.eigvalsh(torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), eye))
+        low = eigh(torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), eye), eigenvectors=False)
         pd = todo & (low[:, 0] > 1e-12 * low[:, -1].abs())
         if pd.any():
             i = torch.nonzero(pd).flatten()
@@ -94,7 +96,7 @@ def min_norm(A, b, rcond=1e-12, mu=None):
     """Minimum-norm least-squares ``A^+ b`` for ``A (n, s, d)``, ``b (n, s)`` (truncated eigen-pinv of ``A A^T``);
     with ``mu (n,)`` the damped ``A^T (A A^T + mu max eig(A A^T) I)^{-1} b`` (Levenberg)."""
     G = A @ A.transpose(-1, -2)
-    w, V = torch.linalg.eigh(G)
+    w, V = eigh(G)  # a sample whose iteration fails gets NaN, not the batch an exception
     wmax = w.amax(dim=1, keepdim=True).clamp_min(1e-300)
     cut = rcond * wmax
     if mu is not None:
