@@ -289,8 +289,10 @@ def test_eigh_is_torchs_to_the_bit_and_one_failing_sample_gets_nan_not_an_except
     for one sample, that sample's eigenvalues and eigenvectors are NaN and every other sample's are its own
     decomposition (``G V = V diag(w)`` to 1e-12, the eigenvalues those of ``torch.linalg.eigh`` alone to 1e-13);
     a non-finite sample in the same batch gets NaN too."""
-    from torchplan.linalg import eigh
+    from torchplan.linalg import eigh, right_singular_vectors
 
+    A = torch.randn(5, 3, 4, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    assert torch.equal(right_singular_vectors(A), torch.linalg.svd(A, full_matrices=True).Vh)
     G = _batch()
     w, V = eigh(G)
     w0, V0 = torch.linalg.eigh(G)
@@ -330,12 +332,12 @@ def test_eigh_of_an_overflowed_gram_matrix_marks_that_sample_and_keeps_the_other
         assert torch.allclose(w[b], torch.linalg.eigvalsh(G[b]), rtol=1e-13, atol=0)
 
 
-@pytest.mark.parametrize("B", [10, 3])
-def test_a_lapack_failure_mid_plan_does_not_stop_the_batch(monkeypatch, B):
-    """The planner's eigen-decompositions raising once, as LAPACK does when one sample's iteration fails: on the
-    batched path (B = 10) the call for the whole batch, redone per sample; on the small path (B = 3, NumPy per
-    sample) the one sample's, whose step is then NaN and is rejected.  The batch finishes, every sample
-    converges, and the plans are those of an undisturbed run to 1e-8."""
+@pytest.mark.parametrize("B, name", [(10, "eigh"), (10, "svd"), (3, "eigh")])
+def test_a_lapack_failure_mid_plan_does_not_stop_the_batch(monkeypatch, B, name):
+    """The planner's eigen-decompositions (or SVDs) raising once, as LAPACK does when one sample's iteration
+    fails: on the batched path (B = 10) the call for the whole batch, redone per sample; on the small path
+    (B = 3, NumPy per sample) the one sample's, whose step is then NaN and is rejected.  The batch finishes,
+    every sample converges, and the plans are those of an undisturbed run to 1e-8."""
     import numpy as np
 
     integ = tp.Integrator(method="dop853", step_size=0.1)
@@ -346,16 +348,16 @@ def test_a_lapack_failure_mid_plan_does_not_stop_the_batch(monkeypatch, B):
     ref = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, T, integrator=integ)
     assert ref.converged.all()
     module, calls = (torch.linalg, []) if B > 8 else (np.linalg, [])
-    real = module.eigh
+    real = getattr(module, name)
     error = torch.linalg.LinAlgError if module is torch.linalg else np.linalg.LinAlgError
 
-    def once(G):
+    def once(G, *args, **kwargs):
         calls.append(tuple(G.shape))
         if len(calls) == 3:
-            raise error("linalg.eigh: The algorithm failed to converge (error code: 2).")
-        return real(G)
+            raise error(f"linalg.{name}: The algorithm failed to converge (error code: 2).")
+        return real(G, *args, **kwargs)
 
-    monkeypatch.setattr(module, "eigh", once)
+    monkeypatch.setattr(module, name, once)
     res = tp.plan(tp.Unicycle(), basis, tasks, x0, lam0, T, integrator=integ)
     assert len(calls) > 3
     if B > 8:

@@ -14,7 +14,8 @@ the right inverse of minimum ``W``-norm ``||dlam||_W^2 = dlam^T W dlam``.
 onto the null space of ``J``: ``J P = 0``, ``P^2 = P`` and
 ``P^T W (I - P) = 0`` (equivalently ``W P`` symmetric).
 
-:func:`eigh` is ``torch.linalg.eigh`` over a batch that one bad sample cannot stop.
+:func:`eigh` and :func:`right_singular_vectors` are ``torch.linalg.eigh`` and ``svd`` over a batch that one
+bad sample cannot stop.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import math
 
 import torch
 
-__all__ = ["pinv", "projector", "default_rcond", "equilibrated", "singular_gram", "eigh"]
+__all__ = ["pinv", "projector", "default_rcond", "equilibrated", "singular_gram", "eigh", "right_singular_vectors"]
 
 
 def default_rcond(dtype: torch.dtype) -> float:
@@ -236,16 +237,43 @@ def eigh(G: torch.Tensor, *, eigenvectors: bool = True):
     except RuntimeError:  # torch.linalg.LinAlgError: some sample failed, the batch raised
         pass
     B, s = G.shape[0], G.shape[-1]
-    w = torch.full((B, s), float("nan"), dtype=G.dtype, device=G.device)
-    V = torch.full((B, s, s), float("nan"), dtype=G.dtype, device=G.device)
-    scale = G.abs().flatten(1).amax(dim=1).clamp_min(torch.finfo(G.dtype).tiny)
-    for b in torch.nonzero(torch.isfinite(G).flatten(1).all(dim=1)).flatten().tolist():
+    w = G.new_full((B, s), float("nan"))
+    V = G.new_full((B, s, s), float("nan"))
+
+    def put(b, out, scale):
+        if eigenvectors:
+            w[b], V[b] = out[0] * scale, out[1]
+        else:
+            w[b] = out * scale
+
+    _sample_by_sample(f, G, put)
+    return (w, V) if eigenvectors else w
+
+
+def right_singular_vectors(A: torch.Tensor) -> torch.Tensor:
+    """``Vh (B, d, d)`` of the full SVD of ``A (B, r, d)``, per sample as :func:`eigh` (NaN for a sample whose
+    SVD fails or that is not finite; ``torch.linalg.svd``'s bits otherwise)."""
+    try:
+        return torch.linalg.svd(A, full_matrices=True).Vh
+    except RuntimeError:  # torch.linalg.LinAlgError: some sample failed (a non-finite entry), the batch raised
+        pass
+    d = A.shape[-1]
+    Vh = A.new_full((A.shape[0], d, d), float("nan"))
+
+    def put(b, out, scale):
+        Vh[b] = out.Vh
+
+    _sample_by_sample(lambda X: torch.linalg.svd(X, full_matrices=True), A, put)
+    return Vh
+
+
+def _sample_by_sample(f, X: torch.Tensor, put) -> None:
+    """``put(b, f(X[b] / scale_b), scale_b)`` for every sample ``b`` of ``X`` whose entries are finite and on
+    which ``f`` does not raise (``scale_b``: its largest absolute entry)."""
+    scale = X.abs().flatten(1).amax(dim=1).clamp_min(torch.finfo(X.dtype).tiny)
+    for b in torch.nonzero(torch.isfinite(X).flatten(1).all(dim=1)).flatten().tolist():
         try:
-            out = f(G[b] / scale[b])
+            out = f(X[b] / scale[b])
         except RuntimeError:
             continue
-        if eigenvectors:
-            w[b], V[b] = out[0] * scale[b], out[1]
-        else:
-            w[b] = out * scale[b]
-    return (w, V) if eigenvectors else w
+        put(b, out, scale[b])

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..linalg import eigh, pinv
+from ..linalg import eigh, pinv, right_singular_vectors
 from ..result import Status
 
 __all__ = ["Refinement", "RefinementStage"]
@@ -158,12 +158,12 @@ class RefinementStage:
             rows = ev.tasks[0].active
             if s > self.s_floor and rows is not None:  # inactive constraint rows do not bound the tangent space
                 act = rows[sel]
-                Vh = torch.linalg.svd(Js * act[:, :, None], full_matrices=True).Vh
+                Vh = right_singular_vectors(Js * act[:, :, None])
                 Z = Vh[:, self.s_floor:, :].transpose(-1, -2)  # (n, df, k), then the columns in the row space off
                 j = torch.arange(self.s_floor, self.s_floor + Z.shape[-1], device=Z.device)
                 Z = Z * (j[None, :] >= act.sum(dim=1, keepdim=True))[:, None, :]
             else:
-                Vh = torch.linalg.svd(Js, full_matrices=True).Vh  # (n, d, d)
+                Vh = right_singular_vectors(Js)  # (n, d, d)
                 Z = Vh[:, s:, :].transpose(-1, -2)
             self.Mb[idx], self.Zb[idx] = M[sel], Z
             gr = (Z.transpose(-1, -2) @ g_s[sel].unsqueeze(-1)).squeeze(-1)

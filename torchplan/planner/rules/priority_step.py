@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import torch
 
+from ...linalg import right_singular_vectors
 from .priority_parts import damped_bfgs, min_norm
 
 __all__ = ["objective", "secondary_set", "metric", "multipliers", "model", "trial", "bfgs_update"]
@@ -84,7 +85,7 @@ def model(rule, problem, st, idx):
     A = torch.cat([Ju, torch.diag_embed((~S).to(J.dtype))], dim=1)  # (n, r + d, d)
     # the null space of the active rows: a set-based constraint row is zero where it holds, and then
     # leaves its dimension to the secondary task (the last k_s right singular vectors of A span it)
-    Z = torch.linalg.svd(A, full_matrices=True).Vh.transpose(-1, -2)  # (n, d, d)
+    Z = right_singular_vectors(A).transpose(-1, -2)  # (n, d, d); NaN for a sample whose SVD fails
     r_act = (Ju.abs().amax(dim=2) > 0).sum(1)
     k_s = (S.sum(1) - r_act).clamp_min(0)
     vm = (torch.arange(d, device=J.device)[None, :] >= (d - k_s)[:, None]).to(J.dtype)
@@ -96,7 +97,8 @@ def model(rule, problem, st, idx):
         Hr = torch.where(sec[:, None, None], Hr, torch.eye(d, dtype=Hr.dtype, device=Hr.device))
     rhs = g_u + (Bk @ (st.pn[idx] / Dk).unsqueeze(-1)).squeeze(-1)
     c = (Z.transpose(-1, -2) @ rhs.unsqueeze(-1)).squeeze(-1) * vm
-    w = torch.linalg.solve(Hr, c.unsqueeze(-1)).squeeze(-1)
+    w, info = torch.linalg.solve_ex(Hr, c.unsqueeze(-1))  # info != 0: singular, that sample's step NaN
+    w = torch.where((info == 0)[:, None], w.squeeze(-1), torch.nan)
     pt = -Dk * (Z @ w.unsqueeze(-1)).squeeze(-1)
     if rule.tangent_radius is not None:  # a trust region on the tangent step: ||p_t / D|| <= radius ||lam_W||
         lam_u = (st.lam_now[idx] * st.Wm).norm(dim=1).clamp_min(1e-12)
