@@ -131,5 +131,56 @@ def replanning_table():
               f"{f['open_loop']['position_median']:.3g} |")
 
 
+def scaling_table():
+    """Per variant and mode and dataset size: the first-order start's miss and the planner's evaluations from it."""
+    r = load_result("amortized_scaling")
+    v0 = next(iter(r["variants"].values()))
+    print("The first `N` rows of one dataset per variant and mode (its size the largest `N`), the "
+          f"{v0['n_test']:,} held-out problems of the table above (seeds {v0['seed']} and {v0['test_seed']}), the "
+          f"nearest plan moved by its sensitivity (priority mode: with its Hessian as `hessian0`); {r['cpu']}, one "
+          "thread (`experiments/results/amortized_scaling.json`).")
+    print()
+    print("| variant | mode | N | start's miss, median [m] | p90 [m] | converged | median evaluations | p90 | "
+          "converged within the goal | energy within 1 % of cold |")
+    print("|" + "---|" * 10)
+    for v, st in r["variants"].items():
+        for mode, rec in st["modes"].items():
+            for n, w in rec["sizes"].items():
+                energy = (f"{w['energy_within_1pct']} / {w['energy_compared']}" if "energy_within_1pct" in w else "")
+                print(f"| {v} | {mode} | {int(n):,} | {w['miss_median']:.3g} | {w['miss_p90']:.3g} | "
+                      f"{w['converged']} / {w['n']} | {w['median']:g} | {w['p90']:.3g} | "
+                      f"{w['at_goal']} / {w['n']} within {rec['goal']} | {energy} |")
+    print()
+    cost = [f"{v} {mode}: {rec['dataset']['solve_seconds']:.0f} s of planner time and "
+            f"{rec['dataset']['sensitivity_seconds']:.0f} s for the sensitivities of {rec['dataset']['n']:,} problems"
+            for v, st in r["variants"].items() for mode, rec in st["modes"].items()]
+    print("Cost of the largest datasets (one variant per core, the two run side by side): " + "; ".join(cost)
+          + ".")
+
+
+def scaling_bound():
+    """Per variant and mode: the contraction constant, the start miss the goal asks for, the fitted slope and the
+    dataset size it extrapolates to."""
+    r = load_result("amortized_scaling")
+    parts = []
+    for v, st in r["variants"].items():
+        for mode, rec in st["modes"].items():
+            c = rec["contraction"]
+            size, n_max = c["size_for_goal"], max(int(n) for n in rec["sizes"])
+            last = rec["sizes"][str(n_max)]["miss_median"]
+            where = (f"the largest dataset's ({last:.2g} m at `N` = {n_max:,}) is within it" if last <= c["miss_for_goal"]
+                     else f"it reaches that at `N` = {size:.2g}")
+            parts.append(f"{v} {mode}: `c` = {c['median']:.2g} per metre (p10 {c['p10']:.2g}, p90 {c['p90']:.2g}, "
+                         f"{c['samples']} steps), so {rec['goal']} evaluations ask for a start within "
+                         f"{c['miss_for_goal']:.2g} m; the median miss falls as `N^{c['miss_slope']:.2f}`, and "
+                         + where if size is not None else
+                         f"{v} {mode}: `c` = {c['median']:.2g} per metre; no extrapolation")
+            parts[-1] += (f"; of {c['history']} held-out problems re-solved from the largest dataset, "
+                          f"{c['primary_met_at_goal']} meet `tol` at the end point by evaluation {rec['goal']} and "
+                          f"{c['converged_at_goal']} converge at both levels by it" if mode == "priority" else "")
+    print(".\n- ".join(["- " + parts[0]] + parts[1:]) + " (`experiments/results/amortized_scaling.json`).")
+
+
 BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
-          "sensitivity_cost": sensitivity_cost, "replanning_table": replanning_table, "learned_table": learned_table}
+          "scaling_table": scaling_table, "scaling_bound": scaling_bound, "sensitivity_cost": sensitivity_cost,
+          "replanning_table": replanning_table, "learned_table": learned_table}

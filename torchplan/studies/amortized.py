@@ -24,7 +24,8 @@ from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
 
-__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "amortized_study", "learned_study"]
+__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "evaluation_stats", "start_miss", "amortized_study",
+           "learned_study"]
 
 
 def ship_problems(variant, ps, lam0=None):
@@ -120,7 +121,9 @@ def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, n
     return lam, spent, data["H"][nb]
 
 
-def _stats(evals: np.ndarray, conv: np.ndarray) -> dict:
+def evaluation_stats(evals: np.ndarray, conv: np.ndarray) -> dict:
+    """``converged``, ``n`` and the ``median``, ``p90`` and ``mean`` of ``evals (M,)`` over the converged samples
+    ``conv (M,)`` (``None`` where none converged)."""
     e = evals[conv]
     return dict(converged=int(conv.sum()), n=int(len(conv)),
                 median=float(np.median(e)) if len(e) else None,
@@ -148,7 +151,7 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
         rec = dict(dataset=dict(converged=int(data["converged"].sum()), n=n_data, solve_seconds=data["seconds"],
                                 sensitivity_seconds=data["sensitivity_seconds"],
                                 evaluations_median=float(np.median(data["evaluations"]))),
-                   cold=_stats(cold["evaluations"], cold["converged"]), warm={})
+                   cold=evaluation_stats(cold["evaluations"], cold["converged"]), warm={})
         runs = ([(k, True) for k in newton] + [(newton[0], False)]) if mode == "priority" else [(0, False)]
         for k, with_h in runs:
             t1 = time.perf_counter()
@@ -160,7 +163,8 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
             ratio = warm["energy"][both] / cold["energy"][both]
             key = str(k) if with_h or mode != "priority" else f"{k}-objective"
             rec["warm"][key] = dict(
-                **_stats(total, warm["converged"]), newton=k, hessian0=with_h, lookup_and_newton_seconds=lookup,
+                **evaluation_stats(total, warm["converged"]), newton=k, hessian0=with_h,
+                lookup_and_newton_seconds=lookup,
                 solve_seconds=warm["seconds"], energy_within_1pct=int((np.abs(ratio - 1) <= 0.01).sum()),
                 energy_at_most_1pct_above=int((ratio <= 1.01).sum()),
                 thrust_as_cold=int((np.abs(warm["lam"][both, 0] - cold["lam"][both, 0])
@@ -171,7 +175,7 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
     return out
 
 
-def _miss(variant: str, ps, lam: np.ndarray, step: float = 15.0) -> np.ndarray:
+def start_miss(variant: str, ps, lam: np.ndarray, step: float = 15.0) -> np.ndarray:
     """``(M,)``: how far the guesses ``lam`` end from the problems' targets (one norm, metres and radians)."""
     prob = ship_problems(variant, ps)
     y = endpoint_map(prob.system, prob.basis, torch.as_tensor(ps.x0), torch.as_tensor(lam), prob.T,
@@ -201,8 +205,8 @@ def learned_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test
         rec = {}
         lam0, _, H0 = warm_starts(variant, data, data_ps.target, test_ps, mode)
         warm = solve_set(variant, test_ps, mode, lam0=lam0, hessian0=H0 if mode == "priority" else None, chunk=chunk)
-        rec["nearest_sensitivity"] = dict(**_stats(warm["evaluations"], warm["converged"]),
-                                          miss_median=float(np.median(_miss(variant, test_ps, lam0))))
+        rec["nearest_sensitivity"] = dict(**evaluation_stats(warm["evaluations"], warm["converged"]),
+                                          miss_median=float(np.median(start_miss(variant, test_ps, lam0))))
         z = features(data_ps.x0[ok], data_ps.target[ok], data_ps.T[ok])
         for beta in sobolev:
             t0 = time.perf_counter()
@@ -211,8 +215,8 @@ def learned_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test
             seconds = time.perf_counter() - t0
             guess = fit.model.predict(test_ps.x0, test_ps.target, test_ps.T)
             warm = solve_set(variant, test_ps, mode, lam0=guess, chunk=chunk)
-            rec[f"mlp_sobolev_{beta:g}"] = dict(**_stats(warm["evaluations"], warm["converged"]),
-                                                miss_median=float(np.median(_miss(variant, test_ps, guess))),
+            rec[f"mlp_sobolev_{beta:g}"] = dict(**evaluation_stats(warm["evaluations"], warm["converged"]),
+                                                miss_median=float(np.median(start_miss(variant, test_ps, guess))),
                                                 val_loss=fit.val_loss[-1], train_seconds=seconds, sobolev=beta)
             log(f"{variant} {mode} sobolev {beta:g}: {rec[f'mlp_sobolev_{beta:g}']}")
         log(f"{variant} {mode} nearest + sensitivity: {rec['nearest_sensitivity']}")
