@@ -96,8 +96,11 @@ def test_message_names_every_status():
         "converged: ||e1|| = 3e-07 <= tol 1e-06 after 1 iteration",
         "singular: the primary Gram matrix J J^T became numerically singular after 0 iterations, ||e1|| = 2.5",
         "diverged: a value, a Jacobian or lam became non-finite after 12 iterations",
-        "max_iter: iteration budget spent (max_iter = 12), ||e1|| = 4 > tol 1e-06 after 5 iterations",
+        "max_iter: stopped short of max_iter = 12 (the step rule's evaluation budget ran out, or its search "
+        "stalled with its restarts spent), ||e1|| = 4 > tol 1e-06 after 5 iterations",
     ]
+    res.iterations[3] = 12  # the budget itself spent
+    assert res.message[3] == "max_iter: iteration budget spent (max_iter = 12), ||e1|| = 4 > tol 1e-06 after 12 iterations"
     assert res.success.tolist() == [True, False, False, False]
 
 

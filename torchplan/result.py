@@ -130,7 +130,12 @@ class PlanResult:
                 out.append(f"converged: {e}" + (f" <= tol {tol:g}" if tol is not None else "") + f" {after}")
             elif s == Status.MAX_ITER:
                 budget = f" (max_iter = {max_iter})" if max_iter is not None else ""
-                out.append(f"max_iter: iteration budget spent{budget}, {e}"
+                if max_iter is not None and it < max_iter:  # the priority rule's other budget, or a stalled search
+                    budget = (f": stopped short of max_iter = {max_iter} (the step rule's evaluation budget ran out, "
+                              "or its search stalled with its restarts spent)")
+                else:
+                    budget = f": iteration budget spent{budget}"
+                out.append(f"max_iter{budget}, {e}"
                            + (f" > tol {tol:g}" if tol is not None else "") + f" {after}" + hints.get(len(out), ""))
             elif s == Status.DIVERGED:
                 out.append(f"diverged: a value, a Jacobian or lam became non-finite {after}")
