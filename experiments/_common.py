@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import tempfile
 
 import torch
@@ -79,3 +80,25 @@ def cpu_model() -> str | None:
     except OSError:
         pass
     return None
+
+
+def record_variants(path, jobs) -> dict:
+    """Run ``jobs``, pairs ``(variant, run)`` with ``run()`` the variant's record, and after each merge the
+    record into the result file ``path`` as it is then, written atomically: an interruption keeps the finished
+    ones, and runs of other variants (or of other modes, ``record["modes"]``) in parallel keep theirs.  The file
+    is stamped with the CPU, one thread and the load average when this call began."""
+    from pathlib import Path
+
+    from torchplan.atomic import atomic_write_json
+
+    path = Path(path)
+    stamp = dict(cpu=cpu_model() or platform.processor(), threads=1, load_average_start=os.getloadavg())
+    res: dict = {}
+    for v, run in jobs:
+        st = run()
+        res = (json.loads(path.read_text()) if path.exists() else {}) | stamp
+        had = res.setdefault("variants", {}).get(v)
+        res["variants"][v] = (st if had is None or "modes" not in st
+                              else {**had, **st, "modes": {**had.get("modes", {}), **st["modes"]}})
+        atomic_write_json(path, res)
+    return res

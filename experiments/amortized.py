@@ -13,15 +13,11 @@ Usage: ``OMP_NUM_THREADS=1 python experiments/amortized.py [--n-data 10000] [--n
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import sys
 from pathlib import Path
 
 import torch
 
-from torchplan.atomic import atomic_write_json
 from torchplan.studies.amortized import amortized_study
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -38,16 +34,12 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     sys.path.insert(0, str(ROOT / "experiments"))
-    from _common import cpu_model
+    from _common import record_variants
 
     out = Path(args.out)
-    res = json.loads(out.read_text()) if out.exists() else {}
-    res.update(cpu=cpu_model() or platform.processor(), threads=1, load_average_start=os.getloadavg())
-    res.setdefault("variants", {})
-    for v in args.variants:
-        res["variants"][v] = amortized_study(v, n_data=args.n_data, n_test=args.n_test, newton=args.newton,
-                                             log=lambda m: print(m, flush=True))
-        atomic_write_json(out, res)
+    record_variants(out, [(v, lambda v=v: amortized_study(v, n_data=args.n_data, n_test=args.n_test,
+                                                          newton=args.newton, log=lambda m: print(m, flush=True)))
+                          for v in args.variants])
     print(f"wrote {out}")
 
 

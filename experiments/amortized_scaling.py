@@ -17,9 +17,8 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 
-from _common import cpu_model, load_result, pyplot, save_figure, setup, write_json
+from _common import RESULTS, load_result, pyplot, record_variants, save_figure, setup
 
 from torchplan.studies.amortized_scaling import scaling_study
 
@@ -64,19 +63,14 @@ def main(argv=None) -> None:
     ap.add_argument("--plot-only", action="store_true")
     args = ap.parse_args(argv)
     setup(threads=1)
-    res = load_result(NAME) or {}
     if not args.plot_only:
-        res.update(cpu=cpu_model() or platform.processor(), threads=1, load_average_start=os.getloadavg())
-        res.setdefault("variants", {})
-        for v in args.variants:
-            for mode in args.modes:
-                st = scaling_study(v, sizes=args.sizes or SIZES[mode], n_test=args.n_test, modes=(mode,),
-                                   log=lambda m: print(m, flush=True))
-                # merged into the file as it is now: runs of other variants in parallel keep theirs
-                res = (load_result(NAME) or res) | dict(cpu=res["cpu"], threads=1)
-                had = res.setdefault("variants", {}).get(v)  # a run of some modes keeps the variant's others
-                res["variants"][v] = st if had is None else {**had, **st, "modes": {**had["modes"], **st["modes"]}}
-                write_json(NAME, res)
+        def run(v, mode):
+            return scaling_study(v, sizes=args.sizes or SIZES[mode], n_test=args.n_test, modes=(mode,),
+                                 log=lambda m: print(m, flush=True))
+
+        record_variants(os.path.join(RESULTS, NAME + ".json"),
+                        [(v, lambda v=v, mode=mode: run(v, mode)) for v in args.variants for mode in args.modes])
+    res = load_result(NAME)
     print(save_figure(plot(res), NAME))
 
 

@@ -269,7 +269,7 @@ _MARK = 0.123456789  # G[0, 1] / G[0, 0] of the sample that the patched LAPACK b
 
 def _failing_eigh(real):
     """``torch.linalg.eigh``/``eigvalsh`` as LAPACK behaves when one sample's iteration does not converge: the
-    call raises for the whole batch, and for that sample alone (scaled or not)."""
+    call raises for the whole batch, and for that sample alone."""
     def f(G):
         marked = (G[..., 0, 1] / G[..., 0, 0] - _MARK).abs() < 1e-12
         if bool(marked.any()):

@@ -225,11 +225,11 @@ def eigh(G: torch.Tensor, *, eigenvectors: bool = True):
     """``torch.linalg.eigh`` (``eigenvectors=False``: ``eigvalsh``) of the symmetric ``G (B, s, s)``, per sample.
 
     LAPACK raises for the whole batch when one sample's iteration fails to converge (a non-finite entry, or
-    entries so large that the iteration overflows).  Then, and only then, each sample is redone on its own,
-    scaled by its largest entry: a sample that still fails, or that is not finite, gets NaN eigenvalues (and
-    eigenvectors), which the planner's steps turn into that sample's non-finite trial point and status; the
-    other samples keep their values.  Without a failure the result is ``torch.linalg.eigh``'s, bit for bit.
-    Returns ``(w (B, s), V (B, s, s))``, or ``w`` alone.
+    entries so large that the iteration overflows).  Then, and only then, each sample is redone on its own: a
+    sample that still fails, or that is not finite, gets NaN eigenvalues (and eigenvectors), which the planner's
+    steps turn into that sample's non-finite trial point and status; the other samples keep their values.
+    Without a failure the result is ``torch.linalg.eigh``'s, bit for bit.  Returns ``(w (B, s), V (B, s, s))``,
+    or ``w`` alone.
     """
     f = torch.linalg.eigh if eigenvectors else torch.linalg.eigvalsh
     try:
@@ -240,11 +240,11 @@ def eigh(G: torch.Tensor, *, eigenvectors: bool = True):
     w = G.new_full((B, s), float("nan"))
     V = G.new_full((B, s, s), float("nan"))
 
-    def put(b, out, scale):
+    def put(b, out):
         if eigenvectors:
-            w[b], V[b] = out[0] * scale, out[1]
+            w[b], V[b] = out
         else:
-            w[b] = out * scale
+            w[b] = out
 
     _sample_by_sample(f, G, put)
     return (w, V) if eigenvectors else w
@@ -260,7 +260,7 @@ def right_singular_vectors(A: torch.Tensor) -> torch.Tensor:
     d = A.shape[-1]
     Vh = A.new_full((A.shape[0], d, d), float("nan"))
 
-    def put(b, out, scale):
+    def put(b, out):
         Vh[b] = out.Vh
 
     _sample_by_sample(lambda X: torch.linalg.svd(X, full_matrices=True), A, put)
@@ -268,12 +268,11 @@ def right_singular_vectors(A: torch.Tensor) -> torch.Tensor:
 
 
 def _sample_by_sample(f, X: torch.Tensor, put) -> None:
-    """``put(b, f(X[b] / scale_b), scale_b)`` for every sample ``b`` of ``X`` whose entries are finite and on
-    which ``f`` does not raise (``scale_b``: its largest absolute entry)."""
-    scale = X.abs().flatten(1).amax(dim=1).clamp_min(torch.finfo(X.dtype).tiny)
+    """``put(b, f(X[b]))`` for every sample ``b`` of ``X`` whose entries are finite and on which ``f`` does not
+    raise (LAPACK scales a sample with a huge norm itself)."""
     for b in torch.nonzero(torch.isfinite(X).flatten(1).all(dim=1)).flatten().tolist():
         try:
-            out = f(X[b] / scale[b])
+            out = f(X[b])
         except RuntimeError:
             continue
-        put(b, out, scale[b])
+        put(b, out)

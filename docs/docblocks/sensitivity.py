@@ -158,6 +158,22 @@ def scaling_table():
           + ".")
 
 
+def scaling_median():
+    """Per variant, the smallest dataset at which priority mode's median evaluations reach the goal."""
+    r = load_result("amortized_scaling")
+    parts = []
+    for v, st in r["variants"].items():
+        rec = st["modes"].get("priority")
+        if rec is None:
+            continue
+        hit = [int(n) for n, w in rec["sizes"].items() if w["median"] <= rec["goal"]]
+        parts.append(f"from `N` = {min(hit):,} on {v}" if hit
+                     else f"at no size up to {max(map(int, rec['sizes'])):,} on {v}")
+    goal = next(st["modes"]["priority"]["goal"] for st in r["variants"].values() if "priority" in st["modes"])
+    print(f"In priority mode the median reaches {goal} evaluations " + " and ".join(parts)
+          + " (`experiments/results/amortized_scaling.json`).")
+
+
 def scaling_bound():
     """Per variant and mode: the contraction constant, the start miss the goal asks for, the fitted slope and the
     dataset size it extrapolates to."""
@@ -168,8 +184,8 @@ def scaling_bound():
             c = rec["contraction"]
             size, n_max = c["size_for_goal"], max(int(n) for n in rec["sizes"])
             last = rec["sizes"][str(n_max)]["miss_median"]
-            where = (f"the largest dataset's ({last:.2g} m at `N` = {n_max:,}) is within it" if last <= c["miss_for_goal"]
-                     else f"it reaches that at `N` = {size:.2g}")
+            where = (f"the largest dataset's ({last:.2g} m at `N` = {n_max:,}) is within it"
+                     if last <= c["miss_for_goal"] else f"it reaches that at `N` = {size:.2g}")
             parts.append(f"{v} {mode}: `c` = {c['median']:.2g} per metre (p10 {c['p10']:.2g}, p90 {c['p90']:.2g}, "
                          f"{c['samples']} steps), so {rec['goal']} evaluations ask for a start within "
                          f"{c['miss_for_goal']:.2g} m; the median miss falls as `N^{c['miss_slope']:.2f}`, and "
@@ -182,5 +198,6 @@ def scaling_bound():
 
 
 BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
-          "scaling_table": scaling_table, "scaling_bound": scaling_bound, "sensitivity_cost": sensitivity_cost,
+          "scaling_table": scaling_table, "scaling_bound": scaling_bound, "scaling_median": scaling_median,
+          "sensitivity_cost": sensitivity_cost,
           "replanning_table": replanning_table, "learned_table": learned_table}

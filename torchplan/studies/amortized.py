@@ -24,8 +24,8 @@ from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
 
-__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "evaluation_stats", "start_miss", "amortized_study",
-           "learned_study"]
+__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "dataset_and_cold", "evaluation_stats", "start_miss",
+           "amortized_study", "learned_study"]
 
 
 def ship_problems(variant, ps, lam0=None):
@@ -121,6 +121,21 @@ def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, n
     return lam, spent, data["H"][nb]
 
 
+def dataset_and_cold(variant: str, data_ps, test_ps, mode: str, *, chunk: int = 1024, log=print):
+    """``(data, cold, record)``: the dataset ``data_ps`` solved in ``mode`` with its sensitivities
+    (:func:`solve_set`), the held-out problems ``test_ps`` solved cold, and the dataset's record (``n``,
+    ``converged``, the planner's and the sensitivities' seconds, the median evaluations)."""
+    t0 = time.perf_counter()
+    data = solve_set(variant, data_ps, mode, chunk=chunk, sensitivity=True)
+    log(f"{variant} {mode}: dataset {int(data['converged'].sum())}/{len(data_ps)} converged, "
+        f"{time.perf_counter() - t0:.0f} s")
+    cold = solve_set(variant, test_ps, mode, chunk=chunk)
+    record = dict(converged=int(data["converged"].sum()), n=len(data_ps), solve_seconds=data["seconds"],
+                  sensitivity_seconds=data["sensitivity_seconds"],
+                  evaluations_median=float(np.median(data["evaluations"])))
+    return data, cold, record
+
+
 def evaluation_stats(evals: np.ndarray, conv: np.ndarray) -> dict:
     """``converged``, ``n`` and the ``median``, ``p90`` and ``mean`` of ``evals (M,)`` over the converged samples
     ``conv (M,)`` (``None`` where none converged)."""
@@ -143,15 +158,8 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
     test_ps = sample_problems(cfg, test_seed, np.arange(n_test))
     out = dict(variant=variant, n_data=n_data, n_test=n_test, seed=seed, test_seed=test_seed, modes={})
     for mode in modes:
-        t0 = time.perf_counter()
-        data = solve_set(variant, data_ps, mode, chunk=chunk, sensitivity=True)
-        log(f"{variant} {mode}: dataset {int(data['converged'].sum())}/{n_data} converged, "
-            f"{time.perf_counter() - t0:.0f} s")
-        cold = solve_set(variant, test_ps, mode, chunk=chunk)
-        rec = dict(dataset=dict(converged=int(data["converged"].sum()), n=n_data, solve_seconds=data["seconds"],
-                                sensitivity_seconds=data["sensitivity_seconds"],
-                                evaluations_median=float(np.median(data["evaluations"]))),
-                   cold=evaluation_stats(cold["evaluations"], cold["converged"]), warm={})
+        data, cold, dataset = dataset_and_cold(variant, data_ps, test_ps, mode, chunk=chunk, log=log)
+        rec = dict(dataset=dataset, cold=evaluation_stats(cold["evaluations"], cold["converged"]), warm={})
         runs = ([(k, True) for k in newton] + [(newton[0], False)]) if mode == "priority" else [(0, False)]
         for k, with_h in runs:
             t1 = time.perf_counter()

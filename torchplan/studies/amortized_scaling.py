@@ -16,12 +16,10 @@ the exponent on its sizes and extrapolates the dataset size whose median start m
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import torch
 
-from .amortized import evaluation_stats, ship_problems, solve_set, start_miss, warm_starts
+from .amortized import dataset_and_cold, evaluation_stats, ship_problems, solve_set, start_miss, warm_starts
 from .sampling import SamplerConfig, sample_problems
 
 __all__ = ["contraction", "miss_for_evaluations", "scaling_study"]
@@ -63,14 +61,8 @@ def scaling_study(variant: str, *, sizes=(2500, 5000, 10000, 20000, 40000), n_te
     test_ps = sample_problems(cfg, test_seed, np.arange(n_test))
     out = dict(variant=variant, sizes=sizes, n_test=n_test, seed=seed, test_seed=test_seed, tol=tol, modes={})
     for mode in modes:
-        t0 = time.perf_counter()
-        data = solve_set(variant, data_ps, mode, chunk=chunk, sensitivity=True)
-        log(f"{variant} {mode}: dataset {int(data['converged'].sum())}/{sizes[-1]} converged, "
-            f"{time.perf_counter() - t0:.0f} s")
-        cold = solve_set(variant, test_ps, mode, chunk=chunk)
-        rec = dict(goal=goal[mode], dataset=dict(n=sizes[-1], converged=int(data["converged"].sum()),
-                                                 solve_seconds=data["seconds"],
-                                                 sensitivity_seconds=data["sensitivity_seconds"]),
+        data, cold, dataset = dataset_and_cold(variant, data_ps, test_ps, mode, chunk=chunk, log=log)
+        rec = dict(goal=goal[mode], dataset=dataset,
                    cold=evaluation_stats(cold["evaluations"], cold["converged"]), sizes={})
         for n in sizes:
             part = {k: (v[:n] if isinstance(v, np.ndarray) and v.ndim and len(v) == sizes[-1] else v)
