@@ -1,13 +1,15 @@
 """What a plan's sensitivity (the layer's backward pass) costs, against one end-point evaluation, at B = 1,024.
 
-Regenerates ``experiments/results/sensitivity_cost.json`` (``docs/sensitivity.md``, "Left out"): 1,024 Monte
-Carlo problems (the default distribution, son-nomoto) planned in priority mode with the defaults; then, one
-thread, the best of 7 interleaved rounds: ``res.sensitivity()`` (with the whole Lagrangian Hessian, what ``replan`` and the
-warm starts use), and what the layer's backward pass computes, ``res.sensitivity(hessian=False)`` when ``x0``
-requires grad and ``res.sensitivity(wrt=("target",), hessian=False)`` when only the target does, against one
-batched ``endpoint_jacobian`` (a rollout with its Jacobian) on the same plans at the largest step (most
-plans converged at it), and against one evaluation of every plan on its own step (the sensitivity's
-discretisation: a few plans converged at finer steps).
+Regenerates ``experiments/results/sensitivity_cost.json`` (``docs/sensitivity.md``, "What the backward pass
+costs"): 1,024 Monte Carlo problems (the default distribution, son-nomoto) planned in priority and in single
+mode with the defaults; then, per mode, one thread, the best of 7 interleaved rounds: ``res.sensitivity()``
+(the whole ``S_x0`` and, in priority mode, the whole Lagrangian Hessian: what ``replan`` and the warm starts
+use), the layer's backward pass, :func:`torchplan.plan_vjp` for a random gradient with and without the
+start, and in priority mode ``res.sensitivity(hessian=False)`` (the whole ``S_x0`` with the Hessian on the
+tangent space only: the backward pass before the adjoint form), against one batched ``endpoint_jacobian`` (a
+rollout with its Jacobian) on the same plans at the largest step (most plans converged at it), and against
+one evaluation of every plan on its own step (the sensitivity's discretisation: a few plans converged at
+finer steps).  The products are compared with the whole sensitivity contracted with the same gradient.
 
 Usage: ``OMP_NUM_THREADS=1 python experiments/sensitivity_cost.py``, then
 ``python experiments/render_docs.py docs/sensitivity.md``.
@@ -45,6 +47,17 @@ def best_interleaved(fns: dict, reps: int = 7) -> dict:
     return out
 
 
+def _rows_rel(a, b, valid) -> float:
+    """The largest per-sample relative difference ``||a - b|| / ||b||`` over the ``valid`` samples."""
+    return float(((a - b).norm(dim=1) / b.norm(dim=1))[valid].max())
+
+
+def _scaled(a, b, S, g, valid) -> float:
+    """The largest per-sample ``||a - b|| / (||S||_F ||g||)``: the difference of the products ``a`` and ``b = S^T g``
+    on the scale of the matrix and the gradient (a product that cancels to near zero does not inflate it)."""
+    return float(((a - b).norm(dim=1) / (S.norm(dim=(1, 2)) * g.norm(dim=1)))[valid].max())
+
+
 def main() -> None:
     torch.set_num_threads(1)
     sys.path.insert(0, str(ROOT / "experiments"))
@@ -53,39 +66,56 @@ def main() -> None:
     B = 1024
     ps = sample_problems(SamplerConfig(), 0, np.arange(B))
     prob = ship_problems("son-nomoto", ps)
-    res = prob.solve("priority")
-    step = float(res.info["step_size"].max())
-    ok = res.info["step_size"] == step
-    integ = tp.Integrator(method="dop853", step_size=step)
     x0 = torch.as_tensor(ps.x0)
-    groups = step_groups(res)  # one evaluation of every plan on its own step (the sensitivity's discretisation)
+    out = dict(cpu=cpu_model() or platform.processor(), threads=1, B=B)
+    for mode in ("priority", "single"):
+        res = prob.solve(mode)
+        step = float(res.info["step_size"].max())
+        ok = res.info["step_size"] == step
+        integ = tp.Integrator(method="dop853", step_size=step)
+        groups = step_groups(res)  # one evaluation of every plan on its own step (the sensitivity's discretisation)
+        g = torch.randn(res.lam.shape, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
 
-    def own_steps():
-        for sel, g in groups:
-            tp.endpoint_jacobian(prob.system, prob.basis, x0[sel], res.lam[sel], prob.T, integrator=g)
+        def own_steps(res=res, groups=groups):
+            for sel, gi in groups:
+                tp.endpoint_jacobian(prob.system, prob.basis, x0[sel], res.lam[sel], prob.T, integrator=gi)
 
-    wrts = {"backward_x0": ("target", "x0"), "backward_target": ("target",)}
-    t = best_interleaved(dict(
-        evaluation=lambda: tp.endpoint_jacobian(prob.system, prob.basis, x0, res.lam, prob.T, integrator=integ),
-        own=own_steps, sensitivity=lambda: res.sensitivity(),
-        **{name: (lambda w=w: res.sensitivity(wrt=w, hessian=False)) for name, w in wrts.items()}))
-    evaluation, evaluation_own, sensitivity = t["evaluation"], t["own"], t["sensitivity"]
-    runs = {name: (t[name], res.sensitivity(wrt=w, hessian=False)) for name, w in wrts.items()}
-    S = res.sensitivity()
-    out = dict(cpu=cpu_model() or platform.processor(), threads=1, B=B, step=step, same_step=int(ok.sum()),
-               converged=int(res.converged.sum()), valid=int(S.valid.sum()), evaluation_seconds=evaluation,
-               sensitivity_seconds=sensitivity, ratio=sensitivity / evaluation,
-               evaluations_per_sample=S.evaluations, load_average=os.getloadavg())
-    out.update(evaluation_own_steps_seconds=evaluation_own, steps=len(groups),
-               ratio_own_steps=sensitivity / evaluation_own)
-    for name, (seconds, sens) in runs.items():
-        out.update({f"{name}_seconds": seconds, f"{name}_ratio": seconds / evaluation,
-                    f"{name}_ratio_own_steps": seconds / evaluation_own,
-                    f"{name}_evaluations_per_sample": sens.evaluations, f"{name}_valid": int(sens.valid.sum()),
-                    f"{name}_max_rel_difference": float(((sens.target - S.target).norm(dim=(1, 2))
-                                                         / S.target.norm(dim=(1, 2)))[sens.valid].max())})
+        fns = dict(evaluation=lambda: tp.endpoint_jacobian(prob.system, prob.basis, x0, res.lam, prob.T, integrator=integ),
+                   own=own_steps, sensitivity=lambda: res.sensitivity(),
+                   backward_target=lambda: tp.plan_vjp(res, g, start=False),
+                   backward_x0=lambda: tp.plan_vjp(res, g))
+        if mode == "priority":  # the whole S_x0 with H on the tangent space only: the backward pass of stop 32
+            fns["whole_x0"] = lambda: res.sensitivity(hessian=False)
+        t = best_interleaved(fns)
+        S = res.sensitivity()
+        ref_t = (S.target.transpose(1, 2) @ g[..., None]).squeeze(-1)
+        ref_x = (S.x0.transpose(1, 2) @ g[..., None]).squeeze(-1)
+        ev = t["own"]
+        rec = dict(step=step, same_step=int(ok.sum()), steps=len(groups), converged=int(res.converged.sum()),
+                   valid=int(S.valid.sum()), evaluation_seconds=t["evaluation"], evaluation_own_steps_seconds=ev,
+                   sensitivity_seconds=t["sensitivity"], sensitivity_ratio_own_steps=t["sensitivity"] / ev,
+                   sensitivity_evaluations_per_sample=S.evaluations)
+        for name in ("backward_target", "backward_x0"):
+            v = tp.plan_vjp(res, g, start=name == "backward_x0")
+            rec.update({f"{name}_seconds": t[name], f"{name}_ratio_own_steps": t[name] / ev,
+                        f"{name}_ratio": t[name] / t["evaluation"], f"{name}_evaluations_per_sample": v.evaluations,
+                        f"{name}_rollouts_per_sample": v.rollouts, f"{name}_valid": int(v.valid.sum()),
+                        f"{name}_max_rel_difference_target": _rows_rel(v.target, ref_t, S.valid & v.valid),
+                        f"{name}_max_scaled_difference_target": _scaled(v.target, ref_t, S.target, g, S.valid & v.valid)})
+            if v.x0 is not None:
+                both = S.valid & v.valid
+                rel = ((v.x0 - ref_x).norm(dim=1) / ref_x.norm(dim=1))[both]
+                rec.update({f"{name}_max_rel_difference_x0": float(rel.max()),
+                            f"{name}_median_rel_difference_x0": float(rel.median()),
+                            f"{name}_max_scaled_difference_x0": _scaled(v.x0, ref_x, S.x0, g, both)})
+        if "whole_x0" in t:
+            W = res.sensitivity(hessian=False)
+            rec.update(whole_x0_seconds=t["whole_x0"], whole_x0_ratio_own_steps=t["whole_x0"] / ev,
+                       whole_x0_evaluations_per_sample=W.evaluations)
+        out[mode] = rec
+        print(mode, rec, flush=True)
+    out["load_average"] = os.getloadavg()
     atomic_write_json(RESULT, out)
-    print(out)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ LAYERS = [
     ("torchplan.integrate",),
     ("torchplan.jacobian",),
     ("torchplan.linalg", "torchplan.result", "torchplan.result_io", "torchplan.result_join",
-     "torchplan.sensitivity"),
+     "torchplan.sensitivity", "torchplan.adjoint"),
     ("torchplan.tasks",),
     ("torchplan.constraints",),
     ("torchplan.planner",),

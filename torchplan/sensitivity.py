@@ -54,6 +54,10 @@ class Sensitivity:
     ``2 |W|`` without the whole Hessian).
     T ``(B, d)``: ``dlam*/dT``, the horizon's (``wrt`` with ``"T"``; ``None`` otherwise): on the plan's number
     of steps, the basis as it is (a ``ShipBasis`` keeps its ``omega``).
+    kkt: the priority samples' optimality system on the null space of ``J_W`` (``kkt=True``; ``None``
+    otherwise): ``Z (B, d, q)`` its orthonormal basis embedded in the coefficients (zero rows off ``W``),
+    ``reduced (B, q, q)`` the reduced Hessian ``Z^T Hess L Z`` and ``nu (B, r)`` the multipliers, NaN for the
+    other samples; what the adjoint (:func:`torchplan.adjoint.plan_vjp`) solves with.
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`); ``None`` when it was not asked for.
@@ -67,6 +71,7 @@ class Sensitivity:
     evaluations: int = 0
     hessian: torch.Tensor | None = None
     T: torch.Tensor | None = None
+    kkt: dict | None = None
 
     def predict(self, lam: torch.Tensor, *, d_target=None, d_x0=None, d_T=None) -> torch.Tensor:
         """The first-order plan ``lam + S_target d_target + S_x0 d_x0 + S_T d_T`` (``(B, d)``; ``d_target (B, r)``
@@ -255,7 +260,7 @@ def _objective(res):
 
 
 def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", wrt=("target", "x0"),
-                     hessian: bool = True) -> Sensitivity:
+                     hessian: bool = True, kkt: bool = False) -> Sensitivity:
     """``dlam*/d y_d`` and ``dlam*/d x0`` of every sample of the result ``res`` of
     :func:`~torchplan.planner.plan` (see the module docstring for which system is differentiated).
 
@@ -269,7 +274,8 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
     ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
     directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
-    rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses)."""
+    rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses).  ``kkt``: also
+    the priority samples' reduced optimality system (``Sensitivity.kkt``)."""
     wrt = tuple(wrt)
     if "target" not in wrt or not set(wrt) <= {"target", "x0", "T"}:
         raise ValueError(f"wrt: expected 'target' and any of 'x0', 'T', e.g. ('target', 'x0'), got {wrt!r}")
@@ -283,6 +289,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     S_x = torch.full((B, d, n), float("nan"), dtype=dt, device=dev)
     S_T = torch.full((B, d), float("nan"), dtype=dt, device=dev)
     H_all = torch.full((B, d, d), float("nan"), dtype=dt, device=dev)
+    parts = None
     reason: list = [None] * B
     secondary = res.info.get("secondary")
     secondary = (torch.zeros(B, dtype=torch.bool, device=dev) if not isinstance(secondary, torch.Tensor)
@@ -330,9 +337,17 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 st, sx = Jp, (-Jp @ Jx if start else None)
                 sT = -(Jp @ ev["yT"].unsqueeze(-1)).squeeze(-1) if horizon else None
             else:
-                st, sx, sT, good, why, hl, spent = _priority(system, basis, x0[part], lam, T, integ, objective, rcond,
-                                                             method, start, hessian, base_J, horizon)
+                st, sx, sT, good, why, hl, spent, ex = _priority(system, basis, x0[part], lam, T, integ, objective,
+                                                                 rcond, method, start, hessian, base_J, horizon)
                 evaluations = max(evaluations, spent)
+                if kkt:
+                    if parts is None:
+                        q = ex["Z"].shape[-1]
+                        parts = dict(Z=torch.full((B, d, q), float("nan"), dtype=dt, device=dev),
+                                     reduced=torch.full((B, q, q), float("nan"), dtype=dt, device=dev),
+                                     nu=torch.full((B, r), float("nan"), dtype=dt, device=dev))
+                    for key, v in ex.items():
+                        parts[key][part[good]] = v[good]
             keep = part[good]
             S_t[keep] = st[good]
             if start:
@@ -345,7 +360,8 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 reason[int(part[k])] = why[k] if prio else "the end-point Jacobian J1 J1^T is singular"
     valid = torch.tensor([m is None for m in reason], device=dev)
     return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
-                       evaluations=evaluations, hessian=H_all if hessian else None, T=S_T if horizon else None)
+                       evaluations=evaluations, hessian=H_all if hessian else None, T=S_T if horizon else None,
+                       kkt=parts if kkt else None)
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
@@ -380,7 +396,8 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
 def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None,
               horizon=False):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n) or None,
-    S_T (b, d) or None, good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample)``.
+    S_T (b, d) or None, good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample,
+    {Z (b, d, q), reduced (b, q, q), nu (b, r)})`` (the last: :attr:`Sensitivity.kkt`).
 
     Solved on the null space ``Z`` of ``J_W``: ``dlam = Y + Z p``, ``J_W Y = g`` (minimum norm), ``(Z^T H Z) p =
     Z^T f - (H Z)^T Y`` for the right-hand sides ``(f, g)`` of the KKT system, so only ``H Z`` is needed.
@@ -468,7 +485,10 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
                "the KKT matrix is singular" if not k_l[k] else
                "not a minimum: the Lagrangian Hessian is not positive definite on the solution set")
            for k in torch.nonzero(~good).flatten().tolist()}
-    return S_t, S_x, S_T, good, why, H_full, (base_J is None) + 2 * n * start + 2 * horizon + spent
+    Zd = torch.zeros(b, d, q, dtype=lam.dtype, device=lam.device)
+    Zd[:, rows] = Z
+    extras = dict(Z=Zd, reduced=reduced, nu=ev["nu"])
+    return S_t, S_x, S_T, good, why, H_full, (base_J is None) + 2 * n * start + 2 * horizon + spent, extras
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

@@ -65,22 +65,35 @@ def amortized_thrust():
 
 
 def sensitivity_cost():
-    """The backward pass's cost against one evaluation."""
+    """The backward pass's cost against one evaluation, both modes."""
     r = load_result("sensitivity_cost")
-    print(f"At B = {r['B']:,} (son-nomoto, priority mode, {r['valid']:,} plans with a sensitivity, one thread, "
-          f"{r['cpu']}), one batched evaluation of the plans on their own steps ({r['steps']} steps; "
-          f"{r['same_step']:,} plans at {r['step']:g} s) took {r['evaluation_own_steps_seconds']:.3f} s "
-          f"({r['evaluation_seconds']:.3f} s with every plan at {r['step']:g} s). The layer's backward pass took "
-          f"{r['backward_target_seconds']:.3f} s when only the target requires grad: "
-          f"{r['backward_target_ratio_own_steps']:.1f} evaluations' time "
-          f"({r['backward_target_ratio']:.1f} against the {r['step']:g} s one; "
-          f"{r['backward_target_evaluations_per_sample']} evaluation per sample), and "
-          f"{r['backward_x0_seconds']:.2f} s with `x0` too ({r['backward_x0_ratio_own_steps']:.1f}; "
-          f"{r['backward_x0_evaluations_per_sample']} per sample). Its rows are within "
-          f"{max(r['backward_target_max_rel_difference'], r['backward_x0_max_rel_difference']):.1g} relative of "
-          f"the whole-Hessian sensitivity, `res.sensitivity()`, which took {r['sensitivity_seconds']:.2f} s "
-          f"({r['ratio_own_steps']:.1f}; {r['evaluations_per_sample']} per sample; "
-          "`experiments/results/sensitivity_cost.json`).")
+    p, s = r["priority"], r["single"]
+    print(f"At B = {r['B']:,} (son-nomoto, one thread, {r['cpu']}), against one batched evaluation of the plans "
+          f"on their own steps (a rollout with its Jacobian; priority mode {p['evaluation_own_steps_seconds']:.3f} s "
+          f"for {p['valid']:,} plans with a sensitivity, {p['same_step']:,} of them at {p['step']:g} s; single mode "
+          f"{s['evaluation_own_steps_seconds']:.3f} s for {s['valid']:,}):")
+    print()
+    print("| backward pass | priority mode | single mode |")
+    print("|---|---|---|")
+    print(f"| target only, `plan_vjp(res, g, start=False)` | {p['backward_target_ratio_own_steps']:.1f} "
+          f"evaluations' time ({p['backward_target_evaluations_per_sample']} per sample) | "
+          f"{s['backward_target_ratio_own_steps']:.2f} (the planner's own Jacobian) |")
+    print(f"| with `x0`, `plan_vjp(res, g)` | {p['backward_x0_ratio_own_steps']:.1f} "
+          f"({p['backward_x0_evaluations_per_sample']} per sample) | {s['backward_x0_ratio_own_steps']:.1f} "
+          f"({s['backward_x0_rollouts_per_sample']} state-only rollouts per sample) |")
+    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (the backward pass before the adjoint form) | "
+          f"{p['whole_x0_ratio_own_steps']:.1f} ({p['whole_x0_evaluations_per_sample']} per sample) | |")
+    print(f"| `res.sensitivity()`, with the whole Hessian | {p['sensitivity_ratio_own_steps']:.1f} "
+          f"({p['sensitivity_evaluations_per_sample']} per sample) | {s['sensitivity_ratio_own_steps']:.1f} "
+          f"({s['sensitivity_evaluations_per_sample']} per sample) |")
+    print()
+    print(f"Against `res.sensitivity()` contracted with the same random gradient `g`, the start's products differ "
+          f"by {p['backward_x0_median_rel_difference_x0']:.0e} (median) relative in priority mode, and at most by "
+          f"{p['backward_x0_max_scaled_difference_x0']:.0e} of `||S_x0|| ||g||` (a product that cancels to near zero "
+          f"has a larger relative difference: {p['backward_x0_max_rel_difference_x0']:.0e} at most); in single mode by "
+          f"{s['backward_x0_max_rel_difference_x0']:.0e} relative at most. The target's products differ by "
+          f"{p['backward_target_max_scaled_difference_target']:.0e} of `||S_target|| ||g||` at most (the Hessian along "
+          "`Z` alone; `experiments/results/sensitivity_cost.json`).")
 
 
 def learned_table():

@@ -1,10 +1,10 @@
 """A plan as a differentiable layer.
 
 When the primary task's ``target`` or ``x0`` require grad, :func:`~torchplan.planner.plan` returns a
-``lam`` with a ``grad_fn``: its backward pass contracts the incoming gradient with the plan's
-sensitivity (:meth:`~torchplan.result.PlanResult.sensitivity`, the implicit function theorem on the
-optimality system of the rule that produced the plan; the start's derivatives only when ``x0`` requires
-grad); it never backpropagates through the iterations.
+``lam`` with a ``grad_fn``: its backward pass gives the incoming gradient's products with the plan's
+sensitivity (the implicit function theorem on the optimality system of the rule that produced the plan) in
+the adjoint form, :func:`torchplan.adjoint.plan_vjp` (the start's only when ``x0`` requires grad); it never
+backpropagates through the iterations.
 A sample that did not converge has no sensitivity: its gradient is NaN where the incoming gradient
 on its row is non-zero.
 """
@@ -47,17 +47,20 @@ class _PlanLayer(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad):
-        start = ctx.shapes[1].numel() > 0  # x0 requires grad: its derivatives too (2 n more evaluations per sample)
-        # the sensitivity alone: H on the solution set's tangent space (q = |W| - r forward differences), not all of H
-        sens = ctx.res.sensitivity(wrt=("target", "x0") if start else ("target",), hessian=False)
+        from ..adjoint import plan_vjp
+
+        start = ctx.shapes[1].numel() > 0  # x0 requires grad: its vector-Jacobian product too
+        # the adjoint form: H on the solution set's tangent space (q = |W| - r forward differences), the start's
+        # gradient as n directional derivatives of one scalar (torchplan/adjoint.py), not the whole S_x0
+        vjp = plan_vjp(ctx.res, grad, start=start)
+        missing = ~vjp.valid & (grad != 0).any(dim=1)
         out = []
-        for S, shape in ((sens.target, ctx.shapes[0]), (sens.x0, ctx.shapes[1])):
-            if S is None or len(shape) == 0 or shape.numel() == 0:
+        for g, shape in ((vjp.target, ctx.shapes[0]), (vjp.x0, ctx.shapes[1])):
+            if g is None or len(shape) == 0 or shape.numel() == 0:
                 out.append(None)
                 continue
-            g = (grad.unsqueeze(1) @ torch.nan_to_num(S, nan=0.0)).squeeze(1)  # (B, k)
-            missing = ~sens.valid & (grad != 0).any(dim=1)
-            g = torch.where(missing[:, None], torch.full_like(g, float("nan")), g)
+            # a sample without a sensitivity: 0 where its incoming gradient is 0, else NaN
+            g = torch.where(vjp.valid[:, None], g, torch.where(missing[:, None], float("nan"), 0.0).to(g.dtype))
             out.append(g if len(shape) == 2 else g.sum(dim=0))
         return None, out[0], out[1], None
 

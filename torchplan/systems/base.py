@@ -84,6 +84,13 @@ class AffineSystem(ABC):
     state_names: tuple[str, ...] = ()
     control_names: tuple[str, ...] = ()
     output_names: tuple[str, ...] = ()
+    #: ``(i_x, i_y, i_heading)``: the state's planar pose, for a system whose equations are invariant under the
+    #: rigid motions of the plane (a translation of ``(x, y)``, or a rotation of ``(x, y)`` about any point with
+    #: the angle added to the heading, maps solutions to solutions; the other components are body-frame
+    #: quantities, the controls act in the body frame).  Then the end point's derivatives with respect to the
+    #: start's pose are known in closed form (:func:`torchplan.adjoint.plan_vjp` uses them).  ``None`` (the
+    #: default): no such symmetry is claimed.  ``tests/systems/test_symmetry.py`` checks the claim.
+    planar_pose: tuple[int, int, int] | None = None
 
     def rhs(self, x: tuple, u: tuple, ops) -> tuple:
         """Pointwise ``F(x, u) = f(x) + G(x) u``: ``n`` components.

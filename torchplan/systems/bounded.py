@@ -144,6 +144,7 @@ class BoundedInputs(AffineSystem):
         self.n, self.m, self.r = system.n, system.m, system.r
         self.state_names, self.control_names, self.output_names = (
             system.state_names, system.control_names, system.output_names)
+        self.planar_pose = system.planar_pose  # the saturation acts on the controls alone
 
     def __repr__(self) -> str:
         return f"BoundedInputs({self.system!r}, bounds={self.bounds})"

@@ -65,6 +65,7 @@ class Hovercraft(AffineSystem):
     state_names = ("x", "y", "psi", "u", "v", "r")
     control_names = ("tau_u", "tau_r")
     OUTPUTS = {"pose": (0, 1, 2), "position": (0, 1)}
+    planar_pose = (0, 1, 2)
 
     def __init__(self, params: HovercraftParameters | None = None, *, output: str = "pose"):
         if output not in self.OUTPUTS:

@@ -106,6 +106,7 @@ class ContainerShip(AffineSystem):
     state_names = ("n", "e", "phi", "u", "v", "r")
     control_names = ("Gamma", "delta")
     output_names = ("n", "e", "phi")
+    planar_pose = (0, 1, 2)
 
     def __init__(self, variant: str = "paper", params: ShipParameters | None = None, *, min_speed: float = 1e-6):
         if variant not in VARIANTS:

@@ -19,6 +19,7 @@ class Unicycle(AffineSystem):
     state_names = ("x", "y", "theta")
     control_names = ("v", "omega")
     output_names = ("x", "y", "theta")
+    planar_pose = (0, 1, 2)
 
     def spec(self) -> dict:
         return {"type": "Unicycle"}
