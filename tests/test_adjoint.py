@@ -1,6 +1,6 @@
 """The plan's vector-Jacobian products, the layer's backward pass (``torchplan/adjoint.py``), against the explicit
-sensitivity contracted with the same gradient (its start columns from central differences of exact Jacobians,
-held to re-solved plans in ``tests/test_sensitivity.py``)."""
+sensitivity contracted with the same gradient (all its start columns from central differences of exact
+Jacobians, the pose symmetry switched off; held to re-solved plans in ``tests/test_sensitivity.py``)."""
 from __future__ import annotations
 
 import pytest
@@ -39,7 +39,7 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
     velocities are differenced; without the symmetry every component is.  What it cost per sample: in
     priority mode the sensitivity's ``q = |W| - r`` evaluations, and ``c + 1`` for the ``c`` differenced
     components (none without any); in single mode ``2 c`` state-only rollouts; against the whole ``S_x0``'s
-    ``1 + 2 n (+ q)``."""
+    ``1 + 2 c (+ q)`` (the same symmetry)."""
     if case == "unicycle":
         basis, x0, target, lam0 = _uni_problem()
         res = _uni_plan(basis, x0, target, lam0, mode)
@@ -49,20 +49,24 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
         res = _ship_batch(case.split()[0], mode)
     assert res.converged.all(), res.status_labels()
     S = res.sensitivity(hessian=False)
+    with monkeypatch.context() as m:  # the reference: every start column by central differences
+        m.setattr(type(res.info["system"]), "planar_pose", None)
+        ref = res.sensitivity(hessian=False)
     g = torch.randn(res.lam.shape, dtype=f64, generator=torch.Generator().manual_seed(3))
-    ref_t, ref_x = _contracted(S, g)
+    ref_t, ref_x = _contracted(ref, g)
     vjp = plan_vjp(res, g)
     assert vjp.valid.all() and vjp.reason == S.reason
     n = res.x_T.shape[1]
     c = n if "without" in case else n - 3
+    assert float(_rows_rel(_contracted(S, g)[1], ref_x).max()) <= 1e-8  # the closed form against differences
     tol = 1e-5 if mode == "priority" else 1e-8
     assert float(_rows_rel(vjp.target, ref_t).max()) <= 1e-12  # the same sensitivity
     assert float(_rows_rel(vjp.x0, ref_x).max()) <= tol
     if mode == "priority":
         q = int(torch.as_tensor(res.info["secondary_objective"]["weighted"]).sum()) - res.y_T.shape[1]
-        assert (vjp.evaluations, vjp.rollouts) == (q + (c + 1 if c else 0), 0) and S.evaluations == 1 + 2 * n + q
+        assert (vjp.evaluations, vjp.rollouts) == (q + (c + 1 if c else 0), 0) and S.evaluations == 1 + 2 * c + q
     else:
-        assert (vjp.evaluations, vjp.rollouts) == (0, 2 * c) and S.evaluations == 1 + 2 * n
+        assert (vjp.evaluations, vjp.rollouts) == (0, 2 * c) and S.evaluations == 1 + 2 * c
     alone = plan_vjp(res, g, start=False)
     assert alone.x0 is None and torch.equal(alone.target, vjp.target)
 

@@ -10,7 +10,7 @@ import torch
 
 import torchplan as tp
 from torchplan.planner.rules.priority import PriorityStep
-from torchplan.sensitivity import endpoint_derivatives
+from torchplan.sensitivity import differenced, endpoint_derivatives
 from torchplan.testing.problems import reachable_unicycle
 from tests.planner.test_priority_rule import Linear
 
@@ -141,10 +141,12 @@ def test_the_null_space_path_matches_the_whole_hessian(variant):
         res = tp.paper_problem(variant).solve("priority")
     assert res.converged.all()
     full, cheap = res.sensitivity(), res.sensitivity(hessian=False)
-    n, r = res.x_T.shape[1], res.y_T.shape[1]
+    r = res.y_T.shape[1]
     w = int(torch.as_tensor(res.info["secondary_objective"]["weighted"]).sum())
     assert cheap.valid.all() and cheap.hessian is None
-    assert full.evaluations == 1 + 2 * n + 2 * w and cheap.evaluations == 1 + 2 * n + (w - r)
+    c = differenced(res.info["system"])  # the start's components differenced: n less the pose (planar_pose)
+    assert c == (0 if variant == "unicycle" else 3)
+    assert full.evaluations == 1 + 2 * c + 2 * w and cheap.evaluations == 1 + 2 * c + (w - r)
     assert _rel(cheap.target, full.target) < 1e-6 and _rel(cheap.x0, full.x0) < 1e-6
     alone = res.sensitivity(hessian=False, wrt=("target",))  # the plan's own J (info["jacobian"]): q evaluations
     assert alone.evaluations == w - r and _rel(alone.target, full.target) < 1e-6
@@ -159,8 +161,9 @@ def test_the_target_alone_skips_the_starts_evaluations_and_gives_the_same_rows(m
     res = _uni_plan(basis, x0, target, lam0, mode)
     full, alone = res.sensitivity(), res.sensitivity(wrt=("target",))
     assert alone.x0 is None and alone.valid.all()
-    # the start's 2 n evaluations, and the base point's: the plan's own Jacobian (info["jacobian"]) serves
-    assert full.evaluations - alone.evaluations == 2 * x0.shape[1] + 1
+    # the start's 2 c evaluations (none on the unicycle: its start is all pose, in closed form), and the base
+    # point's: the plan's own Jacobian (info["jacobian"]) serves
+    assert full.evaluations - alone.evaluations == 2 * differenced(tp.Unicycle()) + 1 == 1
     assert _rel(alone.target, full.target) <= 1e-12
     if mode == "priority":
         assert _rel(alone.hessian, full.hessian) <= 1e-12
@@ -170,9 +173,14 @@ def test_the_target_alone_skips_the_starts_evaluations_and_gives_the_same_rows(m
         res.sensitivity(wrt=("x0",))
 
 
-def test_differences_of_exact_jacobians_match_reverse_mode_autograd():
+@pytest.mark.parametrize("symmetry", [True, False])
+def test_differences_of_exact_jacobians_match_reverse_mode_autograd(symmetry, monkeypatch):
     """The default second derivatives (central differences of kernel Jacobians) against autograd through an
-    eager rollout, on the unicycle: J, dy/dx0, the Lagrangian Hessian rows and the mixed terms to 1e-7."""
+    eager rollout, on the unicycle: J, dy/dx0, the Lagrangian Hessian rows and the mixed terms to 1e-7; the
+    start's columns in closed form from the planar symmetry (the unicycle's start is all pose), and without it
+    by differences."""
+    if not symmetry:
+        monkeypatch.setattr(tp.Unicycle, "planar_pose", None)
     basis, x0, target, lam0 = _uni_problem()
     lam = lam0 + 0.3 * torch.randn(3, basis.d, generator=torch.Generator().manual_seed(1), dtype=f64)
     nu = torch.tensor([[1.0, -2.0, 0.5], [0.3, 0.2, -1.0], [2.0, 0.0, 1.0]], dtype=f64)

@@ -2,7 +2,7 @@
 
 A layer's backward pass (:mod:`torchplan.planner.layer`) needs, per sample, only ``g^T dlam*/d y_d`` and
 ``g^T dlam*/d x0`` for the incoming gradient ``g = dL/dlam* (B, d)``, not the whole ``dlam*/d x0 (B, d, n)``,
-whose columns cost ``2 n`` evaluations (:func:`~torchplan.sensitivity.plan_sensitivity`).  With the
+whose columns cost two evaluations each (:func:`~torchplan.sensitivity.plan_sensitivity`).  With the
 optimality system of the plan (``docs/sensitivity.md``):
 
 * **priority mode**: ``K (dlam_W, dnu) = (f, h)`` with the symmetric KKT matrix
@@ -14,12 +14,14 @@ optimality system of the plan (``docs/sensitivity.md``):
 * **single task**: ``S_x0 = -J1^#_M dy/dx0`` and ``S_target = J1^#_M``, so ``g^T dlam*/d x0 = -grad_x0
   (b^T y(lam*, x0'))`` with the same ``b = S_target^T g``.
 
-``grad_x0 psi`` is ``n`` directional derivatives of one scalar: in priority mode forward differences of exact
-Jacobians at ``x0`` and ``x0 + h e_j`` (``n + 1`` evaluations per sample), in single mode central differences
-of end points alone (``2 n`` state-only rollouts, no Jacobian).  On the ship (``n = 6``, ``q = |W| - r = 1``)
-the backward pass with the start costs ``q + n + 1 = 8`` evaluations per sample in priority mode instead of
-the whole ``S_x0``'s ``1 + 2 n + q = 14``, and 12 state-only rollouts in single mode instead of ``1 + 2 n = 13``
-evaluations (measured: ``experiments/results/sensitivity_cost.json``).
+``grad_x0 psi`` is ``n`` directional derivatives of one scalar.  For a system with the planar rigid-motion
+symmetry (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) the three of the start's pose are known in
+closed form (:func:`~torchplan.sensitivity.pose_derivatives`); the other ``c`` come in priority mode from forward
+differences of exact Jacobians at ``x0`` and ``x0 + h e_j`` (``c + 1`` evaluations per sample; none for
+``c = 0``), in single mode from central differences of end points alone (``2 c`` state-only rollouts, no
+Jacobian).  On the ship (``n = 6``, ``c = 3``, ``q = |W| - r = 1``) the backward pass with the start costs
+``q + c + 1 = 5`` evaluations per sample in priority mode and 6 state-only rollouts in single mode (measured:
+``experiments/results/sensitivity_cost.json``).
 """
 from __future__ import annotations
 
@@ -28,7 +30,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .jacobian import endpoint_jacobian, endpoint_map
-from .sensitivity import plan_sensitivity, step_groups
+from .sensitivity import planar_pose, plan_sensitivity, pose_derivatives, step_groups
 
 __all__ = ["PlanVJP", "plan_vjp"]
 
@@ -99,34 +101,12 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
     return out
 
 
-def planar_pose(system):
-    """``((i_x, i_y, i_heading), rows)`` for a system with the planar rigid-motion symmetry
-    (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) whose output selects state components
-    (``rows``: the output's state index per row) and either both position components or neither; else ``None``."""
-    pose = getattr(system, "planar_pose", None)
-    rows = system.output_selection()
-    if pose is None or rows is None or ((pose[0] in rows) != (pose[1] in rows)):
-        return None
-    return tuple(int(i) for i in pose), tuple(int(i) for i in rows)
-
-
 def _pose_gradient(pose, x0, xT, b):
-    """``(k, 3)``: ``grad psi`` with respect to the start's pose ``(x, y, heading)`` in closed form.  Translating
-    the start by ``t`` translates the end point by ``t`` and leaves ``J`` as it is; turning its heading by ``delta``
-    rotates the whole solution about the start's position: ``dp_T/d delta = R' (p_T - p_0)``,
-    ``d heading_T/d delta = 1``, ``dJ_p/d delta = R' J_p`` with ``R' = (0, -1; 1, 0)`` (``p`` the position rows,
-    the body-frame rows fixed).  So ``grad psi = b^T dy/d pose``: priority mode's term ``nu^T (dJ/d pose) a``
-    vanishes, since ``R' J a = 0`` for ``a`` in the null space of ``J_W``.  ``xT (k, n)``: the end states."""
-    (ix, iy, ih), rows = pose
-    k, r = b.shape
-    dy = torch.zeros(k, r, 3, dtype=b.dtype, device=b.device)  # dy/d(x0, y0, heading0)
-    for row, j in enumerate(rows):
-        if j == ix:
-            dy[:, row, 0], dy[:, row, 2] = 1.0, -(xT[:, iy] - x0[:, iy])
-        elif j == iy:
-            dy[:, row, 1], dy[:, row, 2] = 1.0, xT[:, ix] - x0[:, ix]
-        elif j == ih:
-            dy[:, row, 2] = 1.0
+    """``(k, 3)``: ``grad psi`` with respect to the start's pose ``(x, y, heading)``, ``b^T dy/d pose`` in closed
+    form (:func:`~torchplan.sensitivity.pose_derivatives`).  Priority mode's term ``nu^T (dJ/d pose) a`` vanishes:
+    the translations leave ``J`` as it is, and the heading's ``dJ/d heading0 a = R' J a = 0`` for ``a`` in the null
+    space of ``J_W``."""
+    dy, _ = pose_derivatives(pose, x0, xT)
     return torch.einsum("kr,krp->kp", b, dy)
 
 

@@ -24,7 +24,8 @@ Every derivative is taken on the plan's own discretisation (the method and step 
 planner keeps it at every plan, ``info["jacobian"]``); ``dy/dx0``, the mixed ``x0`` terms and the
 Lagrangian Hessian's rows from central differences of exact end points and Jacobians in batched
 evaluations (:func:`endpoint_derivatives`; reverse-mode autograd through an eager rollout is the slow,
-exact cross-check).  The KKT system is solved on the null space ``Z`` of ``J_W``, so the Hessian is
+exact cross-check); the start's pose columns in closed form for a system with the planar rigid-motion
+symmetry (:func:`planar_pose`, :func:`pose_derivatives`).  The KKT system is solved on the null space ``Z`` of ``J_W``, so the Hessian is
 needed only as ``H Z``: ``hessian=False`` takes just that, by forward differences along the
 ``q = |W| - r`` columns of ``Z`` (what the layer's backward pass uses).  Samples that did not converge,
 or whose optimality system is singular or not a minimum, get NaN and a reason, never a silent value.
@@ -39,7 +40,8 @@ from .integrate import Integrator, rollout
 from .jacobian import endpoint_jacobian
 from .linalg import eigh
 
-__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups"]
+__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups", "planar_pose",
+           "pose_derivatives", "differenced"]
 
 
 @dataclass
@@ -49,8 +51,10 @@ class Sensitivity:
     target ``(B, d, r)``: ``dlam*/d y_d``; x0 ``(B, d, n)``: ``dlam*/d x0``.  mode: per sample
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
-    (rollout + Jacobian) per sample: ``1 + 2 n`` in single mode, ``1 + 2 n + 2 |W|`` in priority mode (without
-    the ``2 n`` when only the target's was asked for: then ``x0`` is ``None``; ``q = |W| - r`` instead of
+    (rollout + Jacobian) per sample: ``1 + 2 c`` in single mode, ``1 + 2 c + 2 |W|`` in priority mode, ``c``
+    the start's components that are differenced (``n``, less the pose's three for a system that declares
+    ``planar_pose``: :func:`differenced`; without the ``2 c`` when only the target's was asked for: then ``x0``
+    is ``None``; ``q = |W| - r`` instead of
     ``2 |W|`` without the whole Hessian).
     T ``(B, d)``: ``dlam*/dT``, the horizon's (``wrt`` with ``"T"``; ``None`` otherwise): on the plan's number
     of steps, the basis as it is (a ``ShipBasis`` keeps its ``omega``).
@@ -111,7 +115,8 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     it, e.g. the least-squares multipliers: then ``out["nu"]``) and ``rows (w,)`` (coefficient indices)
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
-    ``Jx`` and ``mixed`` (``None``), and without their ``2 n`` evaluations per sample.  ``directions``: a
+    ``Jx`` and ``mixed`` (``None``), and without their ``2 c`` evaluations per sample (``c = n``, or ``n - 3``
+    for a system with :func:`planar_pose`: the start's pose columns in closed form, :func:`pose_derivatives`).  ``directions``: a
     function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
     ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
     forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
@@ -122,7 +127,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     differences of two more batched evaluations at ``T (1 +- eps^(1/3))``.
 
     ``method="differences"`` (default): central differences of exact end points and Jacobians, one batched
-    evaluation of ``B (1 + 2 n + 2 w)`` samples on the plan's own backend (the generated kernel where it
+    evaluation of ``B (1 + 2 c + 2 w)`` samples on the plan's own backend (the generated kernel where it
     runs), steps ``eps^(1/3) max(|p|, 1)``: truncation and rounding both near ``eps^(2/3) ~ 4e-11``
     relative.  ``"autograd"``: reverse mode through one eager rollout (``r`` backward passes, one batched
     double-backward over ``rows``): exact to rounding, but ~100x slower; the tests' cross-check."""
@@ -144,18 +149,21 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     second = nu is not None
     w = rows.numel() if second and directions is None else 0  # coordinate rows perturbed in lam
     eps3 = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0)
-    hx = eps3 * x0.abs().clamp_min(1.0)  # (B, n)
-    ex = torch.diag_embed(hx)  # (B, n, n): row j perturbs x0_j
-    ns = n if start else 0  # start perturbations
+    pose = planar_pose(system) if start else None  # the start's pose in closed form, the rest differenced
+    cols = torch.tensor([j for j in range(n) if pose is None or j not in pose[0]], dtype=torch.long, device=x0.device)
+    hx = eps3 * x0[:, cols].abs().clamp_min(1.0)  # (B, c)
+    ns = cols.numel() if start else 0  # start perturbations
+    ex = torch.zeros(B, ns, n, dtype=x0.dtype, device=x0.device)  # row k perturbs x0[cols[k]]
+    ex[:, torch.arange(ns), cols[:ns]] = hx[:, :ns]
     X = [x0[:, None, :]] + ([x0[:, None, :] + ex, x0[:, None, :] - ex] if start else [])
-    L = [lam[:, None, :]] + [lam[:, None, :].expand(B, n, d)] * (2 if start else 0)
+    L = [lam[:, None, :]] + [lam[:, None, :].expand(B, ns, d)] * (2 if start else 0)
     if w:
         hl = eps3 * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
         el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
         el[:, torch.arange(w), rows] = hl
         X += [x0[:, None, :].expand(B, w, n)] * 2
         L += [lam[:, None, :] + el, lam[:, None, :] - el]
-    xs, ls = torch.cat(X, dim=1), torch.cat(L, dim=1)  # (B, 1 + 2n + 2w, .)
+    xs, ls = torch.cat(X, dim=1), torch.cat(L, dim=1)  # (B, 1 + 2c + 2w, .)
     skip = base_J is not None and not start  # the base point's Jacobian is known: not evaluated again
     if skip:
         xs, ls = xs[:, 1:], ls[:, 1:]
@@ -169,13 +177,24 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
         y = torch.cat([y0, y], dim=1) if k else y0
         J = torch.cat([base_J[:, None], J], dim=1) if k else base_J[:, None]
     plus, minus = slice(1, 1 + ns), slice(1 + ns, 1 + 2 * ns)
-    out = dict(y=y[:, 0], J=J[:, 0], Jx=((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2)
-               if start else None)
+    out = dict(y=y[:, 0], J=J[:, 0], Jx=None)
+    if start:
+        out["Jx"] = Jx = torch.zeros(B, y.shape[-1], n, dtype=y.dtype, device=y.device)
+        Jx[:, :, cols] = ((y[:, plus] - y[:, minus]) / (2 * hx[:, :, None])).transpose(1, 2)
+        if pose is not None:
+            dy_pose, dJ_heading = pose_derivatives(pose, x0, ev.x_T.reshape(B, k, n)[:, 0], J[:, 0])
+            Jx[:, :, list(pose[0])] = dy_pose
     if second:
         nu = out["nu"] = nu(out["J"]) if callable(nu) else nu
         JTnu = (J * nu[:, None, :, None]).sum(dim=2)  # (B, k, d)
-        out["mixed"] = (((JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None]))[:, :, rows].transpose(1, 2)
-                        if start else None)
+        if start:  # d(J^T nu)/dx0: translations 0, the heading's dJ/d heading0^T nu
+            mixed = torch.zeros(B, n, d, dtype=y.dtype, device=y.device)
+            mixed[:, cols] = (JTnu[:, plus] - JTnu[:, minus]) / (2 * hx[:, :, None])
+            if pose is not None:
+                mixed[:, pose[0][2]] = (dJ_heading * nu[:, :, None]).sum(dim=1)
+            out["mixed"] = mixed[:, :, rows].transpose(1, 2)
+        else:
+            out["mixed"] = None
         if w:
             lp, lm = slice(1 + 2 * ns, 1 + 2 * ns + w), slice(1 + 2 * ns + w, 1 + 2 * ns + 2 * w)
             out["hess"] = (JTnu[:, lp] - JTnu[:, lm]) / (2 * hl[:, :, None])
@@ -205,6 +224,49 @@ def horizon_derivatives(system, basis, x0, lam, T, integrator: Integrator):
         g = integ.with_step(integ.method, float(integ.step_size) * Th / float(T)) if integ.fixed_step else integ
         evs.append(endpoint_jacobian(system, basis, x0, lam, Th, integrator=g))
     return (evs[0].y - evs[1].y) / (2 * h), (evs[0].J - evs[1].J) / (2 * h)
+
+
+def planar_pose(system):
+    """``((i_x, i_y, i_heading), rows)`` for a system with the planar rigid-motion symmetry
+    (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) whose output selects state components
+    (``rows``: the output's state index per row) and either both position components or neither; else ``None``."""
+    pose = getattr(system, "planar_pose", None)
+    rows = system.output_selection()
+    if pose is None or rows is None or ((pose[0] in rows) != (pose[1] in rows)):
+        return None
+    return tuple(int(i) for i in pose), tuple(int(i) for i in rows)
+
+
+def differenced(system) -> int:
+    """How many of the start's components the derivatives difference: ``n``, less the three of the pose where
+    :func:`planar_pose` gives them in closed form."""
+    return system.n - (3 if planar_pose(system) is not None else 0)
+
+
+def pose_derivatives(pose, x0, xT, J=None):
+    """The end point's derivatives with respect to the start's pose ``(x, y, heading)`` in closed form:
+    ``(dy (B, r, 3), dJ (B, r, d) or None)``, ``dJ = dJ/d heading0`` (``J (B, r, d)`` given; the translations leave
+    ``J`` as it is).  ``pose``: :func:`planar_pose`; ``x0, xT (B, n)``: the start and the end state.
+
+    Translating the start by ``t`` translates the end point by ``t``; turning its heading by ``delta`` rotates the
+    whole solution about the start's position: ``dp_T/d delta = R' (p_T - p_0)``, ``d heading_T/d delta = 1``,
+    ``dJ_p/d delta = R' J_p`` with ``R' = (0, -1; 1, 0)`` (``p`` the position rows; body-frame rows fixed)."""
+    (ix, iy, ih), rows = pose
+    B, r = x0.shape[0], len(rows)
+    dy = torch.zeros(B, r, 3, dtype=x0.dtype, device=x0.device)
+    dJ = None if J is None else torch.zeros_like(J)
+    for row, j in enumerate(rows):
+        if j == ix:
+            dy[:, row, 0], dy[:, row, 2] = 1.0, -(xT[:, iy] - x0[:, iy])
+            if dJ is not None:
+                dJ[:, row] = -J[:, rows.index(iy)]
+        elif j == iy:
+            dy[:, row, 1], dy[:, row, 2] = 1.0, xT[:, ix] - x0[:, ix]
+            if dJ is not None:
+                dJ[:, row] = J[:, rows.index(ix)]
+        elif j == ih:
+            dy[:, row, 2] = 1.0
+    return dy, dJ
 
 
 def _autograd_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None):
@@ -268,7 +330,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``) or
     not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
     ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``"target"`` and
-    any of ``"x0"`` (``2 n`` evaluations per sample; without it ``Sensitivity.x0`` is ``None``, the layer's
+    any of ``"x0"`` (``2 c`` evaluations per sample, ``c`` = :func:`differenced`; without it ``Sensitivity.x0`` is ``None``, the layer's
     backward pass when only the target requires grad) and ``"T"`` (the horizon: 2 evaluations per sample,
     ``Sensitivity.T``).  ``hessian``: in priority mode the whole
     Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
@@ -327,7 +389,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
             if not prio:
                 ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method,
                                           start=start, base_J=base_J, horizon=horizon)
-                evaluations = max(evaluations, (base_J is None) + 2 * n * start + 2 * horizon)
+                evaluations = max(evaluations, (base_J is None) + 2 * differenced(system) * start + 2 * horizon)
                 J, Jx = ev["J"], ev["Jx"]
                 Minv = _step_metric_inverse(J, res.info.get("settings"))  # (b, d, d)
                 gram = J @ Minv @ J.transpose(-1, -2)
@@ -488,7 +550,8 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     Zd = torch.zeros(b, d, q, dtype=lam.dtype, device=lam.device)
     Zd[:, rows] = Z
     extras = dict(Z=Zd, reduced=reduced, nu=ev["nu"])
-    return S_t, S_x, S_T, good, why, H_full, (base_J is None) + 2 * n * start + 2 * horizon + spent, extras
+    spent += (base_J is None) + 2 * differenced(system) * start + 2 * horizon
+    return S_t, S_x, S_T, good, why, H_full, spent, extras
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

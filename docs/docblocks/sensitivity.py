@@ -81,7 +81,7 @@ def sensitivity_cost():
     print(f"| with `x0`, `plan_vjp(res, g)` | {p['backward_x0_ratio_own_steps']:.1f} "
           f"({p['backward_x0_evaluations_per_sample']} per sample) | {s['backward_x0_ratio_own_steps']:.1f} "
           f"({s['backward_x0_rollouts_per_sample']} state-only rollouts per sample) |")
-    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (the backward pass before the adjoint form) | "
+    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (the backward pass before the adjoint form: `1 + 2n + q` = 14 evaluations per sample without the pose symmetry) | "
           f"{p['whole_x0_ratio_own_steps']:.1f} ({p['whole_x0_evaluations_per_sample']} per sample) | |")
     print(f"| `res.sensitivity()`, with the whole Hessian | {p['sensitivity_ratio_own_steps']:.1f} "
           f"({p['sensitivity_evaluations_per_sample']} per sample) | {s['sensitivity_ratio_own_steps']:.1f} "
