@@ -102,3 +102,30 @@ def record_variants(path, jobs) -> dict:
                               else {**had, **st, "modes": {**had.get("modes", {}), **st["modes"]}})
         atomic_write_json(path, res)
     return res
+
+
+def amortized_parser(doc: str, result, *, variants=("son-nomoto", "paper")):
+    """The argument parser of the amortized drivers: ``--n-data``, ``--n-test`` (10,000 and 1,000),
+    ``--variants`` and ``--out`` (default: the committed result file ``result``); a driver adds its own."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--n-data", type=int, default=10000)
+    ap.add_argument("--n-test", type=int, default=1000)
+    ap.add_argument("--variants", nargs="+", default=list(variants))
+    ap.add_argument("--out", default=str(result), help="the result file (default: the committed one)")
+    return ap
+
+
+def run_variants(args, study, **kw) -> None:
+    """One thread; ``study(variant, n_data=..., n_test=..., log=print, **kw)`` for each of ``args.variants``, merged
+    into ``args.out`` after each (:func:`record_variants`)."""
+    from pathlib import Path
+
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    record_variants(out, [(v, lambda v=v: study(v, n_data=args.n_data, n_test=args.n_test,
+                                                log=lambda m: print(m, flush=True), **kw))
+                          for v in args.variants])
+    print(f"wrote {out}")
+

@@ -12,11 +12,9 @@ Usage: ``OMP_NUM_THREADS=1 python experiments/amortized.py [--n-data 10000] [--n
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-import torch
 
 from torchplan.studies.amortized import amortized_study
 
@@ -25,22 +23,13 @@ RESULT = ROOT / "experiments" / "results" / "amortized.json"
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n-data", type=int, default=10000)
-    ap.add_argument("--n-test", type=int, default=1000)
-    ap.add_argument("--variants", nargs="+", default=["son-nomoto", "paper"])
-    ap.add_argument("--newton", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--out", default=str(RESULT), help="the result file (default: the committed one)")
-    args = ap.parse_args(argv)
-    torch.set_num_threads(1)
     sys.path.insert(0, str(ROOT / "experiments"))
-    from _common import record_variants
+    from _common import amortized_parser, run_variants
 
-    out = Path(args.out)
-    record_variants(out, [(v, lambda v=v: amortized_study(v, n_data=args.n_data, n_test=args.n_test,
-                                                          newton=args.newton, log=lambda m: print(m, flush=True)))
-                          for v in args.variants])
-    print(f"wrote {out}")
+    ap = amortized_parser(__doc__, RESULT)
+    ap.add_argument("--newton", type=int, nargs="+", default=[0, 1, 2])
+    args = ap.parse_args(argv)
+    run_variants(args, amortized_study, newton=args.newton)
 
 
 if __name__ == "__main__":

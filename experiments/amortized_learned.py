@@ -11,11 +11,9 @@ Usage: ``OMP_NUM_THREADS=1 python experiments/amortized_learned.py``, then
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
-import torch
 
 from torchplan.studies.amortized import learned_study
 
@@ -24,25 +22,14 @@ RESULT = ROOT / "experiments" / "results" / "amortized_learned.json"
 
 
 def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--n-data", type=int, default=10000)
-    ap.add_argument("--n-test", type=int, default=1000)
-    ap.add_argument("--variants", nargs="+", default=["son-nomoto"],
-                    help="ship variants (default: son-nomoto alone; the Sobolev fit takes ~10 min per mode)")
+    sys.path.insert(0, str(ROOT / "experiments"))
+    from _common import amortized_parser, run_variants
+
+    ap = amortized_parser(__doc__, RESULT, variants=("son-nomoto",))
     ap.add_argument("--sobolev", type=float, nargs="+", default=[0.0, 1.0])
     ap.add_argument("--epochs", type=int, default=2000)
-    ap.add_argument("--out", default=str(RESULT), help="the result file (default: the committed one)")
     args = ap.parse_args(argv)
-    torch.set_num_threads(1)
-    sys.path.insert(0, str(ROOT / "experiments"))
-    from _common import record_variants
-
-    out = Path(args.out)
-    record_variants(out, [(v, lambda v=v: learned_study(v, n_data=args.n_data, n_test=args.n_test,
-                                                        sobolev=args.sobolev, epochs=args.epochs,
-                                                        log=lambda m: print(m, flush=True)))
-                          for v in args.variants])
-    print(f"wrote {out}")
+    run_variants(args, learned_study, sobolev=args.sobolev, epochs=args.epochs)
 
 
 if __name__ == "__main__":

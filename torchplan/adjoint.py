@@ -113,13 +113,12 @@ def _pose_gradient(pose, x0, xT, b):
 def _psi_gradient(system, basis, x0, lam, T, integ, nu, a, b, cols):
     """``(k, c)``: ``grad psi`` along the start's components ``cols`` (``c`` of them), ``psi = nu^T J(lam, x0) a +
     b^T y(lam, x0)``, by forward differences of exact Jacobians at ``x0`` and ``x0 + h_j e_j``: one batched
-    evaluation of ``k (c + 1)`` samples.  The base point is evaluated in the
-    same batch, not taken from the plan's own ``y_T``, which can come from another batch of the loop and differ
-    in its last bits.  ``h_j = eps^0.6 max(|x0_j|, 1)`` (``4e-10`` in float64), below the textbook
-    ``eps^(1/2)``: the start's components have their own scales (the ship's yaw rate lives near ``1e-2`` rad/s,
-    not 1), and on 128 Monte Carlo ship plans (son-nomoto, priority) ``eps^(1/2)`` left truncation errors of
-    3e-6 (median) to 1.3e-4 (max) relative, ``eps^0.6`` 4e-7 to 3e-5; the kernel's exact Jacobians keep the
-    rounding term small."""
+    evaluation of ``k (c + 1)`` samples.  The base point is evaluated in the same batch, not taken from the plan's
+    own ``y_T``, which can come from another batch of the loop and differ in its last bits.
+    ``h_j = eps^0.6 max(|x0_j|, 1)`` (``4e-10`` in float64), below the textbook ``eps^(1/2)``: the start's
+    components have their own scales (the ship's yaw rate lives near ``1e-2`` rad/s, not 1), so truncation,
+    not rounding, dominated the error at ``eps^(1/2)`` on the ship; the kernel's exact Jacobians keep the
+    rounding term small (the error reached: ``experiments/results/sensitivity_cost.json``)."""
     k, n = x0.shape
     c = len(cols)
     idx = torch.tensor(cols, dtype=torch.long, device=x0.device)

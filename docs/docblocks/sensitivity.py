@@ -64,6 +64,45 @@ def amortized_thrust():
     print("; ".join(parts) + " (`experiments/results/amortized.json`).")
 
 
+def energy_selection():
+    """The start of least predicted energy among the k nearest plans: evaluations, energies against the cold
+    plans', thrusts."""
+    r = load_result("amortized_energy")
+    v0 = next(iter(r["variants"].values()))
+    print(f"Priority mode, the datasets and held-out problems of the table above ({v0['n_data']:,} and "
+          f"{v0['n_test']:,}); {r['cpu']}, one thread (`experiments/results/amortized_energy.json`). Thrusts: "
+          "5, 50 and 95 % quantiles.")
+    print()
+    print("| variant | start | converged | median evaluations | p90 | energy within 1 % of cold | at most 1 % above | "
+          "more than 1 % below | median energy ratio | thrust [kN] |")
+    print("|" + "---|" * 10)
+    for v, st in r["variants"].items():
+        c = st["cold"]
+        first = next(iter(st["k"].values()))
+        tc = ", ".join(f"{t:.0f}" for t in first["thrust_cold_kN"])
+        print(f"| {v} | cold (`lam0`) | {c['converged']} / {c['n']} | {c['median']:g} | {c['p90']:.3g} | | | | | {tc} |")
+        for k, w in st["k"].items():
+            name = "nearest + sensitivity" if k == "1" else f"least predicted energy of the {k} nearest"
+            tw = ", ".join(f"{t:.0f}" for t in w["thrust_warm_kN"])
+            n = w["energy_compared"]
+            print(f"| {v} | {name} | {w['converged']} / {w['n']} | {w['median']:g} | {w['p90']:.3g} | "
+                  f"{w['energy_within_1pct']} / {n} | {w['energy_at_most_1pct_above']} / {n} | "
+                  f"{w['energy_more_than_1pct_below']} / {n} | {w['energy_ratio_median']:.3f} | {tw} |")
+    print()
+    parts = []
+    for v, st in r["variants"].items():
+        ks = list(st["k"])
+        a, b = st["k"][ks[0]], st["k"][ks[-1]]
+        parts.append(f"{v}: {b['energy_at_most_1pct_above']} of {b['energy_compared']} at most 1 % above the cold "
+                     f"plan's energy with {ks[-1]} neighbours against {a['energy_at_most_1pct_above']} of "
+                     f"{a['energy_compared']} from the nearest, but {b['energy_within_1pct']} within 1 % against "
+                     f"{a['energy_within_1pct']}, at a median of {b['median']:g} evaluations against {a['median']:g}; "
+                     f"median thrust {b['thrust_warm_kN'][1]:.0f} kN against the cold plans' "
+                     f"{b['thrust_cold_kN'][1]:.0f}, 5 % quantile {b['thrust_warm_kN'][0]:.0f} against "
+                     f"{b['thrust_cold_kN'][0]:.0f}")
+    print("; ".join(parts) + ".")
+
+
 def sensitivity_cost():
     """The backward pass's cost against one evaluation, both modes."""
     r = load_result("sensitivity_cost")
@@ -210,7 +249,7 @@ def scaling_bound():
     print(".\n- ".join(["- " + parts[0]] + parts[1:]) + " (`experiments/results/amortized_scaling.json`).")
 
 
-BLOCKS = {"amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
+BLOCKS = {"energy_selection": energy_selection, "amortized_table": amortized_table, "amortized_cost": amortized_cost, "amortized_thrust": amortized_thrust,
           "scaling_table": scaling_table, "scaling_bound": scaling_bound, "scaling_median": scaling_median,
           "sensitivity_cost": sensitivity_cost,
           "replanning_table": replanning_table, "learned_table": learned_table}

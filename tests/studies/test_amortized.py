@@ -51,3 +51,15 @@ def test_a_query_near_a_dataset_problem_starts_from_its_plan_moved_by_the_sensit
             assert (hess <= 3).all() and (hess <= total).all(), (hess, total)
             if newton == 0:  # here 2 on every sample against up to 4 from the energy's Hessian
                 assert hess.sum() < total.sum(), (hess, total)
+
+
+def test_a_guess_whose_rollout_overflows_misses_by_inf_not_nan():
+    """``start_miss``: a finite miss for a sane guess, ``inf`` for one whose rollout overflows (a wild learned
+    guess), so a median over both is finite and ranks it last."""
+    from torchplan.studies.amortized import start_miss
+
+    ps = sample_problems(SamplerConfig(), 0, np.arange(2))
+    lam = np.array(ps.lam0, dtype=np.float64)
+    lam[1, 1:] = 1e300  # rudder coefficients that overflow the rollout
+    miss = start_miss("son-nomoto", ps, lam)
+    assert np.isfinite(miss[0]) and miss[1] == np.inf

@@ -24,8 +24,8 @@ from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
 
-__all__ = ["ship_problems", "solve_set", "nearest", "warm_starts", "dataset_and_cold", "evaluation_stats", "start_miss",
-           "amortized_study", "learned_study"]
+__all__ = ["ship_problems", "solve_set", "k_nearest", "nearest", "warm_starts", "dataset_and_cold", "evaluation_stats", "start_miss",
+           "energy_record", "amortized_study", "learned_study"]
 
 
 def ship_problems(variant, ps, lam0=None):
@@ -82,17 +82,25 @@ def _slice(ps, a, b):
     return ps.subset(mask)
 
 
-def nearest(data_targets: np.ndarray, query_targets: np.ndarray, *, chunk: int = 4096) -> np.ndarray:
-    """``(M,)``: the index of each query's nearest dataset target, in coordinates standardised by the
-    dataset's spread (``(N, 3)`` and ``(M, 3)``; positions in metres and the heading in radians weigh alike)."""
+def k_nearest(data_targets: np.ndarray, query_targets: np.ndarray, k: int, *, chunk: int = 4096) -> np.ndarray:
+    """``(M, k)``: the indices of each query's ``k`` nearest dataset targets, nearest first, in coordinates
+    standardised by the dataset's spread (``(N, 3)`` and ``(M, 3)``; positions in metres and the heading in
+    radians weigh alike)."""
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 1 <= k <= len(data_targets):
+        raise ValueError(f"k: expected 1 to {len(data_targets)} neighbours (the dataset's size), got {k!r}")
     scale = data_targets.std(axis=0)
     scale[scale == 0] = 1.0
     D = torch.as_tensor(data_targets / scale)
     out = []
     for a in range(0, len(query_targets), chunk):
         q = torch.as_tensor(query_targets[a:a + chunk] / scale)
-        out.append(torch.cdist(q, D).argmin(dim=1).numpy())
+        out.append(torch.topk(torch.cdist(q, D), k, dim=1, largest=False, sorted=True).indices.numpy())
     return np.concatenate(out)
+
+
+def nearest(data_targets: np.ndarray, query_targets: np.ndarray, *, chunk: int = 4096) -> np.ndarray:
+    """``(M,)``: the index of each query's nearest dataset target (:func:`k_nearest` with ``k = 1``)."""
+    return k_nearest(data_targets, query_targets, 1, chunk=chunk)[:, 0]
 
 
 def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, newton: int = 0):
@@ -145,6 +153,25 @@ def evaluation_stats(evals: np.ndarray, conv: np.ndarray) -> dict:
                 p90=float(np.quantile(e, 0.9)) if len(e) else None, mean=float(e.mean()) if len(e) else None)
 
 
+def energy_record(warm: dict, cold: dict) -> dict:
+    """How the warm plans' energies compare with the cold plans' (the samples both converged), and where their
+    thrusts (the first coefficient) ended: ``energy_compared``; ``energy_within_1pct`` (``|E_w / E_c - 1| <=
+    0.01``), ``energy_at_most_1pct_above`` (``E_w <= 1.01 E_c``), ``energy_more_than_1pct_below``;
+    ``energy_ratio_median``, ``energy_ratio_max``; ``thrust_as_cold`` (the same thrust to ``1e-9`` relative);
+    ``thrust_warm_kN``, ``thrust_cold_kN``: the 5, 50 and 95 % quantiles."""
+    both = warm["converged"] & cold["converged"]
+    r = warm["energy"][both] / cold["energy"][both]
+    tw, tc = warm["lam"][both, 0], cold["lam"][both, 0]
+    q = [0.05, 0.5, 0.95]
+    return dict(energy_compared=int(both.sum()), energy_within_1pct=int((np.abs(r - 1) <= 0.01).sum()),
+                energy_at_most_1pct_above=int((r <= 1.01).sum()), energy_more_than_1pct_below=int((r < 0.99).sum()),
+                energy_ratio_median=float(np.median(r)) if len(r) else None,
+                energy_ratio_max=float(r.max()) if len(r) else None,
+                thrust_as_cold=int((np.abs(tw - tc) <= 1e-9 * np.abs(tc)).sum()),
+                thrust_warm_kN=(np.quantile(tw, q) / 1e3).tolist() if len(r) else None,
+                thrust_cold_kN=(np.quantile(tc, q) / 1e3).tolist() if len(r) else None)
+
+
 def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test_seed: int = 777,
                     modes=("single", "priority"), newton=(0, 1, 2, 3), chunk: int = 1024, log=print) -> dict:
     """The study of the module docstring for one ship variant: per mode, the cold start (the defaults'
@@ -167,28 +194,24 @@ def amortized_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, te
             lookup = time.perf_counter() - t1
             warm = solve_set(variant, test_ps, mode, lam0=lam0, hessian0=H0 if with_h else None, chunk=chunk)
             total = warm["evaluations"] + spent
-            both = warm["converged"] & cold["converged"]
-            ratio = warm["energy"][both] / cold["energy"][both]
             key = str(k) if with_h or mode != "priority" else f"{k}-objective"
-            rec["warm"][key] = dict(
-                **evaluation_stats(total, warm["converged"]), newton=k, hessian0=with_h,
-                lookup_and_newton_seconds=lookup,
-                solve_seconds=warm["seconds"], energy_within_1pct=int((np.abs(ratio - 1) <= 0.01).sum()),
-                energy_at_most_1pct_above=int((ratio <= 1.01).sum()),
-                thrust_as_cold=int((np.abs(warm["lam"][both, 0] - cold["lam"][both, 0])
-                                    <= 1e-9 * np.abs(cold["lam"][both, 0])).sum()),
-                energy_compared=int(both.sum()), energy_ratio_max=float(ratio.max()) if len(ratio) else None)
+            rec["warm"][key] = dict(**evaluation_stats(total, warm["converged"]), newton=k, hessian0=with_h,
+                                    lookup_and_newton_seconds=lookup, solve_seconds=warm["seconds"],
+                                    **energy_record(warm, cold))
             log(f"  {key}: {rec['warm'][key]}")
         out["modes"][mode] = rec
     return out
 
 
 def start_miss(variant: str, ps, lam: np.ndarray, step: float = 15.0) -> np.ndarray:
-    """``(M,)``: how far the guesses ``lam`` end from the problems' targets (one norm, metres and radians)."""
+    """``(M,)``: how far the guesses ``lam`` end from the problems' targets (one norm, metres and radians); ``inf``
+    for a guess whose rollout does not stay finite (a wild learned guess), so that medians and quantiles rank it
+    last instead of turning NaN."""
     prob = ship_problems(variant, ps)
     y = endpoint_map(prob.system, prob.basis, torch.as_tensor(ps.x0), torch.as_tensor(lam), prob.T,
                      integrator=Integrator(method="dop853", step_size=step))
-    return (y - torch.as_tensor(ps.target)).norm(dim=1).numpy()
+    miss = (y - torch.as_tensor(ps.target)).norm(dim=1).numpy()
+    return np.where(np.isfinite(miss), miss, np.inf)
 
 
 def learned_study(variant: str, *, n_data: int, n_test: int, seed: int = 0, test_seed: int = 777,
