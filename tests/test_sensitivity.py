@@ -314,3 +314,36 @@ def test_horizon_sensitivity_matches_differences_of_re_solved_plans(case):
     assert torch.allclose(S.predict(res.lam, d_T=h), res.lam + h * S.T)
     with pytest.raises(ValueError, match="d_T: this sensitivity was computed without the horizon"):
         plain.predict(res.lam, d_T=1.0)
+
+
+def _ship_free_point():
+    """The paper's son-nomoto plan (priority mode) and its position at t = 750 s."""
+    free = tp.paper_problem("son-nomoto").solve("priority")
+    p = free.trajectory(torch.tensor([750.0], dtype=f64)).x[0, 1, :2].tolist()
+    return free, p
+
+
+def test_a_plan_whose_hard_constraints_are_inactive_has_the_sensitivity_of_the_plan_without_them():
+    """The paper's son-nomoto case, priority mode.  A loose rudder bound (0.5 rad; the plan's rudder stays near
+    0.075) and a disc 120 m beside the free route (radius 100, clearance 5): both inactive, the sensitivity that
+    of the plan without them within 1e-9 (target and start).  A bound of 0.06 rad (the plan rides its margin) and a
+    disc 60 m beside the route (radius 50: inside the clearance): NaN rows naming the active constraint.  A result
+    without the recorded margins (an older file): NaN, with the fix."""
+    free, p = _ship_free_point()
+    S_free = free.sensitivity()
+    loose = tp.paper_problem("son-nomoto", rudder_bound=0.5, bound_method="constraint",
+                             obstacles=[(p[0] + 120.0, p[1], 100.0)]).solve("priority")
+    assert loose.converged.all() and loose.constraint_names == ["bound[delta]", "obstacle"]
+    assert loose.info["constraint_margins"] == [1e-4, 5.0]
+    S = loose.sensitivity()
+    assert S.valid.all() and S.reason == [None]
+    assert _rel(S.target, S_free.target) < 1e-9 and _rel(S.x0, S_free.x0) < 1e-9
+    for changes, name in ((dict(rudder_bound=0.06, bound_method="constraint"), "bound[delta]"),
+                          (dict(obstacles=[(p[0] + 60.0, p[1], 50.0)]), "obstacle")):
+        res = tp.paper_problem("son-nomoto", **changes).solve("priority")
+        assert res.converged.all(), res.status_labels()
+        S = res.sensitivity()
+        assert not S.valid.any() and torch.isnan(S.target).all()
+        assert S.reason[0].startswith(f"hard constraint {name} active"), S.reason
+    del loose.info["constraint_margins"]
+    assert "not recorded; plan it again" in loose.sensitivity().reason[0]

@@ -57,6 +57,13 @@ class Constraint(ABC):
     #: iteration) or ``"after"`` (once the sample has converged on the tasks alone)
     phase: str = "always"
 
+    @property
+    def planning_margin(self) -> float:
+        """How far inside ``g <= 0`` the rows are planned (``margin`` of a bound, ``clearance`` of an obstacle):
+        a plan whose ``max_t g`` stays below ``-planning_margin`` has all rows zero around it (the
+        sensitivity then is that of the plan without the constraint)."""
+        return 0.0
+
     @abstractmethod
     def size(self, system: AffineSystem, basis: ControlBasis) -> int:
         """Number ``s`` of constraint rows."""
@@ -120,6 +127,10 @@ class ControlBound(_ControlBand, Constraint):
             raise ValueError(f"control: {self.control!r} does not exist, the system has m = {system.m} controls")
         return self.control % system.m
 
+    @property
+    def planning_margin(self) -> float:
+        return self.margin
+
     def size(self, system, basis):
         self._index(system)
         return 1
@@ -175,6 +186,10 @@ class ObstacleAvoidance(_Discs, Constraint):
         if not check_spacing > 0:
             raise ValueError(f"check_spacing: must be > 0, got {check_spacing}")
         self.check_spacing, self.tolerance, self.name = float(check_spacing), float(tolerance), name
+
+    @property
+    def planning_margin(self) -> float:
+        return self.clearance
 
     def size(self, system, basis):
         self._check_position(system)

@@ -326,9 +326,10 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     """``dlam*/d y_d`` and ``dlam*/d x0`` of every sample of the result ``res`` of
     :func:`~torchplan.planner.plan` (see the module docstring for which system is differentiated).
 
-    Rows of samples that did not converge, that had hard constraints stacked, whose secondary task is not
-    the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``) or
-    not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
+    Rows of samples that did not converge, whose hard constraints are active (a constraint within its planning
+    margin, :data:`INACTIVE_SLACK`; inactive ones leave the tasks' optimality system as it is), whose secondary
+    task is not the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``)
+    or not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
     ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``"target"`` and
     any of ``"x0"`` (``2 c`` evaluations per sample, ``c`` = :func:`differenced`; without it ``Sensitivity.x0`` is ``None``, the layer's
     backward pass when only the target requires grad) and ``"T"`` (the horizon: 2 evaluations per sample,
@@ -363,8 +364,8 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     for i in range(B):
         if not ok_list[i]:
             reason[i] = f"status {labels[i]}: only a converged plan has a sensitivity"
-        elif res.constraint_names:
-            reason[i] = f"hard constraints ({', '.join(res.constraint_names)}): their active set is not differentiated"
+        elif res.constraint_names and (why := _active_constraint(res, i)):
+            reason[i] = why
         elif sec_list[i] and objective is None:
             reason[i] = (f"secondary task {res.task_names[1]!r}: the sensitivity needs the exact quadratic objective "
                          "of a ControlEnergyTask")
@@ -424,6 +425,27 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
                        evaluations=evaluations, hessian=H_all if hessian else None, T=S_T if horizon else None,
                        kkt=parts if kkt else None)
+
+
+#: a constraint counts as inactive at a plan when ``max_t g`` stays below ``-(1 + INACTIVE_SLACK) * margin``
+#: (and below ``-1e-9`` for a zero margin) on its check grid
+INACTIVE_SLACK = 1e-3
+
+
+def _active_constraint(res, i: int) -> str | None:
+    """Why sample ``i``'s hard constraints keep it from having a sensitivity, or ``None`` when every one is
+    inactive: ``max_t g`` on its check grid (``res.constraint_violation``) below ``-margin`` by
+    :data:`INACTIVE_SLACK` of the margin, so every planning row is zero around the plan and its optimality
+    system is that of the tasks alone.  An active constraint's set is not differentiated."""
+    margins = res.info.get("constraint_margins")
+    if margins is None or res.constraint_violation is None:  # a result saved by an older torchplan
+        return (f"hard constraints ({', '.join(res.constraint_names)}): their margins are not recorded; plan it "
+                "again")
+    for name, m, g in zip(res.constraint_names, margins, res.constraint_violation[i].tolist()):
+        if not g < -(m + max(INACTIVE_SLACK * m, 1e-9)):
+            return (f"hard constraint {name} active (max g = {g:.3g}, planning margin {m:g}): its active set is "
+                    "not differentiated")
+    return None
 
 
 def _step_metric_inverse(J: torch.Tensor, settings) -> torch.Tensor:
