@@ -76,7 +76,8 @@ def test_the_layer_backward_is_the_vector_jacobian_product():
     ``x0`` and targets)."""
     tgt = torch.tensor([[2000.0, 3500.0, -2.0943951], [1500.0, 2500.0, -1.5]], dtype=f64)
     x0 = torch.tensor([[0.0, 0.0, 0.0, 2.0, 0.0, 0.0], [10.0, -5.0, 0.1, 2.0, 0.0, 0.0]], dtype=f64)
-    prob = tp.ShipProblem(variant="son-nomoto", target=tgt.clone().requires_grad_(True), x0=x0.clone().requires_grad_(True))
+    prob = tp.ShipProblem(variant="son-nomoto", target=tgt.clone().requires_grad_(True),
+                          x0=x0.clone().requires_grad_(True))
     res = prob.solve("priority")
     assert res.converged.all() and res.lam.grad_fn is not None
     w = torch.tensor([[1.0, -2.0, 3.0, 0.5, -1.0], [0.0, 1.0, 0.0, 2.0, 1.0]], dtype=f64)

@@ -25,8 +25,8 @@ planner keeps it at every plan, ``info["jacobian"]``); ``dy/dx0``, the mixed ``x
 Lagrangian Hessian's rows from central differences of exact end points and Jacobians in batched
 evaluations (:func:`endpoint_derivatives`; reverse-mode autograd through an eager rollout is the slow,
 exact cross-check); the start's pose columns in closed form for a system with the planar rigid-motion
-symmetry (:func:`planar_pose`, :func:`pose_derivatives`).  The KKT system is solved on the null space ``Z`` of ``J_W``, so the Hessian is
-needed only as ``H Z``: ``hessian=False`` takes just that, by forward differences along the
+symmetry (:func:`planar_pose`, :func:`pose_derivatives`).  The KKT system is solved on the null space ``Z``
+of ``J_W``, so the Hessian is needed only as ``H Z``: ``hessian=False`` takes just that, by forward differences along the
 ``q = |W| - r`` columns of ``Z`` (what the layer's backward pass uses).  Samples that did not converge,
 or whose optimality system is singular or not a minimum, get NaN and a reason, never a silent value.
 """
@@ -116,8 +116,8 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
     ``Jx`` and ``mixed`` (``None``), and without their ``2 c`` evaluations per sample (``c = n``, or ``n - 3``
-    for a system with :func:`planar_pose`: the start's pose columns in closed form, :func:`pose_derivatives`).  ``directions``: a
-    function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
+    for a system with :func:`planar_pose`: the start's pose columns in closed form, :func:`pose_derivatives`).
+    ``directions``: a function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
     ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
     forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
     relative), and ``out["V"]``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
@@ -331,10 +331,9 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     task is not the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``)
     or not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
     ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``"target"`` and
-    any of ``"x0"`` (``2 c`` evaluations per sample, ``c`` = :func:`differenced`; without it ``Sensitivity.x0`` is ``None``, the layer's
-    backward pass when only the target requires grad) and ``"T"`` (the horizon: 2 evaluations per sample,
-    ``Sensitivity.T``).  ``hessian``: in priority mode the whole
-    Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
+    any of ``"x0"`` (``2 c`` evaluations per sample, ``c`` = :func:`differenced`; without it ``Sensitivity.x0``
+    is ``None``) and ``"T"`` (the horizon: 2 evaluations per sample, ``Sensitivity.T``).  ``hessian``: in
+    priority mode the whole Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
     ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
     directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
     rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses).  ``kkt``: also

@@ -259,8 +259,9 @@ def plan(
                       hessian0=hessian0)
     result = _solve_with(problem, bound, later, progress=progress, callback=callback)
     _record_objective(result, tasks, gains)
-    if bound:  # per constraint row (the columns of constraint_violation): what the sensitivity's activity test needs
-        result.info["constraint_margins"] = [float(c.planning_margin) for c in bound for _ in range(c.size(system, basis))]
+    if bound:  # per constraint row (the columns of constraint_violation): the sensitivity's activity test
+        result.info["constraint_margins"] = [float(c.planning_margin) for c in bound
+                                             for _ in range(c.size(system, basis))]
     if not automatic:
         return result
 
