@@ -141,7 +141,7 @@ def learned_table():
     v0 = next(iter(r["variants"].values()))
     print(f"The datasets and held-out problems of the table above ({v0['n_data']:,} and {v0['n_test']:,}; "
           f"{', '.join(r['variants'])}), the MLP of `torchplan warmstart train` ({v0['epochs']} epochs, full batch); "
-          f"{r['cpu']}, one thread, two other jobs on the two cores (training times inflated) "
+          f"{r['cpu']}, one thread, other jobs on the two cores (training times inflated) "
           "(`experiments/results/amortized_learned.json`).")
     print()
     print("| variant | mode | start | converged | median evaluations | p90 | the start's median miss [m] | "
