@@ -11,6 +11,7 @@ from torchplan.studies.warmstart import (
     eval_markdown,
     evaluate,
     features,
+    energy_comparison,
     iteration_savings,
     load_model,
     predict_lam0,
@@ -113,6 +114,33 @@ def test_iterations_saved_by_hand_on_a_small_table():
         iteration_savings(pa.concat_tables([table, table.slice(0, 1)]))
 
 
+def test_energy_comparison_by_hand_on_a_small_table():
+    """Four problems, rows shuffled; only problems converged from both starts count, paired by problem_id.
+
+    problem  default (energy, thrust)   learned              ratio
+    0        converged 2.0, 3e5         converged 2.01, 3e5  1.005  within 1 %, same thrust
+    1        converged 1.0, 3e5         converged 0.5, 4e5   0.5    more than 1 % below
+    2        converged 1.0, 3e5         max_iter             --
+    3        converged 1.0, 3e5         converged 1.5, 3e5   1.5    more than 1 % above, same thrust
+    """
+    import pyarrow as pa
+
+    rows = [(3, "learned", "converged", 1.5, 3e5), (0, "default", "converged", 2.0, 3e5),
+            (2, "learned", "max_iter", 9.0, 3e5), (1, "default", "converged", 1.0, 3e5),
+            (0, "learned", "converged", 2.01, 3e5), (2, "default", "converged", 1.0, 3e5),
+            (3, "default", "converged", 1.0, 3e5), (1, "learned", "converged", 0.5, 4e5)]
+    table = pa.table({k: list(v) for k, v in zip(("problem_id", "start", "status", "energy", "thrust"), zip(*rows))})
+    got = energy_comparison(table)
+    assert (got["n"], got["within_1pct"], got["at_most_1pct_above"], got["more_than_1pct_below"],
+            got["same_thrust"]) == (3, 1, 2, 1, 2)
+    assert got["median_ratio"] == pytest.approx(1.005)
+    starts = {s: dict(success_rate=1.0, success_rate_wilson95=[0.4, 1.0], iterations_converged={},
+                      status_counts=dict(converged=3, max_iter=0, diverged=0, singular=0)) for s in ("default", "learned")}
+    md = eval_markdown(dict(n=4, mode="priority", starts=starts, both_converged=3, energy=got,
+                            iteration_reduction_both_converged=dict(mean=0.0, median=0.0, mean_relative=0.0)))
+    assert "(both converged, 3): within 1 % on 1, at most 1 % above on 2, more than 1 % below on 1" in md
+
+
 def test_train_and_eval_end_to_end(tmp_path):
     solver = SolveConfig(max_iter=40, dt=5.0, tol=2.0, step="fixed", modes=("priority",))
     table = solve_batch(sample_problems(SMALL, 21, range(12)), solver, seed=21).table
@@ -130,6 +158,7 @@ def test_train_and_eval_end_to_end(tmp_path):
     assert set(t["mode"]) == {"priority"}
     learned = [t["lam0"][i] for i in range(8) if t["start"][i] == "learned"]
     assert np.allclose(learned, predict_lam0(res.model, held_out.x0, held_out.target, held_out.T))
+    assert rep["energy"]["n"] == rep["both_converged"]  # priority mode: the energies of the same pairs
     # through the CLI
     import pyarrow.parquet as pq
     from torchplan.cli import main

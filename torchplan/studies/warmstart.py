@@ -47,7 +47,7 @@ from .warmstart_nearest import (NearestNeighbourWarmStart, _endpoint_jacobians, 
 
 __all__ = ["WarmStartMLP", "NearestNeighbourWarmStart", "relative_features", "features", "TrainResult", "train",
            "save_model", "load_model", "predict_lam0", "evaluate", "compare_starts", "iteration_savings",
-           "evaluation_savings", "training_data", "solved_rows", "WARM_START_METHODS"]
+           "evaluation_savings", "energy_comparison", "training_data", "solved_rows", "WARM_START_METHODS"]
 
 #: the warm starts of ``torchplan warmstart eval --method``
 WARM_START_METHODS = ("mlp", "knn", "nearest")
@@ -109,8 +109,9 @@ def evaluate(model, problems, solver, *, mode: str = "priority", seed: int = 0) 
     """Solve ``problems`` (a :class:`~torchplan.ship.batch.ProblemSet`) from the default and from
     the warm start's ``lam0`` (``model``: a :class:`WarmStartMLP` or a
     :class:`NearestNeighbourWarmStart`) in one mode, in one batch; returns per-start statistics,
-    the iterations saved (:func:`iteration_savings`) and the paired comparison
-    (:func:`evaluation_savings`, key ``paired``).
+    the iterations saved (:func:`iteration_savings`), the paired comparison
+    (:func:`evaluation_savings`, key ``paired``) and in priority mode the energies (:func:`energy_comparison`, key
+    ``energy``).
 
     ``report["table"]`` is the results table with a ``start`` column
     (``"default"`` or ``"learned"``) after the ``mode`` column.
@@ -118,7 +119,27 @@ def evaluate(model, problems, solver, *, mode: str = "priority", seed: int = 0) 
     rep = compare_starts(dict(default=problems.lam0, learned=predict_lam0(model, problems.x0, problems.target, problems.T)),
                          problems, solver, mode=mode, seed=seed)
     paired = rep.pop("paired")["learned"]
-    return dict(rep, **iteration_savings(rep["table"]), paired=paired)
+    extra = dict(energy=energy_comparison(rep["table"])) if mode == "priority" else {}
+    return dict(rep, **iteration_savings(rep["table"]), paired=paired, **extra)
+
+
+def energy_comparison(table, *, start: str = "learned", reference: str = "default") -> dict:
+    """The rudder energy of ``start``'s plans against ``reference``'s on the problems that converged from both
+    (paired by ``problem_id``; priority mode): ``n``, ``within_1pct`` (``|E_s / E_r - 1| <= 0.01``),
+    ``at_most_1pct_above`` (``E_s <= 1.01 E_r``), ``more_than_1pct_below``, ``median_ratio`` (NaN without
+    pairs) and ``same_thrust`` (the plans' thrusts equal to ``1e-9`` relative: two plans at different thrusts are
+    minima of different problems, ``docs/sensitivity.md``)."""
+    d = table.to_pydict()
+    rows = {}
+    for pid, st, status, e, t in zip(d["problem_id"], d["start"], d["status"], d["energy"], d["thrust"]):
+        if st in (start, reference) and status == "converged" and e is not None:
+            rows[(pid, st)] = (float(e), float(t))
+    pids = sorted(p for p, st in rows if st == reference and (p, start) in rows)
+    r = np.array([rows[(p, start)][0] / rows[(p, reference)][0] for p in pids])
+    same = sum(abs(rows[(p, start)][1] - rows[(p, reference)][1]) <= 1e-9 * abs(rows[(p, reference)][1]) for p in pids)
+    return dict(n=len(pids), within_1pct=int((np.abs(r - 1) <= 0.01).sum()), at_most_1pct_above=int((r <= 1.01).sum()),
+                more_than_1pct_below=int((r < 0.99).sum()),
+                median_ratio=float(np.median(r)) if len(r) else float("nan"), same_thrust=int(same))
 
 
 def _paired_rows(table, start: str, reference: str, column: str):
@@ -214,4 +235,10 @@ def eval_markdown(report: dict) -> str:
         lines.append(f"Success rate learned - default: {sd['difference']:+.3f}, {100 * sd['confidence']:.0f} % "
                      f"{sd['interval']} interval [{sd['low']:+.3f}, {sd['high']:+.3f}]; end-point evaluations saved "
                      f"(both converged): median {100 * e['median_relative']:.1f} %, mean {100 * e['mean_relative']:.1f} %.")
+    if "energy" in report:
+        en = report["energy"]
+        lines.append(f"Rudder energy of the learned start's plans against the default's (both converged, {en['n']}): "
+                     f"within 1 % on {en['within_1pct']}, at most 1 % above on {en['at_most_1pct_above']}, more than "
+                     f"1 % below on {en['more_than_1pct_below']}, median ratio {en['median_ratio']:.4f}; the same "
+                     f"thrust on {en['same_thrust']} (plans at different thrusts are minima of different problems).")
     return "\n".join(lines)
