@@ -366,6 +366,12 @@ def test_eval_cli_nearest_and_knn(tmp_path, capsys):
                  "--json", str(out)]) == 0
     cfg = json.loads(out.read_text())["model_config"]
     assert cfg["method"] == "nearest" and cfg["sensitivity"] and not cfg["first_order"]
+    capsys.readouterr()
+    out = tmp_path / "priority.json"  # priority mode: the warm plans' energies against the default's too
+    assert main(["warmstart", "eval", "--method", "nearest", "--model", str(tmp_path / "r.parquet"), "--mode",
+                 "priority", *common, "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    assert rep["energy"]["n"] == rep["both_converged"] and "Rudder energy of the learned start" in capsys.readouterr().out
     for argv, msg in ((["--method", "mlp", "--model", "a.pt", "b.pt"], "--model: --method mlp takes one model file"),
                       (["--model", "a.pt", "--first-order"], "--first-order: only with --method knn or nearest"),
                       (["--model", "a.pt", "--sensitivity"], "--sensitivity: only with --method knn or nearest"),
