@@ -67,7 +67,7 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
         assert (vjp.evaluations, vjp.rollouts) == (q + (c + 1 if c else 0), 0) and S.evaluations == 1 + 2 * c + q
     else:
         assert (vjp.evaluations, vjp.rollouts) == (0, 2 * c) and S.evaluations == 1 + 2 * c
-    alone = plan_vjp(res, g, start=False)
+    alone = res.vjp(g, start=False)  # the PlanResult method: the same function
     assert alone.x0 is None and torch.equal(alone.target, vjp.target)
 
 

@@ -254,6 +254,14 @@ class PlanResult:
 
         return plan_sensitivity(self, rcond=rcond, wrt=wrt, hessian=hessian)
 
+    def vjp(self, grad, *, start: bool = True, rcond: float = 1e-12):
+        """The products ``S_target^T g`` and ``S_x0^T g`` of every plan's sensitivity with ``grad (B, d)``, in the
+        adjoint form that the layer's backward pass uses (:func:`torchplan.adjoint.plan_vjp`; ``start=False``:
+        the target's alone).  Returns a :class:`~torchplan.adjoint.PlanVJP`."""
+        from .adjoint import plan_vjp
+
+        return plan_vjp(self, grad, start=start, rcond=rcond)
+
     def status_labels(self) -> list[str]:
         """Per sample the :class:`Status` label (``"converged"``, ``"max_iter"``, ...)."""
         return [Status(int(s)).label for s in self.status.tolist()]

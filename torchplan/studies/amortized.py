@@ -64,7 +64,7 @@ def solve_set(variant: str, ps, mode: str, *, lam0=None, hessian0=None, chunk: i
         out["step"].append(res.info["step_size"].numpy())
         if sensitivity:
             t0 = time.perf_counter()
-            S = res.sensitivity()
+            S = res.sensitivity(wrt=("target",))  # dlam/d y_d and the Hessian: what the warm starts use
             sens_s += time.perf_counter() - t0
             out["S"].append(S.target.numpy())
             out["H"].append(S.hessian.numpy())
