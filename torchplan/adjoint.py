@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import torch
 
 from .jacobian import endpoint_jacobian, endpoint_map
-from .sensitivity import planar_pose, plan_sensitivity, pose_derivatives, step_groups
+from .sensitivity import plan_sensitivity, pose_derivatives, pose_symmetry, step_groups
 
 __all__ = ["PlanVJP", "plan_vjp"]
 
@@ -74,7 +74,7 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
     gx = torch.full((B, n), float("nan"), dtype=lam.dtype, device=lam.device)
     prio = torch.tensor([m == "priority" for m in sens.mode], device=lam.device)
     kkt = sens.kkt
-    pose = planar_pose(system)
+    pose = pose_symmetry(system)
     cols = [j for j in range(n) if pose is None or j not in pose[0]]  # the start's components to difference
     diff = torch.tensor(cols, dtype=torch.long, device=lam.device)
     rigid = None if pose is None else torch.tensor(pose[0], dtype=torch.long, device=lam.device)

@@ -25,7 +25,7 @@ planner keeps it at every plan, ``info["jacobian"]``); ``dy/dx0``, the mixed ``x
 Lagrangian Hessian's rows from central differences of exact end points and Jacobians in batched
 evaluations (:func:`endpoint_derivatives`; reverse-mode autograd through an eager rollout is the slow,
 exact cross-check); the start's pose columns in closed form for a system with the planar rigid-motion
-symmetry (:func:`planar_pose`, :func:`pose_derivatives`).  The KKT system is solved on the null space ``Z``
+symmetry (:func:`pose_symmetry`, :func:`pose_derivatives`).  The KKT system is solved on the null space ``Z``
 of ``J_W``, so the Hessian is needed only as ``H Z``: ``hessian=False`` takes just that, by forward differences along the
 ``q = |W| - r`` columns of ``Z`` (what the layer's backward pass uses).  Samples that did not converge,
 or whose optimality system is singular or not a minimum, get NaN and a reason, never a silent value.
@@ -40,7 +40,7 @@ from .integrate import Integrator, rollout
 from .jacobian import endpoint_jacobian
 from .linalg import eigh
 
-__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups", "planar_pose",
+__all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups", "pose_symmetry",
            "pose_derivatives", "differenced"]
 
 
@@ -116,7 +116,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
     ``Jx`` and ``mixed`` (``None``), and without their ``2 c`` evaluations per sample (``c = n``, or ``n - 3``
-    for a system with :func:`planar_pose`: the start's pose columns in closed form, :func:`pose_derivatives`).
+    for a system with :func:`pose_symmetry`: the start's pose columns in closed form, :func:`pose_derivatives`).
     ``directions``: a function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
     ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
     forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
@@ -149,7 +149,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     second = nu is not None
     w = rows.numel() if second and directions is None else 0  # coordinate rows perturbed in lam
     eps3 = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0)
-    pose = planar_pose(system) if start else None  # the start's pose in closed form, the rest differenced
+    pose = pose_symmetry(system) if start else None  # the start's pose in closed form, the rest differenced
     cols = torch.tensor([j for j in range(n) if pose is None or j not in pose[0]], dtype=torch.long, device=x0.device)
     hx = eps3 * x0[:, cols].abs().clamp_min(1.0)  # (B, c)
     ns = cols.numel() if start else 0  # start perturbations
@@ -226,7 +226,7 @@ def horizon_derivatives(system, basis, x0, lam, T, integrator: Integrator):
     return (evs[0].y - evs[1].y) / (2 * h), (evs[0].J - evs[1].J) / (2 * h)
 
 
-def planar_pose(system):
+def pose_symmetry(system):
     """``((i_x, i_y, i_heading), rows)`` for a system with the planar rigid-motion symmetry
     (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) whose output selects state components
     (``rows``: the output's state index per row) and either both position components or neither; else ``None``."""
@@ -239,14 +239,14 @@ def planar_pose(system):
 
 def differenced(system) -> int:
     """How many of the start's components the derivatives difference: ``n``, less the three of the pose where
-    :func:`planar_pose` gives them in closed form."""
-    return system.n - (3 if planar_pose(system) is not None else 0)
+    :func:`pose_symmetry` gives them in closed form."""
+    return system.n - (3 if pose_symmetry(system) is not None else 0)
 
 
 def pose_derivatives(pose, x0, xT, J=None):
     """The end point's derivatives with respect to the start's pose ``(x, y, heading)`` in closed form:
     ``(dy (B, r, 3), dJ (B, r, d) or None)``, ``dJ = dJ/d heading0`` (``J (B, r, d)`` given; the translations leave
-    ``J`` as it is).  ``pose``: :func:`planar_pose`; ``x0, xT (B, n)``: the start and the end state.
+    ``J`` as it is).  ``pose``: :func:`pose_symmetry`; ``x0, xT (B, n)``: the start and the end state.
 
     Translating the start by ``t`` translates the end point by ``t``; turning its heading by ``delta`` rotates the
     whole solution about the start's position: ``dp_T/d delta = R' (p_T - p_0)``, ``d heading_T/d delta = 1``,

@@ -23,8 +23,9 @@ from ..jacobian import endpoint_map
 from ..planner.replan import newton_corrections
 from ..ship.problem import ShipProblem
 from .sampling import SamplerConfig, sample_problems
+from .summary import ratio_counts
 
-__all__ = ["ship_problems", "solve_set", "k_nearest", "nearest", "warm_starts", "dataset_and_cold", "evaluation_stats", "start_miss",
+__all__ = ["ship_problems", "solve_set", "k_nearest", "nearest", "neighbour_predictions", "warm_starts", "dataset_and_cold", "evaluation_stats", "start_miss",
            "energy_record", "amortized_study", "learned_study"]
 
 
@@ -103,15 +104,25 @@ def nearest(data_targets: np.ndarray, query_targets: np.ndarray, *, chunk: int =
     return k_nearest(data_targets, query_targets, 1, chunk=chunk)[:, 0]
 
 
+def neighbour_predictions(data: dict, data_targets: np.ndarray, targets: np.ndarray, k: int):
+    """``(nb (M, k), lam (M, k, d))``: for each target of ``targets (M, r)`` its ``k`` nearest converged plans of
+    ``data`` (:func:`solve_set` with ``sensitivity=True``; rows without a finite sensitivity left out), nearest
+    first (:func:`k_nearest`), and each moved by its sensitivity, ``lam_n + S_n (y_q - y_n)``."""
+    ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
+    idx_ok = np.nonzero(ok)[0]
+    nb = idx_ok[k_nearest(data_targets[idx_ok], targets, k)]  # (M, k)
+    M, r = targets.shape
+    dy = (targets[:, None, :] - data_targets[nb]).reshape(M * k, r)
+    lam = data["lam"][nb] + np.einsum("mdr,mr->md", data["S"][nb].reshape(M * k, -1, r), dy).reshape(M, k, -1)
+    return nb, lam
+
+
 def warm_starts(variant: str, data: dict, data_targets, test_ps, mode: str, *, newton: int = 0):
     """``(lam0 (M, d), newton evaluations (M,), hessian0 (M, d, d))``: the first-order starts of the held-out
     problems ``test_ps`` from their nearest converged dataset plans (``data``: :func:`solve_set` with
     ``sensitivity=True``) and those plans' Lagrangian Hessians (NaN in single mode)."""
-    ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
-    idx_ok = np.nonzero(ok)[0]
-    nb = idx_ok[nearest(data_targets[idx_ok], test_ps.target)]
-    dy = test_ps.target - data_targets[nb]
-    lam = data["lam"][nb] + np.einsum("mdr,mr->md", data["S"][nb], dy)
+    nb, lam = neighbour_predictions(data, data_targets, test_ps.target, 1)
+    nb, lam = nb[:, 0], lam[:, 0]
     spent = np.zeros(len(test_ps), dtype=np.int64)
     if mode == "priority" and newton > 0:
         prob = ship_problems(variant, test_ps)
@@ -163,10 +174,10 @@ def energy_record(warm: dict, cold: dict) -> dict:
     r = warm["energy"][both] / cold["energy"][both]
     tw, tc = warm["lam"][both, 0], cold["lam"][both, 0]
     q = [0.05, 0.5, 0.95]
-    return dict(energy_compared=int(both.sum()), energy_within_1pct=int((np.abs(r - 1) <= 0.01).sum()),
-                energy_at_most_1pct_above=int((r <= 1.01).sum()), energy_more_than_1pct_below=int((r < 0.99).sum()),
-                energy_ratio_median=float(np.median(r)) if len(r) else None,
-                energy_ratio_max=float(r.max()) if len(r) else None,
+    c = ratio_counts(r)
+    return dict(energy_compared=int(both.sum()), energy_within_1pct=c["within"],
+                energy_at_most_1pct_above=c["at_most_above"], energy_more_than_1pct_below=c["more_than_below"],
+                energy_ratio_median=c["median"], energy_ratio_max=float(r.max()) if len(r) else None,
                 thrust_as_cold=int((np.abs(tw - tc) <= 1e-9 * np.abs(tc)).sum()),
                 thrust_warm_kN=(np.quantile(tw, q) / 1e3).tolist() if len(r) else None,
                 thrust_cold_kN=(np.quantile(tc, q) / 1e3).tolist() if len(r) else None)

@@ -4,9 +4,10 @@ The amortized study (:mod:`torchplan.studies.amortized`) compares a warm plan's 
 plan's.  In priority mode the ship's thrust is held by the energy (``sigma = diag(0, 1)`` does not weigh it):
 a cold plan ends at the thrust its own search reached (the held search keeps ``lam0``'s; a freed one moves it
 as the end point needs), a warm plan at its neighbour's, and the rudder energy at another thrust is another
-minimum.  This study makes that visible: among the ``k`` nearest converged dataset plans (standardised target
-offsets, :func:`~torchplan.studies.amortized.k_nearest`), each moved by its sensitivity, the start is the one with the least *predicted*
-energy ``1/2 lam^T Q lam`` (:func:`least_energy_starts`; ``k = 1``: the nearest, the amortized study's start).
+minimum.  This study makes that visible: among the ``k`` nearest converged dataset plans, each moved by its
+sensitivity (:func:`~torchplan.studies.amortized.neighbour_predictions`), the start is the one with the least
+*predicted* energy ``1/2 lam^T Q lam`` (:func:`least_energy_starts`; ``k = 1``: the nearest, the amortized
+study's start).
 Per ``k`` it records the planner's evaluations, how the warm plans' energies compare with the cold plans'
 (:func:`~torchplan.studies.amortized.energy_record`) and at which thrusts both ended.
 """
@@ -14,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .amortized import dataset_and_cold, energy_record, evaluation_stats, k_nearest, solve_set
+from .amortized import dataset_and_cold, energy_record, evaluation_stats, neighbour_predictions, solve_set
 from .sampling import SamplerConfig, sample_problems
 
 __all__ = ["least_energy_starts", "energy_selection_study"]
@@ -25,11 +26,7 @@ def least_energy_starts(data: dict, data_targets: np.ndarray, test_ps, k: int):
     nearest converged plans of ``data`` (:func:`~torchplan.studies.amortized.solve_set` with
     ``sensitivity=True``, priority mode) moved by their sensitivities, the one of least predicted energy
     ``1/2 lam^T Q lam`` (``data["Q"]``), its neighbour's Lagrangian Hessian and the dataset index it came from."""
-    ok = data["converged"] & np.isfinite(data["S"]).all(axis=(1, 2))
-    idx_ok = np.nonzero(ok)[0]
-    nb = idx_ok[k_nearest(data_targets[idx_ok], test_ps.target, k)]  # (M, k)
-    dy = test_ps.target[:, None, :] - data_targets[nb]
-    lam = data["lam"][nb] + np.einsum("mkdr,mkr->mkd", data["S"][nb], dy)
+    nb, lam = neighbour_predictions(data, data_targets, test_ps.target, k)  # (M, k), (M, k, d)
     energy = 0.5 * np.einsum("mkd,de,mke->mk", lam, data["Q"], lam)
     j = energy.argmin(axis=1)
     rows = np.arange(len(nb))

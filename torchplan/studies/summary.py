@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-__all__ = ["finite", "percentile", "quantiles", "describe", "share_at_most", "paired_ratio", "ratio_summary",
+__all__ = ["finite", "percentile", "quantiles", "describe", "share_at_most", "paired_ratio", "ratio_summary", "ratio_counts",
            "wilson_interval", "paired_difference_interval"]
 
 
@@ -86,6 +86,14 @@ def ratio_summary(ratio) -> dict:
     ``ratio`` (shape ``(m,)``); ``None`` values when ``m = 0``."""
     return dict(median=percentile(ratio, 50), p10=percentile(ratio, 10), p90=percentile(ratio, 90),
                 fraction_le_1=share_at_most(ratio, 1.0, rtol=1e-9))
+
+
+def ratio_counts(ratio, *, tol: float = 0.01) -> dict:
+    """How many of the ratios ``ratio (m,)`` are ``within`` ``tol`` of 1 (``|r - 1| <= tol``), ``at_most_above``
+    (``r <= 1 + tol``) and ``more_than_below`` (``r < 1 - tol``), and their ``median`` (``None`` when ``m = 0``)."""
+    r = np.asarray(ratio, dtype=np.float64)
+    return dict(within=int((np.abs(r - 1) <= tol).sum()), at_most_above=int((r <= 1 + tol).sum()),
+                more_than_below=int((r < 1 - tol).sum()), median=float(np.median(r)) if r.size else None)
 
 
 # ----------------------------------------------------------------------------- binomial intervals

@@ -38,6 +38,8 @@ import time
 
 import numpy as np
 
+from .summary import paired_ratio, ratio_counts
+
 # the warm starts themselves (torchplan/studies/warmstart_mlp.py, warmstart_nearest.py); every name
 # stays importable from here
 from .warmstart_mlp import (N_FEATURES, TrainResult, WarmStartMLP, features, load_model, save_model,  # noqa: F401
@@ -130,16 +132,14 @@ def energy_comparison(table, *, start: str = "learned", reference: str = "defaul
     pairs) and ``same_thrust`` (the plans' thrusts equal to ``1e-9`` relative: two plans at different thrusts are
     minima of different problems, ``docs/sensitivity.md``)."""
     d = table.to_pydict()
-    rows = {}
-    for pid, st, status, e, t in zip(d["problem_id"], d["start"], d["status"], d["energy"], d["thrust"]):
-        if st in (start, reference) and status == "converged" and e is not None:
-            rows[(pid, st)] = (float(e), float(t))
-    pids = sorted(p for p, st in rows if st == reference and (p, start) in rows)
-    r = np.array([rows[(p, start)][0] / rows[(p, reference)][0] for p in pids])
-    same = sum(abs(rows[(p, start)][1] - rows[(p, reference)][1]) <= 1e-9 * abs(rows[(p, reference)][1]) for p in pids)
-    return dict(n=len(pids), within_1pct=int((np.abs(r - 1) <= 0.01).sum()), at_most_1pct_above=int((r <= 1.01).sum()),
-                more_than_1pct_below=int((r < 0.99).sum()),
-                median_ratio=float(np.median(r)) if len(r) else float("nan"), same_thrust=int(same))
+    ok = [status == "converged" and e is not None for status, e in zip(d["status"], d["energy"])]
+    num = lambda col: [np.nan if v is None else v for v in d[col]]  # noqa: E731  (null where not solved)
+    _, r = paired_ratio(d["problem_id"], d["start"], num("energy"), ok, numerator=start, denominator=reference)
+    _, rt = paired_ratio(d["problem_id"], d["start"], num("thrust"), ok, numerator=start, denominator=reference)
+    c = ratio_counts(r)
+    return dict(n=len(r), within_1pct=c["within"], at_most_1pct_above=c["at_most_above"],
+                more_than_1pct_below=c["more_than_below"], median_ratio=c["median"] if len(r) else float("nan"),
+                same_thrust=int((np.abs(rt - 1) <= 1e-9).sum()))
 
 
 def _paired_rows(table, start: str, reference: str, column: str):

@@ -74,14 +74,15 @@ def convexified(H: torch.Tensor, A: torch.Tensor, Wm: torch.Tensor) -> torch.Ten
     base = Hw.flatten(1).abs().amax(1) / AtA.diagonal(dim1=-2, dim2=-1).sum(1).clamp_min(1e-300)
     out = torch.full_like(H, float("nan"))
     todo = torch.isfinite(Hw).all(dim=-1).all(dim=-1) & torch.isfinite(AtA).all(dim=-1).all(dim=-1)
+    eye = torch.eye(w.numel(), dtype=H.dtype, device=H.device)
     for k in [None] + list(range(9)):
         if not bool(todo.any()):
             break
         Bw = Hw if k is None else Hw + (base * 10.0 ** k)[:, None, None] * AtA
+        sym = 0.5 * (Bw + Bw.transpose(-1, -2))
         if k is not None:  # H itself is returned as it is (to the bit) where it is positive definite already
-            Bw = 0.5 * (Bw + Bw.transpose(-1, -2))
-        eye = torch.eye(w.numel(), dtype=H.dtype, device=H.device)
-        low = eigh(torch.where(todo[:, None, None], 0.5 * (Bw + Bw.transpose(-1, -2)), eye), eigenvectors=False)
+            Bw = sym
+        low = eigh(torch.where(todo[:, None, None], sym, eye), eigenvectors=False)
         pd = todo & (low[:, 0] > 1e-12 * low[:, -1].abs())
         if pd.any():
             i = torch.nonzero(pd).flatten()
