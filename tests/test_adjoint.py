@@ -28,18 +28,32 @@ def _ship_batch(variant, mode):
     return tp.ShipProblem(variant=variant, target=tgt).solve(mode)
 
 
+def _without_reverse_kernel(m):
+    """Make the sensitivity and the backward pass take their difference routes (no reverse kernel)."""
+    import torchplan.adjoint
+    import torchplan.sensitivity
+
+    for mod in (torchplan.adjoint, torchplan.sensitivity):
+        m.setattr(mod, "reverse_kernel_available", lambda *a, **k: "switched off by the test")
+
+
+@pytest.mark.parametrize("route", ["reverse", "differences"])
 @pytest.mark.parametrize("case", ["unicycle", "paper", "son-nomoto", "son-nomoto without the symmetry"])
 @pytest.mark.parametrize("mode", ["priority", "single"])
-def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mode, monkeypatch):
+def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mode, route, monkeypatch):
     """``S_target^T g`` and ``S_x0^T g`` for a random ``g``, against the whole sensitivity contracted with it:
     single mode to 1e-8 (the same ``J1^#``; the start's gradient from central differences of end points),
     priority mode to 1e-5 (the reduced Hessian along ``Z`` by forward differences, 1e-9 to 1e-6 here; the
     start's gradient by forward differences of exact Jacobians, 1e-8 to 3e-6 here).  The start's pose comes in
     closed form from the planar symmetry (``planar_pose``): the unicycle's start is all pose, the ship's
-    velocities are differenced; without the symmetry every component is.  What it cost per sample: in
-    priority mode the sensitivity's ``q = |W| - r`` evaluations, and ``c + 1`` for the ``c`` differenced
-    components (none without any); in single mode ``2 c`` state-only rollouts; against the whole ``S_x0``'s
-    ``1 + 2 c (+ q)`` (the same symmetry)."""
+    velocities are differenced; without the symmetry every component is.  What it cost per sample, route
+    ``"differences"``: in priority mode the sensitivity's ``q = |W| - r`` evaluations, and ``c + 1`` for the
+    ``c`` differenced components (none without any); in single mode ``2 c`` state-only rollouts; against the
+    whole ``S_x0``'s ``1 + 2 c (+ q)`` (the same symmetry).  Route ``"reverse"`` (the generated reverse kernel,
+    the default where it runs): no evaluation, ``q + 1`` reverse passes in priority mode (the whole start's
+    gradient, pose included, from them), one in single mode."""
+    if route == "differences":
+        _without_reverse_kernel(monkeypatch)
     if case == "unicycle":
         basis, x0, target, lam0 = _uni_problem()
         res = _uni_plan(basis, x0, target, lam0, mode)
@@ -59,16 +73,29 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
     n = res.x_T.shape[1]
     c = n if "without" in case else n - 3
     assert float(_rows_rel(_contracted(S, g)[1], ref_x).max()) <= 1e-8  # the closed form against differences
-    tol = 1e-5 if mode == "priority" else 1e-8
-    assert float(_rows_rel(vjp.target, ref_t).max()) <= 1e-12  # the same sensitivity
+    # single mode, route "reverse": the reverse pass is exact to rounding (tests/integrate/test_reverse.py); the
+    # reference's central differences are not (the ship's yaw-rate column: 1e-8 to 3e-7 here)
+    tol = 1e-5 if mode == "priority" else 1e-8 if route == "differences" else 1e-6
+    # the same sensitivity; priority mode's reverse route takes H Z's forward differences from reverse passes
+    # (the same steps, other rounding: 1e-8 to 2e-7 here)
+    tol_t = 1e-5 if mode == "priority" and route == "reverse" else 1e-12
+    assert float(_rows_rel(vjp.target, ref_t).max()) <= tol_t
     assert float(_rows_rel(vjp.x0, ref_x).max()) <= tol
+    rev = route == "reverse"
     if mode == "priority":
         q = int(torch.as_tensor(res.info["secondary_objective"]["weighted"]).sum()) - res.y_T.shape[1]
-        assert (vjp.evaluations, vjp.rollouts) == (q + (c + 1 if c else 0), 0) and S.evaluations == 1 + 2 * c + q
+        if rev:
+            assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == (0, 0, q + 1)
+        else:
+            assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == (q + (c + 1 if c else 0), 0, 0)
+        assert (S.evaluations, S.reverse) == (1 + 2 * c + q, 0)  # the whole S_x0: no reverse pass
     else:
-        assert (vjp.evaluations, vjp.rollouts) == (0, 2 * c) and S.evaluations == 1 + 2 * c
+        assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == ((0, 0, 1) if rev else (0, 2 * c, 0))
+        assert (S.evaluations, S.reverse) == (1 + 2 * c, 0)
     alone = res.vjp(g, start=False)  # the PlanResult method: the same function
-    assert alone.x0 is None and torch.equal(alone.target, vjp.target)
+    assert alone.x0 is None and torch.equal(alone.target, plan_vjp(res, g, start=False).target)
+    # without the start, H Z by one evaluation (cheaper than q + 1 reverse passes): the same rows to tol_t
+    assert float(_rows_rel(alone.target, vjp.target).max()) <= tol_t
 
 
 def test_the_layer_backward_is_the_vector_jacobian_product():

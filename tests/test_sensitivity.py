@@ -71,8 +71,13 @@ def test_linear_quadratic_sensitivity_is_the_closed_form(mode):
     if mode == "priority":  # the null-space path: H Z by forward differences along the q = |W| - r directions
         N = res.sensitivity(hessian=False)
         assert N.hessian is None and N.evaluations == 1 + 2 * 2 + (int(W.sum()) - 2)
-        for b in range(2):
-            assert _rel(N.target[b], d_target) < 1e-8 and _rel(N.x0[b], -d_target @ Phi) < 1e-8
+        # kkt=True (the backward pass's): J^T nu by the reverse kernel, q + 1 reverse passes instead of q evaluations
+        K = tp.plan_sensitivity(res, hessian=False, kkt=True)
+        assert (K.evaluations, K.reverse) == (1 + 2 * 2, int(W.sum()) - 2 + 1)
+        for S_ in (N, K):
+            for b in range(2):
+                assert _rel(S_.target[b], d_target) < 1e-8 and _rel(S_.x0[b], -d_target @ Phi) < 1e-8
+        assert _rel(K.kkt["Jx_reverse"][0], Phi) < 1e-12  # the whole dy/dx0 (C = I) from the base's pass
 
 
 # --- nonlinear systems: central differences of plans re-solved from the converged plan -----------------------
@@ -133,7 +138,8 @@ def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
 def test_the_null_space_path_matches_the_whole_hessian(variant):
     """Priority mode, ``hessian=False`` (``H Z`` by forward differences along the null directions of ``J_W``):
     both sensitivities within 1e-6 relative of the whole-Hessian path (forward differences: 3e-7 on the unicycle, 2e-9 to 3e-8 on the ship), at
-    ``q`` instead of ``2 |W|`` evaluations for the Hessian (the ship: 1 instead of 8)."""
+    ``q`` instead of ``2 |W|`` evaluations for the Hessian (the ship: 1 instead of 8); with ``kkt=True`` (the
+    backward pass's) by ``q + 1`` reverse passes instead, the same rows."""
     if variant == "unicycle":
         basis, x0, target, lam0 = _uni_problem()
         res = _uni_plan(basis, x0, target, lam0, "priority")
@@ -149,7 +155,10 @@ def test_the_null_space_path_matches_the_whole_hessian(variant):
     assert full.evaluations == 1 + 2 * c + 2 * w and cheap.evaluations == 1 + 2 * c + (w - r)
     assert _rel(cheap.target, full.target) < 1e-6 and _rel(cheap.x0, full.x0) < 1e-6
     alone = res.sensitivity(hessian=False, wrt=("target",))  # the plan's own J (info["jacobian"]): q evaluations
-    assert alone.evaluations == w - r and _rel(alone.target, full.target) < 1e-6
+    assert (alone.evaluations, alone.reverse) == (w - r, 0) and _rel(alone.target, full.target) < 1e-6
+    rev = tp.plan_sensitivity(res, hessian=False, wrt=("target",), kkt=True)  # q + 1 reverse passes
+    assert (rev.evaluations, rev.reverse) == (0, w - r + 1) and _rel(rev.target, full.target) < 1e-6
+    assert _rel(rev.kkt["reduced"], tp.plan_sensitivity(res, hessian=False, kkt=True).kkt["reduced"]) < 1e-12
 
 
 @pytest.mark.parametrize("mode", ["priority", "single"])

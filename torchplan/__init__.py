@@ -15,7 +15,7 @@ from ._version import __version__  # noqa: F401,E402
 #: public name -> submodule of :mod:`torchplan` that defines it
 _EXPORTS = {
     **dict.fromkeys(("ControlBasis", "FourierBasis", "LegendreBasis", "PiecewiseConstantBasis", "ShipBasis"), "basis"),
-    **dict.fromkeys(("EndpointEval", "endpoint_jacobian", "endpoint_map"), "jacobian"),
+    **dict.fromkeys(("EndpointEval", "EndpointVJP", "endpoint_jacobian", "endpoint_map", "endpoint_vjp"), "jacobian"),
     **dict.fromkeys(("pinv", "projector"), "linalg"),
     **dict.fromkeys(("ControlMetrics", "control_metrics"), "metrics"),
     **dict.fromkeys(("IterationState", "PlannerSettings", "plan", "priority_update", "replan", "shift_coefficients"),
@@ -27,6 +27,7 @@ _EXPORTS = {
     **dict.fromkeys(("PlanHistory", "PlanResult", "Status"), "result"),
     **dict.fromkeys(("Constraint", "ControlBound", "ObstacleAvoidance"), "constraints"),
     **dict.fromkeys(("Integrator", "Trajectory", "rollout"), "integrate"),
+    **dict.fromkeys(("ReverseTrajectory", "reverse_rollout"), "integrate.reverse"),
     **dict.fromkeys(("AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft",
                      "HovercraftParameters", "BoundedInputs"), "systems"),
     **dict.fromkeys(("ControlBoundTask", "ControlEnergyTask", "EndpointTask", "FunctionTask", "ObstacleTask", "Task",
@@ -38,8 +39,8 @@ _MODULES = {"plotting": "ship.plotting"}
 __all__ = [
     "AffineSystem", "ContainerShip", "ShipParameters", "Unicycle", "Hovercraft", "HovercraftParameters",
     "BoundedInputs", "ControlBasis", "FourierBasis", "ShipBasis", "LegendreBasis", "PiecewiseConstantBasis",
-    "Integrator", "Trajectory", "rollout",
-    "EndpointEval", "endpoint_jacobian", "endpoint_map",
+    "Integrator", "Trajectory", "rollout", "ReverseTrajectory", "reverse_rollout",
+    "EndpointEval", "EndpointVJP", "endpoint_jacobian", "endpoint_map", "endpoint_vjp",
     "pinv", "projector",
     "Task", "TaskContext", "TaskEval", "EndpointTask", "ControlEnergyTask", "FunctionTask",
     "ControlBoundTask", "ObstacleTask", "Constraint", "ControlBound", "ObstacleAvoidance",

@@ -14,14 +14,26 @@ optimality system of the plan (``docs/sensitivity.md``):
 * **single task**: ``S_x0 = -J1^#_M dy/dx0`` and ``S_target = J1^#_M``, so ``g^T dlam*/d x0 = -grad_x0
   (b^T y(lam*, x0'))`` with the same ``b = S_target^T g``.
 
-``grad_x0 psi`` is ``n`` directional derivatives of one scalar.  For a system with the planar rigid-motion
-symmetry (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) the three of the start's pose are known in
-closed form (:func:`~torchplan.sensitivity.pose_derivatives`); the other ``c`` come in priority mode from forward
-differences of exact Jacobians at ``x0`` and ``x0 + h e_j`` (``c + 1`` evaluations per sample; none for
-``c = 0``), in single mode from central differences of end points alone (``2 c`` state-only rollouts, no
-Jacobian).  On the ship (``n = 6``, ``c = 3``, ``q = |W| - r = 1``) the backward pass with the start costs
-``q + c + 1 = 5`` evaluations per sample in priority mode and 6 state-only rollouts in single mode (measured:
-``experiments/results/sensitivity_cost.json``).
+``grad_x0 psi`` is ``n`` directional derivatives of one scalar; two routes take them.
+
+* **Reverse passes** (the default where the generated reverse kernel runs: fixed-step ``rk4``/``dop853``,
+  a pointwise system, float64, CPU; :func:`~torchplan.jacobian.endpoint_vjp`).  ``a = Z w`` lies in the null
+  directions ``Z_k`` along which the sensitivity takes ``H Z`` by forward differences of ``J^T nu``, and the
+  reverse pass that gives ``J^T nu`` at ``lam + h_k Z_k`` gives the start's gradient of ``nu^T y`` there too.
+  So ``grad_x0 nu^T J a = sum_k w_k (grad_x0 nu^T y(lam + h_k Z_k) - grad_x0 nu^T y(lam)) / h_k``, and the
+  base point's pass, with the ``r`` output cotangents besides ``nu``, gives ``dy/dx0`` for ``b^T dy/dx0``:
+  ``q + 1`` reverse passes per sample in all, the Hessian's included, no evaluation.  In single mode one
+  reverse pass with the cotangent ``b``.
+* **Differences** (elsewhere: CUDA, no compiler, other backends).  For a system with the planar rigid-motion
+  symmetry (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) the three of the start's pose are known
+  in closed form (:func:`~torchplan.sensitivity.pose_derivatives`); the other ``c`` come in priority mode from
+  forward differences of exact Jacobians at ``x0`` and ``x0 + h e_j`` (``c + 1`` evaluations per sample; none
+  for ``c = 0``), in single mode from central differences of end points alone (``2 c`` state-only rollouts,
+  no Jacobian).
+
+On the ship (``n = 6``, ``c = 3``, ``q = |W| - r = 1``) the backward pass with the start costs 2 reverse
+passes per sample in priority mode and one in single mode, against ``q + c + 1 = 5`` evaluations and 6
+state-only rollouts by differences (measured: ``experiments/results/sensitivity_cost.json``).
 """
 from __future__ import annotations
 
@@ -29,7 +41,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from .jacobian import endpoint_jacobian, endpoint_map
+from .integrate.reverse import reverse_kernel_available
+from .jacobian import endpoint_jacobian, endpoint_map, endpoint_vjp
 from .sensitivity import plan_sensitivity, pose_derivatives, pose_symmetry, step_groups
 
 __all__ = ["PlanVJP", "plan_vjp"]
@@ -42,7 +55,8 @@ class PlanVJP:
     target ``(B, r)``: ``S_target^T g``; x0 ``(B, n)``: ``S_x0^T g`` (``None`` when not asked for).  valid
     ``(B,)`` bool and reason (per sample ``None`` or why its rows are NaN): those of the plan's sensitivity.
     evaluations: end-point evaluations with a Jacobian per sample (the sensitivity's and the start's);
-    rollouts: state-only rollouts per sample (the single-task samples' start).
+    rollouts: state-only rollouts per sample (the single-task samples' start); reverse: reverse passes of the
+    rollout per sample (:func:`~torchplan.jacobian.endpoint_vjp`: the generated reverse kernel, where it runs).
     """
 
     target: torch.Tensor
@@ -51,6 +65,7 @@ class PlanVJP:
     reason: list = field(default_factory=list)
     evaluations: int = 0
     rollouts: int = 0
+    reverse: int = 0
 
 
 def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-12) -> PlanVJP:
@@ -64,7 +79,8 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
         raise ValueError(f"grad: expected ({B}, {d}), one row per plan, got {tuple(grad.shape)}")
     sens = plan_sensitivity(res, rcond=rcond, wrt=("target",), hessian=False, kkt=start)
     b = (sens.target.transpose(1, 2) @ grad.unsqueeze(-1)).squeeze(-1)  # (B, r): S_target^T g, NaN where invalid
-    out = PlanVJP(target=b, x0=None, valid=sens.valid, reason=sens.reason, evaluations=sens.evaluations)
+    out = PlanVJP(target=b, x0=None, valid=sens.valid, reason=sens.reason, evaluations=sens.evaluations,
+                  reverse=sens.reverse)
     if not start:
         return out
     system, basis, T = res.info["system"], res.info["basis"], float(res.info["T"])
@@ -78,26 +94,43 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
     cols = [j for j in range(n) if pose is None or j not in pose[0]]  # the start's components to difference
     diff = torch.tensor(cols, dtype=torch.long, device=lam.device)
     rigid = None if pose is None else torch.tensor(pose[0], dtype=torch.long, device=lam.device)
-    evaluations = rollouts = 0
+    evaluations = rollouts = reverse = 0
     for sel, integ in step_groups(res):
         sel = sel[sens.valid[sel]]
         for is_prio in (False, True):
             part = sel[prio[sel] == is_prio]
             if part.numel() == 0:
                 continue
-            if is_prio and cols:
+            # the generated reverse kernel: the start's whole gradient from one reverse pass at lam*
+            fast = reverse_kernel_available(system, basis, x0[part], lam[part], T, integrator=integ) is None
+            if is_prio:
                 Z, red, nu = kkt["Z"][part], kkt["reduced"][part], kkt["nu"][part]
-                # a = Z (Z^T H Z)^{-1} Z^T g (zero off W: Z's rows there are zero)
-                a = (Z @ torch.linalg.solve(red, Z.transpose(1, 2) @ grad[part].unsqueeze(-1))).squeeze(-1)
-                gx[part[:, None], diff] = -_psi_gradient(system, basis, x0[part], lam[part], T, integ, nu, a, b[part],
-                                                         cols)
-                evaluations = max(evaluations, sens.evaluations + len(cols) + 1)
+                wts = torch.linalg.solve(red, Z.transpose(1, 2) @ grad[part].unsqueeze(-1))  # (k, q, 1)
+                have = "start_dir" in kkt and bool(torch.isfinite(kkt["start_dir"][part]).all())
+                if fast and have:
+                    coef = wts.squeeze(-1) / kkt["h_dir"][part]  # (k, q)
+                    dmix = kkt["start_dir"][part] - kkt["start_base"][part][:, None, :]  # (k, q, n)
+                    gx[part] = -((coef[:, :, None] * dmix).sum(dim=1)
+                                 + (kkt["Jx_reverse"][part].transpose(1, 2) @ b[part].unsqueeze(-1)).squeeze(-1))
+                    reverse = max(reverse, sens.reverse)
+                    continue
+                reverse = max(reverse, sens.reverse)
+                if cols:  # a = Z (Z^T H Z)^{-1} Z^T g (zero off W: Z's rows there are zero)
+                    a = (Z @ wts).squeeze(-1)
+                    gx[part[:, None], diff] = -_psi_gradient(system, basis, x0[part], lam[part], T, integ, nu, a,
+                                                             b[part], cols)
+                    evaluations = max(evaluations, sens.evaluations + len(cols) + 1)
+            elif fast:
+                vj = endpoint_vjp(system, basis, x0[part], lam[part], T, b[part][:, None, :], integrator=integ)
+                gx[part] = -vj.x0[:, 0]
+                reverse = max(reverse, 1)
+                continue
             elif cols:
                 gx[part[:, None], diff] = -_output_gradient(system, basis, x0[part], lam[part], T, integ, b[part], cols)
                 rollouts = 2 * len(cols)
             if pose is not None:  # the start's pose: the end point moves rigidly with it
                 gx[part[:, None], rigid] = -_pose_gradient(pose, x0[part], res.x_T[part].to(lam.dtype), b[part])
-    out.x0, out.evaluations, out.rollouts = gx, max(evaluations, sens.evaluations), rollouts
+    out.x0, out.evaluations, out.rollouts, out.reverse = gx, max(evaluations, sens.evaluations), rollouts, reverse
     return out
 
 

@@ -37,7 +37,8 @@ from dataclasses import dataclass, field
 import torch
 
 from .integrate import Integrator, rollout
-from .jacobian import endpoint_jacobian
+from .integrate.reverse import reverse_kernel_available
+from .jacobian import endpoint_jacobian, endpoint_vjp
 from .linalg import eigh
 
 __all__ = ["Sensitivity", "plan_sensitivity", "endpoint_derivatives", "step_groups", "pose_symmetry",
@@ -61,7 +62,11 @@ class Sensitivity:
     kkt: the priority samples' optimality system on the null space of ``J_W`` (``kkt=True``; ``None``
     otherwise): ``Z (B, d, q)`` its orthonormal basis embedded in the coefficients (zero rows off ``W``),
     ``reduced (B, q, q)`` the reduced Hessian ``Z^T Hess L Z`` and ``nu (B, r)`` the multipliers, NaN for the
-    other samples; what the adjoint (:func:`torchplan.adjoint.plan_vjp`) solves with.
+    other samples; what the adjoint (:func:`torchplan.adjoint.plan_vjp`) solves with.  Where the generated
+    reverse kernel ran the Hessian's directions (:func:`endpoint_derivatives`) also ``start_dir (B, q, n)``,
+    the start's gradients of ``nu^T y`` at ``lam + h_k Z_k``, and ``h_dir (B, q)`` the steps ``h_k``.
+    reverse: reverse passes of the rollout per sample (:func:`~torchplan.jacobian.endpoint_vjp`, each about
+    0.75 of an evaluation's time on the ship), beside the evaluations.
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`); ``None`` when it was not asked for.
@@ -76,6 +81,7 @@ class Sensitivity:
     hessian: torch.Tensor | None = None
     T: torch.Tensor | None = None
     kkt: dict | None = None
+    reverse: int = 0
 
     def predict(self, lam: torch.Tensor, *, d_target=None, d_x0=None, d_T=None) -> torch.Tensor:
         """The first-order plan ``lam + S_target d_target + S_x0 d_x0 + S_T d_T`` (``(B, d)``; ``d_target (B, r)``
@@ -107,7 +113,7 @@ def _autograd_integrator(integrator: Integrator) -> Integrator:
 
 def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None,
                          method: str = "differences", start: bool = True, directions=None, base_J=None,
-                         horizon: bool = False):
+                         horizon: bool = False, reverse: bool = False):
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
@@ -120,7 +126,12 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     ``directions``: a function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
     ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
     forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
-    relative), and ``out["V"]``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
+    relative), and ``out["V"]``.  With ``reverse`` and where the generated reverse kernel runs
+    (:func:`~torchplan.jacobian.endpoint_vjp`), ``J^T nu`` comes from ``q + 1`` reverse passes instead (at the
+    base, with the ``r`` output cotangents too, and at the shifted points), with what the adjoint form of the
+    backward pass needs (:func:`torchplan.adjoint.plan_vjp`): ``start_dir (B, q, n)`` and ``start_base (B, n)``,
+    the start's gradients of ``nu^T y`` at ``lam + h_k V_k`` and at ``lam``, ``Jx_reverse (B, r, n)`` the whole
+    ``dy/dx0`` at ``lam`` and ``h_dir (B, q)`` the steps ``h_k``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
     ``info["jacobian"]``): with ``start=False`` the base point is not evaluated again (``out["y"]`` is then NaN).
     ``horizon``: also ``yT (B, r)`` and ``JT (B, r, d)``, the derivatives of the end point and its Jacobian with
     respect to the horizon ``T`` on the same number of steps (the step scaled with ``T``), by central
@@ -204,10 +215,23 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
             # (B, q): the step by the size of the coefficients each direction moves (not the held thrust's)
             h = float(torch.finfo(lam.dtype).eps) ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)
             pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
-            ev2 = endpoint_jacobian(system, basis, x0[:, None, :].expand(B, q, n).reshape(B * q, n), pts, T,
-                                    integrator=integrator)
-            JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
-            out["hess_dir"] = (JTnu2 - JTnu[:, :1]) / h[:, :, None]
+            xq = x0[:, None, :].expand(B, q, n).reshape(B * q, n)
+            base = JTnu[:, :1]
+            if reverse and reverse_kernel_available(system, basis, xq, pts, T, integrator=integrator) is None:
+                # J^T nu at the base and the shifted points by reverse passes (no Jacobian; both ends of each
+                # difference from the same kernel, so their rounding cancels as the forward route's does); the
+                # base's pass also takes the r output cotangents: dy/dx0 (all of it) and the start's gradients
+                r = nu.shape[1]
+                cots = torch.cat([nu[:, None, :], torch.eye(r, dtype=nu.dtype, device=nu.device).expand(B, r, r)], 1)
+                at = endpoint_vjp(system, basis, x0, lam, T, cots, integrator=integrator)
+                vj = endpoint_vjp(system, basis, xq, pts, T, nu.repeat_interleave(q, dim=0)[:, None, :],
+                                  integrator=integrator)
+                base, JTnu2 = at.lam[:, :1], vj.lam.reshape(B, q, d)
+                out.update(start_dir=vj.x0.reshape(B, q, n), start_base=at.x0[:, 0], Jx_reverse=at.x0[:, 1:], h_dir=h)
+            else:
+                ev2 = endpoint_jacobian(system, basis, xq, pts, T, integrator=integrator)
+                JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
+            out["hess_dir"] = (JTnu2 - base) / h[:, :, None]
     if horizon:
         out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
     return out
@@ -337,7 +361,9 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
     directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
     rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses).  ``kkt``: also
-    the priority samples' reduced optimality system (``Sensitivity.kkt``)."""
+    the priority samples' reduced optimality system (``Sensitivity.kkt``), with ``hessian=False`` from reverse
+    passes where the generated reverse kernel runs (``q + 1`` of them instead of ``q`` evaluations; with the
+    start's gradients the backward pass needs: :func:`endpoint_derivatives`)."""
     wrt = tuple(wrt)
     if "target" not in wrt or not set(wrt) <= {"target", "x0", "T"}:
         raise ValueError(f"wrt: expected 'target' and any of 'x0', 'T', e.g. ('target', 'x0'), got {wrt!r}")
@@ -373,7 +399,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     if horizon and objective is not None and objective[2] is None and any(sec_list):
         raise ValueError("wrt: 'T' needs the energy's sigma, which this result (saved by an older torchplan) does "
                          "not record; plan it again")
-    evaluations = 0
+    evaluations = reverse = 0
     stored = res.info.get("jacobian")  # the planner's J at each plan: the base evaluation is not repeated
     stored = stored.detach().to(dt) if isinstance(stored, torch.Tensor) and method == "differences" else None
     for sel, integ in step_groups(res):
@@ -400,15 +426,16 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
                 sT = -(Jp @ ev["yT"].unsqueeze(-1)).squeeze(-1) if horizon else None
             else:
                 st, sx, sT, good, why, hl, spent, ex = _priority(system, basis, x0[part], lam, T, integ, objective,
-                                                                 rcond, method, start, hessian, base_J, horizon)
+                                                                 rcond, method, start, hessian, base_J, horizon,
+                                                                 reverse=kkt)
                 evaluations = max(evaluations, spent)
+                if "start_dir" in ex:
+                    reverse = max(reverse, ex["Z"].shape[-1] + 1)
                 if kkt:
-                    if parts is None:
-                        q = ex["Z"].shape[-1]
-                        parts = dict(Z=torch.full((B, d, q), float("nan"), dtype=dt, device=dev),
-                                     reduced=torch.full((B, q, q), float("nan"), dtype=dt, device=dev),
-                                     nu=torch.full((B, r), float("nan"), dtype=dt, device=dev))
+                    parts = {} if parts is None else parts
                     for key, v in ex.items():
+                        if key not in parts:
+                            parts[key] = torch.full((B,) + tuple(v.shape[1:]), float("nan"), dtype=dt, device=dev)
                         parts[key][part[good]] = v[good]
             keep = part[good]
             S_t[keep] = st[good]
@@ -423,7 +450,7 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     valid = torch.tensor([m is None for m in reason], device=dev)
     return Sensitivity(target=S_t, x0=S_x if start else None, mode=mode, valid=valid, reason=reason,
                        evaluations=evaluations, hessian=H_all if hessian else None, T=S_T if horizon else None,
-                       kkt=parts if kkt else None)
+                       kkt=parts if kkt else None, reverse=reverse)
 
 
 #: a constraint counts as inactive at a plan when ``max_t g`` stays below ``-(1 + INACTIVE_SLACK) * margin``
@@ -477,7 +504,7 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
 
 
 def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None,
-              horizon=False):
+              horizon=False, reverse=False):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n) or None,
     S_T (b, d) or None, good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample,
     {Z (b, d, q), reduced (b, q, q), nu (b, r)})`` (the last: :attr:`Sensitivity.kkt`).
@@ -507,7 +534,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
 
     ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method,
                               start=start, directions=None if full else null_directions, base_J=base_J,
-                              horizon=horizon)
+                              horizon=horizon, reverse=reverse)
     J_W = ev["J"][:, :, rows]  # (b, r, w)
     r = J_W.shape[1]
     gram = J_W @ J_W.transpose(-1, -2)
@@ -521,7 +548,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     else:
         Z = ev["V"][:, :, rows].transpose(-1, -2)  # (b, w, q)
         HZ = Q_WW @ Z + ev["hess_dir"][:, :, rows].transpose(-1, -2)
-        spent = Z.shape[-1]
+        spent = 0 if "start_dir" in ev else Z.shape[-1]  # else q + 1 reverse passes
     reduced = Z.transpose(-1, -2) @ HZ
     reduced = torch.nan_to_num(0.5 * (reduced + reduced.transpose(-1, -2)), nan=0.0)
     q = Z.shape[-1]
@@ -571,6 +598,8 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     Zd = torch.zeros(b, d, q, dtype=lam.dtype, device=lam.device)
     Zd[:, rows] = Z
     extras = dict(Z=Zd, reduced=reduced, nu=ev["nu"])
+    if "start_dir" in ev:  # the reverse passes' start gradients (plan_vjp)
+        extras.update({k: ev[k] for k in ("start_dir", "start_base", "Jx_reverse", "h_dir")})
     spent += (base_J is None) + 2 * differenced(system) * start + 2 * horizon
     return S_t, S_x, S_T, good, why, H_full, spent, extras
 

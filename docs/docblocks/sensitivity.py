@@ -104,7 +104,7 @@ def energy_selection():
 
 
 def sensitivity_cost():
-    """The backward pass's cost against one evaluation, both modes."""
+    """The backward pass's cost against one evaluation, both modes and both routes."""
     r = load_result("sensitivity_cost")
     p, s = r["priority"], r["single"]
     print(f"At B = {r['B']:,} (son-nomoto, one thread, {r['cpu']}), against one batched evaluation of the plans "
@@ -117,22 +117,41 @@ def sensitivity_cost():
     print(f"| target only, `plan_vjp(res, g, start=False)` | {p['backward_target_ratio_own_steps']:.1f} "
           f"evaluations' time ({p['backward_target_evaluations_per_sample']} per sample) | "
           f"{s['backward_target_ratio_own_steps']:.2f} (the planner's own Jacobian) |")
-    print(f"| with `x0`, `plan_vjp(res, g)` | {p['backward_x0_ratio_own_steps']:.1f} "
-          f"({p['backward_x0_evaluations_per_sample']} per sample) | {s['backward_x0_ratio_own_steps']:.1f} "
-          f"({s['backward_x0_rollouts_per_sample']} state-only rollouts per sample) |")
-    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (the backward pass before the adjoint form: `1 + 2n + q` = 14 evaluations per sample without the pose symmetry) | "
-          f"{p['whole_x0_ratio_own_steps']:.1f} ({p['whole_x0_evaluations_per_sample']} per sample) | |")
+    print(f"| with `x0`, `plan_vjp(res, g)`, reverse passes (the default) | **{p['backward_x0_ratio_own_steps']:.1f}** "
+          f"({p['backward_x0_reverse_per_sample']} reverse passes per sample) | "
+          f"**{s['backward_x0_ratio_own_steps']:.2f}** ({s['backward_x0_reverse_per_sample']} reverse pass) |")
+    print(f"| with `x0`, differences (no reverse kernel) | {p['backward_x0_differences_ratio_own_steps']:.1f} "
+          f"({p['backward_x0_differences_evaluations_per_sample']} evaluations per sample) | "
+          f"{s['backward_x0_differences_ratio_own_steps']:.1f} "
+          f"({s['backward_x0_differences_rollouts_per_sample']} state-only rollouts per sample) |")
+    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (`1 + 2n + q` = 14 evaluations per sample without "
+          f"the pose symmetry) | {p['whole_x0_ratio_own_steps']:.1f} ({p['whole_x0_evaluations_per_sample']} per "
+          "sample) | |")
     print(f"| `res.sensitivity()`, with the whole Hessian | {p['sensitivity_ratio_own_steps']:.1f} "
           f"({p['sensitivity_evaluations_per_sample']} per sample) | {s['sensitivity_ratio_own_steps']:.1f} "
           f"({s['sensitivity_evaluations_per_sample']} per sample) |")
     print()
-    print(f"Against `res.sensitivity()` contracted with the same random gradient `g`, the start's products differ "
-          f"by {p['backward_x0_median_rel_difference_x0']:.0e} (median) relative in priority mode, and at most by "
-          f"{p['backward_x0_max_scaled_difference_x0']:.0e} of `||S_x0|| ||g||` (a product that cancels to near zero "
-          f"has a larger relative difference: {p['backward_x0_max_rel_difference_x0']:.0e} at most); in single mode by "
-          f"{s['backward_x0_max_rel_difference_x0']:.0e} relative at most. The target's products differ by "
-          f"{p['backward_target_max_scaled_difference_target']:.0e} of `||S_target|| ||g||` at most (the Hessian along "
-          "`Z` alone; `experiments/results/sensitivity_cost.json`).")
+    print(f"Against the one evaluation at {p['step']:g} s (every plan on it), the priority mode's pass with `x0` "
+          f"takes {p['backward_x0_ratio']:.2f} evaluations' time (the {p['valid'] - p['same_step']} plans at finer steps cost more than on it). "
+          "One reverse pass with one cotangent costs "
+          f"{p['reverse_pass_ratio']:.2f} of that evaluation, a state-only rollout {p['state_ratio']:.2f}.")
+    print()
+    print(f"Accuracy. Against `res.sensitivity()` contracted with the same random gradient `g`, priority mode's start "
+          f"products differ by {p['backward_x0_median_rel_difference_x0']:.0e} (median) relative on the reverse route "
+          f"({p['backward_x0_differences_median_rel_difference_x0']:.0e} on the difference route), and at most by "
+          f"{p['backward_x0_max_scaled_difference_x0']:.0e} of `||S_x0|| ||g||` "
+          f"({p['backward_x0_differences_max_scaled_difference_x0']:.0e}); a product that cancels to near zero "
+          f"has a larger relative difference ({p['backward_x0_max_rel_difference_x0']:.0e} at most). The target's "
+          f"products differ by {p['backward_target_max_scaled_difference_target']:.0e} of `||S_target|| ||g||` at "
+          "most (the Hessian along `Z` alone). In single mode, against the exact products `-(dy/dx0)^T b` "
+          "(`dy/dx0` by autograd through the eager rollout), the reverse route differs by "
+          f"{s['backward_x0_max_rel_difference_x0_exact']:.0e} relative at most, the difference route by "
+          f"{s['backward_x0_differences_max_rel_difference_x0_exact']:.0e}. The reference of priority mode is not exact "
+          "either: the whole sensitivity's `dy/dx0` (central differences) differs from autograd's, per start "
+          "component, by at most "
+          + ", ".join(f"{v:.0e}" for v in p["start_jacobian_differences_max_rel"])
+          + " relative (median " + ", ".join(f"{v:.0e}" for v in p["start_jacobian_differences_median_rel"])
+          + ") on the priority plans (`experiments/results/sensitivity_cost.json`).")
 
 
 def learned_table():

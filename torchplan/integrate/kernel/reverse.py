@@ -1,0 +1,110 @@
+"""The generated reverse-mode kernel on the CPU: build (cached on disk) and call ``tp_adj``
+(:mod:`~torchplan.integrate.kernel.codegen_reverse`).
+
+:func:`kernel_reverse_unsupported` says why a request cannot run on it (the forward kernel's conditions, and
+CPU tensors: no Triton twin yet); :func:`kernel_reverse` runs it.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import inspect
+import os
+
+import torch
+
+from ..backend import RolloutRequest
+from . import build as _build
+from .codegen_reverse import MAX_COTANGENTS, reverse_source
+
+__all__ = ["kernel_reverse", "kernel_reverse_unsupported"]
+
+_FUNCS: dict = {}  # (symbolic key, owner, method, compiler settings) -> the loaded tp_adj
+_ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 4 + [ctypes.c_int64] + [ctypes.c_void_p] * 4 + [
+    ctypes.c_int64]
+
+
+def kernel_reverse_unsupported(req: RolloutRequest) -> str | None:
+    """Why the reverse kernel cannot serve ``req`` (a state-only request), or ``None``."""
+    from .cpu import KernelBackend, triton_on_cpu
+
+    why = KernelBackend().unsupported(req)
+    if why:
+        return why
+    if req.x0.device.type != "cpu" or triton_on_cpu():
+        return "runs on CPU tensors only (no Triton reverse kernel)"
+    if not req.integrator.fixed_step:
+        return "needs a fixed-step method"
+    return None
+
+
+def _library(system, owner, method: str):
+    """The loaded ``tp_adj`` for ``system``, ``owner`` and ``method`` (generated, compiled or taken from the disk
+    cache: the source is stored under a fingerprint of the system's classes and of the generator's files)."""
+    from ...systems.symbolic import trace
+    from . import codegen_reverse, cpu, printer, templates
+
+    env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME",
+                                            "TORCHPLAN_KERNEL_MARCH"))
+    key = (system.symbolic_key(), tuple(owner), method) + env
+    fn = _FUNCS.get(key)
+    if fn is not None:
+        return fn
+    skey = (system.symbolic_key(), tuple(owner), method, "reverse")
+    fp = cpu._source_fingerprint(system, skey)
+    if fp is not None:  # the reverse generator's own files too
+        h = hashlib.sha256(fp.encode())
+        for m in (codegen_reverse, printer, templates):
+            with open(inspect.getsourcefile(m), "rb") as fh:
+                h.update(fh.read())
+        fp = h.hexdigest()[:24]
+    path = None if fp is None else os.path.join(_build.cache_dir(), f"source-reverse-{fp}.cpp")
+    src = None
+    if path is not None and os.path.exists(path):
+        with open(path, encoding="utf-8") as fh:
+            src = fh.read()
+    if src is None:
+        src = reverse_source(trace(system), owner, method)
+        if path is not None:
+            try:
+                from ...atomic import atomic_write_text
+
+                os.makedirs(os.path.dirname(path), exist_ok=True)
+                atomic_write_text(path, src)
+            except OSError:
+                pass  # a read-only cache: the next process generates it again
+    fn = _build.build(src).lib.tp_adj
+    fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
+    _FUNCS[key] = fn
+    return fn
+
+
+def kernel_reverse(req: RolloutRequest, cot: torch.Tensor):
+    """``(x_T (B, n), lam_bar (B, R, d), x0_bar (B, R, n))`` of the state-only request ``req`` (the CPU kernel
+    serves it: :func:`kernel_reverse_unsupported`) for the cotangents ``cot (B, R, n)`` of ``x(T)``."""
+    from .cpu import _ptr, kernel_threads, step_tables
+
+    system, basis, method = req.system, req.basis, req.integrator.method
+    x0, lam = req.x0.detach().contiguous(), req.lam.detach().contiguous()
+    B, n = x0.shape
+    d, R = lam.shape[1], cot.shape[1]
+    _, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), x0.dtype, x0.device, method)
+    fn = _library(system, basis.owner, method)
+    xT = torch.empty(B, n, dtype=x0.dtype)
+    glam = torch.empty(B, R, d, dtype=x0.dtype)
+    gx0 = torch.empty(B, R, n, dtype=x0.dtype)
+    cot = cot.detach().to(x0.dtype).contiguous()
+    threads = kernel_threads()
+    for r0 in range(0, R, MAX_COTANGENTS):  # R > MAX_COTANGENTS: the sweeps again for the next cotangents
+        c = cot[:, r0:r0 + MAX_COTANGENTS].contiguous()
+        k = c.shape[1]
+        gl = glam if k == R else torch.empty(B, k, d, dtype=x0.dtype)
+        gx = gx0 if k == R else torch.empty(B, k, n, dtype=x0.dtype)
+        if B:
+            rc = fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), k, _ptr(c), _ptr(xT), _ptr(gl),
+                    _ptr(gx), threads)
+            if rc != 0:  # pragma: no cover - the chunking keeps k <= MAX_COTANGENTS
+                raise RuntimeError(f"tp_adj returned {rc}")
+        if k != R:
+            glam[:, r0:r0 + k], gx0[:, r0:r0 + k] = gl, gx
+    return xT, glam, gx0
