@@ -118,10 +118,11 @@ def main() -> None:
                    reverse_pass=lambda: tp.endpoint_vjp(prob.system, prob.basis, x0, res.lam, prob.T, w, integrator=integ),
                    backward_target=lambda: tp.plan_vjp(res, g, start=False),
                    backward_x0=lambda: tp.plan_vjp(res, g))
-        for name in ("backward_target", "backward_x0"):  # the difference routes, without the reverse kernel
-            fns[f"{name}_differences"] = partial(without_reverse_kernel, fns[name])
         if mode == "priority":  # the whole S_x0 with H on the tangent space only: the backward pass of stop 32
             fns["whole_x0"] = lambda: res.sensitivity(hessian=False)
+        # the difference routes, without the reverse kernel
+        for name in ("backward_target", "backward_x0", "sensitivity") + (("whole_x0",) if mode == "priority" else ()):
+            fns[f"{name}_differences"] = partial(without_reverse_kernel, fns[name])
         t = best_interleaved(fns)
         S = res.sensitivity()
         ref_t = (S.target.transpose(1, 2) @ g[..., None]).squeeze(-1)
@@ -130,7 +131,14 @@ def main() -> None:
         rec = dict(step=step, same_step=int(ok.sum()), steps=len(groups), converged=int(res.converged.sum()),
                    valid=int(S.valid.sum()), evaluation_seconds=t["evaluation"], evaluation_own_steps_seconds=ev,
                    sensitivity_seconds=t["sensitivity"], sensitivity_ratio_own_steps=t["sensitivity"] / ev,
-                   sensitivity_evaluations_per_sample=S.evaluations)
+                   sensitivity_evaluations_per_sample=S.evaluations, sensitivity_reverse_per_sample=S.reverse)
+        Sd = without_reverse_kernel(res.sensitivity)
+        rec.update(sensitivity_differences_ratio_own_steps=t["sensitivity_differences"] / ev,
+                   sensitivity_differences_evaluations_per_sample=Sd.evaluations,
+                   sensitivity_max_rel_difference_between_routes_target=_rows_rel(
+                       S.target.flatten(1), Sd.target.flatten(1), S.valid & Sd.valid),
+                   sensitivity_max_rel_difference_between_routes_x0=_rows_rel(
+                       S.x0.flatten(1), Sd.x0.flatten(1), S.valid & Sd.valid))
         rec.update(state_ratio=t["state"] / t["evaluation"], reverse_pass_ratio=t["reverse_pass"] / t["evaluation"])
         for name in ("backward_target", "backward_x0", "backward_target_differences", "backward_x0_differences"):
             vjp = partial(tp.plan_vjp, res, g, start="backward_x0" in name)
@@ -172,8 +180,11 @@ def main() -> None:
                    start_jacobian_differences_median_rel=[float(c) for c in col.median(dim=0).values])
         if "whole_x0" in t:
             W = res.sensitivity(hessian=False)
+            Wd = without_reverse_kernel(partial(res.sensitivity, hessian=False))
             rec.update(whole_x0_seconds=t["whole_x0"], whole_x0_ratio_own_steps=t["whole_x0"] / ev,
-                       whole_x0_evaluations_per_sample=W.evaluations)
+                       whole_x0_evaluations_per_sample=W.evaluations, whole_x0_reverse_per_sample=W.reverse,
+                       whole_x0_differences_ratio_own_steps=t["whole_x0_differences"] / ev,
+                       whole_x0_differences_evaluations_per_sample=Wd.evaluations)
         out[mode] = rec
         print(mode, rec, flush=True)
     out["load_average"] = os.getloadavg()

@@ -63,8 +63,9 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
         res = _ship_batch(case.split()[0], mode)
     assert res.converged.all(), res.status_labels()
     S = res.sensitivity(hessian=False)
-    with monkeypatch.context() as m:  # the reference: every start column by central differences
+    with monkeypatch.context() as m:  # the reference: every start column by central differences of evaluations
         m.setattr(type(res.info["system"]), "planar_pose", None)
+        _without_reverse_kernel(m)
         ref = res.sensitivity(hessian=False)
     g = torch.randn(res.lam.shape, dtype=f64, generator=torch.Generator().manual_seed(3))
     ref_t, ref_x = _contracted(ref, g)
@@ -72,7 +73,8 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
     assert vjp.valid.all() and vjp.reason == S.reason
     n = res.x_T.shape[1]
     c = n if "without" in case else n - 3
-    assert float(_rows_rel(_contracted(S, g)[1], ref_x).max()) <= 1e-8  # the closed form against differences
+    # the route's whole S_x0 (the closed form of the pose, or reverse passes) against differences
+    assert float(_rows_rel(_contracted(S, g)[1], ref_x).max()) <= (1e-8 if route == "differences" else 1e-6)
     # single mode, route "reverse": the reverse pass is exact to rounding (tests/integrate/test_reverse.py); the
     # reference's central differences are not (the ship's yaw-rate column: 1e-8 to 3e-7 here)
     tol = 1e-5 if mode == "priority" else 1e-8 if route == "differences" else 1e-6
@@ -88,10 +90,10 @@ def test_the_vector_jacobian_products_match_the_contracted_sensitivity(case, mod
             assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == (0, 0, q + 1)
         else:
             assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == (q + (c + 1 if c else 0), 0, 0)
-        assert (S.evaluations, S.reverse) == (1 + 2 * c + q, 0)  # the whole S_x0: no reverse pass
+        assert (S.evaluations, S.reverse) == ((0, 1 + q) if rev else (1 + 2 * c + q, 0))  # the whole S_x0
     else:
         assert (vjp.evaluations, vjp.rollouts, vjp.reverse) == ((0, 0, 1) if rev else (0, 2 * c, 0))
-        assert (S.evaluations, S.reverse) == (1 + 2 * c, 0)
+        assert (S.evaluations, S.reverse) == ((0, 1) if rev else (1 + 2 * c, 0))
     alone = res.vjp(g, start=False)  # the PlanResult method: the same function
     assert alone.x0 is None and torch.equal(alone.target, plan_vjp(res, g, start=False).target)
     # without the start, H Z by one evaluation (cheaper than q + 1 reverse passes): the same rows to tol_t

@@ -9,12 +9,22 @@ import pytest
 import torch
 
 import torchplan as tp
+import torchplan.sensitivity
 from torchplan.planner.rules.priority import PriorityStep
 from torchplan.sensitivity import differenced, endpoint_derivatives
 from torchplan.testing.problems import reachable_unicycle
 from tests.planner.test_priority_rule import Linear
 
 f64 = torch.float64
+
+#: the two routes of the derivatives (endpoint_derivatives): reverse passes (the default where the generated
+#: reverse kernel runs) and evaluations (elsewhere: the reverse kernel switched off here)
+ROUTES = ["reverse", "forward"]
+
+
+def _route(monkeypatch, route):
+    if route == "forward":
+        monkeypatch.setattr(torchplan.sensitivity, "reverse_kernel_available", lambda *a, **k: "switched off")
 
 
 def _rel(a, b):
@@ -37,13 +47,15 @@ def _lq_plan(x0, target, mode):
                    **({"gains": (1.0,), "column_scaling": False} if mode == "single" else {}))
 
 
+@pytest.mark.parametrize("route", ROUTES)
 @pytest.mark.parametrize("mode", ["priority", "single"])
-def test_linear_quadratic_sensitivity_is_the_closed_form(mode):
+def test_linear_quadratic_sensitivity_is_the_closed_form(mode, route, monkeypatch):
     """The discrete end point is ``y = y0 + Phi x0 + A lam`` exactly.  Priority: ``lam_W* = Q_WW^-1 A_W^T
     (A_W Q_WW^-1 A_W^T)^-1 (y_d - Phi x0 - A_H lam_H)``, so ``dlam_W/dy_d = Q_WW^-1 A_W^T (...)^-1``,
     ``dlam_W/dx0 = -dlam_W/dy_d Phi``, ``dlam_H = 0``.  Single: the Moore-Penrose ``A^+`` and ``-A^+ Phi``.
     Single mode without column scaling (Euclidean metric).  Tolerance 1e-8 relative (differences of an affine
-    map: rounding only)."""
+    map: rounding only).  Both routes; what each costs per sample."""
+    _route(monkeypatch, route)
     system = Linear(a=1.0, c=0.5, k=1.5, z=0.2)
     x0 = torch.tensor([[0.3, -0.2], [0.0, 0.1]], dtype=f64)
     target = torch.tensor([[1.0, 0.5], [-0.4, 1.2]], dtype=f64)
@@ -68,16 +80,19 @@ def test_linear_quadratic_sensitivity_is_the_closed_form(mode):
     for b in range(2):
         assert _rel(S.target[b], d_target) < 1e-8
         assert _rel(S.x0[b], -d_target @ Phi) < 1e-8
+    rev = route == "reverse"
+    w = int(W.sum()) if mode == "priority" else 0
+    assert (S.evaluations, S.reverse) == ((0, 1 + 2 * w) if rev else (1 + 2 * 2 + 2 * w, 0))
     if mode == "priority":  # the null-space path: H Z by forward differences along the q = |W| - r directions
         N = res.sensitivity(hessian=False)
-        assert N.hessian is None and N.evaluations == 1 + 2 * 2 + (int(W.sum()) - 2)
-        # kkt=True (the backward pass's): J^T nu by the reverse kernel, q + 1 reverse passes instead of q evaluations
+        assert N.hessian is None
+        assert (N.evaluations, N.reverse) == ((0, 1 + w - 2) if rev else (1 + 2 * 2 + (w - 2), 0))
+        for b in range(2):
+            assert _rel(N.target[b], d_target) < 1e-8 and _rel(N.x0[b], -d_target @ Phi) < 1e-8
         K = tp.plan_sensitivity(res, hessian=False, kkt=True)
-        assert (K.evaluations, K.reverse) == (1 + 2 * 2, int(W.sum()) - 2 + 1)
-        for S_ in (N, K):
-            for b in range(2):
-                assert _rel(S_.target[b], d_target) < 1e-8 and _rel(S_.x0[b], -d_target @ Phi) < 1e-8
-        assert _rel(K.kkt["Jx_reverse"][0], Phi) < 1e-12  # the whole dy/dx0 (C = I) from the base's pass
+        assert ("Jx_reverse" in K.kkt) == rev
+        if rev:  # the whole dy/dx0 (C = I) from the base's pass
+            assert _rel(K.kkt["Jx_reverse"][0], Phi) < 1e-12
 
 
 # --- nonlinear systems: central differences of plans re-solved from the converged plan -----------------------
@@ -116,11 +131,13 @@ def _central(solve, p, h, k):
     return (plus.lam - minus.lam) / (2 * h)
 
 
+@pytest.mark.parametrize("route", ROUTES)
 @pytest.mark.parametrize("mode", ["priority", "single"])
-def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
-    """Both modes, the target's and the start's three directions, three samples: <= 1e-5 relative against
-    central differences (h = 1e-3) of plans re-solved from the converged plan at tol 1e-11 (stationarity
-    1e-9)."""
+def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode, route, monkeypatch):
+    """Both modes, both routes, the target's and the start's three directions, three samples: <= 1e-5 relative
+    against central differences (h = 1e-3) of plans re-solved from the converged plan at tol 1e-11
+    (stationarity 1e-9)."""
+    _route(monkeypatch, route)
     basis, x0, target, lam0 = _uni_problem()
     res = _uni_plan(basis, x0, target, lam0, mode)
     assert res.converged.all(), res.status_labels()
@@ -134,12 +151,14 @@ def test_unicycle_sensitivity_matches_differences_of_re_solved_plans(mode):
             assert max(errs) < 1e-5, (k, b, errs)
 
 
+@pytest.mark.parametrize("route", ROUTES)
 @pytest.mark.parametrize("variant", ["unicycle", "paper", "son-nomoto"])
-def test_the_null_space_path_matches_the_whole_hessian(variant):
+def test_the_null_space_path_matches_the_whole_hessian(variant, route, monkeypatch):
     """Priority mode, ``hessian=False`` (``H Z`` by forward differences along the null directions of ``J_W``):
     both sensitivities within 1e-6 relative of the whole-Hessian path (forward differences: 3e-7 on the unicycle, 2e-9 to 3e-8 on the ship), at
-    ``q`` instead of ``2 |W|`` evaluations for the Hessian (the ship: 1 instead of 8); with ``kkt=True`` (the
-    backward pass's) by ``q + 1`` reverse passes instead, the same rows."""
+    ``q`` instead of ``2 |W|`` evaluations for the Hessian (the ship: 1 instead of 8), or on the reverse route
+    ``q + 1`` reverse passes instead of ``2 |W|``; the other route's rows within 1e-6 too."""
+    _route(monkeypatch, route)
     if variant == "unicycle":
         basis, x0, target, lam0 = _uni_problem()
         res = _uni_plan(basis, x0, target, lam0, "priority")
@@ -152,13 +171,27 @@ def test_the_null_space_path_matches_the_whole_hessian(variant):
     assert cheap.valid.all() and cheap.hessian is None
     c = differenced(res.info["system"])  # the start's components differenced: n less the pose (planar_pose)
     assert c == (0 if variant == "unicycle" else 3)
-    assert full.evaluations == 1 + 2 * c + 2 * w and cheap.evaluations == 1 + 2 * c + (w - r)
+    alone = res.sensitivity(hessian=False, wrt=("target",))  # the plan's own J (info["jacobian"]) serves
+    if route == "forward":
+        assert full.evaluations == 1 + 2 * c + 2 * w and cheap.evaluations == 1 + 2 * c + (w - r)
+        assert (alone.evaluations, alone.reverse) == (w - r, 0)
+    else:  # the start's columns from the base pass; the rows' passes give the mixed term too
+        assert (full.evaluations, full.reverse) == (0, 1 + 2 * w) and (cheap.evaluations, cheap.reverse) == (0, 1 + w - r)
+        # the target alone along the directions: q evaluations, cheaper than q + 1 passes (kkt=True takes the passes)
+        assert (alone.evaluations, alone.reverse) == (w - r, 0)
+        adj = tp.plan_sensitivity(res, hessian=False, wrt=("target",), kkt=True)
+        assert (adj.evaluations, adj.reverse) == (0, 1 + w - r) and _rel(adj.target, alone.target) < 1e-6
     assert _rel(cheap.target, full.target) < 1e-6 and _rel(cheap.x0, full.x0) < 1e-6
-    alone = res.sensitivity(hessian=False, wrt=("target",))  # the plan's own J (info["jacobian"]): q evaluations
-    assert (alone.evaluations, alone.reverse) == (w - r, 0) and _rel(alone.target, full.target) < 1e-6
-    rev = tp.plan_sensitivity(res, hessian=False, wrt=("target",), kkt=True)  # q + 1 reverse passes
-    assert (rev.evaluations, rev.reverse) == (0, w - r + 1) and _rel(rev.target, full.target) < 1e-6
-    assert _rel(rev.kkt["reduced"], tp.plan_sensitivity(res, hessian=False, kkt=True).kkt["reduced"]) < 1e-12
+    assert _rel(alone.target, full.target) < 1e-6 and _rel(alone.target, cheap.target) < 1e-6
+    if route == "reverse":  # the other route: the same rows
+        with pytest.MonkeyPatch.context() as m:
+            _route(m, "forward")
+            other = res.sensitivity()
+    else:
+        monkeypatch.undo()
+        other = res.sensitivity()
+        assert other.reverse > 0
+    assert _rel(other.target, full.target) < 1e-6 and _rel(other.x0, full.x0) < 1e-6
 
 
 @pytest.mark.parametrize("mode", ["priority", "single"])
@@ -170,9 +203,8 @@ def test_the_target_alone_skips_the_starts_evaluations_and_gives_the_same_rows(m
     res = _uni_plan(basis, x0, target, lam0, mode)
     full, alone = res.sensitivity(), res.sensitivity(wrt=("target",))
     assert alone.x0 is None and alone.valid.all()
-    # the start's 2 c evaluations (none on the unicycle: its start is all pose, in closed form), and the base
-    # point's: the plan's own Jacobian (info["jacobian"]) serves
-    assert full.evaluations - alone.evaluations == 2 * differenced(tp.Unicycle()) + 1 == 1
+    # the start's base pass (the reverse route: the plan's own Jacobian, info["jacobian"], serves the rest)
+    assert (full.evaluations, full.reverse) == (alone.evaluations, alone.reverse + 1) == (0, alone.reverse + 1)
     assert _rel(alone.target, full.target) <= 1e-12
     if mode == "priority":
         assert _rel(alone.hessian, full.hessian) <= 1e-12
@@ -197,8 +229,15 @@ def test_differences_of_exact_jacobians_match_reverse_mode_autograd(symmetry, mo
     kw = dict(integrator=tp.Integrator(method="dop853", step_size=0.4), nu=nu, rows=rows)
     a = endpoint_derivatives(tp.Unicycle(), basis, x0, lam, UNI_T, method="differences", **kw)
     b = endpoint_derivatives(tp.Unicycle(), basis, x0, lam, UNI_T, method="autograd", **kw)
+    assert a["route"] == "forward"  # no known Jacobian: evaluations
     for key in ("y", "J", "Jx", "hess", "mixed"):
         assert _rel(a[key], b[key]) < 1e-7, key
+    # the reverse route (a known Jacobian): reverse passes, dy/dx0 exact to rounding, the rest to 1e-7
+    c = endpoint_derivatives(tp.Unicycle(), basis, x0, lam, UNI_T, method="differences", base_J=b["J"], **kw)
+    assert c["route"] == "reverse" and (c["evaluations"], c["reverse"]) == (0, 1 + 2 * rows.numel())
+    assert _rel(c["Jx"], b["Jx"]) < 1e-12
+    for key in ("y", "hess", "mixed"):
+        assert _rel(c[key], b[key]) < 1e-7, key
 
 
 SHIP_INTEG = tp.Integrator(method="dop853", step_size=15.0)
@@ -255,11 +294,14 @@ def _hc_plan(x0, target, lam0, mode):
                    **({"step": PriorityStep(stationarity_tol=1e-9)} if mode == "priority" else {"gains": (1.0,)}))
 
 
+@pytest.mark.parametrize("route", ROUTES)
 @pytest.mark.parametrize("mode", ["priority", "single"])
-def test_hovercraft_sensitivity_matches_differences_of_re_solved_plans(mode):
+def test_hovercraft_sensitivity_matches_differences_of_re_solved_plans(mode, route, monkeypatch):
     """The hovercraft (pose output, two samples): the target's three directions and the start's surge, <= 1e-5
     relative against Richardson-extrapolated central differences (h = 2e-3 and 1e-3: truncation O(h^4); a
-    plain h = 1e-3 difference is off by 3e-5 on the surge, O(h^2)) of plans re-solved from the converged plan."""
+    plain h = 1e-3 difference is off by 3e-5 on the surge, O(h^2)) of plans re-solved from the converged plan.
+    Both routes."""
+    _route(monkeypatch, route)
     gen = torch.Generator().manual_seed(4)
     x0 = torch.tensor([[0.0, 0.0, 0.1, 0.5, 0.1, 0.05], [0.2, -0.1, 0.0, 0.3, 0.0, 0.0]], dtype=f64)
     lam_true = 0.3 * torch.randn(2, HC_BASIS.d, generator=gen, dtype=f64)

@@ -51,22 +51,26 @@ class Sensitivity:
 
     target ``(B, d, r)``: ``dlam*/d y_d``; x0 ``(B, d, n)``: ``dlam*/d x0``.  mode: per sample
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
-    reason: per sample ``None`` or why its rows are NaN.  evaluations: what it cost, in end-point evaluations
-    (rollout + Jacobian) per sample: ``1 + 2 c`` in single mode, ``1 + 2 c + 2 |W|`` in priority mode, ``c``
-    the start's components that are differenced (``n``, less the pose's three for a system that declares
-    ``planar_pose``: :func:`differenced`; without the ``2 c`` when only the target's was asked for: then ``x0``
-    is ``None``; ``q = |W| - r`` instead of
-    ``2 |W|`` without the whole Hessian).
+    reason: per sample ``None`` or why its rows are NaN.  evaluations and reverse: what it cost per sample, in
+    end-point evaluations (rollout + Jacobian) and in reverse passes of the rollout
+    (:func:`~torchplan.jacobian.endpoint_vjp`, about 0.46 of an evaluation's time on the ship:
+    ``experiments/results/sensitivity_cost.json``).  Where the
+    generated reverse kernel runs (:func:`endpoint_derivatives`, route ``"reverse"``): no evaluation; one pass
+    for the start, ``2 |W|`` for the whole Hessian (``q + 1`` for its action on the null space alone,
+    ``q = |W| - r``), and 2 evaluations for the horizon.  Elsewhere (route ``"forward"``): ``1 + 2 c`` evaluations
+    in single mode, ``1 + 2 c + 2 |W|`` in priority mode (``q`` instead of ``2 |W|`` without the whole
+    Hessian), ``c`` the start's components that are differenced (``n``, less the pose's three for a system that
+    declares ``planar_pose``: :func:`differenced`); without the ``1 + 2 c`` when only the target's was asked for
+    (then ``x0`` is ``None``: the plan's own Jacobian serves).
     T ``(B, d)``: ``dlam*/dT``, the horizon's (``wrt`` with ``"T"``; ``None`` otherwise): on the plan's number
     of steps, the basis as it is (a ``ShipBasis`` keeps its ``omega``).
     kkt: the priority samples' optimality system on the null space of ``J_W`` (``kkt=True``; ``None``
     otherwise): ``Z (B, d, q)`` its orthonormal basis embedded in the coefficients (zero rows off ``W``),
     ``reduced (B, q, q)`` the reduced Hessian ``Z^T Hess L Z`` and ``nu (B, r)`` the multipliers, NaN for the
-    other samples; what the adjoint (:func:`torchplan.adjoint.plan_vjp`) solves with.  Where the generated
-    reverse kernel ran the Hessian's directions (:func:`endpoint_derivatives`) also ``start_dir (B, q, n)``,
-    the start's gradients of ``nu^T y`` at ``lam + h_k Z_k``, and ``h_dir (B, q)`` the steps ``h_k``.
-    reverse: reverse passes of the rollout per sample (:func:`~torchplan.jacobian.endpoint_vjp`, each about
-    0.75 of an evaluation's time on the ship), beside the evaluations.
+    other samples; what the adjoint (:func:`torchplan.adjoint.plan_vjp`) solves with.  Where the reverse route
+    took ``H Z`` (``hessian=False``) also ``start_dir (B, q, n)`` and ``start_base (B, n)``, the start's gradients
+    of ``nu^T y`` at ``lam + h_k Z_k`` and at ``lam``, ``Jx_reverse (B, r, n)`` the whole ``dy/dx0`` and
+    ``h_dir (B, q)`` the steps ``h_k`` (:func:`endpoint_derivatives`).
     hessian ``(B, d, d)``: the Lagrangian Hessian ``Q + sum_i nu_i Hess e1_i`` on the weighted coefficients
     (zero rows and columns elsewhere) of the priority samples, NaN for the others: what Newton corrections
     from this plan use (:func:`torchplan.planner.replan`); ``None`` when it was not asked for.
@@ -113,7 +117,7 @@ def _autograd_integrator(integrator: Integrator) -> Integrator:
 
 def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, nu=None, rows=None,
                          method: str = "differences", start: bool = True, directions=None, base_J=None,
-                         horizon: bool = False, reverse: bool = False):
+                         horizon: bool = False, adjoint: bool = False):
     """Derivatives of the end point ``y = h(x(T; x0, lam))`` on the discretisation ``integrator``.
 
     ``x0 (B, n)``, ``lam (B, d)``.  Returns ``y (B, r)``, ``J (B, r, d)`` = ``dy/dlam`` (the variational
@@ -121,26 +125,40 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     it, e.g. the least-squares multipliers: then ``out["nu"]``) and ``rows (w,)`` (coefficient indices)
     also ``hess (B, w, d)``, the rows ``rows`` of ``d(J^T nu)/dlam = sum_i nu_i Hess y_i``, and
     ``mixed (B, w, n)``, the same rows of ``d(J^T nu)/dx0`` (``nu`` held fixed).  ``start=False``: without
-    ``Jx`` and ``mixed`` (``None``), and without their ``2 c`` evaluations per sample (``c = n``, or ``n - 3``
-    for a system with :func:`pose_symmetry`: the start's pose columns in closed form, :func:`pose_derivatives`).
+    ``Jx`` and ``mixed`` (``None``).
     ``directions``: a function ``(J, nu) -> V (B, q, d)`` of the base point's Jacobian and multipliers; then, instead of ``hess``,
     ``hess_dir (B, q, d)``, the derivatives ``d(J^T nu)/dlam V_k = (sum_i nu_i Hess y_i) V_k`` along them, by
-    forward differences in one second batched evaluation of ``B q`` samples (truncation ``~ eps^(1/2)``
-    relative), and ``out["V"]``.  With ``reverse`` and where the generated reverse kernel runs
-    (:func:`~torchplan.jacobian.endpoint_vjp`), ``J^T nu`` comes from ``q + 1`` reverse passes instead (at the
-    base, with the ``r`` output cotangents too, and at the shifted points), with what the adjoint form of the
-    backward pass needs (:func:`torchplan.adjoint.plan_vjp`): ``start_dir (B, q, n)`` and ``start_base (B, n)``,
-    the start's gradients of ``nu^T y`` at ``lam + h_k V_k`` and at ``lam``, ``Jx_reverse (B, r, n)`` the whole
-    ``dy/dx0`` at ``lam`` and ``h_dir (B, q)`` the steps ``h_k``.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's
-    ``info["jacobian"]``): with ``start=False`` the base point is not evaluated again (``out["y"]`` is then NaN).
+    forward differences (steps ``h_k ~ eps^(1/2)``, truncation ``~ eps^(1/2)`` relative), and ``out["V"]``;
+    with ``start`` ``mixed_dir (B, q, n)`` = ``V_k^T d(J^T nu)/dx0`` instead of ``mixed`` where the reverse route
+    ran.  ``base_J (B, r, d)``: the Jacobian at ``(x0, lam)`` already known (a plan's ``info["jacobian"]``).
     ``horizon``: also ``yT (B, r)`` and ``JT (B, r, d)``, the derivatives of the end point and its Jacobian with
     respect to the horizon ``T`` on the same number of steps (the step scaled with ``T``), by central
-    differences of two more batched evaluations at ``T (1 +- eps^(1/3))``.
+    differences of two more batched evaluations at ``T (1 +- eps^(1/3))``.  ``out["evaluations"]`` and
+    ``out["reverse"]``: what it cost per sample, in evaluations (rollouts with their Jacobian) and reverse passes.
 
-    ``method="differences"`` (default): central differences of exact end points and Jacobians, one batched
-    evaluation of ``B (1 + 2 c + 2 w)`` samples on the plan's own backend (the generated kernel where it
-    runs), steps ``eps^(1/3) max(|p|, 1)``: truncation and rounding both near ``eps^(2/3) ~ 4e-11``
-    relative.  ``"autograd"``: reverse mode through one eager rollout (``r`` backward passes, one batched
+    ``method="differences"`` (default) takes one of two routes (``out["route"]``):
+
+    * ``"reverse"``, where ``base_J`` is given and the generated reverse kernel runs
+      (:func:`~torchplan.jacobian.endpoint_vjp`), unless only ``directions`` without ``start`` and without
+      ``adjoint`` are asked for (then ``q`` evaluations are cheaper than ``q + 1`` passes): reverse passes of the rollout give ``J^T w`` and the start's
+      gradient of ``w^T y`` at once.  One pass at ``lam`` with the ``r`` output cotangents gives ``Jx``
+      exactly (every component); the second derivatives are central differences (``rows``: passes at ``lam +-
+      h e_j``, steps ``eps^(1/3) max(|lam_j|, 1)``) or forward differences (``directions``: passes at ``lam +
+      h_k V_k``, the base's ``J^T nu`` from the base pass, which then also takes the cotangent ``nu``) of the
+      passes' ``J^T nu`` and of their start gradients of ``nu^T y`` (``mixed``).  With ``directions`` and
+      ``adjoint`` also what the adjoint form of the backward pass needs (:func:`torchplan.adjoint.plan_vjp`): ``start_dir (B, q, n)``
+      and ``start_base (B, n)``, the start's gradients of ``nu^T y`` at ``lam + h_k V_k`` and at ``lam``,
+      ``Jx_reverse (B, r, n)`` the whole ``dy/dx0`` at ``lam`` and ``h_dir (B, q)`` the steps ``h_k``.
+      Per sample: ``2 w`` (``rows``) or ``q + 1`` (``directions``) passes, one more with ``start`` and ``rows``,
+      one in all for ``Jx`` alone; no evaluation.
+    * ``"forward"`` (elsewhere): central differences of exact end points and Jacobians, one batched evaluation
+      of ``B (1 + 2 c + 2 w)`` samples on the plan's own backend, steps ``eps^(1/3) max(|p|, 1)``: truncation
+      and rounding both near ``eps^(2/3) ~ 4e-11`` relative (``c = n``, or ``n - 3`` for a system with
+      :func:`pose_symmetry`: the start's pose columns in closed form, :func:`pose_derivatives`; with
+      ``base_J`` and ``start=False`` the base point is not evaluated again, and ``out["y"]`` is NaN); the
+      ``directions`` in a second batched evaluation of ``B q`` samples.
+
+    ``"autograd"``: reverse mode through one eager rollout (``r`` backward passes, one batched
     double-backward over ``rows``): exact to rounding, but ~100x slower; the tests' cross-check."""
     if method == "autograd":
         out = _autograd_derivatives(system, basis, x0, lam, T, integrator=integrator, nu=nu,
@@ -151,12 +169,18 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
             out["mixed"] = out["mixed"][:, torch.as_tensor(rows, dtype=torch.long)]
         if horizon:
             out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
+        out.update(route="autograd", evaluations=0, reverse=0)
         return out
     if method != "differences":
         raise ValueError(f"method: expected 'differences' or 'autograd', got {method!r}")
     B, n = x0.shape
     d = lam.shape[1]
     rows = torch.as_tensor([] if rows is None else rows, dtype=torch.long, device=lam.device)
+    only_directions = directions is not None and not start and not adjoint
+    if base_J is not None and not only_directions and \
+            reverse_kernel_available(system, basis, x0, lam, T, integrator=integrator) is None:
+        return _reverse_derivatives(system, basis, x0, lam, T, integrator, base_J, nu, rows, start, directions,
+                                    horizon, adjoint)
     second = nu is not None
     w = rows.numel() if second and directions is None else 0  # coordinate rows perturbed in lam
     eps3 = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0)
@@ -216,22 +240,62 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
             h = float(torch.finfo(lam.dtype).eps) ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)
             pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
             xq = x0[:, None, :].expand(B, q, n).reshape(B * q, n)
-            base = JTnu[:, :1]
-            if reverse and reverse_kernel_available(system, basis, xq, pts, T, integrator=integrator) is None:
-                # J^T nu at the base and the shifted points by reverse passes (no Jacobian; both ends of each
-                # difference from the same kernel, so their rounding cancels as the forward route's does); the
-                # base's pass also takes the r output cotangents: dy/dx0 (all of it) and the start's gradients
-                r = nu.shape[1]
-                cots = torch.cat([nu[:, None, :], torch.eye(r, dtype=nu.dtype, device=nu.device).expand(B, r, r)], 1)
-                at = endpoint_vjp(system, basis, x0, lam, T, cots, integrator=integrator)
-                vj = endpoint_vjp(system, basis, xq, pts, T, nu.repeat_interleave(q, dim=0)[:, None, :],
-                                  integrator=integrator)
-                base, JTnu2 = at.lam[:, :1], vj.lam.reshape(B, q, d)
-                out.update(start_dir=vj.x0.reshape(B, q, n), start_base=at.x0[:, 0], Jx_reverse=at.x0[:, 1:], h_dir=h)
-            else:
-                ev2 = endpoint_jacobian(system, basis, xq, pts, T, integrator=integrator)
-                JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
-            out["hess_dir"] = (JTnu2 - base) / h[:, :, None]
+            ev2 = endpoint_jacobian(system, basis, xq, pts, T, integrator=integrator)
+            JTnu2 = (ev2.J.reshape(B, q, -1, d) * nu[:, None, :, None]).sum(dim=2)  # (B, q, d)
+            out["hess_dir"] = (JTnu2 - JTnu[:, :1]) / h[:, :, None]
+    if horizon:
+        out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
+    q = 0 if directions is None or not second else out["V"].shape[1]
+    out.update(route="forward", evaluations=k + q + 2 * horizon, reverse=0)
+    return out
+
+
+def _reverse_derivatives(system, basis, x0, lam, T, integrator, J, nu, rows, start, directions, horizon, adjoint):
+    """The ``"reverse"`` route of :func:`endpoint_derivatives` (its docstring); ``J (B, r, d)`` the plan's own."""
+    B, n = x0.shape
+    d, r = lam.shape[1], J.shape[1]
+    eps = float(torch.finfo(lam.dtype).eps)
+    out = dict(J=J, Jx=None, y=torch.full((B, r), float("nan"), dtype=lam.dtype, device=lam.device), route="reverse",
+               evaluations=2 * horizon, reverse=0)
+    second = nu is not None
+    if second:
+        nu = out["nu"] = nu(J) if callable(nu) else nu
+    along = second and directions is not None
+    outputs = start or (along and adjoint)  # the r output cotangents: dy/dx0
+    cots = ([nu[:, None, :]] if along else []) + ([torch.eye(r, dtype=lam.dtype, device=lam.device).expand(B, r, r)]
+                                                  if outputs else [])
+    if cots:  # the base pass: nu (the forward differences' base) and the r output cotangents (dy/dx0)
+        at = endpoint_vjp(system, basis, x0, lam, T, torch.cat(cots, dim=1), integrator=integrator)
+        out["y"], out["reverse"] = at.y, 1
+        out["Jx"] = at.x0[:, int(along):] if start else None
+    if second and not along and rows.numel():  # rows of the whole Hessian: central differences at lam +- h e_j
+        w = rows.numel()
+        hl = eps ** (1.0 / 3.0) * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
+        el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
+        el[:, torch.arange(w), rows] = hl
+        pts = torch.cat([lam[:, None, :] + el, lam[:, None, :] - el], dim=1).reshape(B * 2 * w, d)
+        vj = endpoint_vjp(system, basis, x0.repeat_interleave(2 * w, dim=0), pts, T,
+                          nu.repeat_interleave(2 * w, dim=0)[:, None, :], integrator=integrator)
+        gl, gx = vj.lam.reshape(B, 2, w, d), vj.x0.reshape(B, 2, w, n)
+        out["hess"] = (gl[:, 0] - gl[:, 1]) / (2 * hl[:, :, None])
+        out["mixed"] = (gx[:, 0] - gx[:, 1]) / (2 * hl[:, :, None]) if start else None
+        out["reverse"] += 2 * w
+    elif second:
+        out["mixed"] = None
+    if along:  # H V_k by forward differences along the directions, both ends from reverse passes
+        out["V"] = V = directions(J, nu)  # (B, q, d)
+        q = V.shape[1]
+        h = eps ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)  # (B, q): as the forward route
+        pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
+        vj = endpoint_vjp(system, basis, x0.repeat_interleave(q, dim=0), pts, T,
+                          nu.repeat_interleave(q, dim=0)[:, None, :], integrator=integrator)
+        out["hess_dir"] = (vj.lam.reshape(B, q, d) - at.lam[:, :1]) / h[:, :, None]
+        start_dir, start_base = vj.x0.reshape(B, q, n), at.x0[:, 0]
+        if adjoint:
+            out.update(start_dir=start_dir, start_base=start_base, Jx_reverse=at.x0[:, 1:], h_dir=h)
+        if start:
+            out["mixed_dir"] = (start_dir - start_base[:, None, :]) / h[:, :, None]
+        out["reverse"] += q
     if horizon:
         out["yT"], out["JT"] = horizon_derivatives(system, basis, x0, lam, T, integrator)
     return out
@@ -354,16 +418,18 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
     margin, :data:`INACTIVE_SLACK`; inactive ones leave the tasks' optimality system as it is), whose secondary
     task is not the control energy, or whose optimality matrix is singular (reciprocal condition below ``rcond``)
     or not a minimum on the constraint's tangent space are NaN, with the reason in ``Sensitivity.reason``.
-    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`).  ``wrt``: ``"target"`` and
-    any of ``"x0"`` (``2 c`` evaluations per sample, ``c`` = :func:`differenced`; without it ``Sensitivity.x0``
-    is ``None``) and ``"T"`` (the horizon: 2 evaluations per sample, ``Sensitivity.T``).  ``hessian``: in
-    priority mode the whole Lagrangian Hessian (``Sensitivity.hessian``, central differences along the ``|W|`` weighted coefficients);
-    ``False``: only its action on the null space of ``J_W``, by forward differences along its ``q = |W| - r``
-    directions (``q`` evaluations per sample instead of ``2 |W|``; ``Sensitivity.hessian`` is ``None``; the
-    rows to about ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses).  ``kkt``: also
-    the priority samples' reduced optimality system (``Sensitivity.kkt``), with ``hessian=False`` from reverse
-    passes where the generated reverse kernel runs (``q + 1`` of them instead of ``q`` evaluations; with the
-    start's gradients the backward pass needs: :func:`endpoint_derivatives`)."""
+    ``method``: how the second derivatives are taken (:func:`endpoint_derivatives`: by reverse passes of the
+    rollout where the generated reverse kernel runs, else by evaluations; ``Sensitivity.evaluations`` and
+    ``Sensitivity.reverse`` say what it cost).  ``wrt``: ``"target"`` and any of ``"x0"`` (without it
+    ``Sensitivity.x0`` is ``None``) and ``"T"`` (the horizon: 2 evaluations per sample, ``Sensitivity.T``).
+    ``hessian``: in priority mode the whole Lagrangian Hessian (``Sensitivity.hessian``, central differences
+    along the ``|W|`` weighted coefficients); ``False``: only its action on the null space of ``J_W``, by forward
+    differences along its ``q = |W| - r`` directions (``Sensitivity.hessian`` is ``None``; the rows to about
+    ``1e-8`` relative instead of ``1e-10``: what the layer's backward pass uses).  ``kkt``: also the priority
+    samples' reduced optimality system (``Sensitivity.kkt``; with ``hessian=False`` on the reverse route also
+    the start's gradients that :func:`torchplan.adjoint.plan_vjp` needs).  Only the target's sensitivity with
+    ``hessian=False`` and without ``kkt`` takes ``H Z`` from ``q`` evaluations even where the reverse kernel runs:
+    they are cheaper than the ``q + 1`` passes."""
     wrt = tuple(wrt)
     if "target" not in wrt or not set(wrt) <= {"target", "x0", "T"}:
         raise ValueError(f"wrt: expected 'target' and any of 'x0', 'T', e.g. ('target', 'x0'), got {wrt!r}")
@@ -409,13 +475,13 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
             if part.numel() == 0:
                 continue
             lam = lam_all[part]
-            base_J = stored[part] if stored is not None and not start else None
+            base_J = stored[part] if stored is not None else None
             if base_J is not None and not bool(torch.isfinite(base_J).all()):
                 base_J = None
             if not prio:
                 ev = endpoint_derivatives(system, basis, x0[part], lam, T, integrator=integ, method=method,
                                           start=start, base_J=base_J, horizon=horizon)
-                evaluations = max(evaluations, (base_J is None) + 2 * differenced(system) * start + 2 * horizon)
+                evaluations, reverse = max(evaluations, ev["evaluations"]), max(reverse, ev["reverse"])
                 J, Jx = ev["J"], ev["Jx"]
                 Minv = _step_metric_inverse(J, res.info.get("settings"))  # (b, d, d)
                 gram = J @ Minv @ J.transpose(-1, -2)
@@ -427,10 +493,8 @@ def plan_sensitivity(res, *, rcond: float = 1e-12, method: str = "differences", 
             else:
                 st, sx, sT, good, why, hl, spent, ex = _priority(system, basis, x0[part], lam, T, integ, objective,
                                                                  rcond, method, start, hessian, base_J, horizon,
-                                                                 reverse=kkt)
-                evaluations = max(evaluations, spent)
-                if "start_dir" in ex:
-                    reverse = max(reverse, ex["Z"].shape[-1] + 1)
+                                                                 adjoint=kkt)
+                evaluations, reverse = max(evaluations, spent[0]), max(reverse, spent[1])
                 if kkt:
                     parts = {} if parts is None else parts
                     for key, v in ex.items():
@@ -504,7 +568,7 @@ def _safe(M: torch.Tensor, good: torch.Tensor) -> torch.Tensor:
 
 
 def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=True, full=True, base_J=None,
-              horizon=False, reverse=False):
+              horizon=False, adjoint=False):
     """The KKT sensitivity of the priority plans ``lam (b, d)``: ``(S_target (b, d, r), S_x0 (b, d, n) or None,
     S_T (b, d) or None, good (b,), reasons, Lagrangian Hessian (b, d, d) or None, evaluations per sample,
     {Z (b, d, q), reduced (b, q, q), nu (b, r)})`` (the last: :attr:`Sensitivity.kkt`).
@@ -534,7 +598,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
 
     ev = endpoint_derivatives(system, basis, x0, lam, T, integrator=integ, nu=multipliers, rows=rows, method=method,
                               start=start, directions=None if full else null_directions, base_J=base_J,
-                              horizon=horizon, reverse=reverse)
+                              horizon=horizon, adjoint=adjoint)
     J_W = ev["J"][:, :, rows]  # (b, r, w)
     r = J_W.shape[1]
     gram = J_W @ J_W.transpose(-1, -2)
@@ -544,11 +608,9 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
         hess = 0.5 * (hess + hess.transpose(-1, -2))
         Z = _null_space(J_W)
         HZ = hess @ Z
-        spent = 2 * w
     else:
         Z = ev["V"][:, :, rows].transpose(-1, -2)  # (b, w, q)
         HZ = Q_WW @ Z + ev["hess_dir"][:, :, rows].transpose(-1, -2)
-        spent = 0 if "start_dir" in ev else Z.shape[-1]  # else q + 1 reverse passes
     reduced = Z.transpose(-1, -2) @ HZ
     reduced = torch.nan_to_num(0.5 * (reduced + reduced.transpose(-1, -2)), nan=0.0)
     q = Z.shape[-1]
@@ -560,10 +622,13 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
         pd = k_ok = torch.ones(b, dtype=torch.bool, device=lam.device)
     good = g_ok & k_ok & pd
     eye = torch.eye(r, dtype=lam.dtype, device=lam.device).expand(b, r, r)
-    f = torch.zeros(b, w, r, dtype=lam.dtype, device=lam.device)
+    f = torch.zeros(b, w, r, dtype=lam.dtype, device=lam.device)  # the right-hand sides; only Z^T f enters
     g = eye
     if start:
-        f, g = torch.cat([f, -ev["mixed"]], dim=2), torch.cat([g, -ev["Jx"]], dim=2)
+        # d(J_W^T nu)/dx0: its rows, or (the reverse route along the directions) Z times its projection Z^T (...),
+        # which gives the same Z^T f (Z orthonormal)
+        mixed = Z @ ev["mixed_dir"] if "mixed_dir" in ev else ev["mixed"]  # (b, w, n)
+        f, g = torch.cat([f, -mixed], dim=2), torch.cat([g, -ev["Jx"]], dim=2)
     if horizon:  # d(grad_W L)/dT = (dQ/dT lam)_W + dJ_W/dT^T nu; d e1/dT = dy/dT
         hT = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0) * max(abs(float(T)), 1.0)
         dQ = (basis.gram(sigma, float(T) + hT, dtype=lam.dtype, device=lam.device)
@@ -600,8 +665,7 @@ def _priority(system, basis, x0, lam, T, integ, objective, rcond, method, start=
     extras = dict(Z=Zd, reduced=reduced, nu=ev["nu"])
     if "start_dir" in ev:  # the reverse passes' start gradients (plan_vjp)
         extras.update({k: ev[k] for k in ("start_dir", "start_base", "Jx_reverse", "h_dir")})
-    spent += (base_J is None) + 2 * differenced(system) * start + 2 * horizon
-    return S_t, S_x, S_T, good, why, H_full, spent, extras
+    return S_t, S_x, S_T, good, why, H_full, (ev["evaluations"], ev["reverse"]), extras
 
 
 def _null_space(A: torch.Tensor) -> torch.Tensor:

@@ -112,31 +112,38 @@ def sensitivity_cost():
           f"for {p['valid']:,} plans with a sensitivity, {p['same_step']:,} of them at {p['step']:g} s; single mode "
           f"{s['evaluation_own_steps_seconds']:.3f} s for {s['valid']:,}):")
     print()
-    print("| backward pass | priority mode | single mode |")
+    print("| what | priority mode | single mode |")
     print("|---|---|---|")
-    print(f"| target only, `plan_vjp(res, g, start=False)` | {p['backward_target_ratio_own_steps']:.1f} "
-          f"evaluations' time ({p['backward_target_evaluations_per_sample']} per sample) | "
+    print(f"| backward pass, target only, `plan_vjp(res, g, start=False)` | {p['backward_target_ratio_own_steps']:.1f} "
+          f"evaluations' time ({p['backward_target_evaluations_per_sample']} evaluation per sample) | "
           f"{s['backward_target_ratio_own_steps']:.2f} (the planner's own Jacobian) |")
-    print(f"| with `x0`, `plan_vjp(res, g)`, reverse passes (the default) | **{p['backward_x0_ratio_own_steps']:.1f}** "
-          f"({p['backward_x0_reverse_per_sample']} reverse passes per sample) | "
-          f"**{s['backward_x0_ratio_own_steps']:.2f}** ({s['backward_x0_reverse_per_sample']} reverse pass) |")
-    print(f"| with `x0`, differences (no reverse kernel) | {p['backward_x0_differences_ratio_own_steps']:.1f} "
+    print(f"| backward pass with `x0`, `plan_vjp(res, g)`: reverse passes (the default) | "
+          f"**{p['backward_x0_ratio_own_steps']:.1f}** ({p['backward_x0_reverse_per_sample']} reverse passes per "
+          f"sample) | **{s['backward_x0_ratio_own_steps']:.2f}** ({s['backward_x0_reverse_per_sample']} reverse pass) |")
+    print(f"| the same by differences (no reverse kernel) | {p['backward_x0_differences_ratio_own_steps']:.1f} "
           f"({p['backward_x0_differences_evaluations_per_sample']} evaluations per sample) | "
           f"{s['backward_x0_differences_ratio_own_steps']:.1f} "
           f"({s['backward_x0_differences_rollouts_per_sample']} state-only rollouts per sample) |")
-    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)` (`1 + 2n + q` = 14 evaluations per sample without "
-          f"the pose symmetry) | {p['whole_x0_ratio_own_steps']:.1f} ({p['whole_x0_evaluations_per_sample']} per "
-          "sample) | |")
-    print(f"| `res.sensitivity()`, with the whole Hessian | {p['sensitivity_ratio_own_steps']:.1f} "
-          f"({p['sensitivity_evaluations_per_sample']} per sample) | {s['sensitivity_ratio_own_steps']:.1f} "
-          f"({s['sensitivity_evaluations_per_sample']} per sample) |")
+    print(f"| the whole `S_x0`, `res.sensitivity(hessian=False)`: reverse passes | {p['whole_x0_ratio_own_steps']:.1f} "
+          f"({p['whole_x0_reverse_per_sample']} passes per sample) | |")
+    print(f"| the same by evaluations | {p['whole_x0_differences_ratio_own_steps']:.1f} "
+          f"({p['whole_x0_differences_evaluations_per_sample']} per sample; `1 + 2n + q` = 14 without the pose "
+          "symmetry) | |")
+    print(f"| `res.sensitivity()`, with the whole Hessian: reverse passes | {p['sensitivity_ratio_own_steps']:.1f} "
+          f"({p['sensitivity_reverse_per_sample']} passes per sample) | {s['sensitivity_ratio_own_steps']:.2f} "
+          f"({s['sensitivity_reverse_per_sample']} pass) |")
+    print(f"| the same by evaluations | {p['sensitivity_differences_ratio_own_steps']:.1f} "
+          f"({p['sensitivity_differences_evaluations_per_sample']} per sample) | "
+          f"{s['sensitivity_differences_ratio_own_steps']:.1f} ({s['sensitivity_differences_evaluations_per_sample']} "
+          "per sample) |")
     print()
     print(f"Against the one evaluation at {p['step']:g} s (every plan on it), the priority mode's pass with `x0` "
           f"takes {p['backward_x0_ratio']:.2f} evaluations' time (the {p['valid'] - p['same_step']} plans at finer steps cost more than on it). "
           "One reverse pass with one cotangent costs "
           f"{p['reverse_pass_ratio']:.2f} of that evaluation, a state-only rollout {p['state_ratio']:.2f}.")
     print()
-    print(f"Accuracy. Against `res.sensitivity()` contracted with the same random gradient `g`, priority mode's start "
+    print(f"Accuracy. Against the whole sensitivity `res.sensitivity()` (its default route: reverse passes, the whole "
+          f"Hessian by central differences) contracted with the same random gradient `g`, priority mode's start "
           f"products differ by {p['backward_x0_median_rel_difference_x0']:.0e} (median) relative on the reverse route "
           f"({p['backward_x0_differences_median_rel_difference_x0']:.0e} on the difference route), and at most by "
           f"{p['backward_x0_max_scaled_difference_x0']:.0e} of `||S_x0|| ||g||` "
@@ -146,12 +153,15 @@ def sensitivity_cost():
           "most (the Hessian along `Z` alone). In single mode, against the exact products `-(dy/dx0)^T b` "
           "(`dy/dx0` by autograd through the eager rollout), the reverse route differs by "
           f"{s['backward_x0_max_rel_difference_x0_exact']:.0e} relative at most, the difference route by "
-          f"{s['backward_x0_differences_max_rel_difference_x0_exact']:.0e}. The reference of priority mode is not exact "
-          "either: the whole sensitivity's `dy/dx0` (central differences) differs from autograd's, per start "
-          "component, by at most "
+          f"{s['backward_x0_differences_max_rel_difference_x0_exact']:.0e}. The difference route's `dy/dx0` (central "
+          "differences of end points) differs from autograd's, per start component, by at most "
           + ", ".join(f"{v:.0e}" for v in p["start_jacobian_differences_max_rel"])
           + " relative (median " + ", ".join(f"{v:.0e}" for v in p["start_jacobian_differences_median_rel"])
-          + ") on the priority plans (`experiments/results/sensitivity_cost.json`).")
+          + ") on the priority plans, and the two routes' whole sensitivities differ by at most "
+          f"{p['sensitivity_max_rel_difference_between_routes_target']:.0e} (target) and "
+          f"{p['sensitivity_max_rel_difference_between_routes_x0']:.0e} (start) relative in priority mode, "
+          f"{s['sensitivity_max_rel_difference_between_routes_x0']:.0e} (start) in single mode: the central "
+          "differences, which a product of them that cancels magnifies (`experiments/results/sensitivity_cost.json`).")
 
 
 def learned_table():

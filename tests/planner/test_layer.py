@@ -90,8 +90,8 @@ def test_replan_from_a_converged_plan_reaches_the_cold_start_plan_in_few_evaluat
     assert again.converged.all() and cold.converged.all()
     assert (again.evaluations < cold.evaluations).all(), (again.evaluations, cold.evaluations)
     assert float((again.lam - cold.lam).norm() / cold.lam.norm()) < 1e-5
-    # the base point, the whole Hessian's 2 d; the start's 2 n are none on the unicycle (all pose: closed form)
-    assert again.info["sensitivity_evaluations"] == 1 + 2 * basis.d
+    # reverse passes: the start's base pass and the whole Hessian's 2 d rows; no evaluation
+    assert (again.info["sensitivity_evaluations"], again.info["sensitivity_reverse"]) == (0, 1 + 2 * basis.d)
 
 
 def test_the_training_example_of_docs_sensitivity_runs():

@@ -54,8 +54,9 @@ def replan(previous: PlanResult, tasks, *, x0=None, newton: int = 1, settings=No
     then :func:`~torchplan.planner.plan` from there with the previous settings (``settings``/``overrides``
     replace them), on the previous plan's discretisation, its priority rule's quasi-Newton model started at that
     Hessian (``hessian0``).  Returns the new :class:`PlanResult`; its
-    ``evaluations`` include the Newton steps; ``info["sensitivity_evaluations"]`` is what the prediction
-    cost per sample (end-point evaluations, spent on the previous plan)."""
+    ``evaluations`` include the Newton steps; ``info["sensitivity_evaluations"]`` and
+    ``info["sensitivity_reverse"]`` are what the prediction cost per sample (end-point evaluations and reverse
+    passes of the rollout, spent on the previous plan: :class:`~torchplan.sensitivity.Sensitivity`)."""
     info = previous.info
     tasks = list(tasks)
     if not tasks or not isinstance(tasks[0], EndpointTask):
@@ -86,5 +87,5 @@ def replan(previous: PlanResult, tasks, *, x0=None, newton: int = 1, settings=No
                hessian0=hessian0, **overrides)
     if res.evaluations is not None:
         res.evaluations = res.evaluations + spent
-    res.info["sensitivity_evaluations"] = sens.evaluations
+    res.info["sensitivity_evaluations"], res.info["sensitivity_reverse"] = sens.evaluations, sens.reverse
     return res

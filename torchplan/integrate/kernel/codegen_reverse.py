@@ -15,7 +15,7 @@ last::
     dL/dy0 = mu + sum_s Y_bar_s
 
 with ``A_s = dF/dx`` and ``G_s = dF/du`` at stage ``s`` (the very entries the forward kernel computes:
-:func:`~torchplan.integrate.kernel.printer._split_parts`).  The forward sweep stores the state at the start
+``printer._split_parts``).  The forward sweep stores the state at the start
 of every step (``steps n`` doubles per sample); the reverse sweep recomputes each step's stages from it, so
 the cost is two state rollouts and the adjoint products.  RK4 is the 3/8 rule's tableau (torchdiffeq's
 operation order is not kept: the end state agrees with the forward kernel's to rounding, not to the bit).
