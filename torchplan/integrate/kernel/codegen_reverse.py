@@ -142,7 +142,8 @@ static __attribute__((noinline)) void {name}_adjoint(const VEC_T* ag, const doub
 }}
 
 static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
-                   const double* lamv, int64_t R, const double* cot, double* xT, double* glam, double* gx0) {{
+                   const double* lamv, int64_t R, const double* cot, double* xT, double* glam, double* gx0,
+                   double* xs) {{
     constexpr int N_X = {n}, D = {d}, Q = {max(Q, 1)}, S = {S}, RM = {MAX_COTANGENTS};
     VEC_T y0[N_X], y1[N_X], lam[D], ag[S * Q], mu[RM][N_X], gl[RM][D];
     for (int l = 0; l < LANES; ++l) {{
@@ -154,7 +155,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
             for (int j = 0; j < D; ++j) gl[r][j][l] = 0.0;
         }}
     }}
-    std::vector<double> xs((size_t)steps * N_X * LANES);  // the state at the start of every step
+    // xs: the state at the start of every step (steps N_X LANES doubles, the caller's scratch)
     for (int64_t st = 0; st < steps; ++st) {{
         __builtin_memcpy(&xs[(size_t)st * N_X * LANES], y0, sizeof(y0));
         {name}_stages(y0, lam, phi + st * S * D, dts[st], y1);
@@ -199,29 +200,37 @@ def reverse_source(model, owner, method: str = "dop853", *, width: int = REVERSE
     block = _reverse_block("BLOCK", model, owner, tab)
     wide, one = _typed(block.replace("BLOCK", "tp_adj_w"), "w"), _typed(block.replace("BLOCK", "tp_adj_1"), "1")
     entry = """
-// All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.
+// All full W-blocks (split over `threads` workers), then the remaining B % W samples one at a time.  Returns 0, or
+// 1 for more cotangents than RMAX, 2 when the scratch of the states (steps N_X W doubles per worker) cannot be had.
 extern "C" int tp_adj(int64_t B, int64_t steps, const double* dts, const double* phi, const double* x0,
                       const double* lam, int64_t R, const double* cot, double* xT, double* glam, double* gx0,
                       int64_t threads) {
     if (R < 0 || R > RMAX) return 1;
     const int64_t blocks = B / W;
     if (threads > blocks) threads = blocks;
+    if (threads < 1) threads = 1;
+    const size_t per = (size_t)steps * NSTATE * W;
+    std::vector<double> work;
+    try { work.resize(per * (size_t)threads); } catch (...) { return 2; }
+    double* scratch = work.data();
     if (threads <= 1) {
-        for (int64_t b = 0; b < blocks; ++b) tp_adj_w(b * W, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0);
+        for (int64_t b = 0; b < blocks; ++b)
+            tp_adj_w(b * W, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0, scratch);
     } else {
         std::vector<std::thread> pool;
         for (int64_t t = 0; t < threads; ++t) {
             const int64_t lo = blocks * t / threads, hi = blocks * (t + 1) / threads;
+            double* xs = scratch + per * (size_t)t;
             pool.emplace_back([=] {
-                for (int64_t b = lo; b < hi; ++b) tp_adj_w(b * W, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0);
+                for (int64_t b = lo; b < hi; ++b) tp_adj_w(b * W, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0, xs);
             });
         }
         for (auto& th : pool) th.join();
     }
-    for (int64_t s = blocks * W; s < B; ++s) tp_adj_1(s, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0);
+    for (int64_t s = blocks * W; s < B; ++s) tp_adj_1(s, B, steps, dts, phi, x0, lam, R, cot, xT, glam, gx0, scratch);
     return 0;
 }
-""".replace("RMAX", str(MAX_COTANGENTS))
+""".replace("RMAX", str(MAX_COTANGENTS)).replace("NSTATE", str(model.n))
     head = _PRELUDE % dict(width=width, cl=CL)
     return (f"// torchplan reverse kernel ABI {REVERSE_ABI}; method={tab.name} stages={tab.stages}; n={model.n} "
             f"m={model.m} d={len(owner)} owner={owner}\n" + head + wide + one + entry)

@@ -13,7 +13,7 @@ import os
 
 import torch
 
-from ..backend import RolloutRequest
+from ..backend import BackendUnavailable, RolloutRequest
 from . import build as _build
 from .codegen_reverse import MAX_COTANGENTS, reverse_source
 
@@ -103,6 +103,9 @@ def kernel_reverse(req: RolloutRequest, cot: torch.Tensor):
         if B:
             rc = fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), k, _ptr(c), _ptr(xT), _ptr(gl),
                     _ptr(gx), threads)
+            if rc == 2:
+                raise BackendUnavailable(f"the reverse kernel could not allocate its {dts.shape[0] * n * 8:,} bytes of "
+                                         "states per sample and lane")
             if rc != 0:  # pragma: no cover - the chunking keeps k <= MAX_COTANGENTS
                 raise RuntimeError(f"tp_adj returned {rc}")
         if k != R:
