@@ -9,7 +9,8 @@ Two methods:
 
 :func:`endpoint_vjp` gives the products ``J^T w`` and ``(dy/dx0)^T w`` for ``R`` output cotangents ``w`` per
 sample instead, by the reverse mode of the discrete rollout (:func:`~torchplan.integrate.reverse.reverse_rollout`:
-the generated reverse kernel, about 0.75 of an evaluation's time on the ship whatever ``d`` and ``n``).
+the generated reverse kernel, 0.45 to 0.46 of an evaluation's time on the ship whatever ``d`` and ``n``:
+``experiments/results/sensitivity_cost.json``).
 """
 from __future__ import annotations
 

@@ -53,7 +53,7 @@ class Sensitivity:
     ``"priority"`` or ``"single"`` (which optimality system was differentiated).  valid ``(B,)`` bool;
     reason: per sample ``None`` or why its rows are NaN.  evaluations and reverse: what it cost per sample, in
     end-point evaluations (rollout + Jacobian) and in reverse passes of the rollout
-    (:func:`~torchplan.jacobian.endpoint_vjp`, about 0.46 of an evaluation's time on the ship:
+    (:func:`~torchplan.jacobian.endpoint_vjp`, 0.45 to 0.46 of an evaluation's time on the ship:
     ``experiments/results/sensitivity_cost.json``).  Where the
     generated reverse kernel runs (:func:`endpoint_derivatives`, route ``"reverse"``): no evaluation; one pass
     for the start, ``2 |W|`` for the whole Hessian (``q + 1`` for its action on the null space alone,

@@ -46,7 +46,7 @@ def amortized_cost():
             d = rec["dataset"]
             w = rec["warm"]["0"]
             parts.append(f"{v} {mode}: the dataset took {d['solve_seconds']:.0f} s of planner time "
-                         f"({d['converged']:,} of {d['n']:,} converged) and {d['sensitivity_seconds']:.0f} s for the "
+                         f"({d['converged']:,} of {d['n']:,} converged) and {d['sensitivity_seconds']:.2g} s for the "
                          f"sensitivities; the lookup and prediction of the {w['n']:,} held-out problems took "
                          f"{w['lookup_and_newton_seconds']:.2f} s")
     print("Cost: " + "; ".join(parts) + " (`experiments/results/amortized.json`).")
