@@ -101,7 +101,7 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
             part = sel[prio[sel] == is_prio]
             if part.numel() == 0:
                 continue
-            # the generated reverse kernel: the start's whole gradient from one reverse pass at lam*
+            # where the generated reverse kernel runs, the start's whole gradient comes from reverse passes
             fast = reverse_kernel_available(system, basis, x0[part], lam[part], T, integrator=integ) is None
             if is_prio:
                 Z, red, nu = kkt["Z"][part], kkt["reduced"][part], kkt["nu"][part]

@@ -60,6 +60,9 @@ def test_the_reverse_kernel_matches_the_variational_equations_and_autograd(case)
     ref = reverse_rollout(system, basis, x0, lam, T, w,
                           integrator=tp.Integrator(method=method, step_size=step, backend="fused"))
     assert ref.backend == "autograd" and "fused" in ref.fallback
+    # another backend named: not the kernel (the sensitivity then takes its route of evaluations)
+    fused = tp.Integrator(method=method, step_size=step, backend="fused")
+    assert "fused" in reverse_kernel_available(system, basis, x0, lam, T, integrator=fused)
     assert rel(rv.lam, ref.lam) <= TOL and rel(rv.x0, ref.x0) <= TOL
     alone = reverse_rollout(system, basis, x0[-1:], lam[-1:], T, w[-1:], integrator=integ)  # a sample on its own
     assert rel(alone.x0, rv.x0[-1:]) <= TOL and rel(alone.lam, rv.lam[-1:]) <= TOL

@@ -57,8 +57,6 @@ def reverse_rollout(system, basis, x0: torch.Tensor, lam: torch.Tensor, T: float
     from .kernel.reverse import kernel_reverse, kernel_reverse_unsupported
 
     why = kernel_reverse_unsupported(req)
-    if why is None and integrator.requested_backend not in ("auto", "kernel"):
-        why = f"backend {integrator.requested_backend!r} asked for"
     if why is None:
         try:
             xT, gl, gx = kernel_reverse(req, cot.to(x0.dtype))

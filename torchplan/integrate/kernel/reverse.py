@@ -25,9 +25,13 @@ _ARGTYPES = [ctypes.c_int64, ctypes.c_int64] + [ctypes.c_void_p] * 4 + [ctypes.c
 
 
 def kernel_reverse_unsupported(req: RolloutRequest) -> str | None:
-    """Why the reverse kernel cannot serve ``req`` (a state-only request), or ``None``."""
+    """Why the reverse kernel cannot serve ``req`` (a state-only request), or ``None``: the forward kernel's
+    conditions, CPU tensors, a fixed step, and ``backend`` ``"auto"`` or ``"kernel"`` (a rollout asked of another
+    backend is differentiated on that backend's discretisation by autograd, or by the evaluations' route)."""
     from .cpu import KernelBackend, triton_on_cpu
 
+    if req.integrator.requested_backend not in ("auto", "kernel"):
+        return f"backend {req.integrator.requested_backend!r} asked for"
     why = KernelBackend().unsupported(req)
     if why:
         return why
