@@ -38,8 +38,25 @@ def _hovercraft(B):
     return Hovercraft(), basis, x0, 0.3 * torch.randn(B, basis.d, generator=g, dtype=f64), 4.0
 
 
+def _bounded_ship(B):
+    """The ship with saturated rudder and thrust (``BoundedInputs``: ``F`` not affine in the raw control)."""
+    system, _, x0, lam, T = _ship(B)
+    bounded = tp.BoundedInputs(system, {"Gamma": (1e5, 1.5e6), "delta": (-0.06, 0.06)})
+    return bounded, tp.ShipBasis(omega=2 * torch.pi / T), x0, lam, T
+
+
+def _unicycle_legendre(B):
+    """A Legendre basis and a horizon that is no multiple of the step (the last step clamped)."""
+    system, _, x0, lam, T = _unicycle(B)
+    basis = tp.LegendreBasis(2, (2, 3), T=T)
+    return system, basis, x0, 0.5 * torch.randn(B, basis.d, generator=torch.Generator().manual_seed(11),
+                                                 dtype=f64), T
+
+
 CASES = {"ship dop853": (_ship, "dop853", 15.0), "ship rk4": (_ship, "rk4", 20.0),
-         "unicycle rk4": (_unicycle, "rk4", 0.05), "hovercraft dop853": (_hovercraft, "dop853", 0.2)}
+         "unicycle rk4": (_unicycle, "rk4", 0.05), "hovercraft dop853": (_hovercraft, "dop853", 0.2),
+         "bounded ship dop853": (_bounded_ship, "dop853", 15.0),
+         "unicycle legendre, clamped last step": (_unicycle_legendre, "rk4", 0.07)}
 
 
 @pytest.mark.parametrize("case", list(CASES))
