@@ -17,14 +17,14 @@ optimality system of the plan (``docs/sensitivity.md``):
 ``grad_x0 psi`` is ``n`` directional derivatives of one scalar; two routes take them.
 
 * **Reverse passes** (the default where the generated reverse kernel runs: fixed-step ``rk4``/``dop853``,
-  a pointwise system, float64, CPU; :func:`~torchplan.jacobian.endpoint_vjp`).  ``a = Z w`` lies in the null
+  a pointwise system, float64, CPU or CUDA; :func:`~torchplan.jacobian.endpoint_vjp`).  ``a = Z w`` lies in the null
   directions ``Z_k`` along which the sensitivity takes ``H Z`` by forward differences of ``J^T nu``, and the
   reverse pass that gives ``J^T nu`` at ``lam + h_k Z_k`` gives the start's gradient of ``nu^T y`` there too.
   So ``grad_x0 nu^T J a = sum_k w_k (grad_x0 nu^T y(lam + h_k Z_k) - grad_x0 nu^T y(lam)) / h_k``, and the
   base point's pass, with the ``r`` output cotangents besides ``nu``, gives ``dy/dx0`` for ``b^T dy/dx0``:
   ``q + 1`` reverse passes per sample in all, the Hessian's included, no evaluation.  In single mode one
   reverse pass with the cotangent ``b``.
-* **Differences** (elsewhere: CUDA, no compiler, other backends).  For a system with the planar rigid-motion
+* **Differences** (elsewhere: no compiler, other backends, adaptive methods).  For a system with the planar rigid-motion
   symmetry (:attr:`~torchplan.systems.base.AffineSystem.planar_pose`) the three of the start's pose are known
   in closed form (:func:`~torchplan.sensitivity.pose_derivatives`); the other ``c`` come in priority mode from
   forward differences of exact Jacobians at ``x0`` and ``x0 + h e_j`` (``c + 1`` evaluations per sample; none

@@ -151,3 +151,61 @@ def test_bad_cotangents_are_refused():
         reverse_rollout(system, basis, x0, lam, T, torch.zeros(4, 3), integrator=tp.Integrator(step_size=0.1))
     with pytest.raises(ValueError, match=r"w: expected \(4, R, 3\)"):
         endpoint_vjp(system, basis, x0, lam, T, torch.zeros(4, 1, 2), integrator=tp.Integrator(step_size=0.1))
+
+
+_TRITON_REVERSE = """
+import json, os, torch
+import torchplan as tp
+from torchplan.integrate.backend import RolloutRequest
+from torchplan.integrate.kernel.reverse import kernel_reverse
+f64 = torch.float64
+g = torch.Generator().manual_seed(0)
+B = 70
+out = {}
+ship_x0 = torch.tensor([0.0, 0.0, 0.0, 2.0, 0.0, 0.0], dtype=f64).repeat(B, 1) + 0.01 * torch.randn(B, 6, generator=g,
+                                                                                                   dtype=f64)
+ship_lam = torch.tensor([3e5, 0.0, 0.1, 0.0, 0.0], dtype=f64) + torch.randn(B, 5, generator=g, dtype=f64) * torch.tensor(
+    [2e4, 0.05, 0.05, 0.05, 0.05], dtype=f64)
+basis = tp.FourierBasis(2, 2, omega=2 * torch.pi / 3.0)
+cases = {
+    "unicycle rk4": (tp.Unicycle(), basis, 0.3 * torch.randn(B, 3, generator=g, dtype=f64),
+                     0.5 * torch.randn(B, basis.d, generator=g, dtype=f64), 3.0, "rk4", 0.1),
+    "ship dop853": (tp.ContainerShip(), tp.ShipBasis(omega=2 * torch.pi / 150.0), ship_x0, ship_lam, 150.0, "dop853",
+                    15.0),
+}
+for name, (system, basis, x0, lam, T, method, step) in cases.items():
+    cot = torch.randn(B, 5, system.n, generator=g, dtype=f64)
+    req = RolloutRequest(system=system, basis=basis, x0=x0, lam=lam, T=T,
+                         integrator=tp.Integrator(method=method, step_size=step).resolved(T), times=None,
+                         sensitivity=False)
+    ref = kernel_reverse(req, cot)  # the C++ kernel
+    os.environ["TORCHPLAN_KERNEL_TRITON"] = "1"
+    got = kernel_reverse(req, cot)  # the Triton kernel, on CPU tensors under the interpreter
+    del os.environ["TORCHPLAN_KERNEL_TRITON"]
+    out[name] = [float((a - b).abs().max() / b.abs().max()) for a, b in zip(got, ref)]
+print(json.dumps(out))
+"""
+
+
+def test_the_triton_reverse_kernel_under_its_interpreter_matches_the_cpp_one():
+    """The Triton twin of the reverse kernel (the CUDA path) under ``TRITON_INTERPRET=1`` on CPU tensors, in a
+    subprocess, against the C++ one: B = 70 (two programs of 64, the second partly masked), R = 5 (two calls),
+    the unicycle on RK4 and the ship on DOP853; ``x_T`` and both gradients within 1e-12 (measured 1e-16 to
+    2e-15).  It has not run on a GPU."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from torchplan.integrate.kernel import triton as tk
+
+    if not tk.triton_importable():
+        pytest.skip("triton is not installed")
+    env = dict(os.environ, TRITON_INTERPRET="1", PYTHONPATH=os.pathsep.join(sys.path))
+    env.pop("TORCHPLAN_KERNEL_TRITON", None)
+    p = subprocess.run([sys.executable, "-c", _TRITON_REVERSE], capture_output=True, text=True, env=env, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    errs = json.loads(p.stdout.strip().splitlines()[-1])
+    assert set(errs) == {"unicycle rk4", "ship dop853"}
+    for name, e in errs.items():
+        assert max(e) < TOL, (name, e)

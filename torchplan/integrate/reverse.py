@@ -3,7 +3,9 @@
 The reverse mode of the discrete rollout: for cotangents ``w (B, R, n)`` of ``x(T)`` it returns the gradients
 of ``w_r^T x(T; x0, lam)`` with respect to ``lam`` and ``x0``.  The generated reverse kernel
 (:mod:`~torchplan.integrate.kernel.codegen_reverse`) serves fixed-step ``rk4`` and ``dop853`` rollouts of
-pointwise systems in float64 on the CPU, at about two state-only rollouts' time whatever ``d``; everything else
+pointwise systems in float64 on the CPU (C++) and on CUDA (its Triton twin,
+:func:`~torchplan.integrate.kernel.triton.triton_reverse`), at about two state-only rollouts' time whatever ``d``
+(measured on the CPU); everything else
 goes through autograd on the eager rollout of the same method (``"fused"`` for the fixed-step methods, the
 reference ``"torchdiffeq"`` for the adaptive ones): the same numbers to rounding, much slower.
 """

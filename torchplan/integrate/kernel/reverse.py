@@ -1,8 +1,10 @@
-"""The generated reverse-mode kernel on the CPU: build (cached on disk) and call ``tp_adj``
-(:mod:`~torchplan.integrate.kernel.codegen_reverse`).
+"""The generated reverse-mode kernel: build (cached on disk) and call the C++ ``tp_adj``
+(:mod:`~torchplan.integrate.kernel.codegen_reverse`) on CPU tensors, its Triton twin
+(:func:`~torchplan.integrate.kernel.triton.triton_reverse`) on CUDA tensors (and on CPU tensors under Triton's
+interpreter, :func:`~torchplan.integrate.kernel.cpu.triton_on_cpu`).
 
-:func:`kernel_reverse_unsupported` says why a request cannot run on it (the forward kernel's conditions, and
-CPU tensors: no Triton twin yet); :func:`kernel_reverse` runs it.
+:func:`kernel_reverse_unsupported` says why a request cannot run on it (the forward kernel's conditions, a fixed
+step, the backend ``auto`` or ``kernel``); :func:`kernel_reverse` runs it.
 """
 from __future__ import annotations
 
@@ -28,15 +30,13 @@ def kernel_reverse_unsupported(req: RolloutRequest) -> str | None:
     """Why the reverse kernel cannot serve ``req`` (a state-only request), or ``None``: the forward kernel's
     conditions, CPU tensors, a fixed step, and ``backend`` ``"auto"`` or ``"kernel"`` (a rollout asked of another
     backend is differentiated on that backend's discretisation by autograd, or by the evaluations' route)."""
-    from .cpu import KernelBackend, triton_on_cpu
+    from .cpu import KernelBackend
 
     if req.integrator.requested_backend not in ("auto", "kernel"):
         return f"backend {req.integrator.requested_backend!r} asked for"
-    why = KernelBackend().unsupported(req)
+    why = KernelBackend().unsupported(req)  # CUDA tensors: triton there (checked by it)
     if why:
         return why
-    if req.x0.device.type != "cpu" or triton_on_cpu():
-        return "runs on CPU tensors only (no Triton reverse kernel)"
     if not req.integrator.fixed_step:
         return "needs a fixed-step method"
     return None
@@ -86,18 +86,24 @@ def _library(system, owner, method: str):
 def kernel_reverse(req: RolloutRequest, cot: torch.Tensor):
     """``(x_T (B, n), lam_bar (B, R, d), x0_bar (B, R, n))`` of the state-only request ``req`` (the CPU kernel
     serves it: :func:`kernel_reverse_unsupported`) for the cotangents ``cot (B, R, n)`` of ``x(T)``."""
-    from .cpu import _ptr, kernel_threads, step_tables
+    from .cpu import _ptr, kernel_threads, step_tables, triton_on_cpu
 
     system, basis, method = req.system, req.basis, req.integrator.method
     x0, lam = req.x0.detach().contiguous(), req.lam.detach().contiguous()
     B, n = x0.shape
     d, R = lam.shape[1], cot.shape[1]
     _, phi, dts = step_tables(basis, req.T, float(req.integrator.step_size), x0.dtype, x0.device, method)
+    cot = cot.detach().to(dtype=x0.dtype, device=x0.device).contiguous()
+    if x0.device.type == "cuda" or triton_on_cpu():  # the Triton twin (CPU tensors: under its interpreter)
+        from .triton import triton_reverse
+
+        parts = [triton_reverse(system, basis.owner, x0, lam, phi, dts, cot[:, r0:r0 + MAX_COTANGENTS], method)
+                 for r0 in range(0, R, MAX_COTANGENTS)]
+        return parts[0][0], torch.cat([p[1] for p in parts], 1), torch.cat([p[2] for p in parts], 1)
     fn = _library(system, basis.owner, method)
     xT = torch.empty(B, n, dtype=x0.dtype)
     glam = torch.empty(B, R, d, dtype=x0.dtype)
     gx0 = torch.empty(B, R, n, dtype=x0.dtype)
-    cot = cot.detach().to(x0.dtype).contiguous()
     threads = kernel_threads()
     for r0 in range(0, R, MAX_COTANGENTS):  # R > MAX_COTANGENTS: the sweeps again for the next cotangents
         c = cot[:, r0:r0 + MAX_COTANGENTS].contiguous()

@@ -15,6 +15,11 @@ problem, no launch per step), the stage features ``phi`` and step lengths are
 read as scalars shared by the block, and every constant is a float64 tensor
 (``tl.full``) so that no coefficient is rounded to float32.
 
+The reverse pass of :mod:`~torchplan.integrate.kernel.codegen_reverse` has its twin here too
+(:func:`triton_reverse_source`, :func:`triton_reverse`): the forward sweep stores every step's state in a scratch
+tensor ``(B, steps, n)`` on the device, the reverse sweep recomputes each step's stages from it (the DOP853 or
+3/8-rule tableau, every coefficient a float64 constant) and carries up to four cotangents back through them.
+
 The generated module is written to the kernel cache folder
 (:func:`~torchplan.integrate.kernel.build.cache_dir`; Triton reads a jitted
 function's source from its file) and imported once per system and basis
@@ -35,7 +40,8 @@ from ..tableau import tableau
 from .build import cache_dir
 from .codegen import _rhs_body
 
-__all__ = ["triton_importable", "triton_available", "triton_source", "triton_rollout", "stages"]
+__all__ = ["triton_importable", "triton_available", "triton_source", "triton_rollout", "stages",
+           "triton_reverse_source", "triton_reverse"]
 
 BLOCK = 64
 _MODULES: dict = {}
@@ -206,13 +212,14 @@ def triton_source(model, owner, method: str = "rk4") -> str:
             + "\n\n".join(ks))
 
 
-def _module(system, owner, method="rk4"):
+def _module(system, owner, method="rk4", *, source=None, tag=""):
+    """The imported generated module of ``source(model, owner, method)`` (default :func:`triton_source`)."""
     from ...systems.symbolic import trace
 
-    key = (system.symbolic_key(), tuple(owner), method)
+    key = (system.symbolic_key(), tuple(owner), method, tag)
     if key in _MODULES:
         return _MODULES[key]
-    src = triton_source(trace(system), owner, method)
+    src = (source or triton_source)(trace(system), owner, method)
     h = hashlib.sha256(src.encode()).hexdigest()[:20]
     folder = cache_dir()
     os.makedirs(folder, exist_ok=True)
@@ -267,3 +274,139 @@ def triton_rollout(system, owner, x0, lam, phi, dts, first, mode, slope, sensiti
 
 def triton_cdiv(a: int, b: int) -> int:
     return (a + b - 1) // b
+
+
+def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
+    """The Triton twin of the C++ ``tp_adj`` (:mod:`~torchplan.integrate.kernel.codegen_reverse`) for ``R``
+    cotangents: a forward sweep storing the state at every step in ``xs (B, steps, n)``, then a reverse sweep
+    that recomputes each step's stages (keeping every stage's ``A`` and ``G`` as ``A{s}_i_l``, ``G{s}_i_k``) and
+    carries the adjoints ``mu{r}`` back through them, accumulating ``gl{r}`` (the coefficients' gradients)."""
+    from .codegen_reverse import _entries
+    from .printer import _split_parts
+
+    n, d, S = model.n, len(owner), tab.stages
+    _, ag_names, _ = _split_parts(model, owner)
+    A, G = _entries(model, owner, ag_names)
+    I = "        "
+
+    def stage_lines(s, src, keep):
+        lines = _lines(model, owner, sensitivity=keep, dst=f"k{s + 1}", src=src, ph=f"ph{s}", consts=consts)
+        if keep:  # the state rows and the entries of A and G, renamed per stage; not the variational rows
+            lines = [ln for ln in lines if not re.match(rf"^k{s + 1}_(\d+) =", ln)
+                     or int(re.match(rf"^k{s + 1}_(\d+) =", ln).group(1)) < n]
+            lines = [re.sub(r"\b([AG])_(\d+)_(\d+)\b", rf"\g<1>{s}_\2_\3", ln) for ln in lines]
+        return lines
+
+    def sweep(keep):
+        body = []
+        for s in range(S):
+            src = "y0"
+            if s:
+                body += [I + f"yy_{i} = y0_{i} + dt * ({_lincomb(tab.a[s], a_names[s], i)})" for i in range(n)]
+                src = "yy"
+            body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {S * d} + {s * d + j})" for j in range(d)]
+            body += [I + ln for ln in stage_lines(s, src, keep)]
+        return body
+
+    def num(v):
+        if v not in consts:
+            consts[v] = f"F64_{len(consts)}"
+        return consts[v]
+
+    def entry(v, s):
+        return num(v) if isinstance(v, float) else re.sub(r"^([AG])_", rf"\g<1>{s}_", v)
+
+    head = []
+    a_names = [[f"A{s}_{j}C" for j in range(s)] for s in range(S)]
+    for s in range(S):
+        head += [f"    A{s}_{j}C = tl.full([BLOCK], {float(a)!r}, tl.float64)" for j, a in enumerate(tab.a[s]) if a != 0.0]
+    rev = []
+    for r in range(R):
+        for s in reversed(range(S)):
+            for i in range(n):
+                terms = [f"{num(float(tab.b[s]))} * mu{r}_{i}"] if tab.b[s] != 0.0 else []
+                terms += [f"{num(float(tab.a[t][s]))} * Yb{t}_{i}" for t in range(s + 1, S) if tab.a[t][s] != 0.0]
+                rev.append(f"kb{s}_{i} = dt * ({' + '.join(terms)})" if terms else f"kb{s}_{i} = zero")
+            for l in range(n):
+                terms = [f"{entry(v, s)} * kb{s}_{i}" for (i, ll), v in A.items() if ll == l]
+                rev.append(f"Yb{s}_{l} = " + (" + ".join(terms) if terms else "zero"))
+            for k in sorted(set(owner)):
+                terms = [f"{entry(v, s)} * kb{s}_{i}" for (i, kk), v in G.items() if kk == k]
+                if terms:
+                    rev.append(f"gu = " + " + ".join(terms))
+                    rev += [f"gl{r}_{j} = gl{r}_{j} + gu * ph{s}_{j}" for j, o in enumerate(owner) if o == k]
+        rev += [f"mu{r}_{i} = mu{r}_{i} + " + " + ".join(f"Yb{s}_{i}" for s in range(S)) for i in range(n)]
+    lines = [
+        "@triton.jit",
+        f"def {name}(x0_ptr, lam_ptr, phi_ptr, dts_ptr, cot_ptr, xT_ptr, glam_ptr, gx0_ptr, xs_ptr, B, steps,",
+        "        BLOCK: tl.constexpr):",
+        "    offs = tl.program_id(0) * BLOCK + tl.arange(0, BLOCK)",
+        "    live = offs < B",
+        "    src = tl.where(live, offs, B - 1)",
+        "    row = src.to(tl.int64) * steps",
+        "    zero = tl.full([BLOCK], 0.0, tl.float64)",
+        *head,
+        "    CONSTS",
+    ]
+    lines += [f"    y0_{i} = tl.load(x0_ptr + src * {n} + {i})" for i in range(n)]
+    lines += [f"    lam_{j} = tl.load(lam_ptr + src * {d} + {j})" for j in range(d)]
+    lines += ["    for st in range(steps):", I + "dt = tl.load(dts_ptr + st)"]
+    lines += [I + f"tl.store(xs_ptr + (row + st) * {n} + {i}, y0_{i})" for i in range(n)]
+    lines += sweep(False)
+    lines += [I + f"y0_{i} = y0_{i} + dt * ({_lincomb(tab.b, [f'B{s}C' for s in range(S)], i)})" for i in range(n)]
+    lines += [f"    tl.store(xT_ptr + offs * {n} + {i}, y0_{i}, mask=live)" for i in range(n)]
+    lines += [f"    mu{r}_{i} = tl.load(cot_ptr + (src * {R} + {r}) * {n} + {i})" for r in range(R) for i in range(n)]
+    lines += [f"    gl{r}_{j} = zero" for r in range(R) for j in range(d)]
+    lines += ["    for kk in range(steps):", I + "st = steps - 1 - kk", I + "dt = tl.load(dts_ptr + st)"]
+    lines += [I + f"y0_{i} = tl.load(xs_ptr + (row + st) * {n} + {i})" for i in range(n)]
+    lines += sweep(True)
+    lines += [I + ln for ln in rev]
+    lines += [f"    tl.store(glam_ptr + (offs * {R} + {r}) * {d} + {j}, gl{r}_{j}, mask=live)"
+              for r in range(R) for j in range(d)]
+    lines += [f"    tl.store(gx0_ptr + (offs * {R} + {r}) * {n} + {i}, mu{r}_{i}, mask=live)"
+              for r in range(R) for i in range(n)]
+    bconsts = [f"    B{s}C = tl.full([BLOCK], {float(b)!r}, tl.float64)" for s, b in enumerate(tab.b) if b != 0.0]
+    return "\n".join(lines).replace("    CONSTS", "\n".join(bconsts + ["    CONSTS"])) + "\n"
+
+
+def triton_reverse_source(model, owner, method: str = "dop853") -> str:
+    """Python source of a module with ``tp_adj_1`` .. ``tp_adj_4``: :func:`_reverse_kernel` for 1 to 4
+    cotangents (:data:`~torchplan.integrate.kernel.codegen_reverse.MAX_COTANGENTS`), the tableau of ``method``
+    (``"rk4"``: the 3/8 rule's, as the C++ reverse kernel)."""
+    from .codegen_reverse import MAX_COTANGENTS
+
+    owner = tuple(int(o) for o in owner)
+    tab = tableau(method)
+    ks = []
+    for R in range(1, MAX_COTANGENTS + 1):
+        consts: dict = {}
+        k = _reverse_kernel(f"tp_adj_{R}", model, owner, tab, R, consts)
+        ks.append(k.replace("    CONSTS", "\n".join(f"    {v} = tl.full([BLOCK], {c!r}, tl.float64)"
+                                                   for c, v in consts.items()) or "    pass"))
+    return ("# Generated by torchplan.integrate.kernel.triton (reverse) -- do not edit.\n"
+            f"# n={model.n} m={model.m} d={len(owner)} owner={owner} method={method}\n"
+            "import triton\nimport triton.language as tl\n\n\n" + "\n\n".join(ks))
+
+
+def triton_reverse(system, owner, x0, lam, phi, dts, cot, method: str = "dop853"):
+    """``(x_T (B, n), lam_bar (B, R, d), x0_bar (B, R, n))`` of the reverse pass (:func:`_reverse_kernel`) on
+    ``x0``'s device for the cotangents ``cot (B, R, n)`` of ``x(T)``, ``R <= 4`` (CUDA tensors; CPU tensors under
+    Triton's interpreter)."""
+    from .codegen_reverse import MAX_COTANGENTS
+
+    B, n = x0.shape
+    d, R = lam.shape[1], cot.shape[1]
+    if not 1 <= R <= MAX_COTANGENTS:
+        raise ValueError(f"cot: 1 to {MAX_COTANGENTS} cotangents per call, got {R}")
+    mod = _module(system, owner, method, source=triton_reverse_source, tag="reverse")
+    dev, dtype = x0.device, x0.dtype
+    steps = dts.shape[0]
+    xT = torch.empty(B, n, dtype=dtype, device=dev)
+    glam = torch.empty(B, R, d, dtype=dtype, device=dev)
+    gx0 = torch.empty(B, R, n, dtype=dtype, device=dev)
+    xs = torch.empty(max(B, 1), steps, n, dtype=dtype, device=dev)
+    if B:
+        getattr(mod, f"tp_adj_{R}")[(triton_cdiv(B, BLOCK),)](
+            x0.contiguous(), lam.contiguous(), phi.contiguous(), dts.contiguous(), cot.contiguous(), xT, glam, gx0, xs,
+            B, steps, BLOCK=BLOCK)
+    return xT, glam, gx0
