@@ -16,7 +16,9 @@ one module registered in the table of :mod:`torchplan.integrate.backend`
   whole fixed-step rollout in one call (the first choice of ``"auto"``).
 
 The right-hand sides they share are in :mod:`torchplan.integrate.rhs`, the Butcher tableaus of the
-fixed-step methods in :mod:`torchplan.integrate.tableau`.
+fixed-step methods in :mod:`torchplan.integrate.tableau`.  The reverse mode of the discrete rollout
+(vector-Jacobian products of the end state, on a generated kernel of its own) is
+:func:`torchplan.integrate.reverse.reverse_rollout`.
 """
 from . import compiled, fused, kernel, reference  # noqa: F401  (register the built-in backends)
 from .backend import Backend, BackendUnavailable, RolloutRequest, backend_names, get_backend, register_backend

@@ -370,7 +370,7 @@ def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
 
 
 def triton_reverse_source(model, owner, method: str = "dop853") -> str:
-    """Python source of a module with ``tp_adj_1`` .. ``tp_adj_4``: :func:`_reverse_kernel` for 1 to 4
+    """Python source of a module with ``tp_adj_1`` .. ``tp_adj_4``: ``_reverse_kernel`` for 1 to 4
     cotangents (:data:`~torchplan.integrate.kernel.codegen_reverse.MAX_COTANGENTS`), the tableau of ``method``
     (``"rk4"``: the 3/8 rule's, as the C++ reverse kernel)."""
     from .codegen_reverse import MAX_COTANGENTS
@@ -389,7 +389,7 @@ def triton_reverse_source(model, owner, method: str = "dop853") -> str:
 
 
 def triton_reverse(system, owner, x0, lam, phi, dts, cot, method: str = "dop853"):
-    """``(x_T (B, n), lam_bar (B, R, d), x0_bar (B, R, n))`` of the reverse pass (:func:`_reverse_kernel`) on
+    """``(x_T (B, n), lam_bar (B, R, d), x0_bar (B, R, n))`` of the reverse pass (``_reverse_kernel``) on
     ``x0``'s device for the cotangents ``cot (B, R, n)`` of ``x(T)``, ``R <= 4`` (CUDA tensors; CPU tensors under
     Triton's interpreter)."""
     from .codegen_reverse import MAX_COTANGENTS
