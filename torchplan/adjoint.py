@@ -101,13 +101,11 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
             part = sel[prio[sel] == is_prio]
             if part.numel() == 0:
                 continue
-            # where the generated reverse kernel runs, the start's whole gradient comes from reverse passes
-            fast = reverse_kernel_available(system, basis, x0[part], lam[part], T, integrator=integ) is None
             if is_prio:
                 Z, red, nu = kkt["Z"][part], kkt["reduced"][part], kkt["nu"][part]
                 wts = torch.linalg.solve(red, Z.transpose(1, 2) @ grad[part].unsqueeze(-1))  # (k, q, 1)
-                have = "start_dir" in kkt and bool(torch.isfinite(kkt["start_dir"][part]).all())
-                if fast and have:
+                # the sensitivity's reverse passes (its reverse route) hold the start's whole gradient
+                if "start_dir" in kkt and bool(torch.isfinite(kkt["start_dir"][part]).all()):
                     coef = wts.squeeze(-1) / kkt["h_dir"][part]  # (k, q)
                     dmix = kkt["start_dir"][part] - kkt["start_base"][part][:, None, :]  # (k, q, n)
                     gx[part] = -((coef[:, :, None] * dmix).sum(dim=1)
@@ -120,7 +118,7 @@ def plan_vjp(res, grad: torch.Tensor, *, start: bool = True, rcond: float = 1e-1
                     gx[part[:, None], diff] = -_psi_gradient(system, basis, x0[part], lam[part], T, integ, nu, a,
                                                              b[part], cols)
                     evaluations = max(evaluations, sens.evaluations + len(cols) + 1)
-            elif fast:
+            elif reverse_kernel_available(system, basis, x0[part], lam[part], T, integrator=integ) is None:
                 vj = endpoint_vjp(system, basis, x0[part], lam[part], T, b[part][:, None, :], integrator=integ)
                 gx[part] = -vj.x0[:, 0]
                 reverse = max(reverse, 1)

@@ -193,9 +193,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     X = [x0[:, None, :]] + ([x0[:, None, :] + ex, x0[:, None, :] - ex] if start else [])
     L = [lam[:, None, :]] + [lam[:, None, :].expand(B, ns, d)] * (2 if start else 0)
     if w:
-        hl = eps3 * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
-        el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
-        el[:, torch.arange(w), rows] = hl
+        hl, el = _row_steps(lam, rows)
         X += [x0[:, None, :].expand(B, w, n)] * 2
         L += [lam[:, None, :] + el, lam[:, None, :] - el]
     xs, ls = torch.cat(X, dim=1), torch.cat(L, dim=1)  # (B, 1 + 2c + 2w, .)
@@ -236,8 +234,7 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
         if directions is not None:
             out["V"] = V = directions(out["J"], nu)  # (B, q, d)
             q = V.shape[1]
-            # (B, q): the step by the size of the coefficients each direction moves (not the held thrust's)
-            h = float(torch.finfo(lam.dtype).eps) ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)
+            h = _direction_steps(lam, V)
             pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
             xq = x0[:, None, :].expand(B, q, n).reshape(B * q, n)
             ev2 = endpoint_jacobian(system, basis, xq, pts, T, integrator=integrator)
@@ -250,11 +247,26 @@ def endpoint_derivatives(system, basis, x0, lam, T, *, integrator: Integrator, n
     return out
 
 
+def _row_steps(lam, rows):
+    """``(h (B, w), e (B, w, d))``: the central differences' steps along the coefficients ``rows``,
+    ``eps^(1/3) max(|lam_j|, 1)``, and the displacements ``h_j e_j``."""
+    w, (B, d) = rows.numel(), lam.shape
+    h = float(torch.finfo(lam.dtype).eps) ** (1.0 / 3.0) * lam[:, rows].abs().clamp_min(1.0)
+    e = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
+    e[:, torch.arange(w), rows] = h
+    return h, e
+
+
+def _direction_steps(lam, V):
+    """``(B, q)``: the forward differences' steps along the directions ``V (B, q, d)``, ``eps^(1/2)`` times the
+    size of the coefficients each direction moves (not the held thrust's), at least 1."""
+    return float(torch.finfo(lam.dtype).eps) ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)
+
+
 def _reverse_derivatives(system, basis, x0, lam, T, integrator, J, nu, rows, start, directions, horizon, adjoint):
     """The ``"reverse"`` route of :func:`endpoint_derivatives` (its docstring); ``J (B, r, d)`` the plan's own."""
     B, n = x0.shape
     d, r = lam.shape[1], J.shape[1]
-    eps = float(torch.finfo(lam.dtype).eps)
     out = dict(J=J, Jx=None, y=torch.full((B, r), float("nan"), dtype=lam.dtype, device=lam.device), route="reverse",
                evaluations=2 * horizon, reverse=0)
     second = nu is not None
@@ -270,9 +282,7 @@ def _reverse_derivatives(system, basis, x0, lam, T, integrator, J, nu, rows, sta
         out["Jx"] = at.x0[:, int(along):] if start else None
     if second and not along and rows.numel():  # rows of the whole Hessian: central differences at lam +- h e_j
         w = rows.numel()
-        hl = eps ** (1.0 / 3.0) * lam[:, rows].abs().clamp_min(1.0)  # (B, w)
-        el = torch.zeros(B, w, d, dtype=lam.dtype, device=lam.device)
-        el[:, torch.arange(w), rows] = hl
+        hl, el = _row_steps(lam, rows)
         pts = torch.cat([lam[:, None, :] + el, lam[:, None, :] - el], dim=1).reshape(B * 2 * w, d)
         vj = endpoint_vjp(system, basis, x0.repeat_interleave(2 * w, dim=0), pts, T,
                           nu.repeat_interleave(2 * w, dim=0)[:, None, :], integrator=integrator)
@@ -285,7 +295,7 @@ def _reverse_derivatives(system, basis, x0, lam, T, integrator, J, nu, rows, sta
     if along:  # H V_k by forward differences along the directions, both ends from reverse passes
         out["V"] = V = directions(J, nu)  # (B, q, d)
         q = V.shape[1]
-        h = eps ** 0.5 * (lam[:, None, :].abs() * (V != 0)).amax(dim=2).clamp_min(1.0)  # (B, q): as the forward route
+        h = _direction_steps(lam, V)
         pts = (lam[:, None, :] + h[:, :, None] * V).reshape(B * q, d)
         vj = endpoint_vjp(system, basis, x0.repeat_interleave(q, dim=0), pts, T,
                           nu.repeat_interleave(q, dim=0)[:, None, :], integrator=integrator)

@@ -29,10 +29,10 @@ their own: written inline in one block function, their size kept gcc from inlini
 from __future__ import annotations
 
 from ..tableau import tableau as _tableau
-from .printer import _split_parts, _vec
+from .printer import _reduced_jacobians, _split_parts, _vec
 from .templates import _PRELUDE, CL, _typed
 
-__all__ = ["reverse_source", "REVERSE_ABI", "MAX_COTANGENTS", "REVERSE_WIDTH"]
+__all__ = ["reverse_source", "adjoint_step", "REVERSE_ABI", "MAX_COTANGENTS", "REVERSE_WIDTH"]
 
 #: bumped whenever the calling convention of ``tp_adj`` changes
 REVERSE_ABI = 1
@@ -44,13 +44,7 @@ def _entries(model, owner, ag_names):
     """``(A, G)``: the structurally non-zero entries of ``A = dF/dx`` and of the columns of ``G = dF/du`` that a
     coefficient drives, as ``{(i, l): value}`` with ``value`` a float (a constant entry) or the entry's name in
     the stage's saved values (``A_i_l``, ``G_i_k``, in ``ag_names``)."""
-    import sympy
-
-    a_nz = model.nonzeros(model.A)
-    g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)]
-    exprs = list(model.F) + [model.A[i][j] for i, j in a_nz] + [model.G[i][k] for i, k in g_nz]
-    _, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c_"), optimizations="basic")
-    n, na = model.n, len(a_nz)
+    A, G = _reduced_jacobians(model, owner)
 
     def value(e, name):
         if e.is_Number:
@@ -58,9 +52,36 @@ def _entries(model, owner, ag_names):
         assert name in ag_names, name
         return name
 
-    A = {(i, l): value(reduced[n + q], f"A_{i}_{l}") for q, (i, l) in enumerate(a_nz)}
-    G = {(i, k): value(reduced[n + na + q], f"G_{i}_{k}") for q, (i, k) in enumerate(g_nz)}
-    return A, G
+    return ({(i, l): value(e, f"A_{i}_{l}") for (i, l), e in A.items()},
+            {(i, k): value(e, f"G_{i}_{k}") for (i, k), e in G.items()})
+
+
+def adjoint_step(A, G, owner, tab, n: int) -> list[tuple]:
+    """The reverse of one step's stages for one cotangent (the module docstring's recursion), stage by stage from
+    the last, as statements for the C++ and the Triton emitters to print (``A``, ``G``: :func:`_entries`):
+
+    * ``("kb", s, i, terms)``: ``k_bar_s[i] = dt * sum(c * x)`` over ``terms`` ``(c, ("mu", i))`` or ``(c, ("Yb",
+      t, i))`` (``c`` a tableau coefficient; no terms: zero);
+    * ``("Yb", s, l, terms)``: ``Y_bar_s[l] = sum(v * k_bar_s[i])`` over ``terms`` ``(v, i)`` (``v`` an entry of
+      ``A``: a float or a name; no terms: zero);
+    * ``("gl", s, terms, js)``: ``gu = sum(v * k_bar_s[i])`` over the entries of ``G`` of one control, then
+      ``lam_bar[j] += gu phi_j(stage s)`` for its coefficients ``js``;
+    * ``("mu", i)``: ``mu[i] += sum_s Y_bar_s[i]`` (after every stage)."""
+    S = tab.stages
+    out = []
+    for s in reversed(range(S)):
+        for i in range(n):
+            terms = [(float(tab.b[s]), ("mu", i))] if tab.b[s] != 0.0 else []
+            terms += [(float(tab.a[t][s]), ("Yb", t, i)) for t in range(s + 1, S) if tab.a[t][s] != 0.0]
+            out.append(("kb", s, i, terms))
+        for l in range(n):
+            out.append(("Yb", s, l, [(v, i) for (i, ll), v in A.items() if ll == l]))
+        for k in sorted(set(owner)):
+            terms = [(v, i) for (i, kk), v in G.items() if kk == k]
+            if terms:
+                out.append(("gl", s, terms, [j for j, o in enumerate(owner) if o == k]))
+    out += [("mu", i) for i in range(n)]
+    return out
 
 
 def _sum(terms) -> str:
@@ -95,26 +116,26 @@ def _reverse_block(name: str, model, owner, tab) -> str:
     def entry(v, s):
         return repr(v) if isinstance(v, float) else f"ag[{s} * Q + {slot[v]}]"
 
-    rev = []  # the reverse of one step's stages for the cotangent r (kb: k_bar, Yb: Y_bar)
-    for s in reversed(range(S)):
-        for i in range(n):
-            terms = [f"{tab.b[s]!r} * mu[{i}]"] if tab.b[s] != 0.0 else []
-            terms += [f"{float(tab.a[t][s])!r} * Yb[{t}][{i}]" for t in range(s + 1, S) if tab.a[t][s] != 0.0]
-            rev.append(f"kb[{s}][{i}] = dt * ({_sum(terms)});" if terms else f"kb[{s}][{i}] = VCONST(0.0);")
-        for l in range(n):
-            terms = [f"{entry(v, s)} * kb[{s}][{i}]" if v != 1.0 else f"kb[{s}][{i}]"
-                     for (i, ll), v in A.items() if ll == l]
-            rev.append(f"Yb[{s}][{l}] = {_sum(terms)};")
-        for k in sorted({o for o in owner}):
-            terms = [f"{entry(v, s)} * kb[{s}][{i}]" if v != 1.0 else f"kb[{s}][{i}]"
-                     for (i, kk), v in G.items() if kk == k]
-            if not terms:
-                continue
-            rev.append(f"{{ const VEC_T gu = {_sum(terms)};")
-            rev += [f"  gl[{j}] += gu * ph_[{s} * D + {j}];" for j, o in enumerate(owner) if o == k]
+    def product(v, s, i):
+        return f"kb[{s}][{i}]" if v == 1.0 else f"{entry(v, s)} * kb[{s}][{i}]"
+
+    rev = []  # one step reversed for one cotangent (kb: k_bar, Yb: Y_bar)
+    for st in adjoint_step(A, G, owner, tab, n):
+        if st[0] == "kb":
+            _, s, i, terms = st
+            xs = [f"{c!r} * mu[{x[1]}]" if x[0] == "mu" else f"{c!r} * Yb[{x[1]}][{x[2]}]" for c, x in terms]
+            rev.append(f"kb[{s}][{i}] = dt * ({_sum(xs)});" if xs else f"kb[{s}][{i}] = VCONST(0.0);")
+        elif st[0] == "Yb":
+            _, s, l, terms = st
+            rev.append(f"Yb[{s}][{l}] = {_sum([product(v, s, i) for v, i in terms])};")
+        elif st[0] == "gl":
+            _, s, terms, js = st
+            rev.append(f"{{ const VEC_T gu = {_sum([product(v, s, i) for v, i in terms])};")
+            rev += [f"  gl[{j}] += gu * ph_[{s} * D + {j}];" for j in js]
             rev.append("}")
-    for i in range(n):
-        rev.append(f"mu[{i}] += " + " + ".join(f"Yb[{s}][{i}]" for s in range(S)) + ";")
+        else:
+            i = st[1]
+            rev.append(f"mu[{i}] += " + " + ".join(f"Yb[{s}][{i}]" for s in range(S)) + ";")
     rev_txt = "\n    ".join(rev)
     return f"""
 // The three parts of a step, functions of their own (noinline): in one function their size kept gcc from inlining
@@ -182,7 +203,7 @@ static void {name}(int64_t base, int64_t B, int64_t steps, const double* dts, co
 #: lanes of the wide blocks: 4 (one AVX2 register of doubles), not the forward kernel's 8.  The reverse sweep keeps
 #: every stage's ``A`` and ``G`` (``S Q`` values, 204 on the ship), and at 8 lanes its passes took twice the
 #: time on an AVX2 machine (AMD EPYC: 27.7 ms against 14.1 ms for the two sweeps of 1,024 ship rollouts of 100
-#: DOP853 steps, 33.6 against 20.3 ms with one cotangent)
+#: DOP853 steps, 33.6 against 20.3 ms with one cotangent; measured while writing it, not a committed result)
 REVERSE_WIDTH = 4
 
 

@@ -87,8 +87,9 @@ def kernel_library(system, owner, method: str = "rk4") -> str:
 
 
 def _source_fingerprint(system, skey) -> str | None:
-    """Key of the generated source on disk: the symbolic key (with the method, other than rk4), the source
-    files of the code generator and of every class the system (and a system it wraps) is made of.  Editing
+    """Key of the generated source on disk: the symbolic key (with the method, other than rk4, and ``"reverse"``
+    for the reverse kernel), the source files of the code generator and of every class the system (and a system
+    it wraps) is made of.  Editing
     any of those files changes it; ``None`` where a file cannot be read (no disk index then)."""
     import hashlib
     import inspect
@@ -103,6 +104,10 @@ def _source_fingerprint(system, skey) -> str | None:
         from . import codegen_erk
 
         files |= {inspect.getsourcefile(codegen_erk), inspect.getsourcefile(tableau)}
+    if "reverse" in skey[2:]:  # the reverse kernel (kernel.reverse): its generator
+        from . import codegen_reverse
+
+        files.add(inspect.getsourcefile(codegen_reverse))
     while todo:
         obj = todo.pop()
         if id(obj) in seen:

@@ -150,6 +150,21 @@ def _rhs_body(model, owner, *, sensitivity: bool, num=repr) -> list[str]:
     return lines
 
 
+def _reduced_jacobians(model, owner):
+    """``(A, G)``: the structurally non-zero entries of ``A = dF/dx`` and of the columns of ``G = dF/du`` that a
+    coefficient drives, ``{(i, l): expression}``, after the ``sympy.cse`` of :func:`_rhs_body` (a constant entry
+    is a sympy number; any other is the expression that :func:`_rhs_body` names ``A_i_l`` / ``G_i_k``)."""
+    import sympy
+
+    n = model.n
+    a_nz = model.nonzeros(model.A)
+    g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)]
+    exprs = list(model.F) + [model.A[i][j] for i, j in a_nz] + [model.G[i][k] for i, k in g_nz]
+    _, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c_"), optimizations="basic")
+    na = len(a_nz)
+    return ({ij: reduced[n + q] for q, ij in enumerate(a_nz)}, {ik: reduced[n + na + q] for q, ik in enumerate(g_nz)})
+
+
 def _split_parts(model, owner, num=repr):
     """The statements of :func:`_rhs_body` (``sensitivity=True``) cut in two: the state part and the
     sensitivity rows by column.
@@ -162,20 +177,11 @@ def _split_parts(model, owner, num=repr):
     """
     import re
 
-    import sympy
-
     full = _rhs_body(model, owner, sensitivity=True, num=num)
     n, d = model.n, len(owner)
     state = [ln for ln in full if not ln.startswith(f"k[") or int(ln[2:ln.index("]")]) < n]
     ag_names = [ln.split()[2] for ln in state if ln.startswith(("const VEC_T A_", "const VEC_T G_"))]
-    p = _printer(num)
-    a_nz = model.nonzeros(model.A)
-    g_nz = [(i, k) for i, k in model.nonzeros(model.G) if any(o == k for o in owner)]
-    exprs = list(model.F) + [model.A[i][j] for i, j in a_nz] + [model.G[i][k] for i, k in g_nz]
-    _, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("c_"), optimizations="basic")
-    na = len(a_nz)
-    A = {ij: reduced[n + q] for q, ij in enumerate(a_nz)}
-    G = {ik: reduced[n + na + q] for q, ik in enumerate(g_nz)}
+    A, G = _reduced_jacobians(model, owner)
 
     def xi_terms(i, j, yc, ag, ph):
         terms = []

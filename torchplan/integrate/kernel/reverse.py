@@ -9,8 +9,6 @@ step, the backend ``auto`` or ``kernel``); :func:`kernel_reverse` runs it.
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import inspect
 import os
 
 import torch
@@ -44,42 +42,21 @@ def kernel_reverse_unsupported(req: RolloutRequest) -> str | None:
 
 def _library(system, owner, method: str):
     """The loaded ``tp_adj`` for ``system``, ``owner`` and ``method`` (generated, compiled or taken from the disk
-    cache: the source is stored under a fingerprint of the system's classes and of the generator's files)."""
+    cache, as the forward kernel's: :func:`~torchplan.integrate.kernel.cpu.kernel_library`)."""
     from ...systems.symbolic import trace
-    from . import codegen_reverse, cpu, printer, templates
+    from . import cpu
 
     env = tuple(os.environ.get(k) for k in ("TORCHPLAN_CXX", "CXX", "TORCHPLAN_CACHE_DIR", "XDG_CACHE_HOME",
                                             "TORCHPLAN_KERNEL_MARCH"))
     key = (system.symbolic_key(), tuple(owner), method) + env
     fn = _FUNCS.get(key)
-    if fn is not None:
-        return fn
-    skey = (system.symbolic_key(), tuple(owner), method, "reverse")
-    fp = cpu._source_fingerprint(system, skey)
-    if fp is not None:  # the reverse generator's own files too
-        h = hashlib.sha256(fp.encode())
-        for m in (codegen_reverse, printer, templates):
-            with open(inspect.getsourcefile(m), "rb") as fh:
-                h.update(fh.read())
-        fp = h.hexdigest()[:24]
-    path = None if fp is None else os.path.join(_build.cache_dir(), f"source-reverse-{fp}.cpp")
-    src = None
-    if path is not None and os.path.exists(path):
-        with open(path, encoding="utf-8") as fh:
-            src = fh.read()
-    if src is None:
-        src = reverse_source(trace(system), owner, method)
-        if path is not None:
-            try:
-                from ...atomic import atomic_write_text
-
-                os.makedirs(os.path.dirname(path), exist_ok=True)
-                atomic_write_text(path, src)
-            except OSError:
-                pass  # a read-only cache: the next process generates it again
-    fn = _build.build(src).lib.tp_adj
-    fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
-    _FUNCS[key] = fn
+    if fn is None:
+        skey = (system.symbolic_key(), tuple(owner), method, "reverse")  # the source's key on disk
+        src = cpu._stored_source(system, skey) or cpu._store_source(system, skey,
+                                                                    reverse_source(trace(system), owner, method))
+        fn = _build.build(src).lib.tp_adj
+        fn.argtypes, fn.restype = _ARGTYPES, ctypes.c_int
+        _FUNCS[key] = fn
     return fn
 
 
@@ -97,27 +74,25 @@ def kernel_reverse(req: RolloutRequest, cot: torch.Tensor):
     if x0.device.type == "cuda" or triton_on_cpu():  # the Triton twin (CPU tensors: under its interpreter)
         from .triton import triton_reverse
 
-        parts = [triton_reverse(system, basis.owner, x0, lam, phi, dts, cot[:, r0:r0 + MAX_COTANGENTS], method)
-                 for r0 in range(0, R, MAX_COTANGENTS)]
-        return parts[0][0], torch.cat([p[1] for p in parts], 1), torch.cat([p[2] for p in parts], 1)
-    fn = _library(system, basis.owner, method)
-    xT = torch.empty(B, n, dtype=x0.dtype)
-    glam = torch.empty(B, R, d, dtype=x0.dtype)
-    gx0 = torch.empty(B, R, n, dtype=x0.dtype)
-    threads = kernel_threads()
-    for r0 in range(0, R, MAX_COTANGENTS):  # R > MAX_COTANGENTS: the sweeps again for the next cotangents
-        c = cot[:, r0:r0 + MAX_COTANGENTS].contiguous()
-        k = c.shape[1]
-        gl = glam if k == R else torch.empty(B, k, d, dtype=x0.dtype)
-        gx = gx0 if k == R else torch.empty(B, k, n, dtype=x0.dtype)
-        if B:
+        def call(c):
+            return triton_reverse(system, basis.owner, x0, lam, phi, dts, c, method)
+    else:
+        fn, threads = _library(system, basis.owner, method), kernel_threads()
+
+        def call(c):
+            k = c.shape[1]
+            xT, gl, gx = torch.empty(B, n, dtype=x0.dtype), torch.empty(B, k, d, dtype=x0.dtype), \
+                torch.empty(B, k, n, dtype=x0.dtype)
             rc = fn(B, dts.shape[0], _ptr(dts), _ptr(phi), _ptr(x0), _ptr(lam), k, _ptr(c), _ptr(xT), _ptr(gl),
-                    _ptr(gx), threads)
+                    _ptr(gx), threads) if B else 0
             if rc == 2:
                 raise BackendUnavailable(f"the reverse kernel could not allocate its {dts.shape[0] * n * 8:,} bytes of "
                                          "states per sample and lane")
             if rc != 0:  # pragma: no cover - the chunking keeps k <= MAX_COTANGENTS
                 raise RuntimeError(f"tp_adj returned {rc}")
-        if k != R:
-            glam[:, r0:r0 + k], gx0[:, r0:r0 + k] = gl, gx
-    return xT, glam, gx0
+            return xT, gl, gx
+    # R > MAX_COTANGENTS: the sweeps again for the next cotangents
+    parts = [call(cot[:, r0:r0 + MAX_COTANGENTS].contiguous()) for r0 in range(0, R, MAX_COTANGENTS)]
+    if len(parts) == 1:
+        return parts[0]
+    return parts[0][0], torch.cat([p[1] for p in parts], 1), torch.cat([p[2] for p in parts], 1)

@@ -106,10 +106,9 @@ def _lincomb(coeffs, names, i) -> str:
     return " + ".join(terms)
 
 
-def _erk_body(model, owner, tab, *, sensitivity, consts, N, d, I) -> tuple[list[str], list[str]]:
-    """``(constants, step body)`` of a step of the explicit Runge-Kutta tableau ``tab``: stage ``s`` on
-    ``y0 + dt * (sum_j a_sj k_j)``, the step end ``y1 = y0 + dt * (sum_s b_s k_s)``, the sums left to right
-    over the non-zero coefficients; the coefficients as float64 tensors ``A{s}_{j}``, ``B{s}``."""
+def _tableau_constants(tab) -> tuple[list[str], list[list[str]], list[str]]:
+    """``(lines, a_names, b_names)``: the non-zero coefficients of ``tab`` as float64 tensors ``A{s}_{j}``,
+    ``B{s}`` (their names per stage, for :func:`_lincomb`)."""
     S = tab.stages
     head = []
     a_names = []
@@ -118,15 +117,31 @@ def _erk_body(model, owner, tab, *, sensitivity, consts, N, d, I) -> tuple[list[
         head += [f"    A{s}_{j} = tl.full([BLOCK], {float(a)!r}, tl.float64)" for j, a in enumerate(tab.a[s]) if a != 0.0]
     b_names = [f"B{s}" for s in range(S)]
     head += [f"    B{s} = tl.full([BLOCK], {float(b)!r}, tl.float64)" for s, b in enumerate(tab.b) if b != 0.0]
+    return head, a_names, b_names
+
+
+def _erk_stages(tab, a_names, count: int, d: int, I: str, stage_lines) -> list[str]:
+    """The stages of one step of ``tab`` from ``y0`` (``count`` values): stage ``s`` on ``y0 + dt * (sum_j a_sj
+    k_j)`` (``yy``), its features ``ph{s}_j`` loaded, then ``stage_lines(s, src)`` (the right-hand side)."""
     body = []
-    for s in range(S):
+    for s in range(tab.stages):
         src = "y0"
         if s:
-            body += [I + f"yy_{i} = y0_{i} + dt * ({_lincomb(tab.a[s], a_names[s], i)})" for i in range(N)]
+            body += [I + f"yy_{i} = y0_{i} + dt * ({_lincomb(tab.a[s], a_names[s], i)})" for i in range(count)]
             src = "yy"
-        body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {S * d} + {s * d + j})" for j in range(d)]
-        body += [I + ln for ln in _lines(model, owner, sensitivity=sensitivity, dst=f"k{s + 1}", src=src,
-                                         ph=f"ph{s}", consts=consts)]
+        body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {tab.stages * d} + {s * d + j})" for j in range(d)]
+        body += [I + ln for ln in stage_lines(s, src)]
+    return body
+
+
+def _erk_body(model, owner, tab, *, sensitivity, consts, N, d, I) -> tuple[list[str], list[str]]:
+    """``(constants, step body)`` of a step of the explicit Runge-Kutta tableau ``tab``: stage ``s`` on
+    ``y0 + dt * (sum_j a_sj k_j)``, the step end ``y1 = y0 + dt * (sum_s b_s k_s)``, the sums left to right
+    over the non-zero coefficients; the coefficients as float64 tensors ``A{s}_{j}``, ``B{s}``."""
+    head, a_names, b_names = _tableau_constants(tab)
+    body = _erk_stages(tab, a_names, N, d, I, lambda s, src: _lines(model, owner, sensitivity=sensitivity,
+                                                                     dst=f"k{s + 1}", src=src, ph=f"ph{s}",
+                                                                     consts=consts))
     body += [I + f"y1_{i} = y0_{i} + dt * ({_lincomb(tab.b, b_names, i)})" for i in range(N)]
     return head, body
 
@@ -281,7 +296,7 @@ def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
     cotangents: a forward sweep storing the state at every step in ``xs (B, steps, n)``, then a reverse sweep
     that recomputes each step's stages (keeping every stage's ``A`` and ``G`` as ``A{s}_i_l``, ``G{s}_i_k``) and
     carries the adjoints ``mu{r}`` back through them, accumulating ``gl{r}`` (the coefficients' gradients)."""
-    from .codegen_reverse import _entries
+    from .codegen_reverse import _entries, adjoint_step
     from .printer import _split_parts
 
     n, d, S = model.n, len(owner), tab.stages
@@ -297,17 +312,6 @@ def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
             lines = [re.sub(r"\b([AG])_(\d+)_(\d+)\b", rf"\g<1>{s}_\2_\3", ln) for ln in lines]
         return lines
 
-    def sweep(keep):
-        body = []
-        for s in range(S):
-            src = "y0"
-            if s:
-                body += [I + f"yy_{i} = y0_{i} + dt * ({_lincomb(tab.a[s], a_names[s], i)})" for i in range(n)]
-                src = "yy"
-            body += [I + f"ph{s}_{j} = tl.load(phi_ptr + st * {S * d} + {s * d + j})" for j in range(d)]
-            body += [I + ln for ln in stage_lines(s, src, keep)]
-        return body
-
     def num(v):
         if v not in consts:
             consts[v] = f"F64_{len(consts)}"
@@ -316,26 +320,27 @@ def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
     def entry(v, s):
         return num(v) if isinstance(v, float) else re.sub(r"^([AG])_", rf"\g<1>{s}_", v)
 
-    head = []
-    a_names = [[f"A{s}_{j}C" for j in range(s)] for s in range(S)]
-    for s in range(S):
-        head += [f"    A{s}_{j}C = tl.full([BLOCK], {float(a)!r}, tl.float64)" for j, a in enumerate(tab.a[s]) if a != 0.0]
-    rev = []
+    def terms_of(ts, s):
+        return " + ".join(f"{entry(v, s)} * kb{s}_{i}" for v, i in ts)
+
+    head, a_names, b_names = _tableau_constants(tab)
+    rev = []  # one step reversed for each cotangent r (kb: k_bar, Yb: Y_bar)
     for r in range(R):
-        for s in reversed(range(S)):
-            for i in range(n):
-                terms = [f"{num(float(tab.b[s]))} * mu{r}_{i}"] if tab.b[s] != 0.0 else []
-                terms += [f"{num(float(tab.a[t][s]))} * Yb{t}_{i}" for t in range(s + 1, S) if tab.a[t][s] != 0.0]
-                rev.append(f"kb{s}_{i} = dt * ({' + '.join(terms)})" if terms else f"kb{s}_{i} = zero")
-            for l in range(n):
-                terms = [f"{entry(v, s)} * kb{s}_{i}" for (i, ll), v in A.items() if ll == l]
-                rev.append(f"Yb{s}_{l} = " + (" + ".join(terms) if terms else "zero"))
-            for k in sorted(set(owner)):
-                terms = [f"{entry(v, s)} * kb{s}_{i}" for (i, kk), v in G.items() if kk == k]
-                if terms:
-                    rev.append(f"gu = " + " + ".join(terms))
-                    rev += [f"gl{r}_{j} = gl{r}_{j} + gu * ph{s}_{j}" for j, o in enumerate(owner) if o == k]
-        rev += [f"mu{r}_{i} = mu{r}_{i} + " + " + ".join(f"Yb{s}_{i}" for s in range(S)) for i in range(n)]
+        for st in adjoint_step(A, G, owner, tab, n):
+            if st[0] == "kb":
+                _, s, i, ts = st
+                xs = [f"{num(c)} * mu{r}_{x[1]}" if x[0] == "mu" else f"{num(c)} * Yb{x[1]}_{x[2]}" for c, x in ts]
+                rev.append(f"kb{s}_{i} = dt * ({' + '.join(xs)})" if xs else f"kb{s}_{i} = zero")
+            elif st[0] == "Yb":
+                _, s, l, ts = st
+                rev.append(f"Yb{s}_{l} = " + (terms_of(ts, s) or "zero"))
+            elif st[0] == "gl":
+                _, s, ts, js = st
+                rev.append("gu = " + terms_of(ts, s))
+                rev += [f"gl{r}_{j} = gl{r}_{j} + gu * ph{s}_{j}" for j in js]
+            else:
+                i = st[1]
+                rev.append(f"mu{r}_{i} = mu{r}_{i} + " + " + ".join(f"Yb{s}_{i}" for s in range(S)))
     lines = [
         "@triton.jit",
         f"def {name}(x0_ptr, lam_ptr, phi_ptr, dts_ptr, cot_ptr, xT_ptr, glam_ptr, gx0_ptr, xs_ptr, B, steps,",
@@ -352,21 +357,20 @@ def _reverse_kernel(name, model, owner, tab, R: int, consts: dict) -> str:
     lines += [f"    lam_{j} = tl.load(lam_ptr + src * {d} + {j})" for j in range(d)]
     lines += ["    for st in range(steps):", I + "dt = tl.load(dts_ptr + st)"]
     lines += [I + f"tl.store(xs_ptr + (row + st) * {n} + {i}, y0_{i})" for i in range(n)]
-    lines += sweep(False)
-    lines += [I + f"y0_{i} = y0_{i} + dt * ({_lincomb(tab.b, [f'B{s}C' for s in range(S)], i)})" for i in range(n)]
+    lines += _erk_stages(tab, a_names, n, d, I, lambda s, src: stage_lines(s, src, False))
+    lines += [I + f"y0_{i} = y0_{i} + dt * ({_lincomb(tab.b, b_names, i)})" for i in range(n)]
     lines += [f"    tl.store(xT_ptr + offs * {n} + {i}, y0_{i}, mask=live)" for i in range(n)]
     lines += [f"    mu{r}_{i} = tl.load(cot_ptr + (src * {R} + {r}) * {n} + {i})" for r in range(R) for i in range(n)]
     lines += [f"    gl{r}_{j} = zero" for r in range(R) for j in range(d)]
     lines += ["    for kk in range(steps):", I + "st = steps - 1 - kk", I + "dt = tl.load(dts_ptr + st)"]
     lines += [I + f"y0_{i} = tl.load(xs_ptr + (row + st) * {n} + {i})" for i in range(n)]
-    lines += sweep(True)
+    lines += _erk_stages(tab, a_names, n, d, I, lambda s, src: stage_lines(s, src, True))
     lines += [I + ln for ln in rev]
     lines += [f"    tl.store(glam_ptr + (offs * {R} + {r}) * {d} + {j}, gl{r}_{j}, mask=live)"
               for r in range(R) for j in range(d)]
     lines += [f"    tl.store(gx0_ptr + (offs * {R} + {r}) * {n} + {i}, mu{r}_{i}, mask=live)"
               for r in range(R) for i in range(n)]
-    bconsts = [f"    B{s}C = tl.full([BLOCK], {float(b)!r}, tl.float64)" for s, b in enumerate(tab.b) if b != 0.0]
-    return "\n".join(lines).replace("    CONSTS", "\n".join(bconsts + ["    CONSTS"])) + "\n"
+    return "\n".join(lines) + "\n"
 
 
 def triton_reverse_source(model, owner, method: str = "dop853") -> str:
