@@ -58,7 +58,7 @@ def _entries(model, owner, ag_names):
 
 def adjoint_step(A, G, owner, tab, n: int) -> list[tuple]:
     """The reverse of one step's stages for one cotangent (the module docstring's recursion), stage by stage from
-    the last, as statements for the C++ and the Triton emitters to print (``A``, ``G``: :func:`_entries`):
+    the last, as statements for the C++ and the Triton emitters to print (``A``, ``G``: ``_entries``):
 
     * ``("kb", s, i, terms)``: ``k_bar_s[i] = dt * sum(c * x)`` over ``terms`` ``(c, ("mu", i))`` or ``(c, ("Yb",
       t, i))`` (``c`` a tableau coefficient; no terms: zero);
